@@ -1,0 +1,19 @@
+"""floorjax: JAX-vectorised floor perception for mobile robots.
+
+Core types are re-exported here; each stage is a module (``floorjax.pcam``, ``floorjax.voxel``, ...).
+Every stage function is pure, works on one example and is not jitted inside: wrap it in ``jax.jit`` and batch
+it with ``jax.vmap``.
+"""
+
+from .camera import Intrinsics as Intrinsics, RGBDFrame as RGBDFrame, project as project
+from .camera import back_project as back_project, depth_to_points as depth_to_points
+from .geometry import PointCloud as PointCloud, Plane as Plane, fit_plane_lstsq as fit_plane_lstsq
+from .occupancy import OccupancyMap as OccupancyMap
+from .pose import Pose2 as Pose2, wrap_angle as wrap_angle
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "Intrinsics", "RGBDFrame", "project", "back_project", "depth_to_points",
+    "PointCloud", "Plane", "fit_plane_lstsq", "OccupancyMap", "Pose2", "wrap_angle",
+]

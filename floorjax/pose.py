@@ -1,0 +1,83 @@
+"""Planar robot poses SE(2): ``(x, y, theta)``, metres and radians, world (map) frame.
+
+``Pose2`` holds one array ``xyt`` of shape ``(..., 3)``; leading axes batch and broadcast, so a particle set is
+one ``Pose2`` with ``xyt (p, 3)``. ``a.compose(b)`` is ``a * b`` (b expressed in a's frame).
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+
+def wrap_angle(theta):
+    """Wrap angles (radians) to [-pi, pi)."""
+    return (theta + jnp.pi) % (2 * jnp.pi) - jnp.pi
+
+
+class Pose2(eqx.Module):
+    """SE(2) pose(s), ``xyt (..., 3)`` = x (m), y (m), theta (rad, counter-clockwise from +x)."""
+
+    xyt: Float[Array, "*b 3"] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32))
+
+    @classmethod
+    def identity(cls, batch_axes: tuple[int, ...] = ()) -> "Pose2":
+        return cls(jnp.zeros((*batch_axes, 3), jnp.float32))
+
+    @classmethod
+    def from_xyt(cls, x, y, theta) -> "Pose2":
+        x, y, theta = jnp.broadcast_arrays(jnp.asarray(x, jnp.float32), jnp.asarray(y, jnp.float32), jnp.asarray(theta, jnp.float32))
+        return cls(jnp.stack([x, y, theta], axis=-1))
+
+    @property
+    def x(self):
+        return self.xyt[..., 0]
+
+    @property
+    def y(self):
+        return self.xyt[..., 1]
+
+    @property
+    def theta(self):
+        return self.xyt[..., 2]
+
+    @property
+    def translation(self) -> Float[Array, "*b 2"]:
+        return self.xyt[..., :2]
+
+    def rotation_matrix(self) -> Float[Array, "*b 2 2"]:
+        c, s = jnp.cos(self.theta), jnp.sin(self.theta)
+        return jnp.stack([jnp.stack([c, -s], -1), jnp.stack([s, c], -1)], -2)
+
+    def apply(self, points: Float[Array, "*n 2"]) -> Float[Array, "*n 2"]:
+        """Map points from this pose's local frame to the world: ``R p + t``.
+
+        Broadcasting: a batch of poses ``(p, 3)`` with points ``(n, 2)`` -> use ``pose[:, None]`` style via
+        :meth:`apply_many`."""
+        c, s = jnp.cos(self.theta)[..., None], jnp.sin(self.theta)[..., None]
+        px, py = points[..., 0], points[..., 1]
+        return jnp.stack([c[..., 0] * px - s[..., 0] * py + self.x, s[..., 0] * px + c[..., 0] * py + self.y], -1)
+
+    def apply_many(self, points: Float[Array, "n 2"]) -> Float[Array, "*b n 2"]:
+        """Map one set of local points ``(n, 2)`` through every pose: ``(*b, n, 2)``."""
+        c, s = jnp.cos(self.theta)[..., None], jnp.sin(self.theta)[..., None]
+        px, py = points[:, 0], points[:, 1]
+        return jnp.stack([c * px - s * py + self.x[..., None], s * px + c * py + self.y[..., None]], -1)
+
+    def compose(self, other: "Pose2") -> "Pose2":
+        """``self * other``: ``other`` is expressed in this pose's frame."""
+        c, s = jnp.cos(self.theta), jnp.sin(self.theta)
+        x = self.x + c * other.x - s * other.y
+        y = self.y + s * other.x + c * other.y
+        return Pose2(jnp.stack([x, y, wrap_angle(self.theta + other.theta)], -1))
+
+    def inverse(self) -> "Pose2":
+        c, s = jnp.cos(self.theta), jnp.sin(self.theta)
+        x = -(c * self.x + s * self.y)
+        y = -(-s * self.x + c * self.y)
+        return Pose2(jnp.stack([x, y, wrap_angle(-self.theta)], -1))
+
+    def between(self, other: "Pose2") -> "Pose2":
+        """Relative pose ``self^-1 * other`` (e.g. odometry from consecutive poses)."""
+        return self.inverse().compose(other)

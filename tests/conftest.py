@@ -1,0 +1,37 @@
+"""Shared fixtures. Must not import floorjax at module import time before jax is configured."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED = Path(os.environ.get("FLOORJAX_SHARED", ROOT.parent / "shared"))
+DATA = SHARED / "data"
+
+
+@pytest.fixture(scope="session")
+def shared_data() -> Path:
+    """``../shared/data``; tests that need it skip with a reason when it is absent."""
+    if not DATA.is_dir():
+        pytest.skip(f"real data folder {DATA} is absent (set FLOORJAX_SHARED or place ../shared beside the repo)")
+    return DATA
+
+
+@pytest.fixture
+def getkey():
+    """Fresh, deterministic PRNG keys: ``getkey()`` returns a new key each call."""
+    base = jax.random.key(0)
+    counter = iter(range(10**6))
+    return lambda: jax.random.fold_in(base, next(counter))
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(0)
