@@ -58,14 +58,19 @@ class OccupancyMap(eqx.Module):
         check_array("xy", xy, ndim=2)
         if xy.shape[1] != 2 or len(xy) == 0:
             raise ValueError(f"xy: expected a non-empty (n, 2) array, got {xy.shape}")
-        lo = xy.min(axis=0) - margin
+        lo = (xy.min(axis=0) - margin).astype(np.float32)
         hi = xy.max(axis=0) + margin
         w, h = np.ceil((hi - lo) / resolution).astype(int) + 1
         grid = np.full((h, w), UNKNOWN, np.int8)
+        res = np.float32(resolution)
+
+        def cells(p):  # float32, the same operations as world_to_cell, so host and jit agree on boundaries
+            return np.floor((np.asarray(p, np.float32) - lo) / res).astype(int)
+
         if free_xy is not None:
-            f = np.floor((np.asarray(free_xy) - lo) / resolution).astype(int)
+            f = cells(free_xy)
             ok = (f[:, 0] >= 0) & (f[:, 0] < w) & (f[:, 1] >= 0) & (f[:, 1] < h)
             grid[f[ok, 1], f[ok, 0]] = FREE
-        c = np.floor((xy - lo) / resolution).astype(int)
+        c = cells(xy)
         grid[c[:, 1], c[:, 0]] = OCCUPIED
         return cls(jnp.asarray(grid), resolution, np.array([lo[0], lo[1], 0.0]))

@@ -1,0 +1,148 @@
+"""Core data model: projection round trips, planes, SE(2) poses, occupancy maps."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from floorjax import Intrinsics, OccupancyMap, Plane, PointCloud, Pose2, RGBDFrame, fit_plane_lstsq
+from floorjax.camera import back_project, depth_to_points, frame_from_numpy, in_image, pixel_grid, project
+from helpers import assert_close
+
+INTR = Intrinsics(525.0, 525.0, 320.0, 240.0, 64, 48)
+
+
+def test_project_back_project_round_trip_exact_on_synthetic_depth(rng):
+    depth = rng.uniform(0.5, 4.0, size=(48, 64)).astype(np.float32)
+    xyz, valid = depth_to_points(jnp.asarray(depth), INTR)
+    uv, in_front = project(xyz, INTR)
+    assert bool(valid.all()) and bool(in_front.all())
+    assert_close(uv, pixel_grid(48, 64), atol=2e-4, rtol=0)
+    # back-projection of the projected pixels returns the points
+    assert_close(back_project(uv, xyz[..., 2], INTR), xyz, atol=1e-5, rtol=0)
+
+
+def test_projection_matches_opencv_projectpoints(rng):
+    import cv2
+
+    pts = rng.uniform([-1, -1, 0.5], [1, 1, 5], size=(50, 3)).astype(np.float64)
+    K = np.asarray(INTR.matrix(), np.float64)
+    ref, _ = cv2.projectPoints(pts, np.zeros(3), np.zeros(3), K, None)
+    uv, _ = project(jnp.asarray(pts, jnp.float32), INTR)
+    assert_close(uv, ref[:, 0, :], atol=1e-3, rtol=1e-5)
+
+
+def test_points_behind_camera_are_flagged_and_finite():
+    pts = jnp.array([[0.1, 0.2, -1.0], [0.0, 0.0, 0.0], [0.1, 0.1, 1.0]])
+    uv, in_front = project(pts, INTR)
+    assert in_front.tolist() == [False, False, True]
+    assert np.all(np.isfinite(np.asarray(uv)))
+    g = jax.grad(lambda p: project(p, INTR)[0].sum())(pts)
+    assert np.all(np.isfinite(np.asarray(g)))  # safe-divide: no NaN gradients at z = 0
+
+
+def test_in_image_bounds():
+    uv = jnp.array([[-0.6, 0.0], [0.0, 0.0], [63.4, 47.4], [63.6, 10.0]])
+    assert in_image(uv, INTR).tolist() == [False, True, True, False]
+
+
+def test_depth_invalid_pixels_become_invalid_zero_points():
+    depth = np.full((48, 64), 2.0, np.float32)
+    depth[0, 0] = np.nan
+    depth[1, 1] = 0.0
+    xyz, valid = depth_to_points(jnp.asarray(depth), INTR)
+    assert not bool(valid[0, 0]) and not bool(valid[1, 1]) and int(valid.sum()) == 48 * 64 - 2
+    assert np.all(np.asarray(xyz[0, 0]) == 0) and np.all(np.isfinite(np.asarray(xyz)))
+
+
+def test_rgbd_frame_checks_and_cloud():
+    rgb = np.zeros((48, 64, 3), np.uint8)
+    depth = np.full((48, 64), 1.5, np.float32)
+    depth[:5] = 0
+    f = frame_from_numpy(rgb, depth, INTR)
+    assert int(f.num_valid()) == 48 * 64 - 5 * 64
+    cloud = f.to_cloud()
+    assert cloud.capacity == 48 * 64 and int(cloud.num_valid()) == 48 * 64 - 5 * 64
+    with pytest.raises(ValueError, match="rgb"):
+        RGBDFrame(jnp.zeros((48, 64, 3), jnp.float32), jnp.asarray(depth), INTR)
+    with pytest.raises(ValueError, match="intrinsics"):
+        RGBDFrame(jnp.asarray(rgb), jnp.asarray(depth), Intrinsics(1, 1, 1, 1, 10, 10))
+
+
+def test_functions_work_under_jit_and_vmap(rng):
+    depth = jnp.asarray(rng.uniform(0.5, 4.0, size=(3, 48, 64)).astype(np.float32))
+    f = jax.jit(jax.vmap(lambda d: depth_to_points(d, INTR)))
+    xyz_b, valid_b = f(depth)
+    for i in range(3):
+        xyz, valid = depth_to_points(depth[i], INTR)
+        assert_close(xyz_b[i], xyz, atol=1e-6, rtol=0)
+    # intrinsics are leaves: vmap over focal lengths
+    intrs = jax.vmap(lambda fx: Intrinsics(fx, fx, 32.0, 24.0, 64, 48))(jnp.array([400.0, 500.0]))
+    uv, _ = jax.vmap(lambda i: project(jnp.array([0.1, 0.0, 1.0]), i))(intrs)
+    assert_close(uv[:, 0], [72.0, 82.0], atol=1e-4, rtol=0)
+
+
+def test_point_cloud_from_numpy_masks_nan_and_pads():
+    xyz = np.array([[0, 0, 1], [np.nan, 0, 1], [1, 2, 3]], np.float32)
+    c = PointCloud.from_numpy(xyz, capacity=5)
+    assert c.valid.tolist() == [True, False, True, False, False]
+    assert np.all(np.isfinite(np.asarray(c.xyz)))
+    with pytest.raises(ValueError, match="capacity"):
+        PointCloud.from_numpy(xyz, capacity=2)
+    with pytest.raises(ValueError, match=r"xyz: expected shape \(n, 3\)"):
+        PointCloud.from_numpy(np.zeros((4, 2), np.float32))
+
+
+def test_plane_normalisation_distance_and_lstsq_fit(rng):
+    p = Plane.from_coefficients(jnp.array([0.0, 2.0, 0.0, -2.0]))
+    assert_close(p.coefficients(), [0, 1, 0, -1])
+    assert_close(p.signed_distance(jnp.array([[0.0, 3.0, 1.0]])), [2.0])
+    assert not bool(Plane.from_coefficients(jnp.zeros(4)).is_valid())
+    # least squares vs numpy SVD on noisy points of a tilted plane
+    n = np.array([0.1, -0.95, 0.3])
+    n /= np.linalg.norm(n)
+    u = np.cross(n, [1, 0, 0]); u /= np.linalg.norm(u)
+    v = np.cross(n, u)
+    ab = rng.uniform(-2, 2, size=(500, 2))
+    pts = ab[:, :1] * u + ab[:, 1:] * v + n * 1.3 + rng.normal(0, 0.005, size=(500, 1)) * n
+    c = pts.mean(0)
+    ref_n = np.linalg.svd(pts - c)[2][-1]
+    fit = fit_plane_lstsq(jnp.asarray(pts, jnp.float32), jnp.ones(500))
+    assert float(fit.angle_to(Plane(jnp.asarray(ref_n, jnp.float32), jnp.asarray(0.0)))) < 1e-3
+    assert abs(abs(float(fit.offset)) - abs(ref_n @ c)) < 1e-4
+    assert not bool(fit_plane_lstsq(jnp.zeros((5, 3)), jnp.array([1.0, 1, 0, 0, 0])).is_valid())
+
+
+pose_st = st.tuples(st.floats(-10, 10), st.floats(-10, 10), st.floats(-3.1, 3.1))
+
+
+@settings(deadline=None, max_examples=30)
+@given(pose_st, pose_st)
+def test_pose_group_axioms(a, b):
+    A, B = Pose2(jnp.array(a)), Pose2(jnp.array(b))
+    ident = A.compose(A.inverse())
+    assert_close(ident.xyt, [0, 0, 0], atol=1e-4)
+    # between inverts compose
+    assert_close(A.between(A.compose(B)).xyt, B.xyt, atol=1e-3)
+    # apply agrees with composing a point-pose
+    pt = jnp.array([0.3, -0.7])
+    assert_close(A.apply(pt), A.compose(Pose2(jnp.array([0.3, -0.7, 0.0]))).translation, atol=1e-4)
+
+
+def test_pose_batching_apply_many():
+    poses = Pose2.from_xyt(jnp.array([0.0, 1.0]), jnp.array([0.0, 2.0]), jnp.array([0.0, jnp.pi / 2]))
+    pts = jnp.array([[1.0, 0.0], [0.0, 1.0]])
+    out = poses.apply_many(pts)
+    assert out.shape == (2, 2, 2)
+    assert_close(out[1], [[1.0, 3.0], [0.0, 2.0]], atol=1e-6)
+
+
+def test_occupancy_from_points_and_cell_mapping():
+    xy = np.array([[0.0, 0.0], [1.0, 0.5]])
+    m = OccupancyMap.from_points(xy, 0.1, margin=0.2)
+    assert m.grid.dtype == jnp.int8
+    cells = np.floor(np.asarray(m.world_to_cell(jnp.asarray(xy, jnp.float32)))).astype(int)
+    assert all(int(m.grid[iy, ix]) == 1 for ix, iy in cells)
+    assert int((m.grid == 1).sum()) == 2
+    assert_close(m.cell_to_world(cells[0]), xy[0] + 0.05, atol=0.051)
