@@ -1,0 +1,326 @@
+"""Floor ground truth on the five real RGB-D frames, computed once (numpy/scipy only, no Open3D, no floorjax RANSAC).
+
+Used by the PCAM, colour-segmentation and plane experiments/tests to score floor masks and floor planes.
+
+    from _floor_truth import real_frames, floor_truth, score_mask
+    for name, rgb, depth, intr in real_frames(data_dir):
+        coeffs, mask = floor_truth(name, rgb, depth, intr)
+
+``real_frames(data_dir)`` -> list of ``(name, rgb, depth, intr)``:
+  name: ``"five_people"``, ``"office1"``, ``"frame_20121214T142255.814212"`` (and the two other tiff frames);
+  rgb: ``(H, W, 3)`` uint8, RGB order; depth: ``(H, W)`` float32 metres along z, NaN = no reading;
+  intr: :class:`floorjax.camera.Intrinsics` (525/525, principal point from the loader).
+
+``floor_truth(name, rgb, depth, intr)`` -> ``(coeffs, mask)``:
+  coeffs: ``(4,)`` float64 ``a b c d`` with a unit normal pointing up, towards the camera, so ``d > 0`` is the
+  camera height above the floor (metres); camera frame (x right, y down, z forward). PCL's convention for
+  five_people has the opposite sign: compare with the angle between normals and ``|d|``.
+  mask: ``(H, W)`` bool, True where the pixel's 3-D point is on the floor. Pixels without depth are False
+  (unknown, not "not floor"): score on ``np.isfinite(depth)`` pixels, see :func:`score_mask`.
+Results are cached in ``results/floor_truth/<name>.npz`` (keyed by a digest of the depth image and METHOD_VERSION).
+
+Method ("careful fit", independent of floorjax and Open3D):
+  1. back-project the valid depth pixels; sequential RANSAC (numpy, fixed seed, 3000 hypotheses, 2 cm) over a
+     30k-point subsample extracts up to 8 candidate planes of >= 1.5 % of the points;
+  2. each candidate is oriented towards the camera; floor candidates have a normal within 60 degrees of the
+     image's "up" (-y: the camera is upright, its pitch may be anything in [-60, 60] degrees: the tiff frames look
+     down ~45 degrees, so their far wall's normal points to +y and is excluded) and almost no points below them
+     (a supporting plane: < 1 % of the points more than 5 cm under it);
+     the floor is the lowest (largest d) such candidate;
+  3. refinement: 5 rounds of total least squares (eigh of the inlier scatter) over ALL valid pixels within 2 cm
+     of the plane whose local surface normal agrees with the plane's within 30 degrees;
+  4. mask: ``|distance| <= 1.5 cm + 3 sigma_perp(z)``, with Kinect depth noise sigma_z = 1.425e-3 z^2
+     (Khoshelham & Elberink 2012) projected on the plane normal (sigma_perp = sigma_z |n . (x/z, y/z, 1)|), and
+     local normal within 35 degrees of the plane's where the depth allows a normal (so the lower few centimetres
+     of boxes, feet and walls are not floor); connected components under 60 pixels are dropped.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+CACHE = ROOT / "results" / "floor_truth"
+METHOD_VERSION = 1
+
+TIFF_STAMPS = ("20121214T142255.814212", "20121214T142256.068683", "20121214T142256.332395")
+
+
+# ----------------------------------------------------------------------------------------------- loading
+def _intrinsics(fx, fy, cx, cy, w, h):
+    from floorjax.camera import Intrinsics
+
+    return Intrinsics(fx, fy, cx, cy, int(w), int(h))
+
+
+def _load_tiff(data_dir: Path, stamp: str):
+    try:
+        from floorjax.io import load_pcl_frame  # helper A's loader, when it exists
+
+        fr = load_pcl_frame(data_dir / "pcl" / f"frame_{stamp}_rgb.tiff")
+        return np.asarray(fr.rgb), np.asarray(fr.depth, np.float32), fr.intrinsics
+    except Exception:  # noqa: BLE001 - fall back to a direct read
+        import cv2
+
+        pcl = data_dir / "pcl"
+        bgr = cv2.imread(str(pcl / f"frame_{stamp}_rgb.tiff"), cv2.IMREAD_UNCHANGED)
+        raw = cv2.imread(str(pcl / f"frame_{stamp}_depth.tiff"), cv2.IMREAD_UNCHANGED)
+        depth = raw.astype(np.float32) * 0.001
+        depth[raw == 0] = np.nan
+        h, w = depth.shape
+        return np.ascontiguousarray(bgr[..., ::-1]), depth, _intrinsics(525.0, 525.0, 320.0, 240.0, w, h)
+
+
+def _load_pcd(path: Path):
+    try:
+        from floorjax.io import load_pcd_frame
+
+        fr = load_pcd_frame(path)
+        return np.asarray(fr.rgb), np.asarray(fr.depth, np.float32), fr.intrinsics
+    except Exception:  # noqa: BLE001
+        from pypcd4 import PointCloud as PcdCloud
+
+        pc = PcdCloud.from_path(str(path))
+        a = pc.pc_data
+        h, w = int(pc.metadata.height), int(pc.metadata.width)
+        x, y, z = (np.asarray(a[c], np.float64).reshape(h, w) for c in "xyz")
+        field = "rgba" if "rgba" in a.dtype.names else "rgb"
+        v = np.ascontiguousarray(a[field]).view(np.uint32).reshape(h, w)
+        rgb = np.stack([(v >> 16) & 255, (v >> 8) & 255, v & 255], -1).astype(np.uint8)
+        ok = np.isfinite(x) & np.isfinite(y) & np.isfinite(z) & (z > 0)
+        vv, uu = np.mgrid[0:h, 0:w]
+        # the organized cloud's projection: u = fx x/z + cx (exact linear fit; 525 and cx 319.5 or 320 here)
+        fx, cx = np.linalg.lstsq(np.stack([x[ok] / z[ok], np.ones(ok.sum())], 1), uu[ok], rcond=None)[0]
+        fy, cy = np.linalg.lstsq(np.stack([y[ok] / z[ok], np.ones(ok.sum())], 1), vv[ok], rcond=None)[0]
+        depth = np.where(ok, z, np.nan).astype(np.float32)
+        return rgb, depth, _intrinsics(round(fx, 3), round(fy, 3), round(cx, 3), round(cy, 3), w, h)
+
+
+def real_frames(data_dir) -> list:
+    """The five real frames as ``(name, rgb uint8 HxWx3 RGB, depth float32 m NaN=none, Intrinsics)``."""
+    data_dir = Path(data_dir)
+    out = []
+    for stamp in TIFF_STAMPS:
+        out.append((f"frame_{stamp}", *_load_tiff(data_dir, stamp)))
+    for name in ("five_people", "office1"):
+        out.append((name, *_load_pcd(data_dir / "pcl" / f"{name}.pcd")))
+    return out
+
+
+# ----------------------------------------------------------------------------------------------- geometry
+def _points(depth, intr):
+    h, w = depth.shape
+    fx, fy, cx, cy = (float(getattr(intr, k)) for k in ("fx", "fy", "cx", "cy"))
+    vv, uu = np.mgrid[0:h, 0:w].astype(np.float64)
+    z = depth.astype(np.float64)
+    valid = np.isfinite(z) & (z > 0)
+    z = np.where(valid, z, 0.0)
+    rays = np.stack([(uu - cx) / fx, (vv - cy) / fy, np.ones_like(uu)], -1)
+    return rays * z[..., None], valid, rays
+
+
+def _local_normals(xyz, valid, size=9):
+    """Per-pixel normals: smallest-eigenvalue eigenvector of the scatter of the valid points in a ``size x size``
+    window (box moments via ``scipy.ndimage.uniform_filter``). ``ok`` is False with fewer than 60 % valid
+    neighbours or when the window is not planar (smallest eigenvalue > 20 % of the middle one)."""
+    from scipy.ndimage import uniform_filter
+
+    w = valid.astype(np.float64)
+    p = np.where(valid[..., None], xyz, 0.0)
+    m0 = uniform_filter(w, size, mode="constant")
+    safe = np.maximum(m0, 1e-9)
+    mean = np.stack([uniform_filter(p[..., i], size, mode="constant") for i in range(3)], -1) / safe[..., None]
+    cov = np.empty(xyz.shape[:2] + (3, 3))
+    for i in range(3):
+        for j in range(i, 3):
+            c = uniform_filter(p[..., i] * p[..., j], size, mode="constant") / safe - mean[..., i] * mean[..., j]
+            cov[..., i, j] = cov[..., j, i] = c
+    vals, vecs = np.linalg.eigh(cov)
+    n = vecs[..., :, 0]
+    ok = valid & (m0 >= 0.6) & (vals[..., 0] <= 0.2 * np.maximum(vals[..., 1], 1e-12))
+    return np.where(ok[..., None], n, 0.0), ok
+
+
+def _fit_tls(p):
+    c = p.mean(0)
+    q = p - c
+    _, vecs = np.linalg.eigh(q.T @ q)
+    n = vecs[:, 0]
+    return n, -n @ c
+
+
+def _orient_up(n, d):
+    # towards the camera (origin): signed distance of the origin = d must be positive
+    return (n, d) if d >= 0 else (-n, -d)
+
+
+def _ransac_candidates(pts, rng, *, n_planes=8, hyps=3000, thr=0.02, min_frac=0.015):
+    planes = []
+    remaining = np.ones(len(pts), bool)
+    min_size = int(min_frac * len(pts))
+    for _ in range(n_planes):
+        idx = np.flatnonzero(remaining)
+        if len(idx) < max(min_size, 3):
+            break
+        P = pts[idx]
+        s = rng.integers(0, len(P), size=(hyps, 3))
+        a, b, c = P[s[:, 0]], P[s[:, 1]], P[s[:, 2]]
+        n = np.cross(b - a, c - a)
+        nn = np.linalg.norm(n, axis=1)
+        good = nn > 1e-9
+        n = n[good] / nn[good, None]
+        d = -np.sum(n * a[good], 1)
+        best, best_cnt = None, -1
+        for i0 in range(0, len(n), 500):
+            dist = np.abs(P @ n[i0:i0 + 500].T + d[i0:i0 + 500])
+            cnt = (dist < thr).sum(0)
+            j = int(cnt.argmax())
+            if cnt[j] > best_cnt:
+                best_cnt, best = cnt[j], (n[i0 + j], d[i0 + j])
+        if best_cnt < min_size:
+            break
+        inl = np.abs(P @ best[0] + best[1]) < thr
+        nr, dr = _fit_tls(P[inl])
+        inl = np.abs(P @ nr + dr) < thr
+        planes.append((*_orient_up(nr, dr), int(inl.sum())))
+        remaining[idx[inl]] = False
+    return planes
+
+
+def compute_floor_truth(rgb, depth, intr, *, seed: int = 0):
+    """The uncached computation (see the module docstring). Returns ``(coeffs (4,), mask (H, W), info dict)``."""
+    from scipy import ndimage
+
+    depth = np.asarray(depth, np.float32)
+    xyz, valid, rays = _points(depth, intr)
+    pts_all = xyz[valid]
+    if len(pts_all) < 100:
+        raise ValueError(f"depth: expected >= 100 valid pixels, got {len(pts_all)}")
+    rng = np.random.default_rng(seed)
+    sub = pts_all[rng.choice(len(pts_all), size=min(30000, len(pts_all)), replace=False)]
+    cands = _ransac_candidates(sub, rng)
+    up_img = np.array([0.0, -1.0, 0.0])
+    floor = None
+    info = {"candidates": []}
+    for n, d, cnt in cands:
+        below = np.mean(sub @ n + d < -0.05)
+        ok = (n @ up_img > np.cos(np.radians(60))) and below < 0.01
+        info["candidates"].append({"normal": n.tolist(), "d": float(d), "inliers": cnt, "below": float(below), "floor_ok": bool(ok)})
+        if ok and (floor is None or d > floor[1]):
+            floor = (n, d)
+    if floor is None:
+        raise RuntimeError("no floor candidate found")
+    n, d = floor
+    normals, nok = _local_normals(xyz, valid)
+    for _ in range(5):
+        dist = xyz @ n + d
+        agree = ~nok | (np.abs(normals @ n) > np.cos(np.radians(30)))
+        inl = valid & (np.abs(dist) < 0.02) & agree & nok
+        n, d = _orient_up(*_fit_tls(xyz[inl]))
+    def label(n, d):
+        dist = xyz @ n + d
+        sigma_perp = 1.425e-3 * np.nan_to_num(depth.astype(np.float64)) ** 2 * np.abs(rays @ n)
+        tol = 0.015 + 3.0 * sigma_perp
+        agree = ~nok | (np.abs(normals @ n) > np.cos(np.radians(35)))
+        mask = valid & (np.abs(dist) <= tol) & agree
+        lab, nlab = ndimage.label(mask)
+        if nlab:
+            sizes = ndimage.sum(mask, lab, index=np.arange(1, nlab + 1))
+            keep = np.zeros(nlab + 1, bool)
+            keep[1:] = sizes >= 60
+            mask = keep[lab]
+        return mask, dist
+
+    # fixed point: the plane is the TLS fit of the pixels it labels floor (stops when the mask stops changing)
+    mask, dist = label(n, d)
+    for _ in range(10):
+        n, d = _orient_up(*_fit_tls(xyz[mask]))
+        new_mask, dist = label(n, d)
+        changed = int(np.sum(new_mask != mask))
+        mask = new_mask
+        if changed == 0:
+            break
+    info["mask_changed_last"] = changed
+    info.update(fit_inliers=int(inl.sum()), mask_pixels=int(mask.sum()), rms=float(np.sqrt(np.mean(dist[mask] ** 2))))
+    return np.concatenate([n, [d]]), mask, info
+
+
+def _digest(depth) -> str:
+    d = np.nan_to_num(np.asarray(depth, np.float32), nan=-1.0)
+    return hashlib.sha1(d.tobytes()).hexdigest()[:16] + f"-v{METHOD_VERSION}"
+
+
+def floor_truth(name: str, rgb, depth, intr, *, cache_dir: Path | None = None, recompute: bool = False):
+    """``(coeffs (4,) float64 unit normal up / towards the camera with d > 0, mask (H, W) bool)``; cached."""
+    cache_dir = Path(cache_dir) if cache_dir is not None else CACHE
+    path = cache_dir / f"{name}.npz"
+    key = _digest(depth)
+    if path.exists() and not recompute:
+        z = np.load(path)
+        if str(z["key"]) == key:
+            return z["coeffs"], z["mask"]
+    coeffs, mask, _ = compute_floor_truth(rgb, depth, intr)
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp.npz")
+    np.savez_compressed(tmp, coeffs=coeffs, mask=mask, key=np.array(key))
+    tmp.replace(path)
+    return coeffs, mask
+
+
+def score_mask(pred, truth, depth) -> dict:
+    """Precision, recall, IoU, F1 of a predicted floor mask against the truth on pixels that have depth."""
+    known = np.isfinite(np.asarray(depth)) & (np.asarray(depth) > 0)
+    p = np.asarray(pred, bool) & known
+    t = np.asarray(truth, bool) & known
+    tp = float(np.sum(p & t))
+    fp = float(np.sum(p & ~t))
+    fn = float(np.sum(~p & t))
+    prec = tp / max(tp + fp, 1.0)
+    rec = tp / max(tp + fn, 1.0)
+    return {
+        "precision": prec, "recall": rec, "iou": tp / max(tp + fp + fn, 1.0),
+        "f1": 2 * prec * rec / max(prec + rec, 1e-12), "pixels": int(known.sum()),
+    }
+
+
+def plane_error(coeffs, truth_coeffs, point=None) -> tuple[float, float]:
+    """``(angle_deg, offset_m)`` between two planes, orientation ignored.
+
+    offset: difference of the planes' distances to ``point`` (default: the camera origin), i.e. ``| |d1| - |d2| |``
+    for unit normals oriented the same way."""
+    a = np.asarray(coeffs, np.float64)
+    b = np.asarray(truth_coeffs, np.float64)
+    a = a / np.linalg.norm(a[:3])
+    b = b / np.linalg.norm(b[:3])
+    if a[:3] @ b[:3] < 0:
+        a = -a
+    ang = float(np.degrees(np.arccos(np.clip(a[:3] @ b[:3], -1.0, 1.0))))
+    p = np.zeros(3) if point is None else np.asarray(point, np.float64)
+    return ang, float(abs((a[:3] @ p + a[3]) - (b[:3] @ p + b[3])))
+
+
+if __name__ == "__main__":  # recompute and print a summary; overlays with --png DIR
+    import argparse
+    import sys
+
+    sys.path.insert(0, str(ROOT))
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--data", default=str(ROOT.parent / "shared" / "data"))
+    ap.add_argument("--png", default=None)
+    args = ap.parse_args()
+    for name, rgb, depth, intr in real_frames(args.data):
+        coeffs, mask, info = compute_floor_truth(rgb, depth, intr)
+        floor_truth(name, rgb, depth, intr, recompute=True)
+        print(name, np.round(coeffs, 5), info["mask_pixels"], "rms", round(info["rms"], 4), "changed", info["mask_changed_last"])
+        for c in info["candidates"]:
+            print("   ", np.round(c["normal"], 3), round(c["d"], 3), c["inliers"], round(c["below"], 3), c["floor_ok"])
+        if args.png:
+            import cv2
+
+            over = rgb.copy()
+            over[mask] = (0.5 * over[mask] + [0, 127, 0]).astype(np.uint8)
+            over[~np.isfinite(depth)] = (0.5 * over[~np.isfinite(depth)] + [60, 0, 60]).astype(np.uint8)
+            cv2.imwrite(str(Path(args.png) / f"{name}.png"), over[..., ::-1])
