@@ -159,3 +159,195 @@ def test_carmen_bad_files(tmp_path, shared_data):
     (tmp_path / "none.log").write_text("ODOM 0 0 0 0 0 0 1 h 1\n")
     with pytest.raises(ValueError, match=r"none\.log: no FLASER"):
         read_carmen(tmp_path / "none.log")
+
+
+# ---------------------------------------------------------------- TUM trajectories
+
+from floorjax.io import read_tum_trajectory, write_tum_trajectory  # noqa: E402
+
+
+def test_tum_trajectory_round_trip_and_quaternions(tmp_path, rng):
+    from scipy.spatial.transform import Rotation
+
+    n = 25
+    ts = 1.3e9 + np.cumsum(rng.uniform(0.01, 0.5, n))
+    xyt = np.column_stack([rng.normal(size=n) * 5, rng.normal(size=n) * 5, rng.uniform(-np.pi, np.pi, n)])
+    write_tum_trajectory(tmp_path / "traj.txt", ts, xyt)
+    lines = [l.split() for l in (tmp_path / "traj.txt").read_text().splitlines() if not l.startswith("#")]
+    assert len(lines) == n and all(len(l) == 8 for l in lines)
+    back = read_tum_trajectory(tmp_path / "traj.txt")
+    np.testing.assert_allclose(back.timestamps, ts, atol=1e-6, rtol=0)
+    np.testing.assert_allclose(back.positions[:, 2], 0.0)
+    np.testing.assert_allclose(back.quaternions, Rotation.from_euler("z", xyt[:, 2:]).as_quat(), atol=1e-8)  # |theta| < pi: w > 0
+    d = back.xyt() - xyt
+    d[:, 2] = (d[:, 2] + np.pi) % (2 * np.pi) - np.pi
+    np.testing.assert_allclose(d, 0.0, atol=1e-7)
+
+
+def test_tum_trajectory_yaw_of_3d_rotations(tmp_path, rng):
+    from scipy.spatial.transform import Rotation
+
+    rot = Rotation.random(10, random_state=1)
+    q = rot.as_quat()
+    rows = np.column_stack([np.arange(10.0), rng.normal(size=(10, 3)), q])
+    (tmp_path / "gt.txt").write_text("# ground truth\n" + "\n".join(" ".join(f"{v:.12g}" for v in r) for r in rows) + "\n")
+    traj = read_tum_trajectory(tmp_path / "gt.txt")
+    np.testing.assert_allclose(traj.yaw(), rot.as_euler("ZYX")[:, 0], atol=1e-9)
+
+
+def test_tum_trajectory_bad_files(tmp_path):
+    (tmp_path / "short.txt").write_text("0 1 2 3 0 0 0 1\n1 1 2 3 0 0 1\n")
+    with pytest.raises(ValueError, match=r"short\.txt:2: expected 8 values"):
+        read_tum_trajectory(tmp_path / "short.txt")
+    (tmp_path / "q.txt").write_text("0 1 2 3 0 0 0 2\n")
+    with pytest.raises(ValueError, match=r"q\.txt:1: quaternion norm"):
+        read_tum_trajectory(tmp_path / "q.txt")
+    with pytest.raises(ValueError, match="poses_xyt"):
+        write_tum_trajectory(tmp_path / "x.txt", np.arange(3.0), np.zeros((2, 3)))
+    with pytest.raises(ValueError, match="increasing"):
+        write_tum_trajectory(tmp_path / "x.txt", np.array([0.0, 0.0]), np.zeros((2, 3)))
+
+
+# ---------------------------------------------------------------- PCL tiff pairs
+
+from floorjax.camera import Intrinsics  # noqa: E402
+from floorjax.io import list_pcl_frames, load_pcl_frame, read_depth_factor_xml, read_intrinsics_xml  # noqa: E402
+
+
+def test_pcl_intrinsics_xml(shared_data):
+    xml = shared_data / "pcl" / "grabber_intrinsics.xml"
+    intr = read_intrinsics_xml(xml)
+    assert (float(intr.fx), float(intr.fy), float(intr.cx), float(intr.cy)) == (525.0, 525.0, 320.0, 240.0)
+    assert (intr.width, intr.height) == (640, 480)
+    assert read_depth_factor_xml(xml) == 0.001
+
+
+def test_pcl_tiff_frames(shared_data):
+    pairs = list_pcl_frames(shared_data / "pcl")
+    assert len(pairs) == 3 and [p.stem for p in pairs] == sorted(p.stem for p in pairs)
+    for p in pairs:
+        frame = load_pcl_frame(p.rgb, p.depth)  # intrinsics from the XML beside the files
+        bgr = cv2.imread(str(p.rgb), cv2.IMREAD_COLOR)
+        raw = cv2.imread(str(p.depth), cv2.IMREAD_ANYDEPTH)
+        np.testing.assert_array_equal(np.asarray(frame.rgb), bgr[..., ::-1])
+        depth = np.asarray(frame.depth)
+        np.testing.assert_array_equal(np.isnan(depth), raw == 0)
+        np.testing.assert_allclose(depth[raw > 0], raw[raw > 0] * 0.001, rtol=1e-6)
+        assert int(frame.num_valid()) == int(np.count_nonzero(raw))
+        assert float(frame.intrinsics.fx) == 525.0
+    # the carpet floor is at about 0.7-1.8 m (README: max depth about 1.7 m)
+    assert 0.3 < np.nanmin(depth) and np.nanmax(depth) < 2.0
+
+
+def test_pcl_tiff_bad_files(tmp_path, shared_data):
+    p = list_pcl_frames(shared_data / "pcl")[0]
+    small = cv2.imread(str(p.depth), cv2.IMREAD_ANYDEPTH)[:240, :320]
+    cv2.imwrite(str(tmp_path / "small_depth.tiff"), small)
+    with pytest.raises(ValueError, match=r"small_depth\.tiff: depth size 320x240 differs"):
+        load_pcl_frame(p.rgb, tmp_path / "small_depth.tiff")
+    cv2.imwrite(str(tmp_path / "eight_depth.tiff"), (small // 8).astype(np.uint8))
+    with pytest.raises(ValueError, match=r"eight_depth\.tiff: depth image: expected uint16"):
+        load_pcl_frame(p.rgb, tmp_path / "eight_depth.tiff")
+    (tmp_path / "cut_rgb.tiff").write_bytes(p.rgb.read_bytes()[:1000])
+    with pytest.raises(ValueError, match=r"cut_rgb\.tiff"):
+        load_pcl_frame(tmp_path / "cut_rgb.tiff", p.depth)
+    with pytest.raises(ValueError, match="intrinsics"):
+        load_pcl_frame(p.rgb, p.depth, Intrinsics(525.0, 525.0, 160.0, 120.0, 320, 240))
+    (tmp_path / "bad.xml").write_text("<rgb><focal_length_x>525</focal_length_x></rgb>")
+    with pytest.raises(ValueError, match=r"bad\.xml: <rgb>: missing field\(s\) focal_length_y"):
+        read_intrinsics_xml(tmp_path / "bad.xml")
+
+
+# ---------------------------------------------------------------- PCD clouds
+
+import pypcd4  # noqa: E402
+
+from floorjax.io import estimate_intrinsics, load_pcd, load_pcd_cloud, load_pcd_frame, unpack_pcl_rgb  # noqa: E402
+
+ORGANIZED = ["five_people", "office1", "table_scene_mug_stereo_textured"]
+
+
+@pytest.fixture(scope="module")
+def pcds(shared_data):
+    return {n: load_pcd(shared_data / "pcl" / f"{n}.pcd") for n in ORGANIZED + ["sac_plane_test"]}
+
+
+@pytest.fixture(scope="module")
+def pypcd_arrays(shared_data):
+    return {n: pypcd4.PointCloud.from_path(shared_data / "pcl" / f"{n}.pcd").pc_data for n in ORGANIZED}
+
+
+@pytest.mark.parametrize("name", ORGANIZED)
+def test_pcd_organized_real(name, pcds, pypcd_arrays):
+    d, ref = pcds[name], pypcd_arrays[name]
+    assert d.organized and d.xyz.shape == (480, 640, 3) and d.xyz.dtype == np.float32
+    finite = np.isfinite(ref["x"]) & np.isfinite(ref["y"]) & np.isfinite(ref["z"])
+    assert int(d.valid.sum()) == int(finite.sum()) > 100_000
+    np.testing.assert_array_equal(d.xyz.reshape(-1, 3)[finite], np.column_stack([ref["x"], ref["y"], ref["z"]])[finite])
+    colour = "rgba" if "rgba" in ref.dtype.names else "rgb"
+    np.testing.assert_array_equal(d.rgb.reshape(-1, 3), pypcd4.PointCloud.decode_rgb(ref[colour]))
+
+
+def test_pcd_rgb_unpacking_synthetic():
+    rgb = np.array([[255, 0, 0], [0, 255, 0], [0, 0, 255], [12, 200, 77]], np.uint8)
+    bits = (0xFF << 24) | (rgb[:, 0].astype(np.uint32) << 16) | (rgb[:, 1].astype(np.uint32) << 8) | rgb[:, 2]
+    np.testing.assert_array_equal(unpack_pcl_rgb(bits.astype(np.uint32)), rgb)  # rgba (U)
+    np.testing.assert_array_equal(unpack_pcl_rgb((bits & 0xFFFFFF).astype(np.uint32).view(np.float32)), rgb)  # rgb (F)
+
+
+@pytest.mark.parametrize("name,expect", [("five_people", (525.0, 525.0, 319.5, 239.5)), ("office1", (525.0, 525.0, 320.0, 240.0))])
+def test_pcd_intrinsics_estimate(name, expect, pcds):
+    intr, rms = estimate_intrinsics(pcds[name].xyz)
+    got = (float(intr.fx), float(intr.fy), float(intr.cx), float(intr.cy))
+    np.testing.assert_allclose(got, expect, atol=0.05)
+    assert rms < 0.01
+
+
+def test_pcd_frame_back_projects_to_the_cloud(shared_data, pcds):
+    frame = load_pcd_frame(shared_data / "pcl" / "five_people.pcd")
+    d = pcds["five_people"]
+    assert frame.shape == (480, 640) and int(frame.num_valid()) == int(d.valid.sum())
+    np.testing.assert_array_equal(np.asarray(frame.rgb), d.rgb)
+    cloud = frame.to_cloud()
+    v = np.asarray(cloud.valid)
+    np.testing.assert_allclose(np.asarray(cloud.xyz)[v], d.xyz.reshape(-1, 3)[v], atol=2e-4)
+
+
+def test_pcd_clouds(shared_data, pcds):
+    cloud = load_pcd_cloud(shared_data / "pcl" / "sac_plane_test.pcd")
+    assert cloud.capacity == 3283 and int(cloud.num_valid()) == 3283 and cloud.rgb is None
+    assert pcds["sac_plane_test"].rgb is None and not pcds["sac_plane_test"].organized
+    with pytest.raises(ValueError, match=r"sac_plane_test\.pcd: unorganized"):
+        load_pcd_frame(shared_data / "pcl" / "sac_plane_test.pcd")
+    n = int(pcds["office1"].valid.sum())
+    packed = load_pcd_cloud(shared_data / "pcl" / "office1.pcd", capacity=n + 10)
+    assert packed.capacity == n + 10 and int(packed.num_valid()) == n and bool(np.asarray(packed.valid)[:n].all())
+    np.testing.assert_allclose(np.asarray(packed.rgb)[:n] * 255, pcds["office1"].rgb[pcds["office1"].valid], atol=1e-3)
+    with pytest.raises(ValueError, match="capacity"):
+        load_pcd_cloud(shared_data / "pcl" / "office1.pcd", capacity=n - 1)
+
+
+def test_pcd_written_by_pypcd4_binary_compressed(tmp_path, rng):
+    pts = rng.normal(size=(50, 3)).astype(np.float32)
+    pts[3] = np.nan
+    rgb = rng.integers(0, 256, size=(50, 3)).astype(np.uint8)
+    packed = pypcd4.PointCloud.encode_rgb(rgb)
+    pc = pypcd4.PointCloud.from_xyzrgb_points(np.column_stack([pts, packed.astype(np.float64)]))
+    pc.save(tmp_path / "c.pcd", encoding=pypcd4.Encoding.BINARY_COMPRESSED)
+    d = load_pcd(tmp_path / "c.pcd")
+    assert d.xyz.shape == (1, 50, 3) and not d.organized
+    np.testing.assert_array_equal(d.xyz[0], pts)
+    np.testing.assert_array_equal(d.rgb[0], rgb)
+
+
+def test_pcd_bad_files(tmp_path, shared_data):
+    raw = (shared_data / "pcl" / "office1.pcd").read_bytes()
+    (tmp_path / "cut.pcd").write_bytes(raw[: len(raw) // 2])
+    with pytest.raises(ValueError, match=r"cut\.pcd: not a readable PCD file: truncated"):
+        load_pcd(tmp_path / "cut.pcd")
+    (tmp_path / "nox.pcd").write_text(
+        "VERSION 0.7\nFIELDS a b c\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 2\nHEIGHT 1\n"
+        "VIEWPOINT 0 0 0 1 0 0 0\nPOINTS 2\nDATA ascii\n1 2 3\n4 5 6\n"
+    )
+    with pytest.raises(ValueError, match=r"nox\.pcd: missing field\(s\) x, y, z"):
+        load_pcd(tmp_path / "nox.pcd")
