@@ -28,11 +28,17 @@ Method ("careful fit", independent of floorjax and Open3D):
      (a supporting plane: < 1 % of the points more than 5 cm under it);
      the floor is the lowest (largest d) such candidate;
   3. refinement: 5 rounds of total least squares (eigh of the inlier scatter) over ALL valid pixels within 2 cm
-     of the plane whose local surface normal agrees with the plane's within 30 degrees;
+     of the plane whose local surface normal (eigenvector of a 9x9 window's scatter) is defined, then a fixed point:
+     the plane is the TLS fit of exactly the pixels it labels floor (iterated until the mask stops changing);
   4. mask: ``|distance| <= 1.5 cm + 3 sigma_perp(z)``, with Kinect depth noise sigma_z = 1.425e-3 z^2
      (Khoshelham & Elberink 2012) projected on the plane normal (sigma_perp = sigma_z |n . (x/z, y/z, 1)|), and
-     local normal within 35 degrees of the plane's where the depth allows a normal (so the lower few centimetres
+     local normal within 35 degrees of the plane's where the window gives one (so the lower few centimetres
      of boxes, feet and walls are not floor); connected components under 60 pixels are dropped.
+
+Conditioning: office1's floor is seen only 3-5 m away, so its offset *at the camera origin* moves by 2-4 cm
+between fits to the near and far halves of the floor (0.4-0.6 degrees); at the floor's centroid the halves agree
+within 6 mm. ``plane_error(..., point=centroid)`` measures there; the tiff frames and five_people are well
+conditioned (halves agree within 5 mm at the origin).
 """
 
 from __future__ import annotations
@@ -50,53 +56,21 @@ TIFF_STAMPS = ("20121214T142255.814212", "20121214T142256.068683", "20121214T142
 
 
 # ----------------------------------------------------------------------------------------------- loading
-def _intrinsics(fx, fy, cx, cy, w, h):
-    from floorjax.camera import Intrinsics
-
-    return Intrinsics(fx, fy, cx, cy, int(w), int(h))
+def _from_frame(fr):
+    return np.asarray(fr.rgb), np.asarray(fr.depth, np.float32), fr.intrinsics
 
 
 def _load_tiff(data_dir: Path, stamp: str):
-    try:
-        from floorjax.io import load_pcl_frame  # helper A's loader, when it exists
+    from floorjax.io import load_pcl_frame  # intrinsics from grabber_intrinsics.xml beside the depth file
 
-        fr = load_pcl_frame(data_dir / "pcl" / f"frame_{stamp}_rgb.tiff")
-        return np.asarray(fr.rgb), np.asarray(fr.depth, np.float32), fr.intrinsics
-    except Exception:  # noqa: BLE001 - fall back to a direct read
-        import cv2
-
-        pcl = data_dir / "pcl"
-        bgr = cv2.imread(str(pcl / f"frame_{stamp}_rgb.tiff"), cv2.IMREAD_UNCHANGED)
-        raw = cv2.imread(str(pcl / f"frame_{stamp}_depth.tiff"), cv2.IMREAD_UNCHANGED)
-        depth = raw.astype(np.float32) * 0.001
-        depth[raw == 0] = np.nan
-        h, w = depth.shape
-        return np.ascontiguousarray(bgr[..., ::-1]), depth, _intrinsics(525.0, 525.0, 320.0, 240.0, w, h)
+    pcl = data_dir / "pcl"
+    return _from_frame(load_pcl_frame(pcl / f"frame_{stamp}_rgb.tiff", pcl / f"frame_{stamp}_depth.tiff"))
 
 
 def _load_pcd(path: Path):
-    try:
-        from floorjax.io import load_pcd_frame
+    from floorjax.io import load_pcd_frame  # depth = z, intrinsics fitted to the organized cloud
 
-        fr = load_pcd_frame(path)
-        return np.asarray(fr.rgb), np.asarray(fr.depth, np.float32), fr.intrinsics
-    except Exception:  # noqa: BLE001
-        from pypcd4 import PointCloud as PcdCloud
-
-        pc = PcdCloud.from_path(str(path))
-        a = pc.pc_data
-        h, w = int(pc.metadata.height), int(pc.metadata.width)
-        x, y, z = (np.asarray(a[c], np.float64).reshape(h, w) for c in "xyz")
-        field = "rgba" if "rgba" in a.dtype.names else "rgb"
-        v = np.ascontiguousarray(a[field]).view(np.uint32).reshape(h, w)
-        rgb = np.stack([(v >> 16) & 255, (v >> 8) & 255, v & 255], -1).astype(np.uint8)
-        ok = np.isfinite(x) & np.isfinite(y) & np.isfinite(z) & (z > 0)
-        vv, uu = np.mgrid[0:h, 0:w]
-        # the organized cloud's projection: u = fx x/z + cx (exact linear fit; 525 and cx 319.5 or 320 here)
-        fx, cx = np.linalg.lstsq(np.stack([x[ok] / z[ok], np.ones(ok.sum())], 1), uu[ok], rcond=None)[0]
-        fy, cy = np.linalg.lstsq(np.stack([y[ok] / z[ok], np.ones(ok.sum())], 1), vv[ok], rcond=None)[0]
-        depth = np.where(ok, z, np.nan).astype(np.float32)
-        return rgb, depth, _intrinsics(round(fx, 3), round(fy, 3), round(cx, 3), round(cy, 3), w, h)
+    return _from_frame(load_pcd_frame(path))
 
 
 def real_frames(data_dir) -> list:
