@@ -351,3 +351,87 @@ def test_pcd_bad_files(tmp_path, shared_data):
     )
     with pytest.raises(ValueError, match=r"nox\.pcd: missing field\(s\) x, y, z"):
         load_pcd(tmp_path / "nox.pcd")
+
+
+# ---------------------------------------------------------------- TUM RGB-D sequences
+
+import json  # noqa: E402
+
+from floorjax.io import associate, load_tum_sequence  # noqa: E402
+
+
+def _brute_associate(ta, tb, max_dt):
+    """The benchmark's associate.py rule over all pairs."""
+    cand = sorted((abs(a - b), i, j) for i, a in enumerate(ta) for j, b in enumerate(tb) if abs(a - b) < max_dt)
+    ua, ub, out = set(), set(), []
+    for _, i, j in cand:
+        if i not in ua and j not in ub:
+            ua.add(i), ub.add(j), out.append((i, j))
+    return sorted(out)
+
+
+def test_tum_association_matches_associate_py(rng):
+    for _ in range(5):
+        ta = np.sort(rng.uniform(0, 3, 80))
+        keep = ta[rng.random(80) < 0.7]
+        tb = np.sort(np.concatenate([keep + rng.uniform(-0.025, 0.025, keep.size), rng.uniform(0, 3, 20)]))
+        assert associate(ta, tb, 0.02).tolist() == [list(p) for p in _brute_associate(ta, tb, 0.02)]
+
+
+def _write_tum_folder(folder, rng, *, h=6, w=8, with_intrinsics=True):
+    (folder / "rgb").mkdir(parents=True)
+    (folder / "depth").mkdir()
+    t_rgb = np.array([10.0, 10.033, 10.066, 10.1])
+    t_dep = np.array([10.004, 10.030, 10.071, 10.3])  # the last colour frame has no depth within 0.02 s
+    truth = []
+    for t in t_rgb:
+        rgb = rng.integers(0, 256, (h, w, 3)).astype(np.uint8)
+        cv2.imwrite(str(folder / "rgb" / f"{t:.6f}.png"), rgb[..., ::-1])
+        truth.append(rgb)
+    raws = []
+    for t in t_dep:
+        raw = rng.integers(0, 20000, (h, w)).astype(np.uint16)
+        raw[0, 0] = 0
+        cv2.imwrite(str(folder / "depth" / f"{t:.6f}.png"), raw)
+        raws.append(raw)
+    (folder / "rgb.txt").write_text("# color images\n# file: 'x'\n# timestamp filename\n" + "".join(f"{t:.6f} rgb/{t:.6f}.png\n" for t in t_rgb))
+    (folder / "depth.txt").write_text("# depth maps\n" + "".join(f"{t:.6f} depth/{t:.6f}.png\n" for t in t_dep))
+    t_gt = np.arange(9.995, 10.2, 0.01)
+    gt = np.column_stack([t_gt, t_gt, 2 * t_gt, np.ones_like(t_gt), np.zeros((len(t_gt), 3)), np.ones_like(t_gt)])
+    (folder / "groundtruth.txt").write_text("# ground truth trajectory\n" + "".join(" ".join(f"{v:.4f}" for v in r) + "\n" for r in gt))
+    if with_intrinsics:
+        (folder / "intrinsics.json").write_text(json.dumps({"fx": 10.0, "fy": 11.0, "cx": 3.5, "cy": 2.5, "width": w, "height": h}))
+    return truth, raws
+
+
+def test_tum_sequence(tmp_path, rng):
+    truth, raws = _write_tum_folder(tmp_path / "seq", rng)
+    seq = load_tum_sequence(tmp_path / "seq")
+    assert len(seq) == 3
+    np.testing.assert_allclose(seq.timestamps, [10.0, 10.033, 10.066])
+    np.testing.assert_allclose(seq.depth_timestamps, [10.004, 10.030, 10.071])
+    assert seq.has_pose.all()
+    np.testing.assert_allclose(seq.positions[:, 0], [9.995, 10.035, 10.065], atol=1e-9)  # nearest 100 Hz pose
+    assert float(seq.intrinsics.fy) == 11.0 and seq.intrinsics.width == 8
+    f = seq.frame(1)
+    np.testing.assert_array_equal(np.asarray(f.rgb), truth[1])
+    d = np.asarray(f.depth)
+    assert np.isnan(d[0, 0]) and int(f.num_valid()) == int(np.count_nonzero(raws[1]))
+    np.testing.assert_allclose(d[raws[1] > 0], raws[1][raws[1] > 0] / 5000.0, rtol=1e-6)
+
+
+def test_tum_sequence_defaults_and_errors(tmp_path, rng):
+    _write_tum_folder(tmp_path / "seq", rng, with_intrinsics=False)
+    seq = load_tum_sequence(tmp_path / "seq")
+    assert (float(seq.intrinsics.fx), float(seq.intrinsics.cx), float(seq.intrinsics.cy)) == (525.0, 319.5, 239.5)
+    assert seq.depth_scale == 1 / 5000
+    with pytest.raises(ValueError, match=r"differs from the intrinsics' 640x480"):
+        seq.frame(0)  # 8x6 images with the default 640x480 camera
+    (tmp_path / "seq" / "depth.txt").write_text("10.0\n")
+    with pytest.raises(ValueError, match=r"depth\.txt:1: expected 'timestamp filename'"):
+        load_tum_sequence(tmp_path / "seq")
+    (tmp_path / "seq" / "depth.txt").unlink()
+    with pytest.raises(ValueError, match=r"depth\.txt is missing"):
+        load_tum_sequence(tmp_path / "seq")
+    with pytest.raises(FileNotFoundError):
+        load_tum_sequence(tmp_path / "nothere")

@@ -7,7 +7,7 @@ floorjax extension, ``intrinsics.json`` (``{"fx", "fy", "cx", "cy"}`` and option
 ``depth_scale`` metres per unit (TUM: 1/5000) and 0 = no reading. Without ``intrinsics.json`` the default Freiburg
 intrinsics fx = fy = 525, cx = 319.5, cy = 239.5 (640x480) apply.
 
-Colour and depth are associated like the benchmark's ``associate.py``: candidate pairs closer than ``max_dt``
+Colour and depth are associated like the benchmark's ``associate.py``: all pairs closer than ``max_dt``
 seconds, taken greedily from the closest, each image used at most once. Each colour frame then gets the nearest
 ground-truth pose within ``max_dt`` (or none).
 """
@@ -48,36 +48,35 @@ def read_tum_file_list(path) -> tuple[np.ndarray, list[str]]:
     return np.asarray(stamps, np.float64), names
 
 
-def _neighbours(src: np.ndarray, dst: np.ndarray):
-    """Pairs (i, j): for each src[i], the two dst entries on either side of it."""
-    order = np.argsort(dst, kind="stable")
-    pos = np.searchsorted(dst[order], src)
-    pairs = []
-    for off in (-1, 0):
-        k = pos + off
-        ok = (k >= 0) & (k < len(dst))
-        pairs.append(np.column_stack([np.nonzero(ok)[0], order[k[ok]]]))
-    return np.concatenate(pairs) if pairs else np.zeros((0, 2), int)
-
-
 def associate(t_a: np.ndarray, t_b: np.ndarray, max_dt: float) -> np.ndarray:
-    """``(M, 2)`` index pairs ``(i, j)`` with ``|t_a[i] - t_b[j]| < max_dt``, one-to-one, closest first, sorted
-    by ``i`` (the benchmark's ``associate.py`` greedy rule, restricted to each stamp's nearest neighbours)."""
+    """``(M, 2)`` index pairs ``(i, j)`` with ``|t_a[i] - t_b[j]| < max_dt``, one-to-one, sorted by ``i``.
+
+    The benchmark's ``associate.py`` rule: every pair closer than ``max_dt`` is a candidate, candidates are taken
+    greedily from the closest (ties by ``i`` then ``j``), each stamp used at most once.
+    """
     t_a, t_b = np.asarray(t_a, np.float64), np.asarray(t_b, np.float64)
     if len(t_a) == 0 or len(t_b) == 0:
         return np.zeros((0, 2), int)
-    cand = np.concatenate([_neighbours(t_a, t_b), _neighbours(t_b, t_a)[:, ::-1]])
-    cand = np.unique(cand, axis=0)
-    diff = np.abs(t_a[cand[:, 0]] - t_b[cand[:, 1]])
+    order = np.argsort(t_b, kind="stable")
+    tb = t_b[order]
+    slack = 1e-9 * max(1.0, float(np.abs(tb).max()))  # widen, then filter exactly below
+    lo = np.searchsorted(tb, t_a - max_dt - slack, side="left")
+    hi = np.searchsorted(tb, t_a + max_dt + slack, side="right")
+    counts = hi - lo
+    i = np.repeat(np.arange(len(t_a)), counts)
+    k = np.arange(int(counts.sum())) - np.repeat(np.cumsum(counts) - counts, counts) + np.repeat(lo, counts)
+    j = order[k]
+    diff = np.abs(t_a[i] - t_b[j])
     keep = diff < max_dt
-    cand, diff = cand[keep], diff[keep]
-    used_a, used_b, out = set(), set(), []
-    for k in np.argsort(diff, kind="stable"):
-        i, j = int(cand[k, 0]), int(cand[k, 1])
-        if i not in used_a and j not in used_b:
-            used_a.add(i)
-            used_b.add(j)
-            out.append((i, j))
+    i, j, diff = i[keep], j[keep], diff[keep]
+    used_a = np.zeros(len(t_a), bool)
+    used_b = np.zeros(len(t_b), bool)
+    out = []
+    for k in np.lexsort((j, i, diff)):
+        a, b = i[k], j[k]
+        if not used_a[a] and not used_b[b]:
+            used_a[a] = used_b[b] = True
+            out.append((int(a), int(b)))
     out.sort()
     return np.asarray(out, int).reshape(-1, 2)
 
