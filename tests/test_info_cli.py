@@ -1,0 +1,116 @@
+"""``floorjax info``: kinds and counts on the real data and on files the tests write."""
+
+from __future__ import annotations
+
+import gzip
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pypcd4
+import pytest
+
+from floorjax.cli.main import main
+from floorjax.io import write_map, write_tum_trajectory
+from floorjax.occupancy import OccupancyMap
+
+
+def _info(capsys, path, *extra):
+    rc = main(["info", str(path), "--json", *extra])
+    out, err = capsys.readouterr()
+    return rc, (json.loads(out) if rc == 0 else None), err
+
+
+def test_info_five_people_in_a_subprocess(shared_data):
+    # the issue's check, run as a separate process like the console script
+    path = shared_data / "pcl" / "five_people.pcd"
+    res = subprocess.run([sys.executable, "-m", "floorjax.cli.main", "info", str(path), "--json"], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    lines = res.stdout.strip().splitlines()
+    assert len(lines) == 1  # one JSON object on stdout
+    info = json.loads(lines[0])
+    pc = pypcd4.PointCloud.from_path(path).pc_data  # independent count
+    n_valid = int((np.isfinite(pc["x"]) & np.isfinite(pc["y"]) & np.isfinite(pc["z"])).sum())
+    assert info["kind"] == "pcd-organized" and (info["width"], info["height"]) == (640, 480)
+    assert info["num_valid"] == n_valid and info["num_points"] == 640 * 480
+
+
+def test_info_real_files(capsys, shared_data):
+    _, info, _ = _info(capsys, shared_data / "pcl" / "sac_plane_test.pcd")
+    assert info["kind"] == "pcd" and info["num_valid"] == 3283 and not info["has_colour"]
+    _, info, _ = _info(capsys, shared_data / "carmen" / "orebro-corrected.log.gz")
+    with gzip.open(shared_data / "carmen" / "orebro-corrected.log.gz", "rt") as f:
+        n_scans = sum(l.startswith("FLASER ") for l in f)
+    assert info["kind"] == "carmen-log" and info["num_scans"] == n_scans and info["num_beams"] == 181
+    rgb = sorted((shared_data / "pcl").glob("*_rgb.tiff"))[0]
+    _, info, _ = _info(capsys, rgb)
+    import cv2
+
+    raw = cv2.imread(str(rgb).replace("_rgb", "_depth"), cv2.IMREAD_ANYDEPTH)
+    assert info["kind"] == "pcl-tiff-pair" and info["num_valid"] == int(np.count_nonzero(raw))
+    _, info, _ = _info(capsys, shared_data / "pcl")
+    assert info["kind"] == "pcl-tiff-folder" and info["num_frames"] == 3
+
+
+def test_info_written_files(capsys, tmp_path, rng):
+    grid = rng.choice(np.array([-1, 0, 1], np.int8), size=(20, 30))
+    write_map(tmp_path / "m.yaml", OccupancyMap(grid, 0.05, np.array([1.0, 2.0, 0.0])))
+    _, info, _ = _info(capsys, tmp_path / "m.yaml")
+    assert info["kind"] == "ros-map" and (info["width"], info["height"]) == (30, 20)
+    assert (info["num_occupied"], info["num_free"], info["num_unknown"]) == tuple(int((grid == v).sum()) for v in (1, 0, -1))
+    xyt = np.column_stack([np.arange(5.0), np.zeros(5), np.zeros(5)])
+    write_tum_trajectory(tmp_path / "traj.txt", np.arange(5.0) * 0.1, xyt)
+    _, info, _ = _info(capsys, tmp_path / "traj.txt")
+    assert info["kind"] == "tum-trajectory" and info["num_poses"] == 5 and abs(info["path_length_m"] - 4.0) < 1e-6
+    import cv2
+
+    depth = np.zeros((4, 5), np.uint16)
+    depth[1:, 2:] = 5000
+    cv2.imwrite(str(tmp_path / "d.png"), depth)
+    _, info, _ = _info(capsys, tmp_path / "d.png")
+    assert info["kind"] == "image" and info["num_valid"] == 9 and (info["width"], info["height"]) == (5, 4)
+    # a tiny TUM sequence folder
+    seq = tmp_path / "seq"
+    seq.mkdir()
+    cv2.imwrite(str(seq / "c.png"), np.zeros((4, 5, 3), np.uint8))
+    cv2.imwrite(str(seq / "d.png"), depth)
+    (seq / "rgb.txt").write_text("1.0 c.png\n")
+    (seq / "depth.txt").write_text("1.01 d.png\n")
+    (seq / "intrinsics.json").write_text(json.dumps({"fx": 5, "fy": 5, "cx": 2, "cy": 1.5, "width": 5, "height": 4}))
+    _, info, _ = _info(capsys, seq)
+    assert info["kind"] == "tum-sequence" and info["num_frames"] == 1 and info["first_frame"]["num_valid"] == 9
+    assert info["first_frame"]["depth_max_m"] == 1.0
+
+
+def test_info_synth_folder(capsys, tmp_path, monkeypatch):
+    import floorjax.synth as synth
+
+    (tmp_path / "meta.json").write_text(json.dumps({"kind": "floorjax-synth", "scene": "corridor", "frames": 3}))
+    monkeypatch.setattr(synth, "read_sequence", lambda folder: [None] * 3, raising=False)
+    _, info, _ = _info(capsys, tmp_path)
+    assert info["kind"] == "floorjax-synth" and info["num_frames"] == 3 and info["meta"]["scene"] == "corridor"
+    monkeypatch.delattr(synth, "read_sequence", raising=False)
+    _, info, _ = _info(capsys, tmp_path)
+    assert info["kind"] == "floorjax-synth" and "meta.json only" in info["loaded_with"]
+
+
+def test_info_errors(capsys, tmp_path, shared_data):
+    raw = (shared_data / "pcl" / "five_people.pcd").read_bytes()
+    (tmp_path / "cut.pcd").write_bytes(raw[: len(raw) // 3])
+    rc, _, err = _info(capsys, tmp_path / "cut.pcd")
+    assert rc != 0 and "cut.pcd" in err and "truncated" in err
+    (tmp_path / "empty").mkdir()
+    rc, _, err = _info(capsys, tmp_path / "empty")
+    assert rc != 0 and "not a recognised data folder" in err
+    rc, _, err = _info(capsys, tmp_path / "absent.pcd")
+    assert rc != 0 and "absent.pcd" in err
+    (tmp_path / "bad.yaml").write_text("image: x.pgm\n")
+    rc, _, err = _info(capsys, tmp_path / "bad.yaml")
+    assert rc != 0 and "bad.yaml" in err and "missing key" in err
+
+
+def test_info_text_mode(capsys, shared_data):
+    assert main(["info", str(shared_data / "pcl" / "office1.pcd")]) == 0
+    out = capsys.readouterr().out
+    assert "kind: pcd-organized" in out and "width: 640" in out
