@@ -1,0 +1,371 @@
+"""Learned colour floor segmentation end to end (seed 001), per frame, over sequences, and as sweeps.
+
+Pipeline of one frame (:func:`segment_frame`), with the paper's protocol: depth teaches the model, the plane and
+the ROI but never labels a pixel itself.
+
+1. Floor pixels from depth (section 2.3): points within ``floor_tolerance`` of the floor plane are projected
+   into the image with eq. 2 (:func:`floor_pixels`).
+2. Colour model (section 2.4): k-means (k-means++ from a key) on the floor pixels' colour features in
+   ``cfg.space`` (a subsample every ``stride`` pixels), clusters -> Gaussians with masses.
+3. ROI (section 2.5, :mod:`floorjax.roi`): below the floor's horizon and between the wall planes.
+4. Labelling (section 2.6): floor where the minimum Mahalanobis distance is below ``threshold``, inside the ROI.
+5. Map (section 2.7, :mod:`floorjax.floormap`).
+
+Sweeps (:func:`sweep_frame`, :func:`sweep`): the minimum Mahalanobis distance is computed once per (pixel, space)
+and compared with every threshold, for a batch of frames in one vmapped, jitted computation; :func:`sweep_table`
+turns the result into tidy rows ``(frame, space, threshold, precision, recall, f, iou)``.
+
+Status bits (``status`` fields, int32): :data:`NO_FLOOR` the floor plane is missing/invalid; :data:`FEW_POINTS`
+fewer floor pixels than ``k * min_points``; :data:`NO_MODEL` no usable Gaussian (labels are all False);
+:data:`ROI_FALLBACK` the ROI fell back to the lower image. Labels are never NaN and always defined.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple, Sequence
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Bool, Float, Int, Key
+
+from . import colour, gaussians as G, metrics
+from .camera import Intrinsics, RGBDFrame, depth_to_points, project
+from .floormap import FloorMap, FloorMapConfig, floor_map
+from .geometry import Plane
+from .kmeans import KMeansConfig
+from .roi import ROI_NO_FLOOR, Roi, RoiConfig, region_of_interest
+
+OK = 0
+NO_FLOOR = 1
+FEW_POINTS = 2
+NO_MODEL = 4
+ROI_FALLBACK = 8
+
+
+class SegmentConfig(eqx.Module):
+    """Configuration of :func:`segment_frame`.
+
+    Static (changing them recompiles): ``space``, ``k``, ``max_iter``, ``stride``, ``erode`` (pixels: the
+    training mask is eroded by this radius so contact zones of feet, boxes and wall skirting, which lie within the
+    floor tolerance, do not teach the model), ``use_roi``, and the map size
+    inside ``map``. Array leaves (sweepable): ``threshold`` (Mahalanobis units), ``reg`` (covariance
+    regulariser, feature units squared), ``floor_tolerance`` (metres), ``min_points``, ``min_mass_fraction``
+    (Gaussians lighter than this fraction of the model are not used for labelling), ``tol`` (k-means).
+    """
+
+    space: str = eqx.field(static=True, default="lab")
+    k: int = eqx.field(static=True, default=3)
+    max_iter: int = eqx.field(static=True, default=30)
+    stride: int = eqx.field(static=True, default=2)
+    erode: int = eqx.field(static=True, default=4)
+    use_roi: bool = eqx.field(static=True, default=True)
+    threshold: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=3.5)
+    reg: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=1.0)
+    floor_tolerance: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=0.02)
+    min_points: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=8.0)
+    min_mass_fraction: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=0.0)
+    tol: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=1e-4)
+    roi: RoiConfig = RoiConfig()
+    map: FloorMapConfig = FloorMapConfig()
+
+    def kmeans_config(self) -> KMeansConfig:
+        return KMeansConfig(k=self.k, max_iter=self.max_iter, tol=self.tol)
+
+
+def validate(cfg: SegmentConfig) -> SegmentConfig:
+    """Boundary value checks of a concrete config (ValueError naming the field)."""
+    colour._check_space(cfg.space)
+    if cfg.k < 1:
+        raise ValueError(f"k: expected >= 1, got {cfg.k}")
+    if cfg.stride < 1:
+        raise ValueError(f"stride: expected >= 1, got {cfg.stride}")
+    from ._checks import check_range
+
+    check_range("threshold", cfg.threshold, 0.0, lo_open=True)
+    check_range("reg", cfg.reg, 0.0, lo_open=True)
+    check_range("floor_tolerance", cfg.floor_tolerance, 0.0, lo_open=True)
+    return cfg
+
+
+class Walls(NamedTuple):
+    """Wall planes for the ROI: planes ``normal (m, 3)``, ``offset (m,)`` and ``valid (m,)``; m may be 0."""
+
+    planes: Plane
+    valid: Bool[Array, " m"]
+
+    @classmethod
+    def none(cls) -> "Walls":
+        return cls(Plane(jnp.zeros((0, 3), jnp.float32), jnp.zeros((0,), jnp.float32)), jnp.zeros((0,), bool))
+
+    @classmethod
+    def from_coefficients(cls, abcd, valid=None) -> "Walls":
+        abcd = jnp.asarray(abcd, jnp.float32).reshape(-1, 4)
+        v = jnp.ones((abcd.shape[0],), bool) if valid is None else jnp.asarray(valid, bool)
+        return cls(Plane.from_coefficients(abcd), v)
+
+
+# ------------------------------------------------------------------------------------------- training pixels
+def floor_pixels(depth: Float[Array, "h w"], intr: Intrinsics, floor: Plane, tolerance) -> Bool[Array, "h w"]:
+    """Pixels whose depth point lies within ``tolerance`` metres of the floor plane (section 2.3).
+
+    The floor points are projected back into the image with eq. 2 (:func:`floorjax.camera.project`) and
+    scattered into a mask, as the paper does for a point cloud; NaN depth never counts. An invalid plane gives
+    an empty mask."""
+    h, w = depth.shape
+    xyz, valid = depth_to_points(depth, intr)
+    on = valid & (jnp.abs(xyz @ floor.normal + floor.offset) <= tolerance) & floor.is_valid()
+    uv, front = project(xyz.reshape(-1, 3), intr)
+    iu = jnp.clip(jnp.floor(uv[:, 0] + 0.5).astype(jnp.int32), 0, w - 1)
+    iv = jnp.clip(jnp.floor(uv[:, 1] + 0.5).astype(jnp.int32), 0, h - 1)
+    keep = on.reshape(-1) & front
+    idx = jnp.where(keep, iv * w + iu, 0)
+    mask = jnp.zeros((h * w,), bool).at[idx].max(keep)
+    return mask.reshape(h, w)
+
+
+def erode_mask(mask: Bool[Array, "h w"], radius: int) -> Bool[Array, "h w"]:
+    """Binary erosion with a ``(2 radius + 1)^2`` square (static radius); outside the image counts as False."""
+    if radius <= 0:
+        return mask
+    win = 2 * radius + 1
+    m = jax.lax.reduce_window(mask.astype(jnp.int32), 1, jax.lax.min, (win, win), (1, 1),
+                              ((radius, radius), (radius, radius)))
+    return m.astype(bool)
+
+
+def training_pixels(depth, intr: Intrinsics, floor: Plane, cfg: "SegmentConfig", floor_ok) -> Bool[Array, "h w"]:
+    """Depth floor pixels that teach the colour model: :func:`floor_pixels`, eroded by ``cfg.erode``."""
+    return erode_mask(floor_pixels(depth, intr, floor, cfg.floor_tolerance) & floor_ok, cfg.erode)
+
+
+def _subsample(x: Float[Array, "h w d"], m: Bool[Array, "h w"], stride: int):
+    xs = x[::stride, ::stride].reshape(-1, x.shape[-1])
+    ms = m[::stride, ::stride].reshape(-1)
+    return xs, ms.astype(jnp.float32)
+
+
+def fit_model(key: Key, feats: Float[Array, "h w 3"], train: Bool[Array, "h w"], cfg: SegmentConfig) -> G.FitResult:
+    """The frame's Gaussian colour model from the training (floor) pixels' features (every ``stride`` pixel)."""
+    pts, wts = _subsample(feats, train, cfg.stride)
+    return G.fit(key, pts, wts, cfg.kmeans_config(), reg=cfg.reg, min_points=cfg.min_points)
+
+
+# ------------------------------------------------------------------------------------------------ one frame
+class Segmentation(NamedTuple):
+    """Result of :func:`segment_frame`.
+
+    labels ``(h, w)`` bool (the colour model's floor, inside the ROI); distance ``(h, w)`` minimum Mahalanobis
+    distance (``+inf`` outside the ROI or without a model); train ``(h, w)`` the depth floor pixels that taught
+    the model; roi :class:`floorjax.roi.Roi`; gaussians the model used; num_train ``()`` training pixels
+    (full resolution); status ``()`` int32 bit set (module docstring); map :class:`FloorMap`.
+    """
+
+    labels: Bool[Array, "h w"]
+    distance: Float[Array, "h w"]
+    train: Bool[Array, "h w"]
+    roi: Roi
+    gaussians: G.Gaussians
+    num_train: Int[Array, ""]
+    status: Int[Array, ""]
+    map: FloorMap
+
+
+def _status(floor_ok, num_train, model_ok, roi: Roi, cfg: SegmentConfig):
+    s = jnp.where(floor_ok, 0, NO_FLOOR)
+    s = s | jnp.where(num_train >= cfg.k * cfg.min_points, 0, FEW_POINTS)
+    s = s | jnp.where(model_ok, 0, NO_MODEL)
+    s = s | jnp.where(roi.status == ROI_NO_FLOOR, ROI_FALLBACK, 0)
+    return s.astype(jnp.int32)
+
+
+def _roi(intr, floor, walls: Walls, cfg: SegmentConfig, floor_ok):
+    if cfg.use_roi:
+        return region_of_interest(intr, floor, walls.planes, walls.valid, cfg.roi, floor_ok=floor_ok)
+    h, w = intr.height, intr.width
+    return Roi(jnp.ones((h, w), bool), jnp.int32(0), jnp.int32(0))
+
+
+def label_frame(feats: Float[Array, "h w 3"], model: G.Gaussians, roi_mask: Bool[Array, "h w"], cfg: SegmentConfig):
+    """``(labels, distance)``: min Mahalanobis distance inside the ROI (``+inf`` outside) and ``distance < th``."""
+    md = G.min_mahalanobis(feats, model, min_mass_fraction=cfg.min_mass_fraction)
+    dist = jnp.where(roi_mask, md.distance, jnp.inf)
+    return dist < cfg.threshold, dist
+
+
+def segment_frame(key: Key, frame: RGBDFrame, floor: Plane, walls: Walls, cfg: SegmentConfig, *,
+                  floor_ok: Bool[Array, ""] | None = None, model: G.Gaussians | None = None) -> Segmentation:
+    """Segment the floor of one RGB-D frame with a colour model taught by depth.
+
+    Args:
+      key: PRNG key (k-means++ seeding).
+      frame: the RGB-D frame (rgb uint8, depth metres NaN = none).
+      floor: the floor plane (e.g. from :mod:`floorjax.planes`); walls: :class:`Walls` for the ROI.
+      cfg: :class:`SegmentConfig`.
+      floor_ok: optional flag from the plane detector (default: the plane's validity).
+      model: optional learned mixture to label with instead of this frame's own (see :func:`segment_sequence`).
+
+    Returns:
+      :class:`Segmentation`; never NaN labels (no floor -> no training pixels -> NO_MODEL, all False).
+    """
+    fok = floor.is_valid() if floor_ok is None else (jnp.asarray(floor_ok) & floor.is_valid())
+    train = training_pixels(frame.depth, frame.intrinsics, floor, cfg, fok)
+    feats = colour.features(frame.rgb, cfg.space)
+    fit = fit_model(key, feats, train, cfg)
+    g = fit.gaussians if model is None else model
+    roi = _roi(frame.intrinsics, floor, walls, cfg, fok)
+    labels, dist = label_frame(feats, g, roi.mask, cfg)
+    model_ok = jnp.any(G.usable(g, cfg.min_mass_fraction))
+    num_train = jnp.sum(train).astype(jnp.int32)
+    fmap = floor_map(labels, roi.mask, frame.intrinsics, floor, cfg.map)
+    return Segmentation(labels, dist, train, roi, g, num_train, _status(fok, num_train, model_ok, roi, cfg), fmap)
+
+
+def evaluate(labels: Bool[Array, "h w"], truth: Bool[Array, "h w"], depth: Float[Array, "h w"]) -> metrics.Scores:
+    """Scores against the depth-labelled floor on the pixels that have depth (the paper's protocol)."""
+    known = jnp.isfinite(depth) & (depth > 0)
+    return metrics.scores(labels, truth, known)
+
+
+# ---------------------------------------------------------------------------------------- model over frames
+class SequenceInfo(NamedTuple):
+    """Per frame (leading axis t): the segmentation's labels, status, training pixels and the model update info."""
+
+    labels: Bool[Array, "t h w"]
+    status: Int[Array, " t"]
+    num_train: Int[Array, " t"]
+    update: G.ModelInfo
+
+
+def segment_sequence(key: Key, frames: RGBDFrame, floors: Plane, walls: Walls, cfg: SegmentConfig,
+                     model_cfg: G.ModelConfig, *, floor_ok: Bool[Array, " t"] | None = None
+                     ) -> tuple[G.ModelState, SequenceInfo]:
+    """Learn the floor model over a sequence (``lax.scan``) and label every frame with the learned model.
+
+    Each step fits the frame's Gaussians, folds them into the learned mixture (:func:`floorjax.gaussians.
+    model_step`: merge by mass when close, replace the lightest otherwise, masses decay) and labels the frame
+    with the updated mixture. ``frames``/``floors`` carry a leading time axis; ``walls`` is shared (or batched
+    with the same leading axis when its ``valid`` is 2-D).
+    """
+    t = frames.depth.shape[0]
+    keys = jax.random.split(key, t)
+    fok = jnp.ones((t,), bool) if floor_ok is None else jnp.asarray(floor_ok, bool)
+    batched_walls = walls.valid.ndim == 2
+    state0 = G.model_init(model_cfg, 3)
+
+    def step(state, xs):
+        k, fr, fl, ok, wl = xs
+        w = wl if batched_walls else walls
+        train = training_pixels(fr.depth, fr.intrinsics, fl, cfg, ok & fl.is_valid())
+        feats = colour.features(fr.rgb, cfg.space)
+        fit = fit_model(k, feats, train, cfg)
+        state, upd = G.model_step(state, fit.gaussians, model_cfg)
+        roi = _roi(fr.intrinsics, fl, w, cfg, ok)
+        labels, _ = label_frame(feats, state.gaussians, roi.mask, cfg)
+        model_ok = jnp.any(G.usable(state.gaussians, cfg.min_mass_fraction))
+        n = jnp.sum(train).astype(jnp.int32)
+        return state, SequenceInfo(labels, _status(ok & fl.is_valid(), n, model_ok, roi, cfg), n, upd)
+
+    wxs = walls if batched_walls else jnp.zeros((t,))
+    return jax.lax.scan(step, state0, (keys, frames, floors, fok, wxs))
+
+
+# -------------------------------------------------------------------------------------------------- sweeps
+PAPER_THRESHOLDS = {"rgb": (2.0, 5.0, 10), "lab": (2.0, 5.0, 10), "hsv": (20.0, 50.0, 10)}
+
+
+def paper_thresholds(spaces: Sequence[str] = colour.SPACES, *, rgb_lab=(2.0, 5.0, 10), hsv=(20.0, 50.0, 10)) -> np.ndarray:
+    """The paper's threshold grids (section 3.1) as an ``(s, t)`` array: th 2..5 (10 steps) for RGB and LAB,
+    20..50 for HSV; both grids must have the same number of steps."""
+    if rgb_lab[2] != hsv[2]:
+        raise ValueError(f"thresholds: expected the same number of steps for every space, got {rgb_lab[2]} and {hsv[2]}")
+    rows = []
+    for s in spaces:
+        lo, hi, n = hsv if s == "hsv" else rgb_lab
+        rows.append(np.linspace(lo, hi, int(n), dtype=np.float32))
+    return np.stack(rows)
+
+
+class SweepInputs(NamedTuple):
+    """One frame's inputs to a sweep (stack frames on a leading axis): rgb ``(h, w, 3)`` uint8; train
+    ``(h, w)`` depth floor pixels that teach the model; roi ``(h, w)``; truth ``(h, w)`` depth-labelled floor;
+    known ``(h, w)`` pixels with depth (evaluated)."""
+
+    rgb: Array
+    train: Bool[Array, "h w"]
+    roi: Bool[Array, "h w"]
+    truth: Bool[Array, "h w"]
+    known: Bool[Array, "h w"]
+
+
+def sweep_frame(key: Key, inp: SweepInputs, thresholds: Float[Array, "s t"], cfg: SegmentConfig,
+                spaces: tuple[str, ...] = colour.SPACES) -> metrics.Scores:
+    """Scores of one frame for every (space, threshold): fields ``(s, t)``.
+
+    One model per space (the same key, so the same seeding positions), one minimum-distance image per space,
+    compared with all thresholds at once. ``spaces`` is static."""
+    out = []
+    for i, sp in enumerate(spaces):
+        feats = colour.features(inp.rgb, sp)
+        fit = fit_model(key, feats, inp.train, dataclasses.replace(cfg, space=sp))
+        md = G.min_mahalanobis(feats, fit.gaussians, min_mass_fraction=cfg.min_mass_fraction)
+        dist = jnp.where(inp.roi, md.distance, jnp.inf)
+        out.append(metrics.scores_by_threshold(dist, thresholds[i], inp.truth, inp.known))
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *out)
+
+
+def sweep(key: Key, inputs: SweepInputs, thresholds: Float[Array, "s t"], cfg: SegmentConfig,
+          spaces: tuple[str, ...] = colour.SPACES) -> metrics.Scores:
+    """:func:`sweep_frame` vmapped over a frame batch (leading axis b): fields ``(b, s, t)``. Jit it with
+    ``spaces`` static: ``jax.jit(sweep, static_argnames="spaces")``; it compiles once per shape."""
+    keys = jax.random.split(key, inputs.rgb.shape[0])
+    return jax.vmap(lambda k, i: sweep_frame(k, i, thresholds, cfg, spaces))(keys, inputs)
+
+
+def sweep_inputs(frame: RGBDFrame, floor: Plane, walls: Walls, truth, cfg: SegmentConfig, *, floor_ok=None) -> SweepInputs:
+    """Build a frame's :class:`SweepInputs` (training pixels and ROI from depth/planes, as :func:`segment_frame`)."""
+    fok = floor.is_valid() if floor_ok is None else (jnp.asarray(floor_ok) & floor.is_valid())
+    train = training_pixels(frame.depth, frame.intrinsics, floor, cfg, fok)
+    roi = _roi(frame.intrinsics, floor, walls, cfg, fok)
+    known = jnp.isfinite(frame.depth) & (frame.depth > 0)
+    return SweepInputs(frame.rgb, train, roi.mask, jnp.asarray(truth, bool), known)
+
+
+SWEEP_COLUMNS = ("frame", "space", "threshold", "precision", "recall", "f", "iou", "tp", "fp", "fn")
+
+
+def sweep_table(scores: metrics.Scores, thresholds, frame_names: Sequence[str],
+                spaces: Sequence[str] = colour.SPACES) -> list[dict]:
+    """Tidy rows, one per (frame, space, threshold), with the columns :data:`SWEEP_COLUMNS` (host side)."""
+    s = jax.tree_util.tree_map(np.asarray, scores)
+    th = np.asarray(thresholds)
+    rows = []
+    for b, name in enumerate(frame_names):
+        for i, sp in enumerate(spaces):
+            for j in range(th.shape[1]):
+                rows.append({
+                    "frame": name, "space": sp, "threshold": float(th[i, j]),
+                    "precision": float(s.precision[b, i, j]), "recall": float(s.recall[b, i, j]),
+                    "f": float(s.f[b, i, j]), "iou": float(s.iou[b, i, j]),
+                    "tp": int(s.tp[b, i, j]), "fp": int(s.fp[b, i, j]), "fn": int(s.fn[b, i, j]),
+                })
+    return rows
+
+
+def best_by_space(rows: list[dict]) -> dict:
+    """Per space: the threshold with the best mean F over frames, with its mean precision, recall, F."""
+    out = {}
+    for sp in dict.fromkeys(r["space"] for r in rows):
+        by_th: dict[float, list[dict]] = {}
+        for r in rows:
+            if r["space"] == sp:
+                by_th.setdefault(r["threshold"], []).append(r)
+        best = max(by_th, key=lambda t: np.mean([r["f"] for r in by_th[t]]))
+        rs = by_th[best]
+        out[sp] = {"threshold": best, "f": float(np.mean([r["f"] for r in rs])),
+                   "precision": float(np.mean([r["precision"] for r in rs])),
+                   "recall": float(np.mean([r["recall"] for r in rs])),
+                   "per_frame_f": {r["frame"]: r["f"] for r in rs}}
+    return out
