@@ -1,0 +1,172 @@
+"""``floorjax pcam IMAGE_OR_DIR... [--size 300x535] [--grid 37x5] [--threshold T] [--rule algorithm|text]
+[--overlay OUT_DIR] [--json]``: PCAM floor detection (paper 000) over a sequence of colour images.
+
+Images are read with OpenCV (BGR files; converted to RGB for floorjax). The files form one sequence in the order
+given (directories expand to their image files, sorted by name): the adaptive threshold is carried from frame to
+frame. The cell means of all frames are computed as stacks (grouped by image size, in chunks of ``--chunk``
+frames), then one ``lax.scan`` carries the threshold. Unreadable or non-colour files named on the command line are
+reported on stderr (naming the file) and the others are still processed; the exit status is then 1. Single-channel
+images found inside a directory (e.g. the depth tiffs next to the colour ones) are skipped with a note.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from ._common import atomic_write_image, emit_json, parse_size
+
+NAME = "pcam"
+HELP = "PCAM monocular floor detection with adaptive threshold and avoidance commands (paper 000)"
+
+IMAGE_EXTS = {".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".ppm", ".pgm", ".webp"}
+
+
+def add_arguments(p) -> None:
+    p.add_argument("inputs", nargs="+", metavar="IMAGE_OR_DIR", help="colour image files or folders of them")
+    p.add_argument("--size", default="300x535", help="area-resize size ROWSxCOLS (default 300x535, the paper's)")
+    p.add_argument("--grid", default="37x5", help="cells over the bottom half, ROWSxCOLS (default 37x5)")
+    p.add_argument("--threshold", type=float, default=None,
+                   help="initial threshold t in percent (default: 70 for the default method, 40 for --method paper)")
+    p.add_argument("--rule", choices=["algorithm", "text", "fixed"], default="algorithm",
+                   help="threshold update: Algorithm 1 (t *= 1.1 when var(FM) <= v), the text's +/-1, or fixed")
+    p.add_argument("--method", choices=["default", "paper"], default="default",
+                   help="default: grey+chroma PCAM with region growing; paper: the plain transcription")
+    p.add_argument("--overlay", metavar="OUT_DIR", default=None,
+                   help="write each image with its grid tinted (floor green, not floor red) to OUT_DIR")
+    p.add_argument("--chunk", type=int, default=64, help="frames per stacked computation (bounds memory)")
+    p.add_argument("--json", action="store_true", help="print one JSON object {frames: [...]}")
+
+
+def _expand(inputs):
+    """``[(path, explicit)]`` in order; raises nothing (missing paths are reported when read)."""
+    out = []
+    for s in inputs:
+        p = Path(s)
+        if p.is_dir():
+            files = sorted(f for f in p.iterdir() if f.is_file() and f.suffix.lower() in IMAGE_EXTS)
+            out.extend((f, False) for f in files)
+        else:
+            out.append((p, True))
+    return out
+
+
+def _read_rgb(path: Path):
+    """``(rgb uint8 (H, W, 3) or None, problem or None, skip_silently)``."""
+    import cv2
+
+    if not path.is_file():
+        return None, "no such file", False
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        return None, "OpenCV could not read it as an image", False
+    if img.ndim == 2 or img.shape[-1] not in (3, 4):
+        return None, f"not a colour image (shape {img.shape}, dtype {img.dtype})", True
+    if img.dtype != np.uint8:
+        if img.dtype == np.uint16:
+            img = (img >> 8).astype(np.uint8)
+        else:
+            return None, f"unsupported image dtype {img.dtype}", False
+    return np.ascontiguousarray(img[..., 2::-1]), None, False  # BGR(A) -> RGB
+
+
+def _overlay(rgb, filtered, cfg):
+    """The image (BGR for writing) with the bottom-half cells tinted: floor green, not floor red."""
+    h, w = rgb.shape[:2]
+    bgr = rgb[..., ::-1].astype(np.float32)
+    from floorjax.pcam import cell_edges
+
+    size_r, size_c = cfg.size
+    top = size_r // 2
+    re = (top + cell_edges(size_r - top, cfg.grid[0])) * (h / size_r)
+    ce = cell_edges(size_c, cfg.grid[1]) * (w / size_c)
+    re = np.round(re).astype(int)
+    ce = np.round(ce).astype(int)
+    for i in range(cfg.grid[0]):
+        for j in range(cfg.grid[1]):
+            tint = np.array([0, 200, 0] if filtered[i, j] == 0 else [0, 0, 220], np.float32)
+            sl = bgr[re[i] : re[i + 1], ce[j] : ce[j + 1]]
+            sl[:] = 0.6 * sl + 0.4 * tint
+    out = bgr.astype(np.uint8)
+    for y in re:
+        out[min(y, h - 1), :] = (out[min(y, h - 1), :] * 0.5).astype(np.uint8)
+    for x in ce:
+        out[re[0]:, min(x, w - 1)] = (out[re[0]:, min(x, w - 1)] * 0.5).astype(np.uint8)
+    return out
+
+
+def run(args) -> int:
+    import jax
+    import jax.numpy as jnp
+
+    from floorjax import avoidance, pcam
+
+    size = parse_size(args.size, "--size")
+    grid = parse_size(args.grid, "--grid")
+    if args.chunk <= 0:
+        raise ValueError(f"--chunk: expected a positive number of frames, got {args.chunk}")
+    kw = dict(size=size, grid=grid, rule=args.rule)
+    if args.threshold is not None:
+        kw["threshold"] = args.threshold
+    cfg = pcam.PcamConfig.paper(**kw) if args.method == "paper" else pcam.PcamConfig(**kw)
+    pcam.validate(cfg)
+    acfg = avoidance.AvoidanceConfig()
+
+    failed = 0
+    paths, images = [], []
+    for path, explicit in _expand(args.inputs):
+        rgb, problem, skip = _read_rgb(path)
+        if rgb is None:
+            if skip and not explicit:
+                print(f"floorjax pcam: skipping {path}: {problem}", file=sys.stderr)
+                continue
+            print(f"floorjax pcam: error: {path}: {problem}", file=sys.stderr)
+            failed += 1
+            continue
+        paths.append(path)
+        images.append(rgb)
+    if not images:
+        print("floorjax pcam: error: no readable colour images", file=sys.stderr)
+        return 1
+
+    # cell means: stacks grouped by image shape, in chunks (one compile per shape and chunk length)
+    means_fn = jax.jit(pcam.colour_grid_means)
+    means = [None] * len(images)
+    by_shape: dict = {}
+    for i, im in enumerate(images):
+        by_shape.setdefault(im.shape, []).append(i)
+    for idx in by_shape.values():
+        for k in range(0, len(idx), args.chunk):
+            part = idx[k : k + args.chunk]
+            m = np.asarray(means_fn(np.stack([images[i] for i in part]), cfg))
+            for i, mi in zip(part, m):
+                means[i] = mi
+
+    @jax.jit
+    def sequence(cm, cfg, acfg):
+        _, info = pcam.run_means(pcam.init(cfg), cm, cfg)
+        return info, jax.vmap(avoidance.command, in_axes=(0, None))(info.filtered, acfg)
+
+    info, cmd = sequence(jnp.asarray(np.stack(means)), cfg, acfg)
+    info = jax.tree_util.tree_map(np.asarray, info)
+    cmd = jax.tree_util.tree_map(np.asarray, cmd)
+
+    records = []
+    for i, path in enumerate(paths):
+        rec = {"path": str(path), "threshold": float(info.threshold[i]),
+               "filtered": info.filtered[i].astype(int).tolist(), "sample_mean": float(info.sample_mean[i]),
+               "steer_rad": float(cmd.steer_rad[i]), "speed_mps": float(cmd.speed_mps[i])}
+        records.append(rec)
+        if args.overlay:
+            out = Path(args.overlay) / f"{path.stem}_pcam.png"
+            atomic_write_image(out, _overlay(images[i], info.filtered[i], cfg))
+    if args.json:
+        emit_json({"frames": records})
+    else:
+        for rec, f in zip(records, info.filtered):
+            print(f"{rec['path']}: t={rec['threshold']:.1f} floor={np.mean(f == 0):.2f} "
+                  f"s(A)={rec['sample_mean']:.1f} steer={rec['steer_rad']:+.3f} rad speed={rec['speed_mps']:.3f} m/s")
+    return 1 if failed else 0
