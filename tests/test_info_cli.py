@@ -9,7 +9,6 @@ import sys
 
 import numpy as np
 import pypcd4
-import pytest
 
 from floorjax.cli.main import main
 from floorjax.io import write_map, write_tum_trajectory

@@ -13,7 +13,6 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 from typing import NamedTuple
 
-import numpy as np
 
 from ..camera import Intrinsics, RGBDFrame, frame_from_numpy
 from ._files import bad_file, read_text
