@@ -1,0 +1,292 @@
+"""PCAM (paper 000): grid means vs OpenCV, the adaptive rules vs a plain Python transcription, jit/vmap, edges."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import cv2
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from floorjax import pcam
+from helpers import assert_close
+
+SMALL = dict(size=(40, 60), grid=(6, 4))  # small shapes: fast compiles
+
+
+def _cv_grid_means(bgr, size, grid, *, float_path=False):
+    """OpenCV reference: cvtColor BGR2GRAY + resize INTER_AREA + numpy cell means over the bottom half."""
+    img = bgr.astype(np.float32) if float_path else bgr
+    g = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    r = cv2.resize(g, (size[1], size[0]), interpolation=cv2.INTER_AREA).astype(np.float64)
+    r = r[size[0] // 2 :]
+    e0 = (np.arange(grid[0] + 1) * r.shape[0]) // grid[0]
+    e1 = (np.arange(grid[1] + 1) * r.shape[1]) // grid[1]
+    return np.array([[r[e0[i] : e0[i + 1], e1[j] : e1[j + 1]].mean() for j in range(grid[1])] for i in range(grid[0])])
+
+
+# ------------------------------------------------------------------------------------------ resize weights
+@pytest.mark.parametrize("in_hw,out_hw", [((480, 640), (300, 535)), ((17, 23), (5, 7)), ((12, 10), (6, 5)),
+                                          ((9, 11), (14, 20)), ((10, 30), (15, 20))])
+def test_resize_weights_match_cv2_inter_area(rng, in_hw, out_hw):
+    # float32 input: OpenCV's INTER_AREA does no rounding, so the weights must agree to float precision,
+    # including fractional scales (480 -> 300, 640 -> 535), upscaling and mixed up/down scaling
+    img = rng.uniform(0, 255, in_hw).astype(np.float32)
+    ref = cv2.resize(img, (out_hw[1], out_hw[0]), interpolation=cv2.INTER_AREA)
+    wy, wx = pcam.resize_weights(in_hw, out_hw)
+    assert_close(wy @ img.astype(np.float64) @ wx.T, ref, atol=2e-3, rtol=1e-5)
+
+
+def test_cell_edges_cover_every_pixel_once():
+    for n, k in [(150, 37), (535, 5), (7, 7), (10, 3)]:
+        e = pcam.cell_edges(n, k)
+        assert e[0] == 0 and e[-1] == n and np.all(np.diff(e) >= n // k) and np.all(np.diff(e) <= n // k + 1)
+        m = pcam.cell_average_matrix(n, k)
+        assert_close(m.sum(1), np.ones(k))
+        assert np.all((m > 0).sum(0) == 1)
+
+
+@pytest.fixture(scope="module")
+def real_bgr(shared_data):
+    path = shared_data / "pcl" / "frame_20121214T142255.814212_rgb.tiff"
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if img is None:
+        pytest.skip(f"cannot read {path}")
+    return img
+
+
+def test_grid_means_match_opencv_on_real_frame(real_bgr):
+    cfg = pcam.PcamConfig()  # 480x640 -> 300x535 (fractional scales), 150 rows into 37 cells (uneven)
+    rgb = real_bgr[..., ::-1]
+    ours = np.asarray(pcam.grid_means(rgb, cfg))
+    # exact pipeline (no uint8 rounding): float path of OpenCV
+    assert_close(ours, _cv_grid_means(real_bgr, cfg.size, cfg.grid, float_path=True), atol=1e-2)
+    # OpenCV's uint8 pipeline rounds after cvtColor and after resize: means agree within half a grey level
+    assert np.max(np.abs(ours - _cv_grid_means(real_bgr, cfg.size, cfg.grid))) < 0.5
+
+
+def test_grid_means_small_random_and_rgb_order(rng):
+    cfg = pcam.PcamConfig(**SMALL)
+    bgr = rng.integers(0, 256, (53, 71, 3), dtype=np.uint8)
+    ours = np.asarray(pcam.grid_means(bgr[..., ::-1], cfg))
+    assert np.max(np.abs(ours - _cv_grid_means(bgr, cfg.size, cfg.grid))) < 0.5
+    assert_close(ours, _cv_grid_means(bgr, cfg.size, cfg.grid, float_path=True), atol=1e-3)
+    # passing BGR where RGB is expected gives different means (the API is RGB)
+    assert np.max(np.abs(np.asarray(pcam.grid_means(bgr, cfg)) - ours)) > 1.0
+    # colour means: gray of colour means == grid means (linearity)
+    cm = np.asarray(pcam.colour_grid_means(bgr[..., ::-1], cfg))
+    assert_close(cm @ np.array(pcam.GRAY_WEIGHTS), ours, atol=1e-3)
+
+
+# ------------------------------------------------------------------------------------- plain transcription
+def _transcription(frames_rgb, cfg_kw, rule, t0, v, n_steps=None):
+    """Plain Python transcription of the paper (Algorithm 1 and the text rule), loops over cells and frames."""
+    size, grid = cfg_kw["size"], cfg_kw["grid"]
+    t = float(t0)
+    ts, fms = [], []
+    for rgb in frames_rgb:
+        A = _cv_grid_means(np.ascontiguousarray(rgb[..., ::-1]), size, grid, float_path=True)
+        s = A[grid[0] - 1, grid[1] // 2]
+        FM = np.zeros(grid, int)
+        for i in range(grid[0]):
+            for j in range(grid[1]):
+                p = abs(A[i, j] - s) / max(s, 1.0) * 100
+                FM[i][j] = 0 if t > p else 1
+        ts.append(t)
+        fms.append(FM)
+        if rule == "algorithm":
+            if FM.var() <= v:
+                t = t + t * 0.1
+        elif rule == "text":
+            t = t + 1 if FM.std() <= np.sqrt(v) else t - 1
+        t = min(max(t, 5.0), 150.0)
+    return np.array(ts), np.array(fms)
+
+
+def _sequence(rng, n=6, hw=(48, 64)):
+    """A floor (grey 120 with noise) with a dark obstacle whose size changes frame to frame."""
+    frames = []
+    for k in range(n):
+        img = np.clip(rng.normal(120, 6, hw + (3,)), 0, 255)
+        w = [0, 10, 25, 40, 5, 60][k % 6]
+        img[hw[0] // 2 : hw[0] // 2 + 12, :w] = rng.normal(40, 5, (12, w, 3)) if w else 0
+        frames.append(np.clip(img, 0, 255).astype(np.uint8))
+    return np.stack(frames)
+
+
+@pytest.mark.parametrize("rule", ["algorithm", "text"])
+def test_adaptive_rules_match_transcription(rng, rule):
+    frames = _sequence(rng)
+    v = 0.12
+    cfg = pcam.PcamConfig.paper(rule=rule, ref_variance=v, threshold=30.0, **SMALL)
+    state, info = jax.jit(pcam.run)(pcam.init(cfg), jnp.asarray(frames), cfg)
+    ts, fms = _transcription(frames, SMALL, rule, 30.0, v)
+    assert_close(info.threshold, ts, atol=1e-3)
+    np.testing.assert_array_equal(np.asarray(info.filtered), fms)
+    assert len(set(np.round(ts, 3))) > 1, "the sequence must exercise the update"
+    # chunked run (carry the state) == one run
+    run = jax.jit(pcam.run)  # same chunk length: one compile
+    s1, i1 = run(pcam.init(cfg), frames[:3], cfg)
+    s2, i2 = run(s1, frames[3:], cfg)
+    assert_close(jnp.concatenate([i1.threshold, i2.threshold]), info.threshold)
+    assert_close(s2.threshold, state.threshold)
+
+
+def test_jit_equals_eager_and_vmap_equals_loop(rng):
+    frames = _sequence(rng, 4)
+    cfg = pcam.PcamConfig(**SMALL)
+    detect = jax.jit(pcam.detect)
+    eager = pcam.detect(frames[1], 45.0, cfg)
+    for a, b in zip(eager, detect(frames[1], 45.0, cfg)):
+        assert_close(a, b)
+    stack = jax.jit(pcam.detect_stack)(frames, 45.0, cfg)
+    for k in range(len(frames)):
+        one = detect(frames[k], 45.0, cfg)
+        np.testing.assert_array_equal(np.asarray(stack.filtered[k]), np.asarray(one.filtered))
+        assert_close(stack.pcam[k], one.pcam, atol=1e-3)
+    # independent sequences batch with vmap (2 sequences of 2 frames)
+    seqs = frames.reshape(2, 2, *frames.shape[1:])
+    states = pcam.ThresholdState(jnp.array([30.0, 60.0]))
+    _, binfo = jax.jit(jax.vmap(pcam.run, in_axes=(0, 0, None)))(states, seqs, cfg)
+    run = jax.jit(pcam.run)
+    for b in range(2):
+        _, linfo = run(pcam.ThresholdState(states.threshold[b]), seqs[b], cfg)
+        np.testing.assert_array_equal(np.asarray(binfo.filtered[b]), np.asarray(linfo.filtered))
+        assert_close(binfo.threshold[b], linfo.threshold)
+
+
+def test_sweep_is_one_call_equal_to_runs(rng):
+    frames = _sequence(rng, 3)
+    cfg = pcam.PcamConfig.paper(rule="text", **SMALL)
+    ts = jnp.array([20.0, 30.0, 40.0, 50.0])
+    sw = jax.jit(pcam.sweep_thresholds)(frames, ts, cfg)
+    assert sw.filtered.shape == (4, 3) + cfg.grid
+    run = jax.jit(pcam.run)
+    for k, t in enumerate(ts):
+        _, info = run(pcam.init(cfg, t), frames, cfg)
+        np.testing.assert_array_equal(np.asarray(sw.filtered[k]), np.asarray(info.filtered))
+    # higher thresholds never mark fewer cells as floor on the first frame
+    floor = np.asarray((sw.filtered[:, 0] == 0).sum((1, 2)))
+    assert np.all(np.diff(floor) >= 0)
+
+
+# ------------------------------------------------------------------------------------------- vague cases
+def test_black_sample_cell_is_defined():
+    cfg = pcam.PcamConfig.paper(**SMALL)
+    img = np.zeros((48, 64, 3), np.uint8)
+    det = pcam.detect(img, 40.0, cfg)
+    assert np.all(np.isfinite(np.asarray(det.pcam)))
+    assert int(det.status) & pcam.DARK_SAMPLE and int(det.status) & pcam.ALL_FLOOR
+    assert np.all(np.asarray(det.filtered) == 0)
+    img[24:34] = 200  # bright cells (bottom half) on a black floor: p = 200 / 1 * 100 -> not floor
+    det = pcam.detect(img, 40.0, cfg)
+    assert np.all(np.isfinite(np.asarray(det.pcam))) and np.asarray(det.filtered).max() == 1
+
+
+def test_all_floor_raises_threshold_and_clips():
+    cfg = pcam.PcamConfig.paper(rule="algorithm", t_max=50.0, **SMALL)
+    frames = np.full((8, 48, 64, 3), 100, np.uint8)
+    _, info = jax.jit(pcam.run)(pcam.init(cfg), frames, cfg)
+    t = np.asarray(info.threshold)
+    assert t[0] == 40.0 and abs(t[1] - 44.0) < 1e-4 and t[-1] == 50.0
+    assert np.all(np.asarray(info.fm_variance) == 0)
+    assert int(info.status[-1]) & pcam.CLIPPED and int(info.status[0]) & pcam.ALL_FLOOR
+
+
+def test_obstacle_everywhere_but_sample():
+    cfg = pcam.PcamConfig.paper(**SMALL)
+    img = np.full((48, 64, 3), 250, np.uint8)
+    img[43:, 32:48] = 50  # exactly the bottom-middle cell (resized rows 36-40, cols 30-45) is dark floor
+    det = pcam.detect(img, 40.0, cfg)
+    assert int(det.status) & pcam.NO_FLOOR_BUT_SAMPLE
+    fm = np.asarray(det.filtered)
+    assert fm[-1, 2] == 0 and fm.sum() == fm.size - 1
+
+
+def test_connectivity_removes_wall_above_obstacle_and_follows_gradient():
+    cfg = pcam.PcamConfig(grid=(6, 3), size=(24, 12), connect=True, chroma_weight=0.0, local_threshold=1e9)
+    floor = np.ones((6, 3), bool)
+    floor[2, :] = False  # an obstacle row cuts the wall (rows 0-1) off
+    got = np.asarray(pcam.connect_to_sample(jnp.asarray(floor), cfg))
+    want = floor.copy()
+    want[:2] = False
+    np.testing.assert_array_equal(got, want)
+    # region growing: a smooth gradient is followed, a jump stops the growth
+    gray = jnp.asarray(np.array([[60, 60, 60], [200, 200, 200], [100, 100, 100], [95, 95, 95],
+                                 [90, 90, 90], [85, 85, 85]], np.float32))
+    chroma = jnp.full((6, 3, 2), 1 / 3, jnp.float32)
+    cfg_l = dataclasses.replace(cfg, local_threshold=10.0)
+    got = np.asarray(pcam.connect_to_sample(jnp.ones((6, 3), bool), cfg_l, gray, chroma))
+    np.testing.assert_array_equal(got, np.array([[0] * 3, [0] * 3] + [[1] * 3] * 4, bool))
+
+
+def test_baseline_variance_filter_matches_numpy(rng):
+    cfg = pcam.PcamConfig.paper(**SMALL)
+    img = rng.integers(0, 256, (40, 60, 3), dtype=np.uint8)
+    img[20:] = np.clip(img[20:] // 8 + 100, 0, 255)  # a smooth floor
+    mean, var = pcam.cell_moments(img, cfg)
+    g = cv2.cvtColor(img.astype(np.float32), cv2.COLOR_RGB2GRAY).astype(np.float64)[20:]  # size == input: no resize
+    e0, e1 = pcam.cell_edges(20, 6), pcam.cell_edges(60, 4)
+    rv = np.array([[g[e0[i] : e0[i + 1], e1[j] : e1[j + 1]].var() for j in range(4)] for i in range(6)])
+    assert_close(var, rv, atol=1e-2, rtol=1e-3)
+    fm = np.asarray(pcam.baseline_filter(img, 40.0, cfg, statistic="std"))
+    s = np.sqrt(rv[-1, 2])
+    np.testing.assert_array_equal(fm, (~(40.0 > np.abs(np.sqrt(rv) - s) / s * 100)).astype(np.int8))
+
+
+# ------------------------------------------------------------------------------------------------ bad input
+@pytest.mark.parametrize("bad,msg", [
+    (np.zeros((48, 64), np.uint8), "rank"),
+    (np.zeros((48, 64, 4), np.uint8), "3 colour channels"),
+    (np.zeros((48, 64, 3), np.int32), "dtype"),
+    (np.zeros((0, 48, 64, 3), np.uint8), "non-empty"),
+    (np.full((48, 64, 3), np.nan, np.float32), "finite"),
+])
+def test_bad_frames_raise(bad, msg):
+    with pytest.raises(ValueError, match=msg):
+        pcam.grid_means(bad, pcam.PcamConfig(**SMALL))
+
+
+def test_bad_config_raises():
+    img = np.zeros((48, 64, 3), np.uint8)
+    with pytest.raises(ValueError, match="cfg.grid"):
+        pcam.grid_means(img, pcam.PcamConfig(size=(20, 10), grid=(37, 5)))
+    with pytest.raises(ValueError, match="cfg.rule"):
+        pcam.validate(pcam.PcamConfig(rule="sometimes"))
+    with pytest.raises(ValueError, match="cfg.sample"):
+        pcam.validate(pcam.PcamConfig(sample=(0, 1, 4, 9)))
+    with pytest.raises(ValueError, match="cfg.threshold"):
+        pcam.validate(pcam.PcamConfig(threshold=-1.0))
+    with pytest.raises(ValueError, match="rank"):
+        pcam.detect(np.zeros((2, 48, 64, 3), np.uint8), 40.0, pcam.PcamConfig(**SMALL))
+
+
+# ------------------------------------------------------------------------------------------------------ CLI
+def test_cli_json_overlay_and_bad_file(tmp_path, rng, capsys):
+    import json
+
+    from floorjax.cli.main import main
+
+    good = rng.integers(90, 110, (48, 64, 3), dtype=np.uint8)
+    right = good.copy()
+    good[40:, :32] = 10  # obstacle near the robot on the left half
+    right[40:, 48:] = 10  # ... on the right quarter (the sample cell is column 2 of 4)
+    cv2.imwrite(str(tmp_path / "a.png"), good)  # BGR file
+    cv2.imwrite(str(tmp_path / "b.png"), right)
+    (tmp_path / "broken.png").write_bytes(b"not an image")
+    rc = main(["pcam", str(tmp_path / "a.png"), str(tmp_path / "broken.png"), str(tmp_path / "b.png"),
+               "--size", "40x60", "--grid", "6x4", "--method", "paper", "--threshold", "40",
+               "--overlay", str(tmp_path / "ov"), "--json"])
+    out = capsys.readouterr()
+    assert rc != 0 and "broken.png" in out.err
+    frames = json.loads(out.out)["frames"]
+    assert [Path(f["path"]).name for f in frames] == ["a.png", "b.png"]
+    want = np.asarray(pcam.detect(good[..., ::-1], 40.0, pcam.PcamConfig.paper(size=(40, 60), grid=(6, 4))).filtered)
+    np.testing.assert_array_equal(np.array(frames[0]["filtered"]), want)
+    assert frames[0]["threshold"] == 40.0 and set(frames[0]) == {"path", "threshold", "filtered", "sample_mean",
+                                                                  "steer_rad", "speed_mps"}
+    assert frames[0]["steer_rad"] < 0 < frames[1]["steer_rad"]  # obstacle left -> turn right, and vice versa
+    assert (tmp_path / "ov" / "a_pcam.png").is_file()
