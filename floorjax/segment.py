@@ -48,9 +48,9 @@ ROI_FALLBACK = 8
 class SegmentConfig(eqx.Module):
     """Configuration of :func:`segment_frame`.
 
-    Static (changing them recompiles): ``space``, ``k``, ``max_iter``, ``stride``, ``erode`` (pixels: the
-    training mask is eroded by this radius so contact zones of feet, boxes and wall skirting, which lie within the
-    floor tolerance, do not teach the model), ``use_roi``, and the map size
+    Static (changing them recompiles): ``space``, ``k``, ``max_iter``, ``stride``, ``erode`` (pixels: floor
+    pixels this close to something standing off the floor do not teach the model: contact zones of feet, boxes
+    and wall skirting lie within the floor tolerance but have the object's colour), ``use_roi``, and the map size
     inside ``map``. Array leaves (sweepable): ``threshold`` (Mahalanobis units), ``reg`` (covariance
     regulariser, feature units squared), ``floor_tolerance`` (metres), ``min_points``, ``min_mass_fraction``
     (Gaussians lighter than this fraction of the model are not used for labelling), ``tol`` (k-means).
@@ -60,14 +60,18 @@ class SegmentConfig(eqx.Module):
     k: int = eqx.field(static=True, default=3)
     max_iter: int = eqx.field(static=True, default=30)
     stride: int = eqx.field(static=True, default=2)
-    erode: int = eqx.field(static=True, default=4)
+    erode: int = eqx.field(static=True, default=6)
     use_roi: bool = eqx.field(static=True, default=True)
+    obstacle_k: int = eqx.field(static=True, default=0)
+    compare: str = eqx.field(static=True, default="mahalanobis")
     threshold: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=3.5)
     reg: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=1.0)
-    floor_tolerance: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=0.02)
+    floor_tolerance: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=0.015)
     min_points: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=8.0)
     min_mass_fraction: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=0.0)
     tol: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=1e-4)
+    obstacle_height: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=0.05)
+    noise_coeff: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=0.0043)
     roi: RoiConfig = RoiConfig()
     map: FloorMapConfig = FloorMapConfig()
 
@@ -108,15 +112,18 @@ class Walls(NamedTuple):
 
 
 # ------------------------------------------------------------------------------------------- training pixels
-def floor_pixels(depth: Float[Array, "h w"], intr: Intrinsics, floor: Plane, tolerance) -> Bool[Array, "h w"]:
-    """Pixels whose depth point lies within ``tolerance`` metres of the floor plane (section 2.3).
+def floor_pixels(depth: Float[Array, "h w"], intr: Intrinsics, floor: Plane, tolerance,
+                 noise_coeff=0.0) -> Bool[Array, "h w"]:
+    """Pixels whose depth point lies on the floor plane (section 2.3): within ``tolerance + noise_coeff * z^2``
+    metres (the Kinect's depth noise grows with z^2; 0.0043 = 3 sigma of Khoshelham & Elberink's 1.425e-3 z^2).
 
     The floor points are projected back into the image with eq. 2 (:func:`floorjax.camera.project`) and
     scattered into a mask, as the paper does for a point cloud; NaN depth never counts. An invalid plane gives
     an empty mask."""
     h, w = depth.shape
     xyz, valid = depth_to_points(depth, intr)
-    on = valid & (jnp.abs(xyz @ floor.normal + floor.offset) <= tolerance) & floor.is_valid()
+    tol = tolerance + noise_coeff * xyz[..., 2] ** 2
+    on = valid & (jnp.abs(xyz @ floor.normal + floor.offset) <= tol) & floor.is_valid()
     uv, front = project(xyz.reshape(-1, 3), intr)
     iu = jnp.clip(jnp.floor(uv[:, 0] + 0.5).astype(jnp.int32), 0, w - 1)
     iv = jnp.clip(jnp.floor(uv[:, 1] + 0.5).astype(jnp.int32), 0, h - 1)
@@ -126,19 +133,34 @@ def floor_pixels(depth: Float[Array, "h w"], intr: Intrinsics, floor: Plane, tol
     return mask.reshape(h, w)
 
 
-def erode_mask(mask: Bool[Array, "h w"], radius: int) -> Bool[Array, "h w"]:
-    """Binary erosion with a ``(2 radius + 1)^2`` square (static radius); outside the image counts as False."""
+def dilate_mask(mask: Bool[Array, "h w"], radius: int) -> Bool[Array, "h w"]:
+    """Binary dilation with a ``(2 radius + 1)^2`` square (static radius)."""
     if radius <= 0:
         return mask
     win = 2 * radius + 1
-    m = jax.lax.reduce_window(mask.astype(jnp.int32), 1, jax.lax.min, (win, win), (1, 1),
+    m = jax.lax.reduce_window(mask.astype(jnp.int32), 0, jax.lax.max, (win, win), (1, 1),
                               ((radius, radius), (radius, radius)))
     return m.astype(bool)
 
 
+def above_floor(depth, intr: Intrinsics, floor: Plane, height) -> Bool[Array, "h w"]:
+    """Pixels with depth whose point is more than ``height`` metres off the floor plane (either side)."""
+    xyz, valid = depth_to_points(depth, intr)
+    return valid & (jnp.abs(xyz @ floor.normal + floor.offset) > height) & floor.is_valid()
+
+
 def training_pixels(depth, intr: Intrinsics, floor: Plane, cfg: "SegmentConfig", floor_ok) -> Bool[Array, "h w"]:
-    """Depth floor pixels that teach the colour model: :func:`floor_pixels`, eroded by ``cfg.erode``."""
-    return erode_mask(floor_pixels(depth, intr, floor, cfg.floor_tolerance) & floor_ok, cfg.erode)
+    """Depth floor pixels that teach the colour model: :func:`floor_pixels` minus a ``cfg.erode``-pixel band
+    around anything standing ``cfg.obstacle_height`` off the floor (feet, box and wall bottoms lie within the
+    floor tolerance but have their object's colour). Holes without depth do not erode the mask."""
+    on = floor_pixels(depth, intr, floor, cfg.floor_tolerance, cfg.noise_coeff) & floor_ok
+    return on & ~dilate_mask(above_floor(depth, intr, floor, cfg.obstacle_height), cfg.erode)
+
+
+def obstacle_pixels(depth, intr: Intrinsics, floor: Plane, roi_mask, cfg: "SegmentConfig") -> Bool[Array, "h w"]:
+    """Pixels inside the ROI whose depth point is more than ``cfg.obstacle_height`` from the floor plane: they
+    teach the obstacle colour model. Never used as labels themselves."""
+    return above_floor(depth, intr, floor, cfg.obstacle_height) & roi_mask
 
 
 def _subsample(x: Float[Array, "h w d"], m: Bool[Array, "h w"], stride: int):
@@ -188,11 +210,48 @@ def _roi(intr, floor, walls: Walls, cfg: SegmentConfig, floor_ok):
     return Roi(jnp.ones((h, w), bool), jnp.int32(0), jnp.int32(0))
 
 
-def label_frame(feats: Float[Array, "h w 3"], model: G.Gaussians, roi_mask: Bool[Array, "h w"], cfg: SegmentConfig):
-    """``(labels, distance)``: min Mahalanobis distance inside the ROI (``+inf`` outside) and ``distance < th``."""
-    md = G.min_mahalanobis(feats, model, min_mass_fraction=cfg.min_mass_fraction)
-    dist = jnp.where(roi_mask, md.distance, jnp.inf)
+def _scores(feats, g: G.Gaussians, cfg: "SegmentConfig"):
+    """(min Mahalanobis distance, min comparison score) over the usable Gaussians of ``g``."""
+    use = G.usable(g, cfg.min_mass_fraction)
+    gg = g._replace(valid=use)
+    m2 = G.mahalanobis_sq(feats, gg)  # (..., k), +inf for unusable
+    best = jnp.min(m2, axis=-1)
+    dist = jnp.where(jnp.isfinite(best), jnp.sqrt(jnp.where(jnp.isfinite(best), best, 0.0)), jnp.inf)
+    if cfg.compare == "likelihood":  # -2 log N(x) up to a constant: d^2 + log det(cov)
+        L, _ = G.cholesky(gg)
+        logdet = 2.0 * jnp.sum(jnp.log(jnp.diagonal(L, axis1=-2, axis2=-1)), axis=-1)
+        score = jnp.min(m2 + logdet, axis=-1)
+    else:
+        score = best
+    return dist, score
+
+
+def floor_distance(feats: Float[Array, "h w 3"], model: G.Gaussians, roi_mask: Bool[Array, "h w"],
+                   cfg: "SegmentConfig", obstacles: G.Gaussians | None = None) -> Float[Array, "h w"]:
+    """The labelling distance: the minimum Mahalanobis distance to the floor model (eq. 5) inside the ROI,
+    ``+inf`` outside it and, with an obstacle model, ``+inf`` where an obstacle Gaussian explains the colour
+    better (``cfg.compare``: smaller Mahalanobis distance, or larger Gaussian likelihood). Thresholds do not
+    change it: compare it with every threshold of a sweep."""
+    d_f, s_f = _scores(feats, model, cfg)
+    if obstacles is not None:
+        _, s_o = _scores(feats, obstacles, dataclasses.replace(cfg, min_mass_fraction=0.0))
+        d_f = jnp.where(s_f <= s_o, d_f, jnp.inf)
+    return jnp.where(roi_mask, d_f, jnp.inf)
+
+
+def label_frame(feats: Float[Array, "h w 3"], model: G.Gaussians, roi_mask: Bool[Array, "h w"], cfg: SegmentConfig,
+                obstacles: G.Gaussians | None = None):
+    """``(labels, distance)``: :func:`floor_distance` and ``distance < threshold`` (never NaN)."""
+    dist = floor_distance(feats, model, roi_mask, cfg, obstacles)
     return dist < cfg.threshold, dist
+
+
+def fit_obstacles(key: Key, feats, obstacle_mask, cfg: SegmentConfig) -> G.Gaussians | None:
+    """The obstacle colour model (``cfg.obstacle_k`` Gaussians) or None when disabled."""
+    if cfg.obstacle_k <= 0:
+        return None
+    ocfg = dataclasses.replace(cfg, k=cfg.obstacle_k)
+    return fit_model(key, feats, obstacle_mask, ocfg).gaussians
 
 
 def segment_frame(key: Key, frame: RGBDFrame, floor: Plane, walls: Walls, cfg: SegmentConfig, *,
@@ -213,10 +272,12 @@ def segment_frame(key: Key, frame: RGBDFrame, floor: Plane, walls: Walls, cfg: S
     fok = floor.is_valid() if floor_ok is None else (jnp.asarray(floor_ok) & floor.is_valid())
     train = training_pixels(frame.depth, frame.intrinsics, floor, cfg, fok)
     feats = colour.features(frame.rgb, cfg.space)
-    fit = fit_model(key, feats, train, cfg)
+    k_floor, k_obs = jax.random.split(key)
+    fit = fit_model(k_floor, feats, train, cfg)
     g = fit.gaussians if model is None else model
     roi = _roi(frame.intrinsics, floor, walls, cfg, fok)
-    labels, dist = label_frame(feats, g, roi.mask, cfg)
+    obs = fit_obstacles(k_obs, feats, obstacle_pixels(frame.depth, frame.intrinsics, floor, roi.mask, cfg), cfg)
+    labels, dist = label_frame(feats, g, roi.mask, cfg, obs)
     model_ok = jnp.any(G.usable(g, cfg.min_mass_fraction))
     num_train = jnp.sum(train).astype(jnp.int32)
     fmap = floor_map(labels, roi.mask, frame.intrinsics, floor, cfg.map)
@@ -260,10 +321,12 @@ def segment_sequence(key: Key, frames: RGBDFrame, floors: Plane, walls: Walls, c
         w = wl if batched_walls else walls
         train = training_pixels(fr.depth, fr.intrinsics, fl, cfg, ok & fl.is_valid())
         feats = colour.features(fr.rgb, cfg.space)
-        fit = fit_model(k, feats, train, cfg)
+        k_floor, k_obs = jax.random.split(k)
+        fit = fit_model(k_floor, feats, train, cfg)
         state, upd = G.model_step(state, fit.gaussians, model_cfg)
         roi = _roi(fr.intrinsics, fl, w, cfg, ok)
-        labels, _ = label_frame(feats, state.gaussians, roi.mask, cfg)
+        obs = fit_obstacles(k_obs, feats, obstacle_pixels(fr.depth, fr.intrinsics, fl, roi.mask, cfg), cfg)
+        labels, _ = label_frame(feats, state.gaussians, roi.mask, cfg, obs)
         model_ok = jnp.any(G.usable(state.gaussians, cfg.min_mass_fraction))
         n = jnp.sum(train).astype(jnp.int32)
         return state, SequenceInfo(labels, _status(ok & fl.is_valid(), n, model_ok, roi, cfg), n, upd)
@@ -291,13 +354,15 @@ def paper_thresholds(spaces: Sequence[str] = colour.SPACES, *, rgb_lab=(2.0, 5.0
 class SweepInputs(NamedTuple):
     """One frame's inputs to a sweep (stack frames on a leading axis): rgb ``(h, w, 3)`` uint8; train
     ``(h, w)`` depth floor pixels that teach the model; roi ``(h, w)``; truth ``(h, w)`` depth-labelled floor;
-    known ``(h, w)`` pixels with depth (evaluated)."""
+    known ``(h, w)`` pixels with depth (evaluated); obstacle ``(h, w)`` depth pixels above the floor that teach
+    the obstacle model (unused when ``obstacle_k`` is 0)."""
 
     rgb: Array
     train: Bool[Array, "h w"]
     roi: Bool[Array, "h w"]
     truth: Bool[Array, "h w"]
     known: Bool[Array, "h w"]
+    obstacle: Bool[Array, "h w"]
 
 
 def sweep_frame(key: Key, inp: SweepInputs, thresholds: Float[Array, "s t"], cfg: SegmentConfig,
@@ -307,11 +372,13 @@ def sweep_frame(key: Key, inp: SweepInputs, thresholds: Float[Array, "s t"], cfg
     One model per space (the same key, so the same seeding positions), one minimum-distance image per space,
     compared with all thresholds at once. ``spaces`` is static."""
     out = []
+    k_floor, k_obs = jax.random.split(key)
     for i, sp in enumerate(spaces):
+        c = dataclasses.replace(cfg, space=sp)
         feats = colour.features(inp.rgb, sp)
-        fit = fit_model(key, feats, inp.train, dataclasses.replace(cfg, space=sp))
-        md = G.min_mahalanobis(feats, fit.gaussians, min_mass_fraction=cfg.min_mass_fraction)
-        dist = jnp.where(inp.roi, md.distance, jnp.inf)
+        fit = fit_model(k_floor, feats, inp.train, c)
+        obs = fit_obstacles(k_obs, feats, inp.obstacle, c)
+        dist = floor_distance(feats, fit.gaussians, inp.roi, c, obs)
         out.append(metrics.scores_by_threshold(dist, thresholds[i], inp.truth, inp.known))
     return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *out)
 
@@ -330,7 +397,8 @@ def sweep_inputs(frame: RGBDFrame, floor: Plane, walls: Walls, truth, cfg: Segme
     train = training_pixels(frame.depth, frame.intrinsics, floor, cfg, fok)
     roi = _roi(frame.intrinsics, floor, walls, cfg, fok)
     known = jnp.isfinite(frame.depth) & (frame.depth > 0)
-    return SweepInputs(frame.rgb, train, roi.mask, jnp.asarray(truth, bool), known)
+    obstacle = obstacle_pixels(frame.depth, frame.intrinsics, floor, roi.mask, cfg) & fok
+    return SweepInputs(frame.rgb, train, roi.mask, jnp.asarray(truth, bool), known, obstacle)
 
 
 SWEEP_COLUMNS = ("frame", "space", "threshold", "precision", "recall", "f", "iou", "tp", "fp", "fn")
