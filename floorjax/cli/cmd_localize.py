@@ -1,0 +1,106 @@
+"""``floorjax localize LOG [--map MAP.yaml] [--particles N] [--init track|box|global] [--start K] [--updates N]
+[--weight robust|likelihood|inverse] [--seed S] [--trajectory OUT.txt] [--json]``.
+
+Runs the ground-edge particle filter on a CARMEN log with the protocol of :mod:`floorjax.carmen`: map built from
+the scans at their corrected poses (unless ``--map``), edge observations = laser end points within +-28.5 degrees
+and 0.6-3.5 m (at most 64), odometry = corrected relative motion plus seeded odometry-model noise (alphas 0.05,
+seed ``--seed``). ``--start K`` begins at scan K (track: Gaussian around the true pose, box: uniform 4 x 4 m and
++-10 degrees around it, global: uniform over free space); ``--updates N`` stops after N updates.
+
+JSON: ``{"ate_rmse_m", "max_error_m", "final_error_m", "final_heading_error_deg", "final_spread_m", "converged",
+"updates", "particles"}`` (converged = final position error < 0.3 m, heading error < 5 degrees and weighted RMS
+spread < 0.5 m). RGB-D sequences need the ground-edge front end, which this command does not run yet.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+NAME = "localize"
+HELP = "Ground-edge particle-filter localization on a CARMEN log (ATE, convergence, TUM trajectory)."
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("log", metavar="LOG_OR_SEQUENCE", help="CARMEN log (.log or .log.gz)")
+    parser.add_argument("--map", help="ROS map_server YAML in the log's world frame (default: built from the log)")
+    parser.add_argument("--particles", type=int, default=10000, help="number of particles (default 10000)")
+    parser.add_argument("--init", choices=("track", "box", "global"), default="track")
+    parser.add_argument("--start", type=int, default=0, help="first scan index K (default 0)")
+    parser.add_argument("--updates", type=int, default=None, help="number of updates (default: to the end of the log)")
+    parser.add_argument("--weight", choices=("robust", "likelihood", "inverse"), default="robust",
+                        help="robust: outlier mixture (default); likelihood: exp(-C/(n sigma)); inverse: 1/C (paper)")
+    parser.add_argument("--seed", type=int, default=0, help="seeds the filter and the simulated odometry noise")
+    parser.add_argument("--trajectory", help="write the estimated trajectory here (TUM format)")
+    parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+
+
+def config_for(weight: str):
+    """The filter configuration the CLI and the experiments use for each ``--weight``."""
+    from floorjax import particle_filter as pf
+
+    if weight == "inverse":
+        return pf.PFConfig.paper()
+    if weight == "likelihood":
+        return pf.PFConfig(weight="likelihood")
+    return pf.PFConfig()
+
+
+def run(args) -> int:
+    import jax
+
+    from floorjax import carmen
+    from floorjax import particle_filter as pf
+    from floorjax.io import read_carmen, read_map, write_tum_trajectory
+
+    path = Path(args.log)
+    if path.is_dir():
+        raise ValueError(f"{path}: RGB-D sequence folders need the ground-edge front end, not available in this "
+                         "command yet; give a CARMEN log")
+    if args.particles < 1:
+        raise ValueError(f"--particles: expected >= 1, got {args.particles}")
+    log = read_carmen(path)
+    T = log.num_scans
+    if not 0 <= args.start < T:
+        raise ValueError(f"--start: expected a scan index in [0, {T - 1}], got {args.start}")
+    n = T - args.start if args.updates is None else args.updates
+    if not 1 <= n <= T - args.start:
+        raise ValueError(f"--updates: expected 1..{T - args.start} (log has {T} scans, start {args.start}), got {n}")
+    omap = read_map(args.map) if args.map else None
+    seq = carmen.prepare(log, omap=omap, odom_seed=args.seed)
+    cfg = pf.validate(config_for(args.weight))
+
+    fn = jax.jit(lambda key, start: carmen.localize_window(key, start, seq, cfg, num_particles=args.particles,
+                                                           num_updates=n, init=args.init))
+    _, info = fn(jax.random.key(args.seed), args.start)
+    est = np.asarray(info.estimate, np.float64)
+    truth = np.asarray(log.poses[args.start:args.start + n], np.float64)
+    err = carmen.trajectory_errors(est, truth)
+    spread = float(info.spread[-1])
+    out = {
+        "ate_rmse_m": err.ate_rmse,
+        "max_error_m": float(err.position.max()),
+        "final_error_m": float(err.position[-1]),
+        "final_heading_error_deg": float(np.rad2deg(err.heading[-1])),
+        "final_spread_m": spread,
+        "converged": bool(carmen.converged(err.position[-1], err.heading[-1], spread)),
+        "updates": int(n),
+        "particles": int(args.particles),
+    }
+    if args.trajectory:
+        write_tum_trajectory(args.trajectory, seq.timestamps[args.start:args.start + n], est)
+    if args.json:
+        from ._common import emit_json
+
+        emit_json(out)
+    else:
+        status = np.asarray(info.status)
+        print(f"{path.name}: {n} updates from scan {args.start}, {args.particles} particles, init {args.init}, "
+              f"weight {args.weight}")
+        print(f"  ATE RMSE {out['ate_rmse_m']:.3f} m, max {out['max_error_m']:.3f} m, final {out['final_error_m']:.3f} m "
+              f"/ {out['final_heading_error_deg']:.2f} deg, spread {spread:.3f} m, converged {out['converged']}")
+        print(f"  updates skipped (no edge point): {int(np.sum(status & pf.STATUS_NO_EDGES > 0))}")
+        if args.trajectory:
+            print(f"  trajectory written to {args.trajectory}")
+    return 0

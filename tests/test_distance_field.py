@@ -1,0 +1,130 @@
+"""Distance field: cv2 distance transform vs scipy EDT, bilinear lookup vs scipy map_coordinates, gradients."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy import ndimage
+
+from floorjax.distance_field import DistanceField, distance_field, edge_cost, lookup, point_distances, transform_points
+from floorjax.occupancy import OccupancyMap
+from helpers import assert_close
+
+RES = 0.1
+ORIGIN = (-1.3, 0.7, 0.0)
+
+
+def _random_map(rng, h=23, w=31, p=0.04):
+    grid = np.where(rng.random((h, w)) < p, 1, 0).astype(np.int8)
+    grid[rng.random((h, w)) < 0.1] = -1  # unknown cells count as not occupied
+    grid[5, 7] = 1
+    return OccupancyMap(jnp.asarray(grid), RES, ORIGIN)
+
+
+@pytest.fixture(scope="module")
+def field_and_map():
+    omap = _random_map(np.random.default_rng(3))
+    return distance_field(omap), omap
+
+
+def test_distance_transform_matches_scipy_edt(field_and_map):
+    field, omap = field_and_map
+    occ = np.asarray(omap.grid) == 1
+    ref = ndimage.distance_transform_edt(~occ) * RES  # distance to the nearest occupied cell centre
+    assert_close(field.distance, ref, atol=1e-4, rtol=1e-5)
+    assert float(field.max_distance) == pytest.approx(ref.max(), abs=1e-5)
+    assert bool(field.has_occupied)
+
+
+def test_lookup_matches_scipy_map_coordinates(field_and_map, rng):
+    field, omap = field_and_map
+    h, w = field.shape
+    # points over the whole map extent, border half-cells included (scipy mode="nearest" clamps like us)
+    xy = np.stack([rng.uniform(ORIGIN[0], ORIGIN[0] + w * RES, 500), rng.uniform(ORIGIN[1], ORIGIN[1] + h * RES, 500)], -1)
+    u = (xy[:, 0] - ORIGIN[0]) / RES - 0.5
+    v = (xy[:, 1] - ORIGIN[1]) / RES - 0.5
+    ref = ndimage.map_coordinates(np.asarray(field.distance, np.float64), [v, u], order=1, mode="nearest")
+    got = lookup(field, jnp.asarray(xy, jnp.float32))
+    assert_close(got, ref, atol=2e-5, rtol=1e-4)
+    # cell centres return the grid values exactly
+    iy, ix = rng.integers(0, h, 20), rng.integers(0, w, 20)
+    centres = omap.cell_to_world(jnp.stack([ix, iy], -1))
+    assert_close(lookup(field, centres), np.asarray(field.distance)[iy, ix], atol=1e-5)
+
+
+def test_off_map_and_nonfinite_points_cost_max_distance(field_and_map):
+    field, _ = field_and_map
+    h, w = field.shape
+    pts = jnp.array([[ORIGIN[0] - 0.06, ORIGIN[1] + 1.0], [ORIGIN[0] + w * RES + 0.01, ORIGIN[1] + 1.0],
+                     [ORIGIN[0] + 1.0, ORIGIN[1] - 5.0], [1e9, 1e9], [jnp.nan, 0.0], [jnp.inf, 1.0]], jnp.float32)
+    assert_close(lookup(field, pts), np.full(6, float(field.max_distance)))
+    # an eq. 2 cost of points all off the map is n * max_distance; masked points cost nothing
+    pose = jnp.array([100.0, 100.0, 0.3])
+    xy = jnp.array([[1.0, 0.0], [2.0, 1.0], [0.5, -0.5]])
+    assert_close(edge_cost(field, pose, xy, jnp.array([True, True, False])), 2 * float(field.max_distance))
+    assert float(edge_cost(field, pose, xy, jnp.zeros(3, bool))) == 0.0
+
+
+def test_map_without_occupied_cells():
+    omap = OccupancyMap(jnp.zeros((6, 8), jnp.int8), 0.5, (0.0, 0.0, 0.0))
+    f = distance_field(omap)
+    assert not bool(f.has_occupied)
+    assert np.all(np.asarray(f.distance) == float(f.max_distance))
+    assert float(f.max_distance) == pytest.approx(np.hypot(6, 8) * 0.5)
+    assert np.isfinite(float(lookup(f, jnp.array([1.0, 1.0]))))
+
+
+def test_max_distance_cap(field_and_map):
+    _, omap = field_and_map
+    f = distance_field(omap, max_distance=0.25)
+    assert float(np.asarray(f.distance).max()) <= 0.25 + 1e-7
+    assert float(lookup(f, jnp.array([1e3, 0.0]))) == pytest.approx(0.25)
+
+
+def test_bad_input():
+    with pytest.raises(ValueError, match="2x2"):
+        distance_field(OccupancyMap(jnp.ones((1, 5), jnp.int8), 0.1, (0, 0, 0)))
+    with pytest.raises(ValueError, match="theta"):
+        distance_field(OccupancyMap(jnp.ones((4, 5), jnp.int8), 0.1, (0, 0, 0.3)))
+    with pytest.raises(ValueError, match="max_distance"):
+        distance_field(OccupancyMap(jnp.ones((4, 5), jnp.int8), 0.1, (0, 0, 0)), max_distance=-1.0)
+
+
+def test_cost_gradient_matches_finite_differences(field_and_map, rng):
+    """Eq. 2 is differentiable in the pose: jacfwd == jacrev == central differences (x64, off the cell kinks)."""
+    field32, _ = field_and_map
+    xy = rng.uniform(-1.0, 1.0, (12, 2))
+    valid = np.ones(12, bool)
+    valid[-2:] = False
+    with jax.enable_x64(True):
+        field = DistanceField(jnp.asarray(np.asarray(field32.distance), jnp.float64), jnp.asarray(RES, jnp.float64),
+                              jnp.asarray(ORIGIN[:2], jnp.float64), jnp.asarray(float(field32.max_distance), jnp.float64),
+                              field32.has_occupied)
+        fn = lambda p: edge_cost(field, p, jnp.asarray(xy), jnp.asarray(valid))
+        for pose in ([0.9, 1.6, 0.4], [1.4, 1.1, -2.0]):
+            pose = jnp.asarray(pose, jnp.float64)
+            g_rev = np.asarray(jax.grad(fn)(pose))
+            g_fwd = np.asarray(jax.jacfwd(fn)(pose))
+            eps = 1e-7
+            fd = np.array([(fn(pose + eps * e) - fn(pose - eps * e)) / (2 * eps) for e in np.eye(3)])
+            assert np.all(np.isfinite(g_rev)) and np.abs(g_rev).max() > 0
+            np.testing.assert_allclose(g_rev, g_fwd, rtol=1e-10, atol=1e-10)
+            np.testing.assert_allclose(g_rev, fd, rtol=1e-5, atol=1e-6)
+    # float32 gradients are finite even off the map and at NaN-free degenerate points
+    g = jax.grad(lambda p: edge_cost(field32, p, jnp.asarray(xy, jnp.float32), jnp.asarray(valid)))
+    assert np.all(np.isfinite(np.asarray(g(jnp.array([1e4, 0.0, 0.0])))))
+
+
+def test_jit_eager_and_vmap_loop(field_and_map, rng):
+    field, _ = field_and_map
+    poses = jnp.asarray(np.c_[rng.uniform(0, 2, 7), rng.uniform(1, 3, 7), rng.uniform(-3, 3, 7)], jnp.float32)
+    xy = jnp.asarray(rng.uniform(-1, 1, (9, 2)), jnp.float32)
+    eager = point_distances(field, poses, xy)
+    assert_close(jax.jit(point_distances)(field, poses, xy), eager, atol=1e-6)
+    loop = np.stack([np.asarray(point_distances(field, poses[i], xy)) for i in range(7)])
+    assert_close(jax.vmap(point_distances, (None, 0, None))(field, poses, xy), loop, atol=1e-6)
+    # transform_points agrees with a numpy rotation + translation
+    c, s = np.cos(np.asarray(poses[:, 2])), np.sin(np.asarray(poses[:, 2]))
+    ref = np.stack([c[:, None] * xy[:, 0] - s[:, None] * xy[:, 1] + poses[:, :1],
+                    s[:, None] * xy[:, 0] + c[:, None] * xy[:, 1] + poses[:, 1:2]], -1)
+    assert_close(transform_points(poses, xy), ref, atol=1e-5)
