@@ -104,3 +104,26 @@ def calibrate_depth_sequence(key, depth: Float[Array, "t h w"], intr: Intrinsics
     obs = MapObservations(jnp.where(sok[..., None], spts, 0.0), sok, jnp.asarray(poses, pts.dtype))
     res = calibrate_map(p1, flat[fidx], fok, obs, field, max_steps=max_steps)
     return SequenceCalibration(res, plane, jnp.sum(fok).astype(jnp.int32), jnp.sum(sok).astype(jnp.int32))
+
+
+def grid_initial_guess(points: Float[Array, "n 3"], valid: Bool[Array, " n"], *, heights=None, pitches_deg=None,
+                       scale: float = 0.1) -> CalibParams:
+    """A starting point when none is known: the (height, pitch) of a grid (roll 0) whose floor has the lowest
+    mean Cauchy loss (``scale`` m) over the points, all candidates scored at once (``vmap``).
+
+    Default grid: heights 0.2..1.6 m every 5 cm, pitches -10..60 degrees every 2.5 degrees.
+    """
+    from .costs import robust_loss
+
+    hs = jnp.arange(0.2, 1.6001, 0.05) if heights is None else jnp.asarray(heights)
+    ps = jnp.arange(-10.0, 60.001, 2.5) if pitches_deg is None else jnp.asarray(pitches_deg)
+    hh, pp = jnp.meshgrid(hs, ps, indexing="ij")
+    cand = CalibParams.from_degrees(hh.reshape(-1).astype(points.dtype), pp.reshape(-1).astype(points.dtype), 0.0)
+    n = jnp.maximum(jnp.sum(valid), 1)
+
+    def score(p):
+        return jnp.sum(jnp.where(valid, robust_loss(point_plane_distances(p, points), "cauchy", scale), 0.0)) / n
+
+    costs = jax.vmap(score)(cand)
+    i = jnp.argmin(costs)
+    return jax.tree_util.tree_map(lambda a: a[i], cand)
