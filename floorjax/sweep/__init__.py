@@ -1,0 +1,28 @@
+"""Sweeps at scale: a stage's config grid x a dataset's frames, vmapped in chunks, sharded, resumable.
+
+Quick use::
+
+    from floorjax import sweep
+    stage = sweep.Stage("threshold", MyConfig(), evaluate=lambda frame, cfg: {"frac": ...})
+    res = sweep.run_sweep(stage, frames, {"threshold": [0.1, 0.2, 0.3]}, out="table.csv")
+    res.table                     # tidy: config, frame, <grid keys>, metric, value
+    sweep.best_configs(res.table)  # best config per metric (mean over frames)
+
+Modules: :mod:`.grid` (validation, static/traced split), :mod:`.engine` (chunking, sharding, prefetch,
+resume), :mod:`.table` (the table and its journal), :mod:`.plots` (summaries), :mod:`.stages` (adapters for
+floorjax's stages: PCAM, colour segmentation, localization).
+"""
+
+from .engine import Dataset as Dataset, Stage as Stage, SweepResult as SweepResult, run_sweep as run_sweep
+from .grid import Grid as Grid, config_fields as config_fields, linspace_values as linspace_values
+from .grid import make_grid as make_grid
+from .plots import best_configs as best_configs, f_vs_threshold as f_vs_threshold
+from .plots import frame_heatmap as frame_heatmap, metric_vs as metric_vs, pr_curves as pr_curves
+from .plots import save_figure as save_figure, summary_figures as summary_figures
+from .table import Table as Table
+
+__all__ = [
+    "Dataset", "Stage", "SweepResult", "run_sweep", "Grid", "config_fields", "linspace_values", "make_grid",
+    "best_configs", "f_vs_threshold", "frame_heatmap", "metric_vs", "pr_curves", "save_figure",
+    "summary_figures", "Table",
+]

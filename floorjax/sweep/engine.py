@@ -1,0 +1,728 @@
+"""The sweep engine: a stage's configs x a dataset's frames, vmapped in fixed-shape chunks, sharded over devices.
+
+Execution model (see :func:`run_sweep`):
+
+* The grid is validated and expanded (:mod:`floorjax.sweep.grid`). Configs that share their static values form a
+  *group*; each group is one compiled function, compiled once and reused for every chunk.
+* A chunk is ``C`` configs x ``F`` frames: ``vmap`` over configs of (``vmap`` over frames of ``stage.evaluate``),
+  or for a sequential stage ``vmap`` over configs of (``lax.scan`` over frames of ``stage.step``, the state carried
+  from chunk to chunk). Work that does not depend on the config (decoding, resizing) is computed once per frame:
+  ``vmap`` batches only what depends on the batched config leaves.
+* Chunk shapes never change: the last config block is padded by repeating its last config, the last frame block
+  by repeating its last frame, and a mask drops the padding (a sequential stage's state does not advance on a
+  padded frame). So nothing recompiles.
+* ``C`` comes from a memory budget: the group's chunk function is compiled at 1 and 2 configs per device and
+  XLA's ``memory_analysis()`` (arguments + outputs + temporaries) gives the cost per config; ``C`` is the
+  largest that fits the budget (per device) with ``prefetch`` frame blocks held in host memory.
+* The config axis is sharded over a ``jax.sharding.Mesh`` of the chosen devices (``NamedSharding`` with
+  ``PartitionSpec("configs")``); frames are replicated. The same code runs on one CPU, several CPU devices
+  (``XLA_FLAGS=--xla_force_host_platform_device_count=N``) or several GPUs. Results are per item, independent of
+  how configs are spread over devices, so the table is identical for any device count.
+* Frames are loaded (and copied to the devices) in a background thread, ``prefetch`` blocks ahead, while the
+  previous chunk computes; results are fetched one chunk behind the dispatch, so host work overlaps device work.
+  An unreadable frame (its loader raises an ``Exception``, or it has another shape) is reported (warning, log,
+  ``SweepResult.skipped_frames``) and skipped; the rest of the dataset still runs.
+* Rows go to the journal (:mod:`floorjax.sweep.table`) as each chunk finishes; ``resume=True`` skips every chunk
+  whose rows are already there.
+
+Multi-host (``jax.distributed``) runs are not wired in: the engine builds its mesh from local devices.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import queue
+import threading
+import time
+import warnings
+from dataclasses import dataclass, field
+from typing import Any, Callable, Mapping, Sequence
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from .grid import Grid, format_value, make_grid, with_static, with_traced
+from .table import Journal, Table, format_metric
+
+log = logging.getLogger("floorjax.sweep")
+
+AXIS = "configs"
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# stages and datasets
+
+
+@dataclass(frozen=True)
+class Stage:
+    """What a sweep runs: a config Module and a per-(frame, config) function returning scalar metrics.
+
+    Attributes:
+        name: short name (progress bar, logs).
+        config: the base config (``eqx.Module``); grid keys are its field names (dotted for nested Modules).
+        evaluate: ``evaluate(frame, cfg) -> {metric: scalar array}`` for one frame and one config (pure, not
+            jitted; ``frame`` is the pytree the dataset's loader returns, as jax arrays). Give this *or*
+            ``init``/``step``.
+        init: sequential stages: ``init(cfg) -> state`` (pytree of arrays).
+        step: sequential stages: ``step(state, frame, cfg) -> (state, {metric: scalar})``; frames run in dataset
+            order, the state carried across chunks.
+        choices: allowed values of static keys (``{"rule": ("algorithm", "text")}``), checked before running.
+        check: optional ``check(cfg, frame_example)`` raising ``ValueError`` for a config that cannot run on
+            these frames (e.g. a grid larger than the image); called once per static group before compiling.
+        prepare: optional ``prepare(frame, cfg) -> features``: the config-independent part of the stage (e.g.
+            colour conversion, grid means), computed once per frame and static group and handed to
+            ``evaluate``/``step`` in place of the frame. It may read only the config's *static* fields (its
+            traced leaves are the base config's, not the swept values).
+    """
+
+    name: str
+    config: eqx.Module
+    evaluate: Callable | None = None
+    init: Callable | None = None
+    step: Callable | None = None
+    choices: Mapping[str, Sequence] = field(default_factory=dict)
+    check: Callable | None = None
+    prepare: Callable | None = None
+
+    def __post_init__(self):
+        if (self.evaluate is None) == (self.step is None):
+            raise ValueError(f"stage {self.name!r}: give either evaluate or init+step, not both or neither")
+        if self.step is not None and self.init is None:
+            raise ValueError(f"stage {self.name!r}: a sequential stage needs init as well as step")
+
+    @property
+    def sequential(self) -> bool:
+        return self.step is not None
+
+
+class Dataset:
+    """Frames to sweep over: unique string ids and a loader ``load(i) -> pytree of numpy arrays`` (one frame).
+
+    Every frame must have the same pytree structure, shapes and dtypes (the first readable frame sets them). A
+    loader that raises an ``Exception`` marks that frame unreadable: it is reported and skipped.
+    """
+
+    def __init__(self, ids: Sequence[str], load: Callable[[int], Any]):
+        ids = [str(i) for i in ids]
+        if not ids:
+            raise ValueError("dataset: expected at least one frame, got none")
+        if len(set(ids)) != len(ids):
+            dup = sorted({i for i in ids if ids.count(i) > 1})
+            raise ValueError(f"dataset: frame ids must be unique, got duplicates {dup[:5]}")
+        self.ids = ids
+        self.load = load
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    @classmethod
+    def from_arrays(cls, frames, ids: Sequence[str] | None = None) -> "Dataset":
+        """An in-memory batch: ``frames`` is a pytree of arrays with a leading frame axis."""
+        leaves = jax.tree_util.tree_leaves(frames)
+        if not leaves:
+            raise ValueError("frames: expected a pytree of arrays with a leading frame axis, got no arrays")
+        n = int(np.shape(leaves[0])[0]) if np.ndim(leaves[0]) else 0
+        if any(np.ndim(x) == 0 or np.shape(x)[0] != n for x in leaves):
+            raise ValueError(f"frames: every leaf needs the same leading frame axis, got shapes "
+                             f"{[np.shape(x) for x in leaves]}")
+        host = jax.tree_util.tree_map(np.asarray, frames)
+        ids = [f"{i:06d}" for i in range(n)] if ids is None else list(ids)
+        if len(ids) != n:
+            raise ValueError(f"ids: expected {n} ids, got {len(ids)}")
+        return cls(ids, lambda i: jax.tree_util.tree_map(lambda x: x[i], host))
+
+    @classmethod
+    def from_files(cls, paths: Sequence, loader: Callable[[Any], Any], ids: Sequence[str] | None = None
+                   ) -> "Dataset":
+        """Frames read lazily by ``loader(path)``; ids default to the paths as given."""
+        paths = list(paths)
+        return cls([str(p) for p in paths] if ids is None else ids, lambda i: loader(paths[i]))
+
+
+@dataclass
+class SweepResult:
+    """What :func:`run_sweep` returns.
+
+    Attributes:
+        table: the tidy table (every row of the sweep, including rows a resumed run found done).
+        grid: the expanded grid (``grid.points[i]`` is config ``i``).
+        skipped_frames: ``[(frame id, reason)]`` of unreadable frames.
+        stats: timings and sizes for logs (never written into the table): ``traces``, ``chunks_computed``,
+            ``chunks_skipped``, ``items_computed``, ``seconds``, ``items_per_s``, ``frames_per_chunk``,
+            ``configs_per_chunk`` (per group), ``chunk_bytes`` (per device, per group), ``devices``.
+        path: the table file, or None.
+    """
+
+    table: Table
+    grid: Grid
+    skipped_frames: list
+    stats: dict
+    path: Any = None
+
+    def best(self, metric: str, *, maximize: bool = True) -> dict:
+        from .plots import best_configs
+
+        return best_configs(self.table, metric=metric, maximize=maximize)[metric]
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# loading in the background
+
+
+class _Kill:
+    """Sentinel wrapper for a BaseException raised in the loader thread (re-raised in the caller's thread)."""
+
+    def __init__(self, exc):
+        self.exc = exc
+
+
+@dataclass
+class _Block:
+    index: int
+    frames: Any            # device pytree (F, ...)
+    mask: Any              # device bool (F,)
+    ids: list              # ids of the valid frames, in order
+    first_source: int      # dataset position of the first source this block consumed
+    next_source: int       # dataset position after the last source it consumed
+
+
+def _spec(tree):
+    return jax.tree_util.tree_map(lambda x: (np.shape(x), np.asarray(x).dtype), tree)
+
+
+def _load_one(dataset: Dataset, i: int, spec_tree, skipped: list):
+    fid = dataset.ids[i]
+    try:
+        frame = dataset.load(i)
+        frame = jax.tree_util.tree_map(np.asarray, frame)
+    except Exception as e:  # noqa: BLE001 - an unreadable frame is reported and skipped, never fatal
+        reason = f"{type(e).__name__}: {e}"
+        skipped.append((fid, reason))
+        warnings.warn(f"sweep: skipping unreadable frame {fid!r} ({reason})", stacklevel=3)
+        log.warning("skipping unreadable frame %s (%s)", fid, reason)
+        return None
+    if spec_tree is not None:
+        got = jax.tree_util.tree_structure(frame), _spec(frame)
+        want = jax.tree_util.tree_structure(spec_tree[0]), spec_tree[1]
+        if got != want:
+            reason = f"shape/dtype {got[1]} differs from the first frame's {want[1]}"
+            skipped.append((fid, reason))
+            warnings.warn(f"sweep: skipping frame {fid!r} ({reason})", stacklevel=3)
+            log.warning("skipping frame %s (%s)", fid, reason)
+            return None
+    return frame
+
+
+class _Loader:
+    """Assembles blocks of ``F`` readable frames in a thread, ``prefetch`` blocks ahead, and puts them on the
+    devices (replicated)."""
+
+    def __init__(self, dataset, start: int, first_frame, spec_tree, frames_per_chunk: int, prefetch: int,
+                 sharding, skipped: list):
+        self.q: queue.Queue = queue.Queue(maxsize=max(1, prefetch))
+        self.stop = threading.Event()
+        self.args = (dataset, start, first_frame, spec_tree, frames_per_chunk, sharding, skipped)
+        self.thread = threading.Thread(target=self._run, name="floorjax-sweep-loader", daemon=True)
+        self.thread.start()
+
+    def _put(self, item) -> bool:
+        while not self.stop.is_set():
+            try:
+                self.q.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def _run(self):
+        dataset, start, first, spec_tree, F, sharding, skipped = self.args
+        try:
+            pending = [] if first is None else [(dataset.ids[start - 1], first)]
+            block_first = start - 1 if first is not None else start
+            b = 0
+            i = start
+            n = len(dataset)
+            while True:
+                while len(pending) < F and i < n:
+                    fr = _load_one(dataset, i, spec_tree, skipped)
+                    i += 1
+                    if fr is not None:
+                        pending.append((dataset.ids[i - 1], fr))
+                if not pending:
+                    break
+                ids = [p[0] for p in pending]
+                frames = [p[1] for p in pending]
+                mask = np.zeros(F, bool)
+                mask[: len(frames)] = True
+                frames = frames + [frames[-1]] * (F - len(frames))
+                stacked = jax.tree_util.tree_map(lambda *xs: np.stack(xs), *frames)
+                dev = jax.device_put(stacked, sharding)
+                devm = jax.device_put(mask, sharding)
+                if not self._put(_Block(b, dev, devm, ids, block_first, i)):
+                    return
+                b += 1
+                block_first = i
+                pending = []
+                if i >= n:
+                    break
+            self._put(None)
+        except BaseException as e:  # noqa: BLE001 - forwarded to the caller's thread and re-raised there
+            self._put(_Kill(e))
+
+    def __iter__(self):
+        while True:
+            item = self.q.get()
+            if item is None:
+                return
+            if isinstance(item, _Kill):
+                raise item.exc
+            yield item
+
+    def close(self):
+        self.stop.set()
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# compiled chunk functions
+
+
+@dataclass
+class _Group:
+    index: int
+    static: dict
+    config_idx: list          # config indices (into grid.points)
+    cfg: Any                  # base config with the static values in place
+    C: int = 0                # configs per chunk (global, a multiple of the device count)
+    blocks: list = field(default_factory=list)   # per config block: (indices, traced device arrays)
+    compiled: Any = None
+    init_compiled: Any = None
+    cfg_dev: Any = None
+    chunk_bytes: int = 0
+
+
+def _chunk_function(stage: Stage, traced_keys, counter: dict, mesh, b: int, fb: int):
+    """``f(tv, state, frames, fmask, cfg) -> (metrics {name: (C, F)}, state)`` for one static group (``cfg`` is
+    the group's base config: its static values are part of the compiled function, its leaves arguments).
+
+    Each device (``shard_map`` over the config axis) loops (``lax.map``) over micro-batches of ``b`` configs and
+    ``fb`` frames and vmaps only inside one micro-batch, so the compiled arithmetic of every item is the same
+    whatever the chunk size or the device count: the table does not depend on them (XLA picks different fusions,
+    hence different float roundings, for different batch shapes).
+    """
+    prepare = stage.prepare if stage.prepare is not None else (lambda fr, cfg: fr)
+
+    def split(x, n):
+        return x.reshape((x.shape[0] // n, n) + x.shape[1:])
+
+    def local(tv, state, frames, fmask, cfg_g):
+        def cfg_of(t):
+            return with_traced(cfg_g, {k: t[k] for k in traced_keys})
+
+        F = fmask.shape[0]
+        feats = jax.lax.map(lambda fm: jax.vmap(lambda fr: prepare(fr, cfg_g))(fm),
+                            jax.tree_util.tree_map(lambda x: split(x, fb), frames))  # (F/fb, fb, ...)
+        tv_mb = jax.tree_util.tree_map(lambda x: split(x, b), tv)
+        if not stage.sequential:
+            def cfg_block(tvb):
+                def frame_block(fe):
+                    return jax.vmap(lambda t: jax.vmap(lambda f: stage.evaluate(f, cfg_of(t)))(fe))(tvb)
+
+                out = jax.lax.map(frame_block, feats)  # (F/fb, b, fb)
+                return jax.tree_util.tree_map(lambda o: jnp.swapaxes(o, 0, 1).reshape((b, F)), out)
+
+            mets = jax.lax.map(cfg_block, tv_mb)  # (C/b, b, F)
+            return jax.tree_util.tree_map(lambda o: o.reshape((-1, F)), mets), state
+
+        flat = jax.tree_util.tree_map(lambda x: x.reshape((F,) + x.shape[2:]), feats)
+        st_mb = jax.tree_util.tree_map(lambda x: split(x, b), state)
+
+        def cfg_block(args):
+            tvb, stb = args
+
+            def body(st, xs):
+                fe, m = xs
+                st2, met = jax.vmap(lambda t, si: stage.step(si, fe, cfg_of(t)))(tvb, st)
+                st2 = jax.tree_util.tree_map(lambda a, c: jnp.where(m, a, c), st2, st)
+                return st2, met
+
+            st_end, mets = jax.lax.scan(body, stb, (flat, fmask))  # mets (F, b)
+            return jax.tree_util.tree_map(lambda o: jnp.swapaxes(o, 0, 1), mets), st_end
+
+        mets, st = jax.lax.map(cfg_block, (tv_mb, st_mb))
+        merge = lambda x: x.reshape((-1,) + x.shape[2:])  # noqa: E731
+        return jax.tree_util.tree_map(merge, mets), jax.tree_util.tree_map(merge, st)
+
+    sharded = jax.shard_map(local, mesh=mesh, in_specs=(PartitionSpec(AXIS), PartitionSpec(AXIS),
+                                                         PartitionSpec(), PartitionSpec(), PartitionSpec()),
+                            out_specs=(PartitionSpec(AXIS), PartitionSpec(AXIS)), check_vma=False)
+
+    def chunk(tv, state, frames, fmask, cfg):
+        counter["traces"] += 1
+        return sharded(tv, state, frames, fmask, cfg)
+
+    return chunk
+
+
+_COMPILED: dict = {}  # compiled chunk functions, reused by later sweeps in this process (same stage and shapes)
+_INITS: dict = {}
+_CACHE_SIZE = 64
+
+
+def _spec_key(tree):
+    leaves, treedef = jax.tree_util.tree_flatten(tree)
+    return treedef, tuple((tuple(x.shape), np.dtype(x.dtype).str) for x in leaves)
+
+
+def _nbytes(tree) -> int:
+    return int(sum(np.prod(x.shape) * np.dtype(x.dtype).itemsize for x in jax.tree_util.tree_leaves(tree)))
+
+
+def _memory_of(compiled, fallback_args) -> int:
+    try:
+        m = compiled.memory_analysis()
+    except Exception:  # noqa: BLE001 - some backends do not report; fall back to array sizes
+        m = None
+    if m is None:
+        return 4 * _nbytes(fallback_args)
+    return int(m.argument_size_in_bytes + m.output_size_in_bytes + m.temp_size_in_bytes
+               - getattr(m, "alias_size_in_bytes", 0))
+
+
+def _abstract(tree, lead: int | None = None):
+    def f(x):
+        if not isinstance(x, jax.ShapeDtypeStruct):
+            x = np.asarray(x)
+        shape = tuple(x.shape) if lead is None else (lead,) + tuple(x.shape)
+        return jax.ShapeDtypeStruct(shape, x.dtype)
+
+    return jax.tree_util.tree_map(f, tree)
+
+
+def _size_by_budget(compile_for, ndev: int, need: int, budget: float, host_bytes: int):
+    """Units (micro-batches of configs per device) that fit ``budget`` (bytes per device): probe at 1 and
+    min(need, 8) units,
+    fit a line, compile the candidate and shrink it while XLA's measured memory is over budget (XLA fuses small
+    batches away, so memory is not exactly linear). Returns ``(per_dev, compiled, bytes per device)``."""
+    cache: dict[int, tuple] = {}
+
+    def mem(c):
+        if c not in cache:
+            comp, args = compile_for(c)
+            cache[c] = (comp, _memory_of(comp, args) // ndev)
+        return cache[c][1]
+
+    avail = budget - host_bytes
+    m1 = mem(1)
+    if m1 > avail:
+        warnings.warn(f"sweep: one micro-batch per device needs ~{m1 + host_bytes} bytes, over the memory budget of "
+                      f"{int(budget)}; running one micro-batch per device anyway (a smaller vmap_block uses less)", stacklevel=3)
+        return 1, cache[1][0], m1
+    if need == 1:
+        return 1, cache[1][0], m1
+    k = min(need, 8)
+    mk = mem(k)
+    slope = max((mk - m1) / (k - 1), 1.0)
+    c = int(max(1, min(need, 1 + (avail - m1) // slope)))
+    for _ in range(4):
+        nblk = math.ceil(need / c)
+        c = math.ceil(need / nblk)  # same number of chunks, least padding
+        if mem(c) <= avail or c == 1:
+            break
+        c = max(1, int(c * avail / mem(c) * 0.9))
+    while mem(c) > avail and c > 1:
+        c = max(1, c // 2)
+    return c, cache[c][0], cache[c][1]
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# the sweep
+
+
+def run_sweep(stage: Stage, dataset: Dataset, grid, *, out=None, resume: bool = False,
+              memory_budget: int | float = 2 * 1024**3, configs_per_chunk: int | None = None,
+              frames_per_chunk: int | None = None, devices: int | Sequence | None = None, progress: bool = True,
+              prefetch: int = 2, flush_seconds: float = 30.0, parquet: bool = False,
+              vmap_block: tuple[int, int] = (8, 8), cache: bool = True) -> SweepResult:
+    """Run ``stage`` for every config of ``grid`` on every frame of ``dataset``.
+
+    Args:
+        stage: the :class:`Stage` to sweep.
+        dataset: a :class:`Dataset` (or a pytree of arrays with a leading frame axis).
+        grid: ``{key: [values]}`` (Cartesian product) or ``[{key: value}, ...]`` (explicit points) over the
+            stage config's fields; validated before anything runs (``ValueError`` naming a bad key or value).
+        out: path of the CSV table (written incrementally and atomically), or None to keep results in memory.
+        resume: continue a killed sweep into ``out``: rows already there (or in its part files) are skipped.
+            Without it an existing table is overwritten.
+        memory_budget: bytes per device for one chunk (arguments, outputs, XLA temporaries) plus the prefetched
+            frame blocks; sets the configs per chunk unless ``configs_per_chunk`` is given.
+        configs_per_chunk: fixed configs per chunk (rounded up to a multiple of ``vmap_block[0]`` x devices).
+        frames_per_chunk: frames per chunk (default: all frames, at most 32; rounded up to a multiple of
+            ``vmap_block[1]``).
+        devices: number of devices (the first N of ``jax.devices()``), a list of devices, or None for all.
+        progress: show a tqdm progress bar (rate and ETA) on stderr.
+        prefetch: frame blocks loaded ahead in the background thread.
+        flush_seconds: rewrite the table from everything done at most this often while running.
+        parquet: also write ``out`` with a ``.parquet`` suffix (needs pyarrow).
+        vmap_block: ``(configs, frames)`` vmapped together on a device; chunks loop over such micro-batches.
+            The table's float roundings depend on it (and on nothing else of the chunking, the devices or the
+            budget), so a resumed sweep must use the same value (checked). Larger blocks suit GPUs.
+        cache: reuse chunk functions compiled by an earlier sweep in this process (same stage functions, config
+            structure, shapes and devices); a stage whose functions read mutable globals should pass False.
+
+    Returns:
+        :class:`SweepResult` with the table, the grid, skipped frames and statistics.
+
+    Raises:
+        ValueError: bad grid keys or values, no readable frame, more devices than available, a resumed table
+            from another sweep, or the stage's own ``check``.
+    """
+    t_start = time.perf_counter()
+    if not isinstance(stage, Stage):
+        raise ValueError(f"stage: expected a floorjax.sweep.Stage, got {type(stage).__name__}")
+    if not isinstance(dataset, Dataset):
+        dataset = Dataset.from_arrays(dataset)
+    grid = make_grid(stage.config, grid, stage.choices)
+    if prefetch < 1:
+        raise ValueError(f"prefetch: expected >= 1, got {prefetch}")
+    if memory_budget <= 0:
+        raise ValueError(f"memory_budget: expected a positive number of bytes, got {memory_budget}")
+
+    # devices and mesh
+    all_devs = jax.devices()
+    if devices is None:
+        devs = list(all_devs)
+    elif isinstance(devices, int):
+        if not 1 <= devices <= len(all_devs):
+            raise ValueError(f"devices: expected 1..{len(all_devs)} (available: {len(all_devs)}), got {devices}")
+        devs = list(all_devs[:devices])
+    else:
+        devs = list(devices)
+    ndev = len(devs)
+    mesh = Mesh(np.array(devs), (AXIS,))
+    shard_c = NamedSharding(mesh, PartitionSpec(AXIS))
+    replicated = NamedSharding(mesh, PartitionSpec())
+
+    # first readable frame: sets the frame spec
+    skipped: list = []
+    first = None
+    start = 0
+    while first is None and start < len(dataset):
+        first = _load_one(dataset, start, None, skipped)
+        start += 1
+    if first is None:
+        raise ValueError(f"dataset: no readable frame among {len(dataset)} ({skipped[:3]} ...)")
+    spec_tree = (first, _spec(first))
+    try:
+        b, fb = (int(v) for v in vmap_block)
+    except (TypeError, ValueError):
+        raise ValueError(f"vmap_block: expected (configs, frames), got {vmap_block!r}") from None
+    if b < 1 or fb < 1:
+        raise ValueError(f"vmap_block: expected positive sizes, got {vmap_block!r}")
+    fb = min(fb, len(dataset))
+    F = int(frames_per_chunk or min(len(dataset), 32))
+    if F < 1:
+        raise ValueError(f"frames_per_chunk: expected >= 1, got {F}")
+    F = math.ceil(F / fb) * fb
+
+    frame_abs = _abstract(first)
+    base_groups = grid.static_groups()
+
+    traced_keys = grid.traced_keys
+    fmt_cfg = [tuple(format_value(p[k]) for k in grid.keys) for p in grid.points]
+    config_index = {c: i for i, c in enumerate(fmt_cfg)}
+    if len(config_index) != len(fmt_cfg):
+        raise ValueError("grid: two configs print the same; values must differ")
+    frame_pos = {fid: i for i, fid in enumerate(dataset.ids)}
+
+    # groups: compile once each, sized by the budget
+    counter = {"traces": 0}
+    frame_block_bytes = _nbytes(_abstract(first, F))
+    groups: list[_Group] = []
+    for gi, (static_vals, idx) in enumerate(base_groups):
+        cfg_g = with_static(stage.config, static_vals)
+        if stage.check is not None:
+            stage.check(cfg_g, first)
+        g = _Group(gi, static_vals, idx, cfg_g)
+        fn = _chunk_function(stage, traced_keys, counter, mesh, b, fb)
+        cfg_dev = jax.device_put(cfg_g, replicated)
+        g.cfg_dev = cfg_dev
+        tv_proto = {k: np.asarray(grid.points[idx[0]][k], dtype=grid.fields[k].dtype) for k in traced_keys}
+        tv_proto["__config__"] = np.asarray(0, np.int32)
+        st_proto = jax.eval_shape(stage.init, cfg_g) if stage.sequential else ()
+        jitted = jax.jit(fn, in_shardings=(shard_c, shard_c, replicated, replicated, replicated),
+                         out_shardings=(shard_c, shard_c))
+
+        def compile_for(C, jitted=jitted, tv_proto=tv_proto, st_proto=st_proto, cfg_g=cfg_g):
+            args = (_abstract(tv_proto, C), _abstract(st_proto, C) if stage.sequential else (),
+                    frame_abs_block, jax.ShapeDtypeStruct((F,), np.bool_), _abstract(cfg_g))
+            key = None
+            if cache:
+                key = (stage.evaluate, stage.step, stage.init, stage.prepare, traced_keys, b, fb,
+                       tuple(d.id for d in devs), _spec_key(args))
+                if key in _COMPILED:
+                    return _COMPILED[key], args
+            comp = jitted.lower(*args).compile()
+            if key is not None:
+                _COMPILED[key] = comp
+                while len(_COMPILED) > _CACHE_SIZE:
+                    _COMPILED.pop(next(iter(_COMPILED)))
+            return comp, args
+
+        frame_abs_block = _abstract(first, F)
+        unit = b * ndev  # configs per chunk come in micro-batches of b per device
+        need = math.ceil(len(idx) / unit)  # units to take the whole group in one chunk
+        if configs_per_chunk is not None:
+            units = max(1, min(math.ceil(int(configs_per_chunk) / unit), need))
+            compiled, args = compile_for(units * unit)
+            g.chunk_bytes = _memory_of(compiled, args) // ndev
+        else:
+            units, compiled, g.chunk_bytes = _size_by_budget(lambda u: compile_for(u * unit), ndev, need,
+                                                             memory_budget, prefetch * frame_block_bytes)
+        g.C = units * unit
+        g.compiled = compiled
+        # config blocks, padded by repeating the last config
+        for s in range(0, len(idx), g.C):
+            blk = idx[s: s + g.C]
+            padded = blk + [blk[-1]] * (g.C - len(blk))
+            tv = {k: np.stack([np.asarray(grid.points[i][k], dtype=grid.fields[k].dtype) for i in padded])
+                  for k in traced_keys}
+            tv["__config__"] = np.asarray(padded, np.int32)
+            g.blocks.append((blk, jax.device_put(tv, shard_c)))
+        if stage.sequential:
+            ikey = (stage.init, traced_keys, tuple(d.id for d in devs))
+            if ikey not in _INITS:
+                _INITS[ikey] = jax.jit(jax.vmap(lambda tv, cfg: stage.init(
+                    with_traced(cfg, {k: tv[k] for k in traced_keys})), in_axes=(0, None)),
+                    in_shardings=(shard_c, replicated), out_shardings=shard_c)
+            g.init_compiled = _INITS[ikey]
+        groups.append(g)
+        log.info("group %d %s: %d configs, %d per chunk, ~%d bytes per device per chunk", gi, static_vals,
+                 len(idx), g.C, g.chunk_bytes)
+    traces_after_compile = counter["traces"]
+
+    # metrics: names and order from the compiled output (no extra trace of the stage)
+    metrics = None
+    for g in groups:
+        met_abs = g.compiled.out_info[0]
+        if not isinstance(met_abs, Mapping) or not met_abs:
+            raise ValueError(f"stage {stage.name!r}: evaluate/step must return a non-empty dict of scalar metrics")
+        bad = {k: v.shape[2:] for k, v in met_abs.items() if v.shape != (g.C, F)}
+        if bad:
+            raise ValueError(f"stage {stage.name!r}: metrics must be scalars per frame and config, got shapes {bad}")
+        names = [str(k) for k in met_abs]
+        if metrics is not None and names != metrics:
+            raise ValueError(f"stage {stage.name!r}: static group {g.static} returns metrics {names}, "
+                             f"others {metrics}")
+        metrics = names
+    metric_pos = {m: i for i, m in enumerate(metrics)}
+
+    journal = Journal(out, grid.keys, resume=resume, meta={"vmap_block": [b, fb], "stage": stage.name})
+    done = journal.done
+    # frames fully done per config (all metrics), for the resume checks
+    full: list[set] = [set() for _ in grid.points]
+    if done:
+        counts: dict[tuple[int, str], int] = {}
+        for key in done:
+            ci = config_index.get(key[1:-1])
+            if ci is not None:
+                counts[(ci, key[0])] = counts.get((ci, key[0]), 0) + 1
+        for (ci, fid), c in counts.items():
+            if c == len(metrics):
+                full[ci].add(fid)
+
+
+    # states of sequential stages, per (group, config block)
+    states = {}
+    if stage.sequential:
+        for g in groups:
+            for j, (_, tv) in enumerate(g.blocks):
+                states[(g.index, j)] = g.init_compiled(tv, g.cfg_dev)
+
+    total = len(grid.points) * len(dataset)
+    n_done0 = sum(len(s) for s in full)
+    from tqdm.auto import tqdm
+
+    bar = tqdm(total=total, initial=n_done0, unit="item", desc=f"sweep {stage.name}", disable=not progress,
+               smoothing=0.1, dynamic_ncols=True)
+    stats = {"chunks_computed": 0, "chunks_skipped": 0, "items_computed": 0, "frames_per_chunk": F,
+             "configs_per_chunk": [g.C for g in groups], "chunk_bytes": [g.chunk_bytes for g in groups],
+             "devices": ndev, "groups": len(groups)}
+    last_flush = time.perf_counter()
+
+    def render() -> str:
+        return journal.render(config_index, frame_pos, metric_pos)
+
+    pending: list = []
+
+    def drain(keep: int) -> None:
+        nonlocal last_flush
+        while len(pending) > keep:
+            blk_cfgs, block, mets = pending.pop(0)
+            host = {m: np.asarray(mets[m]) for m in metrics}
+            rows = []
+            for a, ci in enumerate(blk_cfgs):
+                cf = fmt_cfg[ci]
+                for f, fid in enumerate(block.ids):
+                    for m in metrics:
+                        key = (fid,) + cf + (m,)
+                        if key not in done:
+                            rows.append((key, format_metric(host[m][a, f])))
+                    full[ci].add(fid)
+            journal.add(rows)
+            bar.update(sum(1 for _ in blk_cfgs) * len(block.ids))
+            if out is not None and time.perf_counter() - last_flush > flush_seconds:
+                journal.flush(render())
+                last_flush = time.perf_counter()
+
+    loader = _Loader(dataset, start, first, spec_tree, F, prefetch, replicated, skipped)
+    n_skipped_seen = 0
+    try:
+        for block in loader:
+            remaining = dataset.ids[block.first_source:]
+            for g in groups:
+                for j, (blk_cfgs, tv) in enumerate(g.blocks):
+                    all_done = all(fid in full[ci] for ci in blk_cfgs for fid in block.ids)
+                    if all_done and stage.sequential:
+                        all_done = all(fid in full[ci] for ci in blk_cfgs for fid in remaining
+                                       if fid not in {s[0] for s in skipped})
+                    if all_done:
+                        stats["chunks_skipped"] += 1
+                        continue
+                    st = states.get((g.index, j), ())
+                    mets, st = g.compiled(tv, st, block.frames, block.mask, g.cfg_dev)
+                    if stage.sequential:
+                        states[(g.index, j)] = st
+                    pending.append((blk_cfgs, block, mets))
+                    stats["chunks_computed"] += 1
+                    stats["items_computed"] += len(blk_cfgs) * len(block.ids)
+                    drain(keep=1)
+            if len(skipped) > n_skipped_seen:
+                bar.update((len(skipped) - n_skipped_seen) * len(grid.points))
+                n_skipped_seen = len(skipped)
+        drain(keep=0)
+    finally:
+        loader.close()
+        bar.close()
+
+    text = render()
+    journal.flush(text)
+    journal.close()
+    table = Table.from_csv_text(text)
+    if parquet and out is not None:
+        from pathlib import Path
+
+        from .table import write_parquet
+
+        write_parquet(table, Path(out).with_suffix(".parquet"))
+    secs = time.perf_counter() - t_start
+    stats.update(traces=counter["traces"], traces_compile=traces_after_compile, seconds=secs,
+                 items_per_s=stats["items_computed"] / secs if secs > 0 else float("nan"))
+    log.info("sweep %s: %s", stage.name, stats)
+    return SweepResult(table=table, grid=grid, skipped_frames=list(skipped), stats=stats, path=out)
+
+
+__all__ = ["Stage", "Dataset", "SweepResult", "run_sweep"]

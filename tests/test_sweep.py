@@ -1,0 +1,434 @@
+"""Sweep engine: values vs a numpy loop, compile once across chunks, kill-and-resume byte equality, bad grids,
+unreadable frames, budget sizing, summaries. Tiny stages and frames: the whole file runs in a few seconds."""
+
+from __future__ import annotations
+
+import csv
+import itertools
+import warnings
+from pathlib import Path
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from floorjax import sweep
+from floorjax.sweep.grid import format_value
+
+# ---------------------------------------------------------------------------------------------------------------
+# tiny stages (also imported by test_sweep_multidevice.py's subprocess)
+
+
+class ThresholdConfig(eqx.Module):
+    threshold: jax.Array = eqx.field(converter=jnp.asarray, default=0.5)
+    gain: jax.Array = eqx.field(converter=jnp.asarray, default=1.0)
+    mode: str = eqx.field(static=True, default="gt")
+    pool: int = eqx.field(static=True, default=1)
+
+
+def threshold_evaluate(frame, cfg):
+    x = frame["img"] * cfg.gain
+    if cfg.pool > 1:
+        h, w = x.shape
+        x = x.reshape(h // cfg.pool, cfg.pool, w // cfg.pool, cfg.pool).mean((1, 3))
+    m = x > cfg.threshold if cfg.mode == "gt" else x < cfg.threshold
+    truth = frame["truth"] if cfg.pool == 1 else m  # pooled: compare with itself (precision = recall = 1)
+    tp = jnp.sum(m & truth)
+    precision = tp / jnp.maximum(jnp.sum(m), 1)
+    recall = tp / jnp.maximum(jnp.sum(truth), 1)
+    return {"frac": m.mean(), "mean_above": jnp.sum(jnp.where(m, x, 0.0)) / jnp.maximum(jnp.sum(m), 1),
+            "precision": precision, "recall": recall}
+
+
+def threshold_numpy(img, truth, threshold, gain, mode, pool):
+    x = img.astype(np.float32) * np.float32(gain)
+    if pool > 1:
+        h, w = x.shape
+        x = x.reshape(h // pool, pool, w // pool, pool).mean((1, 3))
+    m = x > np.float32(threshold) if mode == "gt" else x < np.float32(threshold)
+    t = truth if pool == 1 else m
+    tp = (m & t).sum()
+    return {"frac": m.mean(), "mean_above": np.where(m, x, 0).sum() / max(m.sum(), 1),
+            "precision": tp / max(m.sum(), 1), "recall": tp / max(t.sum(), 1)}
+
+
+def threshold_stage():
+    return sweep.Stage("threshold", ThresholdConfig(), evaluate=threshold_evaluate,
+                       choices={"mode": ("gt", "lt")})
+
+
+class AdaptConfig(eqx.Module):
+    """A sequential toy: a threshold that grows by ``rate`` whenever more than ``target`` of the pixels pass."""
+
+    threshold: jax.Array = eqx.field(converter=jnp.asarray, default=0.3)
+    rate: jax.Array = eqx.field(converter=jnp.asarray, default=1.1)
+    target: float = eqx.field(static=True, default=0.5)
+
+
+def adapt_init(cfg):
+    return {"t": jnp.asarray(cfg.threshold, jnp.float32)}
+
+
+def adapt_step(state, frame, cfg):
+    frac = jnp.mean(frame["img"] > state["t"])
+    t = jnp.where(frac > cfg.target, state["t"] * cfg.rate, state["t"] / cfg.rate)
+    return {"t": t}, {"frac": frac, "t": state["t"]}
+
+
+def adapt_stage():
+    return sweep.Stage("adapt", AdaptConfig(), init=adapt_init, step=adapt_step)
+
+
+def tiny_frames(n=10, size=8, seed=0):
+    rng = np.random.default_rng(seed)
+    img = rng.random((n, size, size), dtype=np.float32)
+    truth = rng.random((n, size, size)) > 0.4
+    return {"img": img, "truth": truth}
+
+
+GRID = {"threshold": [0.2, 0.45, 0.7], "gain": [1.0, 1.5], "mode": ["gt", "lt"], "pool": [1, 2]}
+GRID2 = {"threshold": [0.2, 0.45, 0.7], "gain": [1.0, 1.5], "mode": ["gt", "lt"]}  # 2 static groups: cheaper
+
+
+# ---------------------------------------------------------------------------------------------------------------
+
+
+def _rows(table):
+    return {(r[0], r[1], r[-2]): r for r in table.rows}
+
+
+def test_values_match_numpy_loop(tmp_path):
+    frames = tiny_frames()
+    res = sweep.run_sweep(threshold_stage(), frames, GRID, out=tmp_path / "t.csv", configs_per_chunk=5,
+                          frames_per_chunk=4, progress=False)
+    pts = list(itertools.product(*GRID.values()))
+    assert len(res.grid) == len(pts) == 24
+    assert len(res.table) == 24 * 10 * 4
+    assert res.table.columns == ("config", "frame", "threshold", "gain", "mode", "pool", "metric", "value")
+    rows = _rows(res.table)
+    for ci, (t, g, mode, pool) in enumerate(pts):
+        for f in range(10):
+            ref = threshold_numpy(frames["img"][f], frames["truth"][f], t, g, mode, pool)
+            for m, v in ref.items():
+                r = rows[(ci, f"{f:06d}", m)]
+                assert r[2:6] == (t, g, mode, pool)
+                np.testing.assert_allclose(r[-1], v, rtol=1e-6, atol=1e-7, err_msg=f"{ci} {f} {m}")
+    # the file is the table
+    assert sweep.Table.read_csv(tmp_path / "t.csv").rows == res.table.rows
+    assert not (tmp_path / ".t.csv.parts").exists()
+
+
+def test_compiles_once_per_static_group_across_padded_chunks():
+    # 3 thresholds x 2 gains = 6 configs in chunks of 4 (last padded), 10 frames in chunks of 4 (last padded)
+    grid = {"threshold": [0.2, 0.45, 0.7], "gain": [1.0, 1.5], "pool": [1, 2]}
+    res = sweep.run_sweep(threshold_stage(), tiny_frames(), grid, configs_per_chunk=4, frames_per_chunk=4,
+                          vmap_block=(2, 2), progress=False, cache=False)
+    assert res.stats["groups"] == 2
+    assert res.stats["chunks_computed"] == 2 * 2 * 3
+    assert res.stats["traces"] == 2, "each static group must trace (compile) exactly once"
+    assert len(res.table) == 12 * 10 * 4
+
+
+def test_compile_once_with_equinox_guard():
+    # the same property checked with equinox's own retrace guard around the stage function
+    calls = eqx.debug.assert_max_traces(threshold_evaluate, max_traces=1)
+    stage = sweep.Stage("guarded", ThresholdConfig(), evaluate=calls)
+    sweep.run_sweep(stage, tiny_frames(n=7), {"threshold": [0.1, 0.2, 0.3, 0.4, 0.5]}, configs_per_chunk=2,
+                    frames_per_chunk=2, vmap_block=(2, 2), progress=False, cache=False)
+
+
+def test_in_memory_equals_file_and_runs_are_byte_identical(tmp_path):
+    # the table depends on vmap_block only, not on the chunk sizes
+    a = sweep.run_sweep(threshold_stage(), tiny_frames(), GRID2, out=tmp_path / "a.csv", configs_per_chunk=2,
+                        frames_per_chunk=4, vmap_block=(2, 2), progress=False)
+    b = sweep.run_sweep(threshold_stage(), tiny_frames(), GRID2, out=tmp_path / "b.csv", configs_per_chunk=8,
+                        frames_per_chunk=10, vmap_block=(2, 2), progress=False)
+    c = sweep.run_sweep(threshold_stage(), tiny_frames(), GRID2, progress=False, vmap_block=(2, 2))
+    assert (tmp_path / "a.csv").read_bytes() == (tmp_path / "b.csv").read_bytes()
+    assert a.table.rows == b.table.rows == c.table.rows
+    text = (tmp_path / "a.csv").read_text()
+    assert "time" not in text.splitlines()[0]
+
+
+class _Kill(BaseException):
+    """Stands in for SIGKILL: not an Exception, so the engine does not treat it as an unreadable frame."""
+
+
+def _killing(frames, after):
+    n = len(frames["img"])
+    count = {"n": 0}
+
+    def load(i):
+        count["n"] += 1
+        if count["n"] > after:
+            raise _Kill(f"killed while loading frame {i}")
+        return {k: v[i] for k, v in frames.items()}
+
+    return sweep.Dataset([f"{i:06d}" for i in range(n)], load)
+
+
+@pytest.mark.parametrize("stage_fn, grid", [
+    (threshold_stage, GRID),
+    (adapt_stage, {"threshold": [0.2, 0.5], "rate": [1.05, 1.2, 1.5], "target": [0.4, 0.6]}),
+], ids=["stateless", "sequential"])
+def test_kill_and_resume_gives_the_uninterrupted_table(tmp_path, stage_fn, grid):
+    frames = tiny_frames(n=12)
+    kw = dict(configs_per_chunk=4, frames_per_chunk=4, vmap_block=(2, 2), progress=False)
+    full = sweep.run_sweep(stage_fn(), frames, grid, out=tmp_path / "full.csv", **kw)
+    out = tmp_path / "killed.csv"
+    with pytest.raises(_Kill):
+        # frame blocks of 4: dies while loading the third block, with earlier chunks journalled
+        sweep.run_sweep(stage_fn(), _killing(frames, after=9), grid, out=out, **kw)
+    parts = list((tmp_path / ".killed.csv.parts").glob("part-*.csv"))
+    assert parts, "chunks finished before the kill must be journalled"
+    res = sweep.run_sweep(stage_fn(), frames, grid, out=out, resume=True, **kw)
+    assert out.read_bytes() == (tmp_path / "full.csv").read_bytes()
+    if stage_fn is threshold_stage:
+        # a stateless stage skips every journalled chunk; a sequential one replays unfinished config blocks from
+        # the first frame (to rebuild the carried state) but rewrites no row
+        assert res.stats["chunks_skipped"] > 0
+        assert res.stats["items_computed"] < full.stats["items_computed"]
+    # a second resume finds everything done and changes nothing
+    again = sweep.run_sweep(stage_fn(), frames, grid, out=out, resume=True, **kw)
+    assert again.stats["chunks_computed"] == 0
+    assert out.read_bytes() == (tmp_path / "full.csv").read_bytes()
+
+
+def test_resume_with_other_chunking_and_partial_parts(tmp_path):
+    frames = tiny_frames(n=12)
+    full = tmp_path / "full.csv"
+    sweep.run_sweep(threshold_stage(), frames, GRID2, out=full, vmap_block=(2, 2), progress=False)
+    out = tmp_path / "t.csv"
+    with pytest.raises(_Kill):
+        sweep.run_sweep(threshold_stage(), _killing(frames, after=5), GRID2, out=out, configs_per_chunk=2,
+                        frames_per_chunk=2, vmap_block=(2, 2), progress=False)
+    with pytest.raises(ValueError, match="same settings"):
+        sweep.run_sweep(threshold_stage(), frames, GRID2, out=out, resume=True, vmap_block=(4, 2), progress=False)
+    sweep.run_sweep(threshold_stage(), frames, GRID2, out=out, resume=True, configs_per_chunk=6,
+                    frames_per_chunk=6, vmap_block=(2, 2), progress=False)
+    assert out.read_bytes() == full.read_bytes()
+
+
+def test_resume_refuses_a_table_from_another_sweep(tmp_path):
+    out = tmp_path / "t.csv"
+    sweep.run_sweep(threshold_stage(), tiny_frames(n=3), {"threshold": [0.2]}, out=out, progress=False)
+    with pytest.raises(ValueError, match="columns"):
+        sweep.run_sweep(threshold_stage(), tiny_frames(n=3), {"gain": [1.0]}, out=out, resume=True,
+                        progress=False)
+    with pytest.raises(ValueError, match="not part of this sweep"):
+        sweep.run_sweep(threshold_stage(), tiny_frames(n=3), {"threshold": [0.3]}, out=out, resume=True,
+                        progress=False)
+
+
+def test_subprocess_sigkill_then_resume(tmp_path):
+    """A real kill: a child process is SIGKILLed while sweeping; the resumed table equals the uninterrupted one."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "k.csv"
+    code = f"""
+import sys, time
+sys.path.insert(0, {str(Path(__file__).parent)!r})
+import test_sweep as T
+from floorjax import sweep
+frames = T.tiny_frames(n=12)
+def load(i):
+    time.sleep(0.15)   # slow loading: the parent kills us part-way
+    return {{k: v[i] for k, v in frames.items()}}
+ds = sweep.Dataset([f"{{i:06d}}" for i in range(12)], load)
+sweep.run_sweep(T.threshold_stage(), ds, T.GRID2, out={str(out)!r}, configs_per_chunk=6, frames_per_chunk=2,
+                vmap_block=(2, 2), progress=False, prefetch=1)
+print("finished")
+"""
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    parts = tmp_path / ".k.csv.parts"
+    deadline = time.time() + 60
+    while time.time() < deadline and proc.poll() is None:
+        if parts.is_dir() and len(list(parts.glob("part-*.csv"))) >= 4:
+            break
+        time.sleep(0.05)
+    if proc.poll() is None:
+        os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert proc.returncode == -signal.SIGKILL, proc.stderr.read().decode()[-2000:]
+    frames = tiny_frames(n=12)
+    res = sweep.run_sweep(threshold_stage(), frames, GRID2, out=out, resume=True, configs_per_chunk=6,
+                          frames_per_chunk=2, vmap_block=(2, 2), progress=False)
+    assert res.stats["chunks_skipped"] > 0
+    full = sweep.run_sweep(threshold_stage(), frames, GRID2, out=tmp_path / "full.csv", vmap_block=(2, 2),
+                           progress=False)
+    assert out.read_bytes() == (tmp_path / "full.csv").read_bytes()
+    assert len(full.table) == 12 * 12 * 4
+
+
+def test_sequential_stage_matches_python_loop():
+    frames = tiny_frames(n=9)
+    grid = {"threshold": [0.2, 0.5], "rate": [1.05, 1.3]}
+    res = sweep.run_sweep(adapt_stage(), frames, grid, configs_per_chunk=2, frames_per_chunk=4,
+                          vmap_block=(1, 2), progress=False)
+    rows = _rows(res.table)
+    for ci, (t0, rate) in enumerate(itertools.product(*grid.values())):
+        t = np.float32(t0)
+        for f in range(9):
+            frac = np.mean(frames["img"][f] > t)
+            np.testing.assert_allclose(rows[(ci, f"{f:06d}", "t")][-1], t, rtol=1e-6)
+            np.testing.assert_allclose(rows[(ci, f"{f:06d}", "frac")][-1], frac, rtol=1e-6)
+            t = np.float32(t * np.float32(rate)) if frac > 0.5 else np.float32(t / np.float32(rate))
+
+
+def test_budget_sizes_chunks_and_keeps_the_table(tmp_path):
+    frames = tiny_frames()
+    grid = {"threshold": sweep.linspace_values(0.0, 1.0, 40)}
+    kw = dict(vmap_block=(2, 2), frames_per_chunk=10, progress=False)
+    big = sweep.run_sweep(threshold_stage(), frames, grid, memory_budget=2 * 1024**3, **kw)
+    budget = 12_000
+    small = sweep.run_sweep(threshold_stage(), frames, grid, memory_budget=budget, **kw)
+    assert big.stats["configs_per_chunk"] == [40]
+    assert 2 <= small.stats["configs_per_chunk"][0] < 40
+    frame_block = 10 * 8 * 8 * 5  # float32 image + bool truth
+    assert small.stats["chunk_bytes"][0] + 2 * frame_block <= budget
+    assert small.table.rows == big.table.rows
+    with pytest.warns(UserWarning, match="over the memory budget"):
+        sweep.run_sweep(threshold_stage(), frames, {"threshold": [0.1, 0.2]}, memory_budget=100, **kw)
+
+
+def test_unreadable_and_odd_frames_are_reported_and_skipped():
+    frames = tiny_frames(n=6)
+
+    def load(i):
+        if i == 2:
+            raise OSError("corrupt file")
+        if i == 4:
+            return {"img": np.zeros((4, 4), np.float32), "truth": np.zeros((4, 4), bool)}  # wrong shape
+        return {k: v[i] for k, v in frames.items()}
+
+    ids = [f"f{i}" for i in range(6)]
+    with pytest.warns(UserWarning, match="skipping"):
+        res = sweep.run_sweep(threshold_stage(), sweep.Dataset(ids, load), {"threshold": [0.3, 0.6]},
+                              frames_per_chunk=2, progress=False)
+    assert [s[0] for s in res.skipped_frames] == ["f2", "f4"]
+    assert "corrupt file" in res.skipped_frames[0][1]
+    assert res.table.unique("frame") == ["f0", "f1", "f3", "f5"]
+    assert len(res.table) == 2 * 4 * 4
+    ref = sweep.run_sweep(threshold_stage(), {k: v[[0, 1, 3, 5]] for k, v in frames.items()},
+                          {"threshold": [0.3, 0.6]}, progress=False)
+    assert [r[2:] for r in ref.table.rows] == [r[2:] for r in res.table.rows]
+
+
+def test_no_readable_frame_is_an_error():
+    def load(i):
+        raise OSError("gone")
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        with pytest.raises(ValueError, match="no readable frame"):
+            sweep.run_sweep(threshold_stage(), sweep.Dataset(["a", "b"], load), {}, progress=False)
+
+
+@pytest.mark.parametrize("grid, match", [
+    ({"thresold": [0.1]}, r"unknown key 'thresold'.*threshold \(traced\).*mode \(static\)"),
+    ({"threshold": ["high"]}, r"grid\['threshold'\]: traced field expects a number"),
+    ({"threshold": [True]}, r"grid\['threshold'\]: traced field expects a number"),
+    ({"threshold": [float("nan")]}, r"finite"),
+    ({"threshold": [[0.1, 0.2]]}, r"shape"),
+    ({"mode": [3]}, r"grid\['mode'\]: static field expects a str"),
+    ({"mode": ["between"]}, r"expected one of \('gt', 'lt'\)"),
+    ({"pool": [2.5]}, r"grid\['pool'\]: static field expects a int"),
+    ({"pool": []}, r"at least one value"),
+    ([{"threshold": 0.1}, {"gain": 2.0}], r"every point needs the keys"),
+    ("threshold=0.1", r"expected a dict"),
+])
+def test_bad_grids_are_rejected_before_running(grid, match):
+    ran = []
+
+    def load(i):
+        ran.append(i)
+        return {k: v[i] for k, v in tiny_frames(n=2).items()}
+
+    with pytest.raises(ValueError, match=match):
+        sweep.run_sweep(threshold_stage(), sweep.Dataset(["a", "b"], load), grid, progress=False)
+    assert not ran, "nothing may run (not even loading) before the grid is validated"
+
+
+def test_explicit_points_and_nested_and_static_tuple_fields():
+    class Inner(eqx.Module):
+        k: jax.Array = eqx.field(converter=jnp.asarray, default=2.0)
+
+    class Outer(eqx.Module):
+        size: tuple = eqx.field(static=True, default=(4, 4))
+        inner: Inner = Inner()
+
+    def ev(frame, cfg):
+        x = frame["img"][: cfg.size[0], : cfg.size[1]]
+        return {"s": jnp.sum(x) * cfg.inner.k}
+
+    st = sweep.Stage("nested", Outer(), evaluate=ev)
+    fields = sweep.config_fields(Outer())
+    assert fields["size"].kind == "static" and fields["inner.k"].kind == "traced"
+    pts = [{"size": (2, 3), "inner.k": 1.0}, {"size": (4, 4), "inner.k": 3.0}, {"size": (2, 3), "inner.k": 0.5}]
+    frames = tiny_frames(n=3)
+    res = sweep.run_sweep(st, frames, pts, progress=False)
+    assert res.stats["groups"] == 2
+    assert res.table.column("size")[:3] == ["2x3"] * 3
+    for ci, p in enumerate(pts):
+        for f in range(3):
+            want = frames["img"][f][: p["size"][0], : p["size"][1]].sum() * p["inner.k"]
+            got = res.table.where(config=ci, frame=f"{f:06d}").column("value")[0]
+            np.testing.assert_allclose(got, want, rtol=1e-5)
+    with pytest.raises(ValueError, match="tuple of 2"):
+        sweep.make_grid(Outer(), {"size": [(1, 2, 3)]})
+
+
+def test_multiple_devices_request_is_checked():
+    with pytest.raises(ValueError, match="devices"):
+        sweep.run_sweep(threshold_stage(), tiny_frames(n=2), {}, devices=len(jax.devices()) + 1, progress=False)
+
+
+def test_summaries_best_config_and_figures(tmp_path):
+    frames = tiny_frames()
+    grid = {"threshold": [0.2, 0.45, 0.7], "mode": ["gt", "lt"]}
+    res = sweep.run_sweep(threshold_stage(), frames, grid, progress=False)
+    best = sweep.best_configs(res.table)
+    # reference: mean over frames per config with numpy, argmax
+    for metric in ("frac", "precision", "recall", "mean_above"):
+        means = []
+        for t, mode in itertools.product(*grid.values()):
+            means.append(np.mean([threshold_numpy(frames["img"][f], frames["truth"][f], t, 1.0, mode, 1)[metric]
+                                  for f in range(10)]))
+        assert best[metric]["config"] == int(np.argmax(means))
+        np.testing.assert_allclose(best[metric]["mean"], np.max(means), rtol=1e-5)
+    fr_means = [np.mean([threshold_numpy(frames["img"][f], frames["truth"][f], t, 1.0, mode, 1)["frac"]
+                         for f in range(10)]) for t, mode in itertools.product(*grid.values())]
+    t_min, mode_min = list(itertools.product(*grid.values()))[int(np.argmin(fr_means))]
+    assert res.best("frac", maximize=False)["values"] == {"threshold": t_min, "mode": mode_min}
+    paths = sweep.summary_figures(res.table, tmp_path / "fig", along="threshold", by=("mode",))
+    names = sorted(p.name for p in paths)
+    assert "pr_curves.png" in names and "heatmap_frac.png" in names and "frac_vs_threshold.png" in names
+    for p in paths:
+        assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    frames_, configs, mat = sweep.plots.frame_matrix(res.table, "frac")
+    assert mat.shape == (10, 6) and np.isfinite(mat).all()
+
+
+def test_table_format_is_deterministic():
+    assert format_value(0.1) == "0.1" and format_value((300, 535)) == "300x535" and format_value(3) == "3"
+    assert sweep.linspace_values(2.0, 5.0, 10)[3] == 3.0
+    from floorjax.sweep.table import format_metric
+
+    assert format_metric(np.float32(1 / 3)) == "0.333333343"
+    assert float(format_metric(np.float32(1 / 3))) == float(np.float32(1 / 3)) or \
+        np.float32(float(format_metric(np.float32(1 / 3)))) == np.float32(1 / 3)
+    assert format_metric(np.float32("nan")) == "nan" and format_metric(np.int32(7)) == "7"
+
+
+def test_csv_is_readable_by_the_csv_module(tmp_path):
+    out = tmp_path / "t.csv"
+    sweep.run_sweep(threshold_stage(), tiny_frames(n=2), {"mode": ["gt", "lt"]}, out=out, progress=False)
+    with open(out, newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 2 * 2 * 4 and set(rows[0]) == {"config", "frame", "mode", "metric", "value"}
