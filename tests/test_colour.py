@@ -1,0 +1,105 @@
+"""Colour spaces against OpenCV's cvtColor (conventions in floorjax/colour.py's docstring)."""
+
+import cv2
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from floorjax import colour
+from helpers import assert_close
+
+
+@pytest.fixture(scope="module")
+def float_img():
+    rng = np.random.default_rng(1)
+    x = rng.random((24, 32, 3)).astype(np.float32)
+    # corner cases: black, white, grey, primaries, a hue just below 360, very dark
+    x[0, :8] = [[0, 0, 0], [1, 1, 1], [0.5, 0.5, 0.5], [1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 0, 1e-3], [0.01, 0.02, 0.03]]
+    return x
+
+
+@pytest.fixture(scope="module")
+def u8_img():
+    rng = np.random.default_rng(2)
+    u = rng.integers(0, 256, (64, 64, 3), dtype=np.uint8)
+    u[0, :6] = [[0, 0, 0], [255, 255, 255], [128, 128, 128], [255, 0, 0], [0, 255, 0], [0, 0, 255]]
+    return u
+
+
+def test_hsv_float_matches_opencv(float_img):
+    ref = cv2.cvtColor(float_img, cv2.COLOR_RGB2HSV)
+    got = np.asarray(colour.rgb_to_hsv(float_img))
+    # relative to each channel's range (H 360, S and V 1)
+    err = np.abs(got - ref) / np.array([360.0, 1.0, 1.0])
+    assert np.all(np.isfinite(got))
+    assert err.max() < 1e-3
+
+
+def test_lab_float_matches_opencv_exact_path(float_img):
+    # OpenCV's linear-RGB path (COLOR_LRGB2Lab) evaluates the CIE formulas directly; feed it linearised sRGB
+    lin = np.where(float_img <= 0.04045, float_img / 12.92, ((float_img + 0.055) / 1.055) ** 2.4).astype(np.float32)
+    ref = cv2.cvtColor(lin, cv2.COLOR_LRGB2Lab)
+    got = np.asarray(colour.rgb_to_lab(float_img))
+    err = np.abs(got - ref) / np.array([100.0, 255.0, 255.0])
+    assert err.max() < 1e-3
+
+
+def test_lab_float_close_to_opencv_srgb_path(float_img):
+    # COLOR_RGB2Lab interpolates a 3-D lookup table in OpenCV (fixed point), so it is ~0.4 units off the
+    # formula; floorjax computes the formula. Bound the difference by OpenCV's table error.
+    ref = cv2.cvtColor(float_img, cv2.COLOR_RGB2Lab)
+    got = np.asarray(colour.rgb_to_lab(float_img))
+    assert np.abs(got - ref).max() < 0.6
+
+
+def test_uint8_hsv_within_one_level(u8_img):
+    ref = cv2.cvtColor(u8_img, cv2.COLOR_RGB2HSV).astype(int)
+    got = np.asarray(colour.convert_uint8(u8_img, "hsv")).astype(int)
+    d = np.abs(got - ref)
+    d[..., 0] = np.minimum(d[..., 0], 180 - d[..., 0])  # hue is circular: 0 and 179 are one level apart
+    assert got[..., 0].max() < 180
+    assert d.max() <= 1
+
+
+def test_uint8_lab_within_one_level(u8_img):
+    ref = cv2.cvtColor(u8_img, cv2.COLOR_RGB2Lab).astype(int)
+    got = np.asarray(colour.convert_uint8(u8_img, "lab")).astype(int)
+    d = np.abs(got - ref)
+    # OpenCV's 8-bit Lab interpolates a table: a few very dark colours differ by 2 (measured over all 2^24
+    # colours: 0.017 % of them, at most 3 levels, all with max(R, G, B) < 134)
+    assert (d > 1).mean() < 1e-3
+    assert d.max() <= 3
+    dark = u8_img.max(axis=-1) < 134
+    assert d[~dark].max() <= 1
+
+
+def test_features_scale_conventions(u8_img):
+    f = {s: np.asarray(colour.features(u8_img, s)) for s in colour.SPACES}
+    assert_close(f["rgb"], u8_img.astype(np.float32))
+    ref_hsv = cv2.cvtColor(u8_img.astype(np.float32) / 255.0, cv2.COLOR_RGB2HSV) * np.array([0.5, 255, 255])
+    assert_close(f["hsv"], ref_hsv, rtol=1e-4, atol=2e-3)
+    stacked = np.asarray(colour.all_features(u8_img))
+    assert stacked.shape == (3, 64, 64, 3)
+    assert_close(stacked[2], f["lab"])
+
+
+def test_jit_equals_eager_and_vmap_equals_loop(u8_img):
+    batch = np.stack([u8_img[:16, :16], u8_img[16:32, :16], u8_img[32:48, 16:32]])
+    eager = np.stack([np.asarray(colour.features(batch[0], s)) for s in colour.SPACES])
+    jitted = np.asarray(jax.jit(colour.all_features)(batch[0]))
+    assert_close(jitted, eager, rtol=1e-5, atol=1e-4)
+    vm = np.asarray(jax.jit(jax.vmap(colour.all_features))(batch))
+    loop = np.stack([np.asarray(colour.all_features(im)) for im in batch])
+    assert_close(vm, loop, rtol=1e-5, atol=1e-4)
+
+
+def test_bad_input():
+    with pytest.raises(ValueError, match="space"):
+        colour.features(np.zeros((2, 2, 3), np.uint8), "yuv")
+    with pytest.raises(ValueError, match="rgb"):
+        colour.features(np.zeros((2, 2, 4), np.uint8), "rgb")
+    with pytest.raises(ValueError, match="rgb"):
+        colour.convert_uint8(np.zeros((2, 2, 3), np.float32), "hsv")
+    with pytest.raises(ValueError, match="rgb"):
+        colour.rgb_to_hsv(np.zeros((2, 3), np.int32))

@@ -1,0 +1,100 @@
+"""k-means against scikit-learn's KMeans on the same data and initialisation."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from sklearn.cluster import KMeans
+
+from floorjax import kmeans as K
+from helpers import assert_close
+
+
+@pytest.fixture(scope="module")
+def blobs():
+    rng = np.random.default_rng(0)
+    x = np.concatenate([rng.normal(m, s, (50, 3)) for m, s in [((0, 0, 0), 1.0), ((6, 2, 0), 2.0), ((10, 10, 3), 0.5)]])
+    return x.astype(np.float32)
+
+
+CFG = K.KMeansConfig(k=3, max_iter=100, tol=1e-4)
+N = 150  # every test uses this capacity, so each jitted function compiles once
+KMEANS = jax.jit(K.kmeans)
+LLOYD = jax.jit(K.lloyd)
+PLUSPLUS = jax.jit(K.kmeans_plusplus, static_argnums=3)
+
+
+def test_inertia_matches_sklearn_same_init(blobs, getkey):
+    w = jnp.ones(len(blobs))
+    for _ in range(3):
+        init = PLUSPLUS(getkey(), jnp.asarray(blobs), w, 3)
+        ours = LLOYD(jnp.asarray(blobs), w, init, CFG)
+        sk = KMeans(3, init=np.asarray(init, np.float64), n_init=1, tol=1e-4, max_iter=100, algorithm="lloyd").fit(
+            blobs.astype(np.float64))
+        assert abs(float(ours.inertia) - sk.inertia_) <= 0.01 * sk.inertia_
+        assert bool(ours.converged)
+        # the same partition up to label names
+        assert_close(np.sort(np.asarray(ours.centers), axis=0), np.sort(sk.cluster_centers_, axis=0), rtol=1e-3, atol=1e-3)
+
+
+def test_inertia_close_to_sklearn_best_of_inits(blobs, getkey):
+    res = KMEANS(getkey(), jnp.asarray(blobs), jnp.ones(len(blobs)), CFG)
+    sk = KMeans(3, n_init=10, random_state=0).fit(blobs)
+    assert float(res.inertia) <= 1.01 * sk.inertia_
+
+
+def test_weights_equal_duplicated_points(blobs, getkey):
+    # integer weights == repeating points; zero weight == absent point (the mask)
+    rng = np.random.default_rng(3)
+    wi = rng.integers(0, 3, len(blobs))
+    init = PLUSPLUS(getkey(), jnp.asarray(blobs), jnp.ones(len(blobs)), 3)
+    a = LLOYD(jnp.asarray(blobs), jnp.asarray(wi, jnp.float32), init, CFG)
+    rep = np.repeat(blobs, wi, axis=0)
+    b = K.lloyd(jnp.asarray(rep), jnp.ones(len(rep)), init, CFG)  # another shape: eager
+    assert_close(a.centers, b.centers, rtol=1e-4, atol=1e-4)
+    assert_close(a.inertia, b.inertia, rtol=1e-4)
+    assert float(a.num_points) == len(rep)
+
+
+def test_plusplus_picks_only_weighted_points(blobs, getkey):
+    w = np.zeros(len(blobs), np.float32)
+    w[:10] = 1.0
+    c = np.asarray(PLUSPLUS(getkey(), jnp.asarray(blobs), jnp.asarray(w), 3))
+    for row in c:
+        assert np.any(np.all(np.isclose(blobs[:10], row), axis=1))
+
+
+def test_jit_eager_and_vmap_loop(blobs, getkey):
+    keys = jax.random.split(getkey(), 3)
+    x = jnp.asarray(blobs)
+    w = jnp.ones(N)
+    eager = K.kmeans(keys[0], x, w, CFG)  # op by op (the loops compile on their own)
+    jitted = KMEANS(keys[0], x, w, CFG)
+    assert_close(jitted.centers, eager.centers, rtol=1e-5, atol=1e-5)
+    assert int(jitted.n_iter) == int(eager.n_iter)
+    vm = jax.jit(jax.vmap(lambda k: K.kmeans(k, x, w, CFG)))(keys)
+    for i in range(3):
+        one = KMEANS(keys[i], x, w, CFG)
+        assert_close(vm.centers[i], one.centers, rtol=1e-5, atol=1e-5)
+        assert int(vm.n_iter[i]) == int(one.n_iter)
+
+
+def test_degenerate_inputs_are_defined(getkey):
+    x = jnp.zeros((N, 3))
+    # no weighted point at all
+    r = KMEANS(getkey(), x, jnp.zeros(N), CFG)
+    assert not bool(r.ok) and np.all(np.isfinite(r.centers)) and float(r.inertia) == 0.0
+    # fewer distinct points than k (all identical)
+    r = KMEANS(getkey(), x + 1.0, jnp.ones(N), CFG)
+    assert bool(r.ok) and np.all(np.isfinite(r.centers)) and float(r.inertia) == 0.0
+    # fewer weighted points than k
+    w = jnp.zeros(N).at[3].set(1.0).at[7].set(1.0)
+    r = KMEANS(getkey(), jnp.arange(3.0 * N).reshape(N, 3), w, CFG)
+    assert not bool(r.ok) and np.all(np.isfinite(r.centers)) and float(jnp.sum(r.counts)) == 2.0
+
+
+def test_bad_input(getkey):
+    with pytest.raises(ValueError, match="points"):
+        K.kmeans(getkey(), jnp.zeros((5,)), jnp.ones(5), CFG)
+    with pytest.raises(ValueError, match="weights"):
+        K.kmeans(getkey(), jnp.zeros((5, 3)), jnp.ones(4), CFG)
