@@ -432,3 +432,125 @@ def test_csv_is_readable_by_the_csv_module(tmp_path):
     with open(out, newline="") as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == 2 * 2 * 4 and set(rows[0]) == {"config", "frame", "mode", "metric", "value"}
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# adapters for floorjax's stages
+
+
+def _pcam_inputs(n=4, h=40, w=60, seed=3):
+    from floorjax.sweep import stages
+
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(n):
+        rgb = np.full((h, w, 3), 120, np.uint8)
+        rgb[h // 2:] = rng.integers(100, 140, (h - h // 2, w, 3))  # a floor-ish bottom half
+        rgb[h // 2: h // 2 + 6, 10 * i: 10 * i + 15] = 250  # an obstacle moving right
+        floor = np.zeros((h, w), bool)
+        floor[h // 2:] = True
+        floor[h // 2: h // 2 + 6, 10 * i: 10 * i + 15] = False
+        depth = np.where(rng.random((h, w)) < 0.1, np.nan, 1.0).astype(np.float32)
+        out.append(stages.pcam_frame(rgb, floor, depth))
+    return out
+
+
+def _cell_truth_numpy(mask, known, cfg):
+    from floorjax import pcam
+
+    my, mx, h0, h1 = pcam.fused_weights(mask.shape, cfg.size, cfg.grid)
+    kf = my @ known[h0:h1].astype(np.float64) @ mx.T
+    ff = my @ (mask & known)[h0:h1].astype(np.float64) @ mx.T
+    return ff >= 0.5 * np.maximum(kf, 1e-12), kf >= 0.5
+
+
+def test_pcam_stage_matches_pcam_functions():
+    from floorjax import pcam
+    from floorjax.sweep import stages
+
+    frames = _pcam_inputs()
+    ds = sweep.Dataset([f"f{i}" for i in range(4)], lambda i: frames[i])
+    base = pcam.PcamConfig.paper(size=(20, 30), grid=(5, 3))
+    grid = {"threshold": [10.0, 25.0], "rule": ["algorithm", "text"]}
+    res = sweep.run_sweep(stages.pcam_stage(base), ds, grid, vmap_block=(2, 2), progress=False)
+    assert res.table.unique("metric") == sorted(stages.PCAM_METRICS)
+    stack = np.stack([f["rgb"] for f in frames])
+    run = jax.jit(lambda c: pcam.run(pcam.init(c), stack, c)[1])
+    for ci, p in enumerate(res.grid.points):
+        cfg = sweep.grid.with_static(base, {"rule": p["rule"]})
+        cfg = pcam.with_threshold(cfg, p["threshold"])
+        info = run(cfg)
+        got = res.table.where(config=ci)
+        for f in range(4):
+            rows = {r[-2]: r[-1] for r in got.where(frame=f"f{f}").rows}
+            fm = np.asarray(info.filtered[f])
+            np.testing.assert_allclose(rows["threshold"], float(info.threshold[f]), rtol=1e-6)
+            np.testing.assert_allclose(rows["floor_fraction"], np.mean(fm == 0), rtol=1e-6)
+            truth, scored = _cell_truth_numpy(frames[f]["floor"], frames[f]["known"], cfg)
+            np.testing.assert_allclose(rows["cell_accuracy"], np.mean(((fm == 0) == truth)[scored]), rtol=1e-6)
+
+
+def test_pcam_stage_independent_frames_and_bad_grid():
+    from floorjax import pcam
+    from floorjax.sweep import stages
+
+    frames = _pcam_inputs(n=3)
+    ds = sweep.Dataset(["a", "b", "c"], lambda i: frames[i])
+    base = pcam.PcamConfig.paper(size=(20, 30), grid=(5, 3))
+    res = sweep.run_sweep(stages.pcam_stage(base, sequential=False), ds,
+                          {"threshold": [10.0, 30.0], "grid": [(5, 3), (4, 5)]}, vmap_block=(2, 2), progress=False)
+    assert res.stats["groups"] == 2
+    stack = np.stack([f["rgb"] for f in frames])
+    detect = jax.jit(lambda t, c: pcam.detect_stack(stack, t, c).filtered)
+    for ci, p in enumerate(res.grid.points):
+        cfg = sweep.grid.with_static(base, {"grid": p["grid"]})
+        fms = np.asarray(detect(p["threshold"], cfg))
+        for f in range(3):
+            got = res.table.where(config=ci, frame="abc"[f], metric="floor_fraction").column("value")[0]
+            np.testing.assert_allclose(got, np.mean(fms[f] == 0), rtol=1e-6)
+    with pytest.raises(ValueError, match="rule"):
+        sweep.run_sweep(stages.pcam_stage(base), ds, {"rule": ["sometimes"]}, progress=False)
+    with pytest.raises(ValueError, match="grid"):
+        sweep.run_sweep(stages.pcam_stage(base), ds, {"grid": [(50, 3)]}, progress=False)
+
+
+def test_colour_stage_matches_segment_sweep_frame():
+    from floorjax import segment as S
+    from floorjax.sweep import stages
+
+    rng = np.random.default_rng(5)
+    h, w = 24, 32
+    frames = []
+    for i in range(3):
+        rgb = rng.integers(0, 255, (h, w, 3)).astype(np.uint8)
+        rgb[h // 2:] = (rng.normal(0, 6, (h - h // 2, w, 3)) + [90, 110, 70 + 10 * i]).clip(0, 255).astype(np.uint8)
+        truth = np.zeros((h, w), bool)
+        truth[h // 2:] = True
+        inp = S.SweepInputs(rgb, truth & (rng.random((h, w)) < 0.7), np.ones((h, w), bool), truth,
+                            rng.random((h, w)) < 0.9, np.zeros((h, w), bool))
+        frames.append(stages.colour_frame(inp))
+    ds = sweep.Dataset(["a", "b", "c"], lambda i: frames[i])
+    cfg = S.SegmentConfig(k=2, stride=1, use_roi=False, space="lab")
+    ths = [1.5, 3.0, 6.0]
+    # one space keeps the test fast (each space compiles its own k-means); spaces are static groups like any other
+    res = sweep.run_sweep(stages.colour_stage(cfg), ds, {"space": ["lab"], "threshold": ths},
+                          vmap_block=(3, 2), progress=False)
+    ref_fn = jax.jit(S.sweep_frame, static_argnames="spaces")
+    for si, sp in enumerate(["lab"]):
+        for f in range(3):
+            inp = S.SweepInputs(*(jnp.asarray(frames[f][k]) for k in S.SweepInputs._fields))
+            ref = ref_fn(jax.random.key(0), inp, jnp.asarray([ths], jnp.float32), cfg, spaces=(sp,))
+            for ti, t in enumerate(ths):
+                got = res.table.where(config=si * 3 + ti, frame="abc"[f])
+                vals = {r[-2]: r[-1] for r in got.rows}
+                for m in ("precision", "recall", "f", "iou"):
+                    np.testing.assert_allclose(vals[m], float(getattr(ref, m)[0, ti]), rtol=1e-5, atol=1e-6)
+    # sweeping a fitting knob refits per config (prepare folded in), still matching the direct computation
+    res2 = sweep.run_sweep(stages.colour_stage(cfg), ds, {"reg": [0.5, 4.0], "threshold": [3.0]},
+                           vmap_block=(2, 2), progress=False)
+    for ci, reg in enumerate([0.5, 4.0]):
+        c = sweep.grid.with_traced(cfg, {"reg": reg})
+        inp = S.SweepInputs(*(jnp.asarray(frames[0][k]) for k in S.SweepInputs._fields))
+        ref = ref_fn(jax.random.key(0), inp, jnp.asarray([[3.0]], jnp.float32), c, spaces=(cfg.space,))
+        got = res2.table.where(config=ci, frame="a", metric="f").column("value")[0]
+        np.testing.assert_allclose(got, float(ref.f[0, 0]), rtol=1e-5, atol=1e-6)

@@ -30,6 +30,7 @@ Multi-host (``jax.distributed``) runs are not wired in: the engine builds its me
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import queue
@@ -76,7 +77,9 @@ class Stage:
         prepare: optional ``prepare(frame, cfg) -> features``: the config-independent part of the stage (e.g.
             colour conversion, grid means), computed once per frame and static group and handed to
             ``evaluate``/``step`` in place of the frame. It may read only the config's *static* fields (its
-            traced leaves are the base config's, not the swept values).
+            traced leaves are the base config's, not the swept values), unless listed in ``prepare_uses``.
+        prepare_uses: traced keys that ``prepare`` reads; when a grid sweeps one of them, ``prepare`` runs per
+            config inside ``evaluate``/``step`` instead (correct, slower).
     """
 
     name: str
@@ -87,6 +90,7 @@ class Stage:
     choices: Mapping[str, Sequence] = field(default_factory=dict)
     check: Callable | None = None
     prepare: Callable | None = None
+    prepare_uses: tuple = ()
 
     def __post_init__(self):
         if (self.evaluate is None) == (self.step is None):
@@ -367,6 +371,22 @@ def _chunk_function(stage: Stage, traced_keys, counter: dict, mesh, b: int, fb: 
     return chunk
 
 
+_FUSED: dict = {}
+
+
+def _fused(stage: Stage) -> Stage:
+    """``stage`` with ``prepare`` folded into ``evaluate``/``step`` (run per config); memoised so compiled chunk
+    functions stay reusable."""
+    key = (stage.prepare, stage.evaluate, stage.step)
+    if key not in _FUSED:
+        p, e, s = stage.prepare, stage.evaluate, stage.step
+        ev = None if e is None else (lambda fr, c: e(p(fr, c), c))
+        st = None if s is None else (lambda state, fr, c: s(state, p(fr, c), c))
+        _FUSED[key] = (ev, st)
+    ev, st = _FUSED[key]
+    return dataclasses.replace(stage, prepare=None, evaluate=ev, step=st)
+
+
 _COMPILED: dict = {}  # compiled chunk functions, reused by later sweeps in this process (same stage and shapes)
 _INITS: dict = {}
 _CACHE_SIZE = 64
@@ -486,6 +506,8 @@ def run_sweep(stage: Stage, dataset: Dataset, grid, *, out=None, resume: bool = 
     if not isinstance(dataset, Dataset):
         dataset = Dataset.from_arrays(dataset)
     grid = make_grid(stage.config, grid, stage.choices)
+    if stage.prepare is not None and set(grid.traced_keys) & set(stage.prepare_uses):
+        stage = _fused(stage)
     if prefetch < 1:
         raise ValueError(f"prefetch: expected >= 1, got {prefetch}")
     if memory_budget <= 0:

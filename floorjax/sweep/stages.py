@@ -1,0 +1,227 @@
+"""Sweep adapters for floorjax's stages: PCAM floor detection and colour floor segmentation.
+
+Each ``*_stage()`` returns a :class:`~floorjax.sweep.engine.Stage`; grid keys are the stage config's fields
+(:class:`floorjax.pcam.PcamConfig`, :class:`floorjax.segment.SegmentConfig`). The config-independent part of each
+stage (PCAM's cell means, the colour model's distance image) is the stage's ``prepare``: it runs once per frame
+and static group, and only the cheap decision runs per config. Swept leaves that the prepared part reads (for
+colour: the model-fitting knobs such as ``reg``) make the engine run it per config instead (``prepare_uses``).
+
+Frame pytrees (what a :class:`~floorjax.sweep.engine.Dataset` loader returns, numpy):
+
+* PCAM (:func:`pcam_frame`): ``rgb (H, W, 3) uint8`` RGB order; ``floor (H, W) bool`` per-pixel floor truth and
+  ``known (H, W) bool`` pixels with depth (all False without truth); ``has_truth () bool``.
+* colour (:func:`colour_frame`): the fields of :class:`floorjax.segment.SweepInputs` (rgb, train, roi, truth,
+  known, obstacle).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .engine import Stage
+
+# ------------------------------------------------------------------------------------------------------- PCAM
+
+PCAM_METRICS = ("floor_fraction", "threshold", "cell_accuracy", "precision", "recall", "f", "speed_mps",
+                "steer_rad")
+
+
+def pcam_frame(rgb, floor=None, depth=None) -> dict:
+    """One PCAM sweep frame from an RGB uint8 image and optional per-pixel floor truth and depth (metres, NaN or
+    0 = no reading). Without truth the accuracy metrics are NaN."""
+    rgb = np.asarray(rgb)
+    if rgb.ndim != 3 or rgb.shape[-1] != 3:
+        raise ValueError(f"rgb: expected shape (H, W, 3), got {rgb.shape}")
+    if rgb.dtype != np.uint8:
+        raise ValueError(f"rgb: expected dtype uint8, got {rgb.dtype}")
+    h, w = rgb.shape[:2]
+    if floor is None:
+        return {"rgb": rgb, "floor": np.zeros((h, w), bool), "known": np.zeros((h, w), bool),
+                "has_truth": np.asarray(False)}
+    floor = np.asarray(floor, bool)
+    if floor.shape != (h, w):
+        raise ValueError(f"floor: expected shape {(h, w)}, got {floor.shape}")
+    if depth is None:
+        known = np.ones((h, w), bool)
+    else:
+        depth = np.asarray(depth, np.float32)
+        known = np.isfinite(depth) & (np.nan_to_num(depth) > 0)
+    return {"rgb": rgb, "floor": floor, "known": known, "has_truth": np.asarray(True)}
+
+
+def _pcam_prepare(frame, cfg):
+    from .. import pcam
+
+    means = pcam.colour_grid_means(frame["rgb"], cfg)
+    h, w = frame["rgb"].shape[:2]
+    my, mx, h0, h1 = pcam.fused_weights((h, w), tuple(cfg.size), tuple(cfg.grid))
+    my = jnp.asarray(my, jnp.float32)
+    mx = jnp.asarray(mx, jnp.float32)
+    known = frame["known"][h0:h1].astype(jnp.float32)
+    floor = (frame["floor"] & frame["known"])[h0:h1].astype(jnp.float32)
+    hi = jax.lax.Precision.HIGHEST
+    kf = jnp.matmul(jnp.matmul(my, known, precision=hi), mx.T, precision=hi)
+    ff = jnp.matmul(jnp.matmul(my, floor, precision=hi), mx.T, precision=hi)
+    # experiments/pcam_accuracy.py's cell truth: floor when >= half of the known pixels are floor; cells with
+    # fewer than half of their pixels known are not scored
+    truth = ff >= 0.5 * jnp.maximum(kf, 1e-12)
+    scored = (kf >= 0.5) & frame["has_truth"]
+    return {"means": means, "truth": truth, "scored": scored}
+
+
+def _pcam_metrics(filtered, t, feats, avoid_cfg):
+    from .. import avoidance
+
+    floor = filtered == 0
+    truth, scored = feats["truth"], feats["scored"]
+    n = jnp.sum(scored)
+    ok = n > 0
+    nan = jnp.float32(jnp.nan)
+    f32 = jnp.float32
+    acc = jnp.sum((floor == truth) & scored, dtype=f32) / jnp.maximum(n, 1)
+    tp = jnp.sum(floor & truth & scored, dtype=f32)
+    fp = jnp.sum(floor & ~truth & scored, dtype=f32)
+    fn = jnp.sum(~floor & truth & scored, dtype=f32)
+    prec = jnp.where(tp + fp > 0, tp / jnp.maximum(tp + fp, 1), 0.0)
+    rec = jnp.where(tp + fn > 0, tp / jnp.maximum(tp + fn, 1), 0.0)
+    f = jnp.where(2 * tp + fp + fn > 0, 2 * tp / jnp.maximum(2 * tp + fp + fn, 1), 0.0)
+    cmd = avoidance.command(filtered, avoid_cfg)
+    return {
+        "floor_fraction": jnp.mean(floor.astype(f32)),
+        "threshold": jnp.asarray(t, f32),
+        "cell_accuracy": jnp.where(ok, acc, nan),
+        "precision": jnp.where(ok, prec, nan),
+        "recall": jnp.where(ok, rec, nan),
+        "f": jnp.where(ok, f, nan),
+        "speed_mps": cmd.speed_mps.astype(f32),
+        "steer_rad": cmd.steer_rad.astype(f32),
+    }
+
+
+_PCAM_FUNCS: dict = {}
+
+
+def pcam_stage(config=None, *, sequential: bool = True, avoidance_config=None) -> Stage:
+    """PCAM floor detection (paper 000) as a sweep stage.
+
+    Args:
+        config: base :class:`floorjax.pcam.PcamConfig` (default ``PcamConfig()``, the improved method;
+            ``PcamConfig.paper()`` for the plain transcription). Grid keys: its fields, e.g. ``threshold``
+            (initial), ``size`` (``(300, 535)``), ``grid`` (``(37, 5)``), ``rule``, ``chroma_weight``.
+        sequential: frames are a sequence in dataset order and the adaptive threshold is carried from frame to
+            frame (``rule`` matters); False detects every frame independently at ``threshold``.
+        avoidance_config: :class:`floorjax.avoidance.AvoidanceConfig` for the speed/steer metrics.
+
+    Metrics per frame: ``floor_fraction`` (fraction of floor cells), ``threshold`` (the ``t`` used),
+    ``cell_accuracy``, ``precision``, ``recall``, ``f`` of the floor cells against the cell truth (NaN without
+    truth), ``speed_mps``, ``steer_rad``.
+    """
+    from .. import avoidance, pcam
+
+    cfg = pcam.PcamConfig() if config is None else config
+    avoid_cfg = avoidance.AvoidanceConfig() if avoidance_config is None else avoidance_config
+    key = (sequential, id(avoidance_config) if avoidance_config is not None else None)
+    if key not in _PCAM_FUNCS:  # the same function objects each call: compiled chunks are reused in-process
+        def init(c):
+            return pcam.init(c)
+
+        def step(state, feats, c):
+            st, info = pcam.step_means(state, feats["means"], c)
+            return st, _pcam_metrics(info.filtered, info.threshold, feats, avoid_cfg)
+
+        def evaluate(feats, c):
+            det = pcam.detect_means(feats["means"], c.threshold, c)
+            return _pcam_metrics(det.filtered, c.threshold, feats, avoid_cfg)
+
+        _PCAM_FUNCS[key] = (init, step, evaluate)
+    init, step, evaluate = _PCAM_FUNCS[key]
+
+    def check(c, frame):
+        pcam.validate(c)
+        h, w = np.shape(frame["rgb"])[:2]
+        kept = c.size[0] - c.size[0] // 2
+        if c.grid[0] > kept or c.grid[1] > c.size[1]:
+            raise ValueError(f"grid: {c.grid} cells do not fit the bottom half of a {c.size} resize")
+        if h < 2 or w < 1:
+            raise ValueError(f"frames: {h}x{w} images are too small for PCAM")
+
+    choices = {"rule": pcam.RULES, "sample_reduce": ("mean", "median"), "connect": (True, False)}
+    if sequential:
+        return Stage("pcam", cfg, init=init, step=step, prepare=_pcam_prepare, choices=choices, check=check)
+    return Stage("pcam", cfg, evaluate=evaluate, prepare=_pcam_prepare, choices=choices, check=check)
+
+
+# ----------------------------------------------------------------------------------------------------- colour
+
+COLOUR_FIT_LEAVES = ("reg", "min_points", "min_mass_fraction", "tol", "floor_tolerance", "obstacle_height",
+                     "noise_coeff")
+
+
+def colour_frame(inputs) -> dict:
+    """A colour sweep frame from :class:`floorjax.segment.SweepInputs` (or a dict with its fields), as numpy."""
+    from ..segment import SweepInputs
+
+    if isinstance(inputs, SweepInputs):
+        inputs = inputs._asdict()
+    need = ("rgb", "train", "roi", "truth", "known", "obstacle")
+    missing = [k for k in need if k not in inputs]
+    if missing:
+        raise ValueError(f"inputs: missing fields {missing}; expected {need}")
+    out = {k: np.asarray(inputs[k]) for k in need}
+    if out["rgb"].ndim != 3 or out["rgb"].shape[-1] != 3 or out["rgb"].dtype != np.uint8:
+        raise ValueError(f"inputs.rgb: expected (H, W, 3) uint8, got {out['rgb'].shape} {out['rgb'].dtype}")
+    for k in need[1:]:
+        if out[k].shape != out["rgb"].shape[:2]:
+            raise ValueError(f"inputs.{k}: expected shape {out['rgb'].shape[:2]}, got {out[k].shape}")
+        out[k] = out[k].astype(bool)
+    return out
+
+
+def _colour_prepare(frame, cfg, seed: int = 0):
+    from .. import colour
+    from .. import segment as S
+
+    key = jax.random.key(seed)
+    k_floor, k_obs = jax.random.split(key)
+    feats = colour.features(frame["rgb"], cfg.space)
+    fit = S.fit_model(k_floor, feats, frame["train"], cfg)
+    obs = S.fit_obstacles(k_obs, feats, frame["obstacle"], cfg)
+    dist = S.floor_distance(feats, fit.gaussians, frame["roi"], cfg, obs)
+    return {"dist": dist, "truth": frame["truth"], "known": frame["known"],
+            "model_ok": fit.ok, "num_train": jnp.sum(frame["train"]).astype(jnp.float32)}
+
+
+def _colour_evaluate(feats, cfg):
+    from .. import metrics
+
+    pred = feats["dist"] < cfg.threshold
+    s = metrics.scores(pred, feats["truth"], feats["known"])
+    return {"precision": s.precision, "recall": s.recall, "f": s.f, "iou": s.iou,
+            "floor_fraction": jnp.mean(pred.astype(jnp.float32))}
+
+
+def colour_stage(config=None) -> Stage:
+    """Learned colour floor segmentation (paper 001) as a sweep stage.
+
+    Args:
+        config: base :class:`floorjax.segment.SegmentConfig`. Grid keys: its fields, e.g. ``threshold`` (the
+            Mahalanobis threshold ``th``), ``space`` (``rgb | hsv | lab``), ``k``, ``use_roi``.
+
+    Per frame the colour model is fitted (k-means++ from a fixed key) and the distance image computed once per
+    static group; each threshold is then one comparison. Sweeping a fitting knob (``reg``, ``min_points``, ...)
+    refits per config. Metrics: ``precision``, ``recall``, ``f``, ``iou`` against the depth-labelled floor on
+    pixels with depth (the paper's protocol), ``floor_fraction`` of labelled pixels.
+    """
+    from .. import colour
+    from .. import segment as S
+
+    cfg = S.SegmentConfig() if config is None else config
+
+    def check(c, frame):
+        S.validate(c)
+
+    return Stage("colour", cfg, evaluate=_colour_evaluate, prepare=_colour_prepare,
+                 prepare_uses=COLOUR_FIT_LEAVES, check=check,
+                 choices={"space": colour.SPACES, "compare": ("mahalanobis", "likelihood")})
