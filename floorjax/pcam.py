@@ -271,33 +271,56 @@ def _check_frames(frames, cfg: PcamConfig, name: str = "frames"):
     return frames
 
 
-def colour_grid_means(frames, cfg: PcamConfig) -> Float[Array, "*t R C 3"]:
+def colour_grid_means(frames, cfg: PcamConfig, *, order: str = "rgb") -> Float[Array, "*t R C 3"]:
     """Per-cell mean R, G, B (0..255 float32) of the bottom half of the area-resized frame(s).
 
     Args:
-      frames: ``(H, W, 3)`` or ``(T, H, W, 3)`` RGB, uint8 or float (0..255).
+      frames: ``(H, W, 3)`` or ``(T, H, W, 3)``, uint8 or float (0..255), RGB order.
       cfg: uses ``size`` and ``grid`` (static).
+      order: ``"rgb"`` (floorjax's convention) or ``"bgr"`` for frames straight from OpenCV; the channel swap is
+        folded into the output (no copy of the frames). The result is RGB means either way.
 
     Returns:
       ``(R, C, 3)`` or ``(T, R, C, 3)`` float32. One fused linear map per axis (resize weights composed with the
-      cell averaging), applied as two matmuls over the whole stack.
+      cell averaging): the row map as weighted adds of input rows (it is banded), the column map as one matmul,
+      over the whole stack.
     """
     _check_frames(frames, cfg)
-    return _colour_grid_means(frames, cfg.size, cfg.grid)
+    if order not in ("rgb", "bgr"):
+        raise ValueError(f"order: expected 'rgb' or 'bgr', got {order!r}")
+    out = _colour_grid_means(frames, cfg.size, cfg.grid)
+    return out[..., ::-1] if order == "bgr" else out
+
+
+@functools.lru_cache(maxsize=64)
+def _row_bands(in_hw: tuple[int, int], size: tuple[int, int], grid: tuple[int, int]):
+    """Per cell row: ``((input_row, weight), ...)`` with the non-zero weights of the fused row map."""
+    my, _, h0, _ = fused_weights(in_hw, size, grid)
+    return tuple(tuple((h0 + int(h), float(my[r, h])) for h in np.nonzero(my[r])[0]) for r in range(my.shape[0]))
 
 
 def _colour_grid_means(frames, size, grid):
     frames = jnp.asarray(frames)
     h, w = frames.shape[-3], frames.shape[-2]
-    my, mx, h0, h1 = fused_weights((h, w), tuple(size), tuple(grid))
+    _, mx, _, _ = fused_weights((h, w), tuple(size), tuple(grid))
     rows, cols = grid
     lead = frames.shape[:-3]
-    x = frames[..., h0:h1, :, :].astype(jnp.float32).reshape(*lead, h1 - h0, w * 3)
-    # (W*3, C*3): kron of the column map with the 3x3 identity keeps channels apart in one contiguous GEMM
-    kx = jnp.asarray(np.kron(mx.T, np.eye(3)), jnp.float32)
-    y = jnp.matmul(x, kx, precision=jax.lax.Precision.HIGHEST)  # (*lead, h, C*3)
-    z = jnp.einsum("rh,...hq->...rq", jnp.asarray(my, jnp.float32), y, precision=jax.lax.Precision.HIGHEST)
-    return z.reshape(*lead, rows, cols, 3)
+    flat = frames.reshape(*lead, h, w * 3)
+    # rows: each cell row is a weighted sum of a few input rows (the fused map is banded); written as explicit
+    # adds of whole rows, XLA fuses the uint8 -> float32 conversion into one pass over the bottom half
+    # (a dense (R x H) matmul is several times slower on CPU for these skinny shapes)
+    parts = []
+    for band in _row_bands((h, w), tuple(size), tuple(grid)):
+        acc = None
+        for row, wt in band:
+            term = flat[..., row, :].astype(jnp.float32) * np.float32(wt)
+            acc = term if acc is None else acc + term
+        parts.append(acc)
+    z = jnp.stack(parts, axis=-2)  # (*lead, R, W*3)
+    # columns: one small GEMM; kron with the 3x3 identity keeps the channels apart
+    kx = jnp.asarray(np.kron(mx.T, np.eye(3)), jnp.float32)  # (W*3, C*3)
+    y = jnp.matmul(z, kx, precision=jax.lax.Precision.HIGHEST)
+    return y.reshape(*lead, rows, cols, 3)
 
 
 def to_gray(rgb_means: Float[Array, "... 3"]) -> Float[Array, "..."]:
@@ -517,6 +540,39 @@ def run(state: ThresholdState, frames, cfg: PcamConfig) -> tuple[ThresholdState,
     sequences call it on chunks, passing the returned state on (the result is identical)."""
     check_array("frames", frames, ndim=4)
     return run_means(state, colour_grid_means(frames, cfg), cfg)
+
+
+def run_chunked(state: ThresholdState, frames, cfg: PcamConfig, *, chunk: int = 64, order: str = "rgb"):
+    """:func:`run` with bounded memory: an outer ``lax.scan`` over chunks of ``chunk`` frames computes each chunk's
+    cell means (the float32 intermediates exist for one chunk at a time) and carries the threshold through the
+    inner scan. ``T`` need not divide by ``chunk`` (the remainder is one more, shorter chunk). Same result as
+    :func:`run`. ``chunk`` is static; ``order="bgr"`` takes OpenCV frames without copying them."""
+    check_array("frames", frames, ndim=4)
+    _check_frames(frames, cfg)
+    if chunk <= 0:
+        raise ValueError(f"chunk: expected a positive number of frames, got {chunk}")
+    t = frames.shape[0]
+    n_full = t // chunk
+    frames = jnp.asarray(frames)
+
+    def means(x):
+        out = _colour_grid_means(x, cfg.size, cfg.grid)
+        return out[..., ::-1] if order == "bgr" else out
+
+    infos = []
+    if n_full:
+        body_frames = frames[: n_full * chunk].reshape(n_full, chunk, *frames.shape[1:])
+
+        def outer(s, x):
+            return run_means(s, means(x), cfg)
+
+        state, info = jax.lax.scan(outer, state, body_frames)
+        infos.append(jax.tree_util.tree_map(lambda a: a.reshape(n_full * chunk, *a.shape[2:]), info))
+    if t % chunk:
+        state, info = run_means(state, means(frames[n_full * chunk :]), cfg)
+        infos.append(info)
+    info = infos[0] if len(infos) == 1 else jax.tree_util.tree_map(lambda *a: jnp.concatenate(a), *infos)
+    return state, info
 
 
 def sweep_thresholds(frames, thresholds, cfg: PcamConfig) -> Info:

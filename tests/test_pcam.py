@@ -133,15 +133,25 @@ def test_adaptive_rules_match_transcription(rng, rule):
     s2, i2 = run(s1, frames[3:], cfg)
     assert_close(jnp.concatenate([i1.threshold, i2.threshold]), info.threshold)
     assert_close(s2.threshold, state.threshold)
+    # run_chunked (outer scan over chunks of 4 plus a remainder of 2, BGR input) == run
+    bgr = np.ascontiguousarray(frames[..., ::-1])
+    s3, i3 = jax.jit(lambda s, f: pcam.run_chunked(s, f, cfg, chunk=4, order="bgr"))(pcam.init(cfg), bgr)
+    np.testing.assert_array_equal(np.asarray(i3.filtered), fms)
+    assert_close(i3.threshold, ts, atol=1e-3)
+    assert_close(s3.threshold, state.threshold)
 
 
 def test_jit_equals_eager_and_vmap_equals_loop(rng):
     frames = _sequence(rng, 4)
     cfg = pcam.PcamConfig(**SMALL)
     detect = jax.jit(pcam.detect)
-    eager = pcam.detect(frames[1], 45.0, cfg)
+    # eager vs jit: the PCAM/FM/region-growing stage on cell means (eager dispatch compiles every op: keep it small)
+    cm = jax.jit(pcam.colour_grid_means)(frames[1], cfg)
+    eager = pcam.detect_means(cm, 45.0, cfg)
     for a, b in zip(eager, detect(frames[1], 45.0, cfg)):
         assert_close(a, b)
+    tiny = pcam.PcamConfig(size=(8, 10), grid=(2, 2))
+    assert_close(pcam.colour_grid_means(frames[1], tiny), jax.jit(pcam.colour_grid_means)(frames[1], tiny))
     stack = jax.jit(pcam.detect_stack)(frames, 45.0, cfg)
     for k in range(len(frames)):
         one = detect(frames[k], 45.0, cfg)
