@@ -6,7 +6,8 @@ the PCAM pipeline (resize + bottom half + cell, :func:`floorjax.pcam.fused_weigh
 of their pixels known (no depth: the Kinect's blind bottom rows of office1, windows) are not scored.
 
 Reported:
-  * the paper's method (``PcamConfig.paper()``) at fixed thresholds 20, 30, 40, 50 (Fig. 6);
+  * the paper's method (``PcamConfig.paper()``) at fixed thresholds 20, 30, 40, 50 (Fig. 6), and its comparison
+    baselines (cells filtered by pixel variance / standard deviation, Fig. 3);
   * the default configuration (``PcamConfig()``);
   * a grid search over the improved method's knobs (initial/global threshold, local region-growing threshold,
     chroma weight; one vmapped call over the leaves) with leave-one-out: the knobs are chosen on four frames and
@@ -85,6 +86,13 @@ def main(argv=None):
     paper = pcam.PcamConfig.paper(rule="fixed")
     out["paper"] = {str(t): accs(detect_frames(cm, float(t), paper).filtered) for t in (20, 30, 40, 50, 60)}
 
+    # 1b. the paper's comparison baselines (Fig. 3 b, c): the same rule on each cell's pixel variance / std
+    base_fn = jax.jit(jax.vmap(lambda im, t, stat_is_var: jnp.where(
+        stat_is_var, pcam.baseline_filter(im, t, paper, statistic="variance"),
+        pcam.baseline_filter(im, t, paper, statistic="std")), in_axes=(0, None, None)))
+    out["baselines"] = {f"{stat} t={t}": accs(base_fn(stack, float(t), stat == "variance"))
+                        for stat in ("variance", "std") for t in (40, 50)}
+
     # 2. the default configuration, first frame of a sequence = its initial threshold
     out["default"] = {"config": {k: (np.asarray(v).item() if hasattr(v, "shape") else v)
                                  for k, v in dataclasses.asdict(default).items()},
@@ -142,6 +150,8 @@ def main(argv=None):
               + f"  {out['default']['accuracy'][i]:7.3f}")
     print(f"{'mean':<{w}}  {'':12s}  " + "  ".join(f"{np.mean(out['paper'][t]):11.3f}" for t in out["paper"])
           + f"  {np.mean(out['default']['accuracy']):7.3f}")
+    for k, v in out["baselines"].items():
+        print(f"baseline {k:<14} " + " ".join(f"{a:.3f}" for a in v) + f"  mean {np.mean(v):.3f}")
     s = out["search"]
     print(f"\ngrid search ({len(combos)} configs, one vmapped call): best {s['best']} mean {s['best_mean']:.3f} "
           f"per frame {np.round(s['best_accuracy'], 3).tolist()}")

@@ -268,6 +268,12 @@ def _check_frames(frames, cfg: PcamConfig, name: str = "frames"):
     if kind == "f":
         check_finite(name, frames)
     validate(cfg)
+    h, w = frames.shape[-3], frames.shape[-2]
+    if h - h // 2 < cfg.grid[0] or w < cfg.grid[1]:
+        raise ValueError(
+            f"{name}: expected an image whose bottom half has at least {cfg.grid[0]} x {cfg.grid[1]} pixels (one per "
+            f"cell of cfg.grid), got {h} x {w}"
+        )
     return frames
 
 

@@ -272,6 +272,8 @@ def test_bad_config_raises():
         pcam.validate(pcam.PcamConfig(threshold=-1.0))
     with pytest.raises(ValueError, match="rank"):
         pcam.detect(np.zeros((2, 48, 64, 3), np.uint8), 40.0, pcam.PcamConfig(**SMALL))
+    with pytest.raises(ValueError, match="bottom half"):  # grid larger than the image itself
+        pcam.grid_means(np.zeros((10, 64, 3), np.uint8), pcam.PcamConfig(**SMALL))
 
 
 # ------------------------------------------------------------------------------------------------------ CLI
