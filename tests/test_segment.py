@@ -1,0 +1,233 @@
+"""Colour floor segmentation end to end on an analytic corridor, plus ROI, floor map and metrics."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from sklearn.metrics import f1_score, jaccard_score, precision_score, recall_score
+
+from floorjax import metrics, segment as S
+from floorjax.camera import RGBDFrame, project
+from floorjax.floormap import FloorMapConfig, floor_map, pixels_to_plane
+from floorjax.geometry import Plane
+from floorjax.roi import ROI_NO_FLOOR, ROI_NO_WALLS, ROI_OK, RoiConfig, region_of_interest
+from helpers import assert_close
+from _colour_scene import corridor
+
+CFG = S.SegmentConfig(space="lab", threshold=3.5, erode=1, stride=1, min_points=4.0,
+                      map=FloorMapConfig(rows=200, cols=80, resolution=0.05, x_min=-2.0, y_min=0.0))
+SEG = jax.jit(S.segment_frame)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    rgb, depth, intr, coeffs, walls, floor = corridor()
+    frame = RGBDFrame(jnp.asarray(rgb), jnp.asarray(depth), intr)
+    return frame, Plane.from_coefficients(coeffs), S.Walls.from_coefficients(walls), floor
+
+
+# ------------------------------------------------------------------------------------------------- metrics
+def test_metrics_match_sklearn(rng):
+    t = rng.random((20, 30)) < 0.4
+    p = rng.random((20, 30)) < 0.5
+    m = rng.random((20, 30)) < 0.8
+    s = metrics.scores(jnp.asarray(p), jnp.asarray(t), jnp.asarray(m))
+    assert_close(s.precision, precision_score(t[m], p[m]), rtol=1e-6)
+    assert_close(s.recall, recall_score(t[m], p[m]), rtol=1e-6)
+    assert_close(s.f, f1_score(t[m], p[m]), rtol=1e-6)
+    assert_close(s.iou, jaccard_score(t[m], p[m]), rtol=1e-6)
+    # by-threshold == one call per threshold
+    d = rng.random((20, 30)).astype(np.float32) * 5
+    ths = np.linspace(0.5, 4.5, 5).astype(np.float32)
+    sb = metrics.scores_by_threshold(jnp.asarray(d), jnp.asarray(ths), jnp.asarray(t), jnp.asarray(m))
+    for i, th in enumerate(ths):
+        one = metrics.scores(jnp.asarray(d < th), jnp.asarray(t), jnp.asarray(m))
+        assert_close(sb.f[i], one.f, rtol=1e-6) and assert_close(sb.precision[i], one.precision, rtol=1e-6)
+
+
+def test_metrics_empty_cases_are_zero_not_nan():
+    z = jnp.zeros((4, 4), bool)
+    s = metrics.scores(z, z)
+    assert all(float(v) == 0.0 for v in (s.precision, s.recall, s.f, s.iou))
+    with pytest.raises(ValueError, match="truth"):
+        metrics.scores(z, jnp.zeros((4, 5), bool))
+
+
+# ------------------------------------------------------------------------------------------- floor map, ROI
+def test_floor_map_is_eqs_6_to_8_for_a_level_camera(scene):
+    frame, floor, _, _ = scene
+    intr = frame.intrinsics
+    xy, hit, pts = pixels_to_plane(intr, floor)
+    v, u = np.mgrid[0:intr.height, 0:intr.width].astype(np.float64)
+    below = v > float(intr.cy)
+    Y = 1.0  # eq. 6: Y = -d/b for the plane -y + 1 = 0
+    Z = float(intr.fy) * Y / np.where(below, v - float(intr.cy), 1.0)  # eq. 7
+    X = (u - float(intr.cx)) * Z / float(intr.fx)  # eq. 8
+    assert np.array_equal(np.asarray(hit), below)
+    assert_close(np.asarray(xy)[below], np.stack([X, Z], -1)[below], rtol=1e-5, atol=1e-4)
+    assert_close(np.asarray(pts)[below][:, 1], np.ones(below.sum()), rtol=1e-5)
+
+
+def test_floor_map_general_plane_round_trip(scene):
+    frame, _, _, _ = scene
+    intr = frame.intrinsics
+    # a pitched and rolled camera: the floor is any plane below it
+    n = np.array([0.1, -0.9, -0.35])
+    n /= np.linalg.norm(n)
+    plane = Plane(jnp.asarray(n, jnp.float32), jnp.asarray(1.3, jnp.float32))
+    xy, hit, pts = pixels_to_plane(intr, plane)
+    p = np.asarray(pts)[np.asarray(hit)]
+    assert_close(p @ n + 1.3, np.zeros(len(p)), atol=1e-4)  # on the plane
+    uv, front = project(jnp.asarray(p), intr)  # and back onto their own pixels
+    v, u = np.nonzero(np.asarray(hit))
+    assert np.all(np.asarray(front))
+    assert_close(np.asarray(uv), np.stack([u, v], -1).astype(np.float64), atol=2e-3)
+    # the map frame is orthonormal on the plane: distances on the map equal distances in 3-D
+    i, j = 0, len(p) - 1
+    assert_close(np.linalg.norm(np.asarray(xy)[np.asarray(hit)][i] - np.asarray(xy)[np.asarray(hit)][j]),
+                 np.linalg.norm(p[i] - p[j]), rtol=1e-4)
+
+
+def test_roi_between_walls_below_horizon(scene):
+    frame, floor, walls, truth = scene
+    intr = frame.intrinsics
+    roi = region_of_interest(intr, floor, walls.planes, walls.valid, RoiConfig(wall_margin=0.0))
+    m = np.asarray(roi.mask)
+    assert int(roi.status) == ROI_OK and int(roi.num_walls) == 2
+    # every true floor pixel is in the ROI; wall pixels are not (their rays meet the floor behind the walls)
+    assert m[truth].mean() > 0.98
+    v = np.arange(intr.height)[:, None] * np.ones((1, intr.width))
+    walls_px = ~truth & (v > float(intr.cy)) & np.isfinite(np.asarray(frame.depth))
+    wall_only = walls_px & (np.asarray(frame.rgb)[..., 2] > 200)
+    assert m[wall_only].mean() < 0.1
+    # no walls: below the horizon; no floor: the lower image
+    r2 = region_of_interest(intr, floor, S.Walls.none().planes, S.Walls.none().valid, RoiConfig(max_range=1e6))
+    assert int(r2.status) == ROI_NO_WALLS and np.array_equal(np.asarray(r2.mask), v > float(intr.cy))
+    bad = Plane(jnp.zeros(3), jnp.zeros(()))
+    r3 = region_of_interest(intr, bad, walls.planes, walls.valid, RoiConfig(lower_fraction=0.5))
+    assert int(r3.status) == ROI_NO_FLOOR and np.array_equal(np.asarray(r3.mask), v >= 0.5 * intr.height)
+
+
+# ------------------------------------------------------------------------------------------------ pipeline
+def test_segment_frame_on_the_corridor(scene, getkey):
+    frame, floor, walls, truth = scene
+    seg = SEG(getkey(), frame, floor, walls, CFG)
+    assert int(seg.status) == S.OK
+    lab = np.asarray(seg.labels)
+    known = np.isfinite(np.asarray(frame.depth))
+    sc = S.evaluate(seg.labels, jnp.asarray(truth), frame.depth)
+    assert float(sc.f) > 0.95
+    # the training pixels are depth floor pixels, never more
+    assert np.all(truth[np.asarray(seg.train)])
+    # colour reaches beyond the depth range (4 m): floor labelled where depth is NaN, and the map goes farther
+    assert (lab & ~known & truth).sum() > 20
+    z_known = float(np.nanmax(np.where(truth, np.asarray(frame.depth), np.nan)))
+    assert float(seg.map.max_floor_range) > z_known + 1.0
+    assert float(seg.map.floor.sum()) == float((lab & np.asarray(seg.roi.mask) & np.asarray(
+        pixels_to_plane(frame.intrinsics, floor)[1])).sum()) - float(_off_grid(seg, frame, floor))
+    assert np.isfinite(np.asarray(seg.distance)[lab]).all()
+
+
+def test_floor_coloured_obstacle_is_the_papers_failure(getkey):
+    # a box with the floor's colour: colour alone cannot tell it from the floor (paper, section 4)
+    rgb, depth, intr, coeffs, walls, floor = corridor(floor_box=True)
+    frame = RGBDFrame(jnp.asarray(rgb), jnp.asarray(depth), intr)
+    seg = SEG(getkey(), frame, Plane.from_coefficients(coeffs), S.Walls.from_coefficients(walls), CFG)
+    box = (np.abs(np.asarray(rgb, float) - [150, 120, 90]).max(-1) < 40) & ~floor & np.isfinite(depth)
+    assert box.sum() > 50 and np.asarray(seg.labels)[box].mean() > 0.9
+    sc = S.evaluate(seg.labels, jnp.asarray(floor), frame.depth)
+    assert float(sc.recall) > 0.95 and float(sc.precision) < 0.85
+
+
+def _off_grid(seg, frame, floor):
+    xy, hit, _ = pixels_to_plane(frame.intrinsics, floor)
+    xy = np.asarray(xy)
+    c = CFG.map
+    ix = np.floor((xy[..., 0] - float(c.x_min)) / float(c.resolution))
+    iy = np.floor((xy[..., 1] - float(c.y_min)) / float(c.resolution))
+    out = (ix < 0) | (ix >= c.cols) | (iy < 0) | (iy >= c.rows)
+    return (out & np.asarray(seg.labels) & np.asarray(hit)).sum()
+
+
+def test_jit_equals_eager(scene, getkey):
+    # the loop-free stages op by op against their jitted versions (the full pipeline is jitted everywhere else)
+    frame, floor, walls, _ = scene
+    seg = SEG(getkey(), frame, floor, walls, CFG)
+    from floorjax import colour
+
+    feats = colour.features(frame.rgb, CFG.space)
+    a = jax.jit(S.label_frame)(feats, seg.gaussians, seg.roi.mask, CFG)
+    b = S.label_frame(feats, seg.gaussians, seg.roi.mask, CFG)
+    assert np.array_equal(np.asarray(a[0]), np.asarray(b[0]))
+    assert np.array_equal(np.asarray(a[0]), np.asarray(seg.labels))
+    t_eager = S.training_pixels(frame.depth, frame.intrinsics, floor, CFG, jnp.asarray(True))
+    assert np.array_equal(np.asarray(t_eager), np.asarray(seg.train))
+    r_eager = region_of_interest(frame.intrinsics, floor, walls.planes, walls.valid, CFG.roi)
+    assert np.array_equal(np.asarray(r_eager.mask), np.asarray(seg.roi.mask))
+
+
+def test_degenerate_frames_flags_and_no_nan(scene, getkey):
+    frame, floor, walls, _ = scene
+    # no floor plane
+    seg = SEG(getkey(), frame, Plane(jnp.zeros(3), jnp.zeros(())), walls, CFG)
+    assert int(seg.status) & S.NO_FLOOR and int(seg.status) & S.NO_MODEL and int(seg.status) & S.ROI_FALLBACK
+    assert not np.asarray(seg.labels).any()
+    # no depth at all (NaN everywhere): no training pixels
+    nan = RGBDFrame(frame.rgb, jnp.full(frame.depth.shape, jnp.nan, jnp.float32), frame.intrinsics)
+    seg = SEG(getkey(), nan, floor, walls, CFG)
+    assert int(seg.status) & S.FEW_POINTS and int(seg.status) & S.NO_MODEL
+    assert not np.asarray(seg.labels).any() and not np.isnan(np.asarray(seg.distance)).any()
+    # too few floor pixels for k clusters: a depth image with 2 floor pixels
+    d = np.full(frame.depth.shape, np.nan, np.float32)
+    d[-1, 10:12] = np.asarray(frame.depth)[-1, 10:12]
+    few = RGBDFrame(frame.rgb, jnp.asarray(d), frame.intrinsics)
+    seg = SEG(getkey(), few, floor, walls, CFG)
+    assert int(seg.status) & S.FEW_POINTS and not np.isnan(np.asarray(seg.distance)).any()
+    # a uniform colour: singular covariance without the regulariser; the model stays usable
+    flat = RGBDFrame(jnp.full_like(frame.rgb, 100), frame.depth, frame.intrinsics)
+    seg = SEG(getkey(), flat, floor, walls, CFG)
+    assert int(seg.status) == S.OK and np.asarray(seg.labels)[np.asarray(seg.roi.mask)].all()
+
+
+def test_sweep_matches_frames_and_vmap_matches_loop(scene, getkey):
+    frame, floor, walls, truth = scene
+    rgb2, depth2, intr2, c2, w2, truth2 = corridor(seed=1)
+    frame2 = RGBDFrame(jnp.asarray(rgb2), jnp.asarray(depth2), intr2)
+    ins = [S.sweep_inputs(frame, floor, walls, truth, CFG),
+           S.sweep_inputs(frame2, Plane.from_coefficients(c2), S.Walls.from_coefficients(w2), truth2, CFG)]
+    batch = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *ins)
+    th = jnp.asarray(S.paper_thresholds())
+    key = getkey()
+    sweep = jax.jit(S.sweep, static_argnames="spaces")
+    sc = sweep(key, batch, th, CFG)
+    assert sc.f.shape == (2, 3, 10)
+    keys = jax.random.split(key, 2)
+    one_frame = jax.jit(S.sweep_frame, static_argnames="spaces")
+    for b in range(2):
+        one = one_frame(keys[b], ins[b], th, CFG)
+        assert_close(sc.f[b], one.f, rtol=1e-5, atol=1e-6)
+    # a sweep entry == segmenting with that space and threshold (threshold is a leaf: no recompilation)
+    seg = SEG(keys[0], frame, floor, walls, dataclasses.replace(CFG, threshold=th[2, 4]))
+    direct = S.evaluate(seg.labels, jnp.asarray(truth), frame.depth)
+    assert_close(sc.f[0, 2, 4], direct.f, rtol=1e-5)
+    rows = S.sweep_table(sc, th, ["a", "b"])
+    assert len(rows) == 60 and set(rows[0]) == set(S.SWEEP_COLUMNS)
+    best = S.best_by_space(rows)
+    assert set(best) == {"rgb", "hsv", "lab"} and all(0.0 <= b["f"] <= 1.0 for b in best.values())
+
+
+def test_sequence_learning(scene, getkey):
+    frame, floor, walls, truth = scene
+    frames = jax.tree_util.tree_map(lambda x: jnp.stack([x, x, x]), frame)
+    floors = jax.tree_util.tree_map(lambda x: jnp.stack([x, x, x]), floor)
+    from floorjax.gaussians import ModelConfig
+
+    st, info = jax.jit(S.segment_sequence)(getkey(), frames, floors, walls, CFG, ModelConfig(capacity=6))
+    assert info.labels.shape == (3,) + truth.shape
+    assert np.all(np.asarray(info.status) == S.OK)
+    assert int(info.update.num_valid[-1]) >= 1
+    assert np.asarray(info.update.merged)[1:].any()  # the same frame again merges
+    f = [float(S.evaluate(info.labels[i], jnp.asarray(truth), frame.depth).f) for i in range(3)]
+    assert min(f) > 0.9
