@@ -1,0 +1,196 @@
+"""``floorjax planes INPUT ...``: voxel grid, RANSAC multi-plane segmentation, floor / ceiling / wall labels.
+
+INPUT is a ``.pcd`` file (organized or not), a PCL tiff pair (either ``*_rgb.tiff`` or ``*_depth.tiff``), a
+floorjax synthetic sequence folder (``meta.json``) or a TUM RGB-D folder (``rgb.txt``; frame ``--frame``), or
+none with ``--rgb FILE --depth FILE --intrinsics fx,fy,cx,cy [--depth-scale 0.001]``.
+
+Pipeline (seed 001 sections 2.1-2.2): voxel grid (``--voxel`` metres, 0 = off, Open3D's grid), up to
+``--max-planes`` planes by RANSAC with ``--hypotheses`` samples and threshold ``--distance`` (range-aware for
+depth-sensor noise unless ``--fixed-threshold``), classification relative to ``--gravity``/``--pitch`` or to the
+gravity estimated from the planes; with a voxel grid each plane is then refined by least squares on its
+full-resolution points. ``--json`` prints ``{"points": n_valid, "voxels": n, "planes": [{"label",
+"coefficients": [a, b, c, d], "inliers"}]}``, unit normals towards the camera (d >= 0), largest first.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+NAME = "planes"
+HELP = "Segment the planes of a depth frame / cloud and label floor, ceiling and walls (JSON with --json)."
+
+
+def add_arguments(p) -> None:
+    p.add_argument("input", nargs="?", default=None,
+                   help=".pcd file, PCL *_rgb.tiff / *_depth.tiff, synthetic (meta.json) or TUM folder")
+    p.add_argument("--rgb", default=None, help="colour image (with --depth and --intrinsics)")
+    p.add_argument("--depth", default=None, help="16-bit depth image (with --rgb and --intrinsics)")
+    p.add_argument("--intrinsics", default=None, help="fx,fy,cx,cy in pixels")
+    p.add_argument("--depth-scale", type=float, default=0.001, help="metres per depth unit (default 0.001)")
+    p.add_argument("--frame", type=int, default=0, help="frame index in a synthetic / TUM folder (default 0)")
+    p.add_argument("--voxel", type=float, default=0.03, help="voxel leaf in metres, 0 = off (default 0.03)")
+    p.add_argument("--distance", type=float, default=0.02, help="RANSAC inlier threshold in metres (default 0.02)")
+    p.add_argument("--hypotheses", type=int, default=1000, help="RANSAC minimal samples per plane (default 1000)")
+    p.add_argument("--max-planes", type=int, default=6, help="planes extracted at most (default 6)")
+    p.add_argument("--min-inliers", type=int, default=100, help="smallest plane, in points (default 100)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--gravity", default=None, help="gravity direction gx,gy,gz in the camera frame (a prior)")
+    g.add_argument("--pitch", type=float, default=None, help="camera pitch in degrees, > 0 looks down (a prior)")
+    p.add_argument("--fixed-threshold", action="store_true",
+                   help="plain |d| <= distance inliers (PCL/Open3D) instead of the range-aware Kinect threshold")
+    p.add_argument("--seed", type=int, default=0, help="PRNG seed (default 0)")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+
+
+def load_input(args):
+    """``(PointCloud, source description)`` from the CLI arguments (host side; ValueError on bad input)."""
+    from floorjax.camera import Intrinsics, frame_from_numpy
+    from floorjax.cli._common import parse_floats
+    from floorjax.io import load_pcd, load_pcd_cloud, load_pcl_frame, load_tum_sequence
+    from floorjax.io._images import raw_depth_to_metres, read_depth16, read_rgb8
+
+    if args.input is None:
+        if not (args.rgb and args.depth and args.intrinsics):
+            raise ValueError("input: give INPUT, or all of --rgb FILE --depth FILE --intrinsics fx,fy,cx,cy")
+        vals = parse_floats(args.intrinsics, 4, "--intrinsics")
+        if not all(np.isfinite(v) for v in vals) or vals[0] <= 0 or vals[1] <= 0:
+            raise ValueError(f"--intrinsics: expected finite fx,fy > 0 and cx,cy, got {args.intrinsics!r}")
+        if not args.depth_scale > 0:
+            raise ValueError(f"--depth-scale: expected a positive number, got {args.depth_scale}")
+        rgb = read_rgb8(args.rgb)
+        raw = read_depth16(args.depth)
+        if rgb.shape[:2] != raw.shape:
+            raise ValueError(f"{args.depth}: depth size {raw.shape[::-1]} differs from colour {rgb.shape[1::-1]}")
+        h, w = raw.shape
+        intr = Intrinsics(*vals, w, h)
+        return frame_from_numpy(rgb, raw_depth_to_metres(raw, args.depth_scale), intr).to_cloud(), "rgbd"
+    path = Path(args.input)
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no such file or folder")
+    if path.is_dir():
+        if (path / "meta.json").is_file():
+            from floorjax.synth.folder import read_sequence
+
+            seq = read_sequence(path)
+            _check_frame(args.frame, len(seq), path)
+            return seq.frame(args.frame).to_cloud(), "synthetic"
+        if (path / "rgb.txt").is_file():
+            seq = load_tum_sequence(path)
+            _check_frame(args.frame, len(seq), path)
+            return seq.frame(args.frame).to_cloud(), "tum"
+        raise ValueError(f"{path}: a folder must hold meta.json (synthetic) or rgb.txt (TUM RGB-D)")
+    name = path.name.lower()
+    if name.endswith(".pcd"):
+        d = load_pcd(path)
+        if d.organized:
+            from floorjax.io import load_pcd_frame
+
+            return load_pcd_frame(path).to_cloud(), "pcd-organized"
+        return load_pcd_cloud(path), "pcd"
+    for tag in ("_rgb.", "_depth."):
+        if tag in path.name and path.suffix.lower() in (".tif", ".tiff"):
+            stem, ext = path.name.split(tag, 1)
+            rgb_p = path.with_name(f"{stem}_rgb.{ext}")
+            depth_p = path.with_name(f"{stem}_depth.{ext}")
+            return load_pcl_frame(rgb_p, depth_p).to_cloud(), "pcl-tiff"
+    raise ValueError(f"{path}: expected a .pcd file, a PCL *_rgb.tiff / *_depth.tiff, or a folder")
+
+
+def _check_frame(i, n, path):
+    if not 0 <= i < n:
+        raise ValueError(f"--frame: expected 0 <= frame < {n} for {path}, got {i}")
+
+
+def _prior(args):
+    from floorjax.cli._common import parse_floats
+    from floorjax.planes import up_from_gravity, up_from_pitch
+
+    if args.gravity is not None:
+        g = np.asarray(parse_floats(args.gravity, 3, "--gravity"), np.float32)
+        if not np.all(np.isfinite(g)) or np.linalg.norm(g) == 0:
+            raise ValueError(f"--gravity: expected 3 finite numbers gx,gy,gz not all zero, got {args.gravity!r}")
+        return up_from_gravity(g)
+    if args.pitch is not None:
+        if not np.isfinite(args.pitch) or abs(args.pitch) > 90:
+            raise ValueError(f"--pitch: expected degrees in [-90, 90], got {args.pitch}")
+        return up_from_pitch(args.pitch)
+    return None
+
+
+def run_planes(cloud, *, voxel=0.03, distance=0.02, hypotheses=1000, max_planes=6, min_inliers=100, up=None,
+               range_aware=True, seed=0):
+    """The whole command as a function: returns the JSON-ready dict (plus ``"floor_index"``, ``"up"``)."""
+    import jax
+
+    from floorjax import planes as P
+    from floorjax import ransac as R
+    from floorjax import voxel as V
+
+    for name, v, lo in (("--voxel", voxel, 0.0), ("--distance", distance, 1e-9)):
+        if not (np.isfinite(v) and v >= lo):
+            raise ValueError(f"{name}: expected a finite number >= {lo}, got {v}")
+    for name, v in (("--hypotheses", hypotheses), ("--max-planes", max_planes)):
+        if v < 1:
+            raise ValueError(f"{name}: expected a positive integer, got {v}")
+    if min_inliers < 3:
+        raise ValueError(f"--min-inliers: expected an integer >= 3, got {min_inliers}")
+    rcfg = R.RansacConfig(distance=distance, num_hypotheses=hypotheses, range_aware=range_aware)
+    seg = P.SegmentConfig(rcfg, max_planes=max_planes, min_inliers=min_inliers)
+    cls = P.ClassifyConfig()
+    n_valid = int(np.asarray(R.usable_points(cloud)).sum())
+    work = cloud
+    grid = None
+    if voxel > 0:
+        grid = jax.jit(V.voxel_down_sample)(cloud, V.VoxelConfig(voxel))
+        n_vox = int(grid.num_voxels)
+        work = V.shrink(grid.cloud, min(V.round_capacity(n_vox), grid.cloud.capacity))
+    else:
+        n_vox = n_valid
+    res = jax.jit(P.find_floor)(jax.random.key(seed), work, seg, cls, up=up)
+    ps, cl = res
+    planes = ps.planes
+    if grid is not None:  # refine each plane on its full-resolution points
+        import jax.numpy as jnp
+
+        pv = grid.point_voxel
+        lab_full = jnp.where(pv >= 0, ps.labels[jnp.clip(pv, 0, ps.labels.shape[0] - 1)], -1)
+
+        def refine_all(planes, lab_full, cloud):
+            def one(i, n, d):
+                out = R.refine_plane(P.Plane(n, d), cloud, rcfg, mask=lab_full == i)
+                return out.normal, out.offset
+
+            return jax.vmap(one)(jnp.arange(planes.offset.shape[0]), planes.normal, planes.offset)
+
+        nn, dd = jax.jit(refine_all)(planes, lab_full, cloud)
+        valid = ps.valid
+        planes = P.Plane(jnp.where(valid[:, None], nn, planes.normal), jnp.where(valid, dd, planes.offset))
+        ps = ps._replace(planes=planes)
+    out = {"points": n_valid, "voxels": n_vox, "planes": P.describe(ps, cl)}
+    return out, {"floor_index": int(cl.floor_index), "up": [float(v) for v in np.asarray(cl.up)],
+                 "up_source": int(cl.up_source)}
+
+
+def run(args) -> int:
+    from floorjax.cli._common import emit_json
+
+    cloud, source = load_input(args)
+    up = _prior(args)
+    out, extra = run_planes(cloud, voxel=args.voxel, distance=args.distance, hypotheses=args.hypotheses,
+                            max_planes=args.max_planes, min_inliers=args.min_inliers, up=up,
+                            range_aware=not args.fixed_threshold, seed=args.seed)
+    if args.json:
+        emit_json(out)
+        return 0
+    src = {0: "estimated from the floor", 1: "given", 2: "image up (no floor found)"}[extra["up_source"]]
+    print(f"{source}: {out['points']} valid points, {out['voxels']} voxels; up = "
+          f"({', '.join(f'{v:+.3f}' for v in extra['up'])}) {src}")
+    print(f"{'label':8s} {'a':>8s} {'b':>8s} {'c':>8s} {'d':>8s} {'inliers':>8s}")
+    for pl in out["planes"]:
+        a, b, c, d = pl["coefficients"]
+        print(f"{pl['label']:8s} {a:8.4f} {b:8.4f} {c:8.4f} {d:8.4f} {pl['inliers']:8d}")
+    if extra["floor_index"] < 0:
+        print("no floor found")
+    return 0
