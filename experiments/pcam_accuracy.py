@@ -10,7 +10,7 @@ Reported:
     baselines (cells filtered by pixel variance / standard deviation, Fig. 3);
   * the default configuration (``PcamConfig()``);
   * a grid search over the improved method's knobs (initial/global threshold, local region-growing threshold,
-    chroma weight; one vmapped call over the leaves) with leave-one-out: the knobs are chosen on four frames and
+    chroma weight, core fraction; one vmapped call over the leaves) with leave-one-out: the knobs are chosen on four frames and
     scored on the fifth, so the number is not tuned on the frame it reports;
   * the adaptive rules on sequences: the three consecutive tiff frames, and each frame repeated 8 times (a robot
     standing still), from the initial threshold, mean accuracy over the sequence.
@@ -101,14 +101,15 @@ def main(argv=None):
     # 3. grid search over the leaves of the improved method, one vmapped call, and leave-one-out
     t_g = [40.0, 50.0, 60.0, 70.0, 80.0]
     t_l = [10.0, 15.0, 20.0, 25.0, 30.0, 1e9]
-    c_w = [0.0, 1.0, 2.0, 3.0, 4.0, 6.0]
-    combos = np.array(list(itertools.product(t_g, t_l, c_w)), np.float32)
+    c_w = [0.0, 2.0, 3.0, 4.0, 6.0, 8.0]
+    c_f = [0.0, 0.4, 0.5, 0.6]
+    combos = np.array(list(itertools.product(t_g, t_l, c_w, c_f)), np.float32)
     base = pcam.PcamConfig(connect=True, rule="fixed")
 
     @jax.jit
     def search(cm, combos):
         def one(c):
-            cfg = dataclasses.replace(base, local_threshold=c[1], chroma_weight=c[2])
+            cfg = dataclasses.replace(base, local_threshold=c[1], chroma_weight=c[2], core_fraction=c[3])
             return jax.vmap(pcam.detect_means, in_axes=(0, None, None))(cm, c[0], cfg).filtered
         return jax.vmap(one)(combos)
 
@@ -120,7 +121,13 @@ def main(argv=None):
         others = [j for j in range(len(names)) if j != i]
         k = int(np.argmax(table[:, others].mean(1)))
         loo.append({"held_out": names[i], "chosen": combos[k].tolist(), "accuracy": float(table[k, i])})
-    out["search"] = {"knobs": ["threshold", "local_threshold", "chroma_weight"], "best": combos[best].tolist(),
+    d = np.array([float(default.threshold), float(default.local_threshold), float(default.chroma_weight),
+                  float(default.core_fraction)], np.float32)
+    # robustness of the default: its neighbours (local threshold 15..25, same other knobs)
+    nb = [k for k, c in enumerate(combos) if c[0] == d[0] and c[2] == d[2] and c[3] == d[3] and 15 <= c[1] <= 25]
+    out["search"] = {"knobs": ["threshold", "local_threshold", "chroma_weight", "core_fraction"],
+                     "default_neighbourhood_mean": float(table[nb].mean()),
+                     "default_neighbourhood_per_frame": table[nb].mean(0).tolist(), "best": combos[best].tolist(),
                      "best_accuracy": table[best].tolist(), "best_mean": float(table[best].mean()),
                      "leave_one_out": loo, "leave_one_out_mean": float(np.mean([r["accuracy"] for r in loo])),
                      "no_connect_best_mean": None}
@@ -158,6 +165,8 @@ def main(argv=None):
     for r in s["leave_one_out"]:
         print(f"  leave-one-out: held out {r['held_out']:<{w}} chosen {r['chosen']} -> {r['accuracy']:.3f}")
     print(f"  leave-one-out mean {s['leave_one_out_mean']:.3f}")
+    print(f"  default's neighbourhood (local threshold 15..25): mean {s['default_neighbourhood_mean']:.3f} "
+          f"per frame {np.round(s['default_neighbourhood_per_frame'], 3).tolist()}")
     print("\nadaptive rules (mean accuracy over each sequence):")
     for k, r in rules.items():
         print(f"  {k:<18} " + " ".join(f"{sn}={v['mean_accuracy']:.3f}" for sn, v in r.items() if sn != "mean_over_sequences")

@@ -84,9 +84,10 @@ class PcamConfig(eqx.Module):
     """PCAM configuration.
 
     The defaults are the improved method (grey + 6 x chroma PCAM, region growing from the sample cell with a 20 %
-    neighbour threshold, initial ``t = 70``, Algorithm 1's update): the best of a 180-point grid search on the
-    five real RGB-D frames (``experiments/pcam_accuracy.py``: 92.8 % mean cell accuracy; 87.2 % leave-one-out).
-    :meth:`paper` gives the plain transcription (81 % at its best fixed ``t = 50``).
+    neighbour threshold, cells below half the threshold always join, initial ``t = 60``, Algorithm 1's update):
+    the best of a grid search on the five real RGB-D frames (``experiments/pcam_accuracy.py`` reports its mean
+    cell accuracy, leave-one-out and the neighbourhood of the choice). :meth:`paper` gives the plain transcription
+    (81 % at its best fixed ``t = 50``).
 
     Static fields set shapes or Python branches (changing them recompiles); numeric knobs
     are float32 array leaves (sweepable with ``vmap``).
@@ -99,7 +100,7 @@ class PcamConfig(eqx.Module):
       sample_reduce: ``"mean"`` or ``"median"`` over the sample block's cells (static).
       rule: threshold update ``"fixed" | "algorithm" | "text"`` (static).
       connect: keep only floor cells 4-connected to the sample block (static).
-      threshold: initial threshold ``t`` (percent); 40 in :meth:`paper` (the paper's value), 70 in the default
+      threshold: initial threshold ``t`` (percent); 40 in :meth:`paper` (the paper's value), 60 in the default
         configuration, where ``p`` also holds the weighted chroma term (chosen on the real frames, see below).
       ref_variance: ``v`` of Algorithm 1 (variance of the 0/1 FM; the text rule compares ``std`` with ``sqrt(v)``).
       growth: Algorithm 1's factor (``t <- t * (1 + growth)``), 0.1.
@@ -108,7 +109,9 @@ class PcamConfig(eqx.Module):
       min_sample: floor of the PCAM denominator (grey levels), see the module docstring.
       chroma_weight: weight of the chromaticity PCAM (0 = the paper's grey-only method).
       local_threshold: with ``connect``, the largest PCAM (percent) between a cell and the neighbour it is reached
-        from (region growing); the default 1e9 means plain connectivity.
+        from (region growing); 1e9 means plain connectivity.
+      core_fraction: with ``connect``, cells whose PCAM is below ``core_fraction * t`` join from any floor
+        neighbour whatever the local change (a textured floor never cuts the growth); 0 = off.
     """
 
     size: tuple[int, int] = eqx.field(static=True, default=(300, 535))
@@ -117,7 +120,7 @@ class PcamConfig(eqx.Module):
     sample_reduce: str = eqx.field(static=True, default="mean")
     rule: str = eqx.field(static=True, default="algorithm")
     connect: bool = eqx.field(static=True, default=True)
-    threshold: Float[Array, ""] = eqx.field(converter=_leaf, default=70.0)
+    threshold: Float[Array, ""] = eqx.field(converter=_leaf, default=60.0)
     ref_variance: Float[Array, ""] = eqx.field(converter=_leaf, default=0.05)
     growth: Float[Array, ""] = eqx.field(converter=_leaf, default=0.1)
     step_size: Float[Array, ""] = eqx.field(converter=_leaf, default=1.0)
@@ -126,13 +129,14 @@ class PcamConfig(eqx.Module):
     min_sample: Float[Array, ""] = eqx.field(converter=_leaf, default=1.0)
     chroma_weight: Float[Array, ""] = eqx.field(converter=_leaf, default=6.0)
     local_threshold: Float[Array, ""] = eqx.field(converter=_leaf, default=20.0)
+    core_fraction: Float[Array, ""] = eqx.field(converter=_leaf, default=0.5)
 
     @classmethod
     def paper(cls, **kw) -> "PcamConfig":
         """The plain transcription of paper 000: grey only, single bottom-middle sample cell, no connectivity,
         Algorithm 1's update. Keyword arguments override fields."""
         base = dict(sample=None, sample_reduce="mean", connect=False, chroma_weight=0.0, rule="algorithm",
-                    threshold=40.0, local_threshold=1e9)
+                    threshold=40.0, local_threshold=1e9, core_fraction=0.0)
         base.update(kw)
         return cls(**base)
 
@@ -397,7 +401,7 @@ def _local_change(gray, chroma, dr, dc, cfg: PcamConfig):
     return jnp.where(cfg.chroma_weight > 0, jnp.maximum(p, cfg.chroma_weight * pc), p)
 
 
-def connect_to_sample(floor: Bool[Array, "R C"], cfg: PcamConfig, gray=None, chroma=None) -> Bool[Array, "R C"]:
+def connect_to_sample(floor: Bool[Array, "R C"], cfg: PcamConfig, gray=None, chroma=None, core=None) -> Bool[Array, "R C"]:
     """Floor cells 4-connected to the sample block through floor cells (flood fill in a ``lax.while_loop``).
 
     The fill starts from the sample block's floor cells and spreads only into floor cells; with a finite
@@ -409,6 +413,8 @@ def connect_to_sample(floor: Bool[Array, "R C"], cfg: PcamConfig, gray=None, chr
     seed = block & floor
     if gray is not None:
         links = [_local_change(gray, chroma, dr, dc, cfg) < cfg.local_threshold for dr, dc in _NEIGHBOURS]
+        if core is not None:  # "core" cells (close to the sample) enter from any floor neighbour
+            links = [ok | core for ok in links]
     else:
         links = [jnp.ones(floor.shape, bool)] * 4
 
@@ -444,7 +450,8 @@ def detect_means(colour_means: Float[Array, "R C 3"], threshold, cfg: PcamConfig
     p = jnp.where(cfg.chroma_weight > 0, jnp.maximum(p, cfg.chroma_weight * p_chroma), p)
     floor = jnp.asarray(threshold, jnp.float32) > p
     if cfg.connect:
-        floor = connect_to_sample(floor, cfg, gray, chroma)
+        core = jnp.asarray(threshold, jnp.float32) * cfg.core_fraction > p
+        floor = connect_to_sample(floor, cfg, gray, chroma, core)
     filtered = (~floor).astype(jnp.int8)
     r0, r1, c0, c1 = cfg.sample_block()
     block = jnp.zeros(floor.shape, bool).at[r0:r1, c0:c1].set(True)

@@ -231,6 +231,13 @@ def test_connectivity_removes_wall_above_obstacle_and_follows_gradient():
     cfg_l = dataclasses.replace(cfg, local_threshold=10.0)
     got = np.asarray(pcam.connect_to_sample(jnp.ones((6, 3), bool), cfg_l, gray, chroma))
     np.testing.assert_array_equal(got, np.array([[0] * 3, [0] * 3] + [[1] * 3] * 4, bool))
+    # core cells (close to the sample) pass a large local jump: a textured floor row does not cut the growth
+    gray2 = gray.at[3].set(120.0)  # 120 vs 90 below: a 33 % local jump, but only 41 % from the sample (85)
+    cut = np.asarray(pcam.connect_to_sample(jnp.ones((6, 3), bool), cfg_l, gray2, chroma))
+    assert not cut[2].any() and cut[4:].all()
+    core = jnp.asarray(np.abs(np.asarray(gray2) - 85.0) / 85.0 * 100 < 50.0)
+    kept = np.asarray(pcam.connect_to_sample(jnp.ones((6, 3), bool), cfg_l, gray2, chroma, core))
+    assert kept[3].all() and not kept[:2].any()
 
 
 def test_baseline_variance_filter_matches_numpy(rng):

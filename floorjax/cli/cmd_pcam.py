@@ -30,7 +30,7 @@ def add_arguments(p) -> None:
     p.add_argument("--size", default="300x535", help="area-resize size ROWSxCOLS (default 300x535, the paper's)")
     p.add_argument("--grid", default="37x5", help="cells over the bottom half, ROWSxCOLS (default 37x5)")
     p.add_argument("--threshold", type=float, default=None,
-                   help="initial threshold t in percent (default: 70 for the default method, 40 for --method paper)")
+                   help="initial threshold t in percent (default: 60 for the default method, 40 for --method paper)")
     p.add_argument("--rule", choices=["algorithm", "text", "fixed"], default="algorithm",
                    help="threshold update: Algorithm 1 (t *= 1.1 when var(FM) <= v), the text's +/-1, or fixed")
     p.add_argument("--method", choices=["default", "paper"], default="default",
