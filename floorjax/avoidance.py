@@ -70,7 +70,7 @@ def free_distance(filtered: Int[Array, "R C"]) -> Int[Array, " C"]:
 def column_angles(cols: int, cfg: AvoidanceConfig) -> Float[Array, " C"]:
     """Heading (rad, positive = left) of each column's centre for a pinhole camera with ``cfg.fov_rad``."""
     x = (jnp.arange(cols, dtype=jnp.float32) + 0.5) / cols - 0.5
-    return -jnp.arctan(2.0 * x * jnp.tan(cfg.fov_rad / 2.0))
+    return 0.0 - jnp.arctan(2.0 * x * jnp.tan(cfg.fov_rad / 2.0))  # 0 - (+0) = +0, not -0
 
 
 def command(filtered: Int[Array, "R C"], cfg: AvoidanceConfig) -> Command:
