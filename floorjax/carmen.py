@@ -190,6 +190,9 @@ BOX_HALF_ANGLE = float(np.deg2rad(10.0))  #: radians
 class CarmenSequence(NamedTuple):
     """Everything a localization run on one log needs (arrays ready for :func:`localize_window`).
 
+    Pass it to jitted functions as an *argument* (``seq.device()`` drops the host-only timestamps): closing
+    over it embeds the map as a constant, which XLA:CPU runs about 2x slower.
+
     Fields:
       omap: the :class:`OccupancyMap`; field: its :class:`~floorjax.distance_field.DistanceField`;
       edges: :class:`EdgePoints` ``(T, e)``; odom: ``(T, 3)`` float32 noisy odometry (row 0 zero);
@@ -202,7 +205,11 @@ class CarmenSequence(NamedTuple):
     edges: EdgePoints
     odom: jnp.ndarray
     truth: jnp.ndarray
-    timestamps: np.ndarray
+    timestamps: np.ndarray | None
+
+    def device(self) -> "CarmenSequence":
+        """The traced part (``timestamps`` set to None), to pass to ``jax.jit``-ed functions."""
+        return self._replace(timestamps=None)
 
 
 def prepare(log, *, omap: OccupancyMap | None = None, resolution: float = 0.05, odom_alphas=ODOM_ALPHAS,

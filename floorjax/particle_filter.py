@@ -13,9 +13,10 @@ State: ``p`` SE(2) particles ``(x, y, theta)`` (metres, radians, map frame) with
 
    * ``"inverse"``: ``w ~ 1 / (C + eps)`` (the paper);
    * ``"likelihood"``: ``w ~ exp(-C / (n sigma))`` (likelihood field on the mean distance, ``n`` valid points);
-   * ``"robust"``: ``log w = gain / n * sum_i log((1 - eps_out) exp(-d_i / sigma) + eps_out)``, a per-point
-     mixture of a Laplace hit term and a constant outlier term, so points on people / unmapped objects cost at
-     most ``-log eps_out`` each.
+   * ``"robust"``: ``log w = gain / n * sum_i max(log(1 - eps_out) - d_i / sigma, log eps_out)``: a per-point
+     mixture of a Laplace hit term and a constant outlier term, evaluated as a max-mixture (Olson & Agarwal,
+     RSS 2012), i.e. the L1 cost of eq. 2 with each distance truncated at ``sigma * log((1 - eps_out) / eps_out)``,
+     so points on people / unmapped objects cost at most ``-log eps_out`` each (no transcendental per point).
 
    Weights are accumulated and normalised in log space (``logsumexp``). An observation without valid points
    skips the update. If every weight is non-finite (collapse) the weights fall back to uniform (status flag).
@@ -237,8 +238,8 @@ def _loglik_from_distances(d, valid, cfg: PFConfig):
         ll = -cost / (n * cfg.sigma)
     else:  # robust
         eps = cfg.outlier_prob
-        per = jnp.logaddexp(jnp.log1p(-eps) - d / cfg.sigma, jnp.log(eps))
-        ll = cfg.gain / n * jnp.sum(jnp.where(valid, per, 0.0), axis=-1)
+        clip = cfg.sigma * (jnp.log1p(-eps) - jnp.log(eps))  # metres; max-mixture of hit and outlier terms
+        ll = -cfg.gain / (n * cfg.sigma) * jnp.sum(jnp.where(valid, jnp.minimum(d, clip), 0.0), axis=-1)
     return ll, cost
 
 
@@ -264,12 +265,17 @@ def systematic_resampling(key: Key, weights: Float[Array, " p"], num_samples: in
     """Systematic resampling (blackjax signature): ``num_samples`` ancestor indices in ``[0, p)``.
 
     ``weights`` need not be normalised (non-negative, positive sum). One uniform offset, ``n`` evenly spaced
-    points ``(u + k) / n`` against the weights' cumulative sum; indices are sorted."""
+    points ``(u + k) / n`` against the weights' cumulative sum (as ``searchsorted(cdf, (u + k) / n, "right")``);
+    indices are sorted."""
     p = weights.shape[0]
     cdf = jnp.cumsum(weights)
     cdf = cdf / cdf[-1]
-    u = (jax.random.uniform(key, (), jnp.float32) + jnp.arange(num_samples, dtype=jnp.float32)) / num_samples
-    idx = jnp.searchsorted(cdf, u, side="right", method="scan_unrolled")
+    u0 = jax.random.uniform(key, (), jnp.float32)
+    # sample k takes the first i with cdf_i > (u0 + k) / n, i.e. #{i : N_i <= k} with N_i = ceil(n cdf_i - u0):
+    # a histogram of N_i (scatter-add) and its cumulative sum, O(p + n) instead of a search per sample
+    first_after = jnp.clip(jnp.ceil(cdf * num_samples - u0), 0, num_samples).astype(jnp.int32)
+    hist = jnp.zeros(num_samples + 1, jnp.int32).at[first_after].add(1)
+    idx = jnp.cumsum(hist)[:num_samples]
     return jnp.clip(idx, 0, p - 1).astype(jnp.int32)
 
 

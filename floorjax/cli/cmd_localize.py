@@ -71,9 +71,9 @@ def run(args) -> int:
     seq = carmen.prepare(log, omap=omap, odom_seed=args.seed)
     cfg = pf.validate(config_for(args.weight))
 
-    fn = jax.jit(lambda key, start: carmen.localize_window(key, start, seq, cfg, num_particles=args.particles,
-                                                           num_updates=n, init=args.init))
-    _, info = fn(jax.random.key(args.seed), args.start)
+    fn = jax.jit(lambda key, start, s, c: carmen.localize_window(key, start, s, c, num_particles=args.particles,
+                                                                 num_updates=n, init=args.init))
+    _, info = fn(jax.random.key(args.seed), args.start, seq.device(), cfg)
     est = np.asarray(info.estimate, np.float64)
     truth = np.asarray(log.poses[args.start:args.start + n], np.float64)
     err = carmen.trajectory_errors(est, truth)

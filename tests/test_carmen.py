@@ -1,0 +1,103 @@
+"""CARMEN protocol helpers on the real logs (orebro, the smallest; csail for 0.5-degree beams)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from floorjax import carmen
+from floorjax import particle_filter as pf
+from floorjax.distance_field import lookup
+from floorjax.pose import Pose2
+from helpers import assert_close
+
+
+@pytest.fixture(scope="module")
+def orebro(shared_data):
+    from floorjax.io import read_carmen
+
+    log = read_carmen(shared_data / "carmen" / "orebro-corrected.log.gz")
+    return log, carmen.prepare(log, odom_seed=3)
+
+
+def test_map_from_scans(orebro):
+    log, seq = orebro
+    omap, field = seq.omap, seq.field
+    assert float(omap.resolution) == pytest.approx(0.05)
+    g = np.asarray(omap.grid)
+    # every real return within 20 m lands on an occupied cell (numpy re-derivation of the end points)
+    ep = log.endpoints()
+    hit = log.hits & (log.ranges <= 20.0)
+    c = np.floor((ep[hit] - np.asarray(omap.origin[:2])) / 0.05).astype(int)
+    # (the map origin is stored in float32, so a point on a cell border may fall in the neighbour here)
+    assert np.mean(g[c[:, 1], c[:, 0]] == 1) > 0.999
+    # the robot stands on free cells, and the beams' end points are at distance ~0 in the field
+    pc = np.floor((log.poses[:, :2] - np.asarray(omap.origin[:2])) / 0.05).astype(int)
+    assert np.mean(g[pc[:, 1], pc[:, 0]] == 0) > 0.95
+    d = np.asarray(lookup(field, jnp.asarray(ep[hit][::50], jnp.float32)))
+    assert np.percentile(d, 99) < 0.04
+
+
+def test_edge_observations_follow_the_window(orebro, shared_data):
+    log, seq = orebro
+    xy, valid = np.asarray(seq.edges.xy), np.asarray(seq.edges.valid)
+    assert xy.shape == (log.num_scans, 64, 2)
+    r = np.hypot(xy[..., 0], xy[..., 1])[valid]
+    a = np.arctan2(xy[..., 1], xy[..., 0])[valid]
+    assert r.min() >= 0.6 - 1e-5 and r.max() <= 3.5 + 1e-5 and np.abs(a).max() <= np.deg2rad(28.5) + 1e-5
+    assert np.all(xy[~valid] == 0)
+    # per-scan count = numpy count of beams in the window (1-degree beams: at most 57 < 64)
+    ok = (log.ranges < log.max_range) & (log.ranges >= 0.6) & (log.ranges <= 3.5) & (np.abs(log.angles) <= np.deg2rad(28.5) + 1e-9)
+    assert np.array_equal(valid.sum(1), ok.sum(1))
+    # world positions of the edge points match the laser end points
+    t = int(np.argmax(valid.sum(1)))
+    world = np.asarray(Pose2(jnp.asarray(log.poses[t], jnp.float32)).apply_many(jnp.asarray(xy[t][valid[t]])))
+    assert_close(np.sort(world, axis=0), np.sort(log.endpoints()[t][ok[t]], axis=0), atol=2e-3)
+    # 0.5-degree beams (csail): more than 64 candidates are subsampled to the capacity
+    from floorjax.io import read_carmen
+
+    cs = read_carmen(shared_data / "carmen" / "csail-corrected.log.gz")
+    e = carmen.scan_edges(cs)
+    assert int(np.asarray(e.num_valid).max()) == 64
+
+
+def test_odometry_composes_back_to_the_trajectory(orebro):
+    log, _ = orebro
+    u = carmen.relative_motion(log.poses)
+    # chain with the library's SE(2) compose (float32) from the first pose
+    pose = Pose2(jnp.asarray(log.poses[0], jnp.float32))
+    for k in range(1, 40):
+        pose = pose.compose(Pose2(jnp.asarray(u[k], jnp.float32)))
+    assert_close(pose.xyt[:2], log.poses[39, :2], atol=1e-3)
+    # zero alphas reproduce the true motion; alphas are seeded
+    assert_close(carmen.noisy_odometry(log.poses, (0, 0, 0, 0)), u, atol=1e-5)
+    a = carmen.noisy_odometry(log.poses, seed=5)
+    assert np.array_equal(a, carmen.noisy_odometry(log.poses, seed=5))
+    assert not np.array_equal(a, carmen.noisy_odometry(log.poses, seed=6))
+    # translation noise std = a3 * trans (+ a4 * rotation) for the 0.05 alphas
+    trans = np.hypot(u[1:, 0], u[1:, 1])
+    rel = (np.hypot(a[1:, 0], a[1:, 1]) - trans)[trans > 0.5] / trans[trans > 0.5]
+    assert 0.03 < rel.std() < 0.12 and abs(rel.mean()) < 0.02
+
+
+def test_errors_and_convergence_criterion():
+    e = carmen.trajectory_errors(np.array([[0.0, 0.0, 3.1], [1.0, 1.0, 0.0]]), np.array([[0.3, 0.4, -3.1], [1.0, 1.0, 0.1]]))
+    assert_close(e.position, [0.5, 0.0])
+    assert_close(e.heading, [2 * np.pi - 6.2, 0.1], atol=1e-9)
+    assert e.ate_rmse == pytest.approx(np.sqrt(0.125))
+    assert carmen.converged(0.29, np.deg2rad(4.9), 0.49) and not carmen.converged(0.29, np.deg2rad(4.9), 0.51)
+    assert not carmen.converged(0.31, 0.0, 0.1) and not carmen.converged(0.1, np.deg2rad(5.1), 0.1)
+    with pytest.raises(ValueError, match="estimate/truth"):
+        carmen.trajectory_errors(np.zeros((3, 3)), np.zeros((4, 3)))
+
+
+def test_short_tracking_run_on_real_log(orebro):
+    """A small real-data run: 1000 particles, 60 scans of orebro, tracked within 0.5 m throughout."""
+    _, seq = orebro
+    fn = jax.jit(lambda k, s, c: carmen.localize_window(k, 20, s, c, num_particles=1000, num_updates=60, init="track")[1])
+    info = fn(jax.random.key(0), seq.device(), pf.PFConfig())
+    err = carmen.trajectory_errors(np.asarray(info.estimate), np.asarray(seq.truth[20:80]))
+    assert err.position.max() < 0.5, err.position.max()
+    assert err.ate_rmse < 0.2
+    with pytest.raises(ValueError, match="init"):
+        carmen.localize_window(jax.random.key(0), 0, seq, pf.PFConfig(), num_particles=10, num_updates=2, init="x")
