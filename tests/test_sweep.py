@@ -554,3 +554,41 @@ def test_colour_stage_matches_segment_sweep_frame():
         ref = ref_fn(jax.random.key(0), inp, jnp.asarray([[3.0]], jnp.float32), c, spaces=(cfg.space,))
         got = res2.table.where(config=ci, frame="a", metric="f").column("value")[0]
         np.testing.assert_allclose(got, float(ref.f[0, 0]), rtol=1e-5, atol=1e-6)
+
+
+def test_localize_stage_matches_particle_filter_steps():
+    from floorjax import particle_filter as pf
+    from floorjax.distance_field import distance_field
+    from floorjax.edges_types import EdgePoints
+    from floorjax.occupancy import OccupancyMap
+    from floorjax.sweep import stages
+
+    grid_map = np.zeros((30, 30), np.int8)
+    grid_map[0, :] = grid_map[-1, :] = grid_map[:, 0] = grid_map[:, -1] = 1
+    field = distance_field(OccupancyMap(jnp.asarray(grid_map), 0.1, (0.0, 0.0, 0.0)))
+    rng = np.random.default_rng(2)
+    steps = []
+    pose = np.array([1.5, 1.5, 0.0], np.float32)
+    for t in range(6):
+        odom = np.array([0.1, 0.0, 0.05], np.float32)
+        c, s = np.cos(pose[2]), np.sin(pose[2])
+        pose = pose + np.array([c * 0.1, s * 0.1, 0.05], np.float32)
+        xy = rng.uniform(-1, 1, (12, 2)).astype(np.float32)
+        steps.append(stages.localize_frame(odom, xy, rng.random(12) < 0.8, pose))
+    ds = sweep.Dataset([f"s{t}" for t in range(6)], lambda i: steps[i])
+    base = stages.localize_config(field, num_particles=64, start=(1.5, 1.5, 0.0))
+    grid = {"pf.sigma": [0.05, 0.2], "num_particles": [64]}
+    res = sweep.run_sweep(stages.localize_stage(base), ds, grid, vmap_block=(2, 2), progress=False)
+    for ci, sig in enumerate([0.05, 0.2]):
+        cfg = sweep.grid.with_traced(base, {"pf.sigma": sig})
+        st = pf.init_gaussian(jax.random.key(0), 64, cfg.start, cfg.start_std)
+        for t in range(6):  # eager reference (cheaper than compiling it here)
+            key = jax.random.fold_in(jax.random.key(0), t)
+            st, info = pf.step(key, st, jnp.asarray(steps[t]["odom"]),
+                               EdgePoints(jnp.asarray(steps[t]["xy"]), jnp.asarray(steps[t]["valid"])),
+                               cfg.field, cfg.pf)
+            err = np.hypot(*(np.asarray(info.estimate[:2]) - steps[t]["truth"][:2]))
+            got = res.table.where(config=ci, frame=f"s{t}", metric="position_error").column("value")[0]
+            np.testing.assert_allclose(got, err, rtol=1e-4, atol=1e-5)
+    with pytest.raises(ValueError, match="pf.weight"):
+        sweep.make_grid(base, {"pf.weight": ["psychic"]}, {"pf.weight": pf.WEIGHTS})

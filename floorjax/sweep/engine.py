@@ -47,7 +47,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from .grid import Grid, format_value, make_grid, with_static, with_traced
-from .table import Journal, Table, format_metric
+from .table import Journal, Table
 
 log = logging.getLogger("floorjax.sweep")
 
@@ -397,6 +397,14 @@ def _spec_key(tree):
     return treedef, tuple((tuple(x.shape), np.dtype(x.dtype).str) for x in leaves)
 
 
+def _format_array(a: np.ndarray) -> list[list[str]]:
+    """Rows of :func:`~floorjax.sweep.table.format_metric` texts of a 2-D array (vectorised enough for 1e5
+    values: one list comprehension per row)."""
+    if a.dtype.kind in "iub":
+        return [[str(v) for v in row] for row in a.astype(np.int64).tolist()]
+    return [["%.9g" % v for v in row] for row in a.astype(np.float64).tolist()]
+
+
 def _nbytes(tree) -> int:
     return int(sum(np.prod(x.shape) * np.dtype(x.dtype).itemsize for x in jax.tree_util.tree_leaves(tree)))
 
@@ -422,11 +430,14 @@ def _abstract(tree, lead: int | None = None):
     return jax.tree_util.tree_map(f, tree)
 
 
-def _size_by_budget(compile_for, ndev: int, need: int, budget: float, host_bytes: int):
-    """Units (micro-batches of configs per device) that fit ``budget`` (bytes per device): probe at 1 and
-    min(need, 8) units,
-    fit a line, compile the candidate and shrink it while XLA's measured memory is over budget (XLA fuses small
-    batches away, so memory is not exactly linear). Returns ``(per_dev, compiled, bytes per device)``."""
+def _size_by_budget(compile_for, ndev: int, need: int, budget: float, host_bytes: int, unit_bytes):
+    """Units (micro-batches of configs per device) that fit ``budget`` (bytes per device).
+
+    Compiles one unit and reads XLA's ``memory_analysis()``; every further unit adds only its arguments and
+    outputs (``unit_bytes``: the chunk loops over micro-batches, so XLA's temporaries do not grow), which sizes the
+    chunk (``unit_bytes(compiled)`` reads them from the one-unit compile); the chosen size is compiled and
+    shrunk while its measured memory is over budget. Returns
+    ``(units, compiled, bytes per device)``."""
     cache: dict[int, tuple] = {}
 
     def mem(c):
@@ -438,23 +449,17 @@ def _size_by_budget(compile_for, ndev: int, need: int, budget: float, host_bytes
     avail = budget - host_bytes
     m1 = mem(1)
     if m1 > avail:
-        warnings.warn(f"sweep: one micro-batch per device needs ~{m1 + host_bytes} bytes, over the memory budget of "
-                      f"{int(budget)}; running one micro-batch per device anyway (a smaller vmap_block uses less)", stacklevel=3)
+        warnings.warn(f"sweep: one micro-batch per device needs ~{m1 + host_bytes} bytes, over the memory budget "
+                      f"of {int(budget)}; running one micro-batch per device anyway (a smaller vmap_block uses "
+                      "less)", stacklevel=3)
         return 1, cache[1][0], m1
     if need == 1:
         return 1, cache[1][0], m1
-    k = min(need, 8)
-    mk = mem(k)
-    slope = max((mk - m1) / (k - 1), 1.0)
-    c = int(max(1, min(need, 1 + (avail - m1) // slope)))
-    for _ in range(4):
-        nblk = math.ceil(need / c)
-        c = math.ceil(need / nblk)  # same number of chunks, least padding
-        if mem(c) <= avail or c == 1:
-            break
-        c = max(1, int(c * avail / mem(c) * 0.9))
+    c = int(max(1, min(need, 1 + (avail - m1) // max(unit_bytes(cache[1][0]), 1))))
+    nblk = math.ceil(need / c)
+    c = math.ceil(need / nblk)  # same number of chunks, least padding
     while mem(c) > avail and c > 1:
-        c = max(1, c // 2)
+        c = max(1, int(c * avail / mem(c) * 0.9))
     return c, cache[c][0], cache[c][1]
 
 
@@ -480,8 +485,8 @@ def run_sweep(stage: Stage, dataset: Dataset, grid, *, out=None, resume: bool = 
         memory_budget: bytes per device for one chunk (arguments, outputs, XLA temporaries) plus the prefetched
             frame blocks; sets the configs per chunk unless ``configs_per_chunk`` is given.
         configs_per_chunk: fixed configs per chunk (rounded up to a multiple of ``vmap_block[0]`` x devices).
-        frames_per_chunk: frames per chunk (default: all frames, at most 32; rounded up to a multiple of
-            ``vmap_block[1]``).
+        frames_per_chunk: frames per chunk (default: at most 32, blocks as even as possible; rounded up to a
+            multiple of ``vmap_block[1]``).
         devices: number of devices (the first N of ``jax.devices()``), a list of devices, or None for all.
         progress: show a tqdm progress bar (rate and ETA) on stderr.
         prefetch: frame blocks loaded ahead in the background thread.
@@ -545,7 +550,11 @@ def run_sweep(stage: Stage, dataset: Dataset, grid, *, out=None, resume: bool = 
     if b < 1 or fb < 1:
         raise ValueError(f"vmap_block: expected positive sizes, got {vmap_block!r}")
     fb = min(fb, len(dataset))
-    F = int(frames_per_chunk or min(len(dataset), 32))
+    if frames_per_chunk is None:  # at most 32 frames per chunk, the blocks as even as possible (least padding)
+        nblk = math.ceil(len(dataset) / 32)
+        F = math.ceil(len(dataset) / nblk)
+    else:
+        F = int(frames_per_chunk)
     if F < 1:
         raise ValueError(f"frames_per_chunk: expected >= 1, got {F}")
     F = math.ceil(F / fb) * fb
@@ -602,8 +611,11 @@ def run_sweep(stage: Stage, dataset: Dataset, grid, *, out=None, resume: bool = 
             compiled, args = compile_for(units * unit)
             g.chunk_bytes = _memory_of(compiled, args) // ndev
         else:
+            def per_unit(comp, _tv=tv_proto):  # per device: one micro-batch's config leaves, states, metrics
+                return _nbytes(_abstract(_tv, b)) + _nbytes(comp.out_info) // ndev
+
             units, compiled, g.chunk_bytes = _size_by_budget(lambda u: compile_for(u * unit), ndev, need,
-                                                             memory_budget, prefetch * frame_block_bytes)
+                                                             memory_budget, prefetch * frame_block_bytes, per_unit)
         g.C = units * unit
         g.compiled = compiled
         # config blocks, padded by repeating the last config
@@ -640,22 +652,19 @@ def run_sweep(stage: Stage, dataset: Dataset, grid, *, out=None, resume: bool = 
             raise ValueError(f"stage {stage.name!r}: static group {g.static} returns metrics {names}, "
                              f"others {metrics}")
         metrics = names
-    metric_pos = {m: i for i, m in enumerate(metrics)}
 
-    journal = Journal(out, grid.keys, resume=resume, meta={"vmap_block": [b, fb], "stage": stage.name})
+    journal = Journal(out, grid.keys, fmt_cfg, dataset.ids, metrics, resume=resume,
+                      meta={"vmap_block": [b, fb], "stage": stage.name})
     done = journal.done
-    # frames fully done per config (all metrics), for the resume checks
+    # frame positions fully done per config (all metrics), for the resume checks
     full: list[set] = [set() for _ in grid.points]
     if done:
-        counts: dict[tuple[int, str], int] = {}
-        for key in done:
-            ci = config_index.get(key[1:-1])
-            if ci is not None:
-                counts[(ci, key[0])] = counts.get((ci, key[0]), 0) + 1
-        for (ci, fid), c in counts.items():
+        counts: dict[tuple[int, int], int] = {}
+        for ci, fi, _ in done:
+            counts[(ci, fi)] = counts.get((ci, fi), 0) + 1
+        for (ci, fi), c in counts.items():
             if c == len(metrics):
-                full[ci].add(fid)
-
+                full[ci].add(fi)
 
     # states of sequential stages, per (group, config block)
     states = {}
@@ -675,42 +684,41 @@ def run_sweep(stage: Stage, dataset: Dataset, grid, *, out=None, resume: bool = 
              "devices": ndev, "groups": len(groups)}
     last_flush = time.perf_counter()
 
-    def render() -> str:
-        return journal.render(config_index, frame_pos, metric_pos)
-
     pending: list = []
 
     def drain(keep: int) -> None:
         nonlocal last_flush
         while len(pending) > keep:
-            blk_cfgs, block, mets = pending.pop(0)
-            host = {m: np.asarray(mets[m]) for m in metrics}
+            blk_cfgs, pos, mets = pending.pop(0)
+            na, nf = len(blk_cfgs), len(pos)
             rows = []
-            for a, ci in enumerate(blk_cfgs):
-                cf = fmt_cfg[ci]
-                for f, fid in enumerate(block.ids):
-                    for m in metrics:
-                        key = (fid,) + cf + (m,)
-                        if key not in done:
-                            rows.append((key, format_metric(host[m][a, f])))
-                    full[ci].add(fid)
+            for mi, m in enumerate(metrics):
+                texts = _format_array(np.asarray(mets[m])[:na, :nf])
+                for a, ci in enumerate(blk_cfgs):
+                    t = texts[a]
+                    for f, fi in enumerate(pos):
+                        if (ci, fi, mi) not in done:
+                            rows.append((ci, fi, mi, t[f]))
+            for ci in blk_cfgs:
+                full[ci].update(pos)
             journal.add(rows)
-            bar.update(sum(1 for _ in blk_cfgs) * len(block.ids))
+            bar.update(na * nf)
             if out is not None and time.perf_counter() - last_flush > flush_seconds:
-                journal.flush(render())
+                journal.flush()
                 last_flush = time.perf_counter()
 
     loader = _Loader(dataset, start, first, spec_tree, F, prefetch, replicated, skipped)
     n_skipped_seen = 0
     try:
         for block in loader:
-            remaining = dataset.ids[block.first_source:]
+            pos = [frame_pos[fid] for fid in block.ids]
             for g in groups:
                 for j, (blk_cfgs, tv) in enumerate(g.blocks):
-                    all_done = all(fid in full[ci] for ci in blk_cfgs for fid in block.ids)
+                    all_done = all(fi in full[ci] for ci in blk_cfgs for fi in pos)
                     if all_done and stage.sequential:
-                        all_done = all(fid in full[ci] for ci in blk_cfgs for fid in remaining
-                                       if fid not in {s[0] for s in skipped})
+                        bad = {frame_pos[s[0]] for s in skipped}
+                        remaining = [fi for fi in range(block.first_source, len(dataset)) if fi not in bad]
+                        all_done = all(fi in full[ci] for ci in blk_cfgs for fi in remaining)
                     if all_done:
                         stats["chunks_skipped"] += 1
                         continue
@@ -718,7 +726,7 @@ def run_sweep(stage: Stage, dataset: Dataset, grid, *, out=None, resume: bool = 
                     mets, st = g.compiled(tv, st, block.frames, block.mask, g.cfg_dev)
                     if stage.sequential:
                         states[(g.index, j)] = st
-                    pending.append((blk_cfgs, block, mets))
+                    pending.append((blk_cfgs, pos, mets))
                     stats["chunks_computed"] += 1
                     stats["items_computed"] += len(blk_cfgs) * len(block.ids)
                     drain(keep=1)
@@ -730,10 +738,9 @@ def run_sweep(stage: Stage, dataset: Dataset, grid, *, out=None, resume: bool = 
         loader.close()
         bar.close()
 
-    text = render()
-    journal.flush(text)
+    journal.flush()
     journal.close()
-    table = Table.from_csv_text(text)
+    table = journal.table()
     if parquet and out is not None:
         from pathlib import Path
 

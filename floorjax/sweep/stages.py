@@ -1,4 +1,5 @@
-"""Sweep adapters for floorjax's stages: PCAM floor detection and colour floor segmentation.
+"""Sweep adapters for floorjax's stages: PCAM floor detection, colour floor segmentation, particle-filter
+localization.
 
 Each ``*_stage()`` returns a :class:`~floorjax.sweep.engine.Stage`; grid keys are the stage config's fields
 (:class:`floorjax.pcam.PcamConfig`, :class:`floorjax.segment.SegmentConfig`). The config-independent part of each
@@ -12,14 +13,19 @@ Frame pytrees (what a :class:`~floorjax.sweep.engine.Dataset` loader returns, nu
   ``known (H, W) bool`` pixels with depth (all False without truth); ``has_truth () bool``.
 * colour (:func:`colour_frame`): the fields of :class:`floorjax.segment.SweepInputs` (rgb, train, roi, truth,
   known, obstacle).
+* localize (:func:`localize_frame`): one step of a trajectory: ``odom (3,)``, edge points ``xy (e, 2)`` /
+  ``valid (e,)`` in the robot frame, ``truth (3,)`` pose.
 """
 
 from __future__ import annotations
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import particle_filter as _pf
+from ..distance_field import DistanceField
 from .engine import Stage
 
 # ------------------------------------------------------------------------------------------------------- PCAM
@@ -225,3 +231,82 @@ def colour_stage(config=None) -> Stage:
     return Stage("colour", cfg, evaluate=_colour_evaluate, prepare=_colour_prepare,
                  prepare_uses=COLOUR_FIT_LEAVES, check=check,
                  choices={"space": colour.SPACES, "compare": ("mahalanobis", "likelihood")})
+
+
+# --------------------------------------------------------------------------------------------------- localize
+
+LOCALIZE_METRICS = ("position_error", "heading_error", "spread", "ess_fraction", "best_cost")
+
+
+class LocalizeConfig(eqx.Module):
+    """Sweep config of the particle filter (paper 002).
+
+    Fields: ``field`` (the map's :class:`floorjax.distance_field.DistanceField`, not meant to be swept), ``pf``
+    (:class:`floorjax.particle_filter.PFConfig`; grid keys ``pf.sigma``, ``pf.weight``, ``pf.predict_noise``
+    (3 values), ...), ``num_particles`` (static), ``start`` ``(3,)`` and ``start_std`` ``(3,)`` of the Gaussian
+    initial particles (metres, metres, radians), ``seed`` (static: step keys are ``fold_in(key(seed), step)``).
+    """
+
+    field: DistanceField
+    pf: _pf.PFConfig = _pf.PFConfig()
+    num_particles: int = eqx.field(static=True, default=500)
+    start: jax.Array = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=(0.0, 0.0, 0.0))
+    start_std: jax.Array = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=(0.2, 0.2, 0.1))
+    seed: int = eqx.field(static=True, default=0)
+
+
+def localize_config(field, **kw) -> LocalizeConfig:
+    """A :class:`LocalizeConfig` for the map's distance field (keyword arguments set its other fields)."""
+    return LocalizeConfig(field=field, **kw)
+
+
+def localize_frame(odom, xy, valid, truth=None) -> dict:
+    """One step of a localization sweep: ``odom (3,)`` relative motion, ``xy (e, 2)`` / ``valid (e,)`` edge
+    points in the robot frame (metres), ``truth (3,)`` the true pose (NaN metrics without it)."""
+    xy = np.asarray(xy, np.float32)
+    valid = np.asarray(valid, bool)
+    if xy.ndim != 2 or xy.shape[1] != 2 or valid.shape != xy.shape[:1]:
+        raise ValueError(f"xy/valid: expected (e, 2) and (e,), got {xy.shape} and {valid.shape}")
+    t = np.full(3, np.nan, np.float32) if truth is None else np.asarray(truth, np.float32)
+    return {"odom": np.asarray(odom, np.float32).reshape(3), "xy": np.where(valid[:, None], xy, 0.0),
+            "valid": valid, "truth": t}
+
+
+def _loc_init(cfg):
+    from .. import particle_filter as pf
+
+    st = pf.init_gaussian(jax.random.key(cfg.seed), cfg.num_particles, cfg.start, cfg.start_std)
+    return {"pf": st, "t": jnp.int32(0)}
+
+
+def _loc_step(state, frame, cfg):
+    from .. import particle_filter as pf
+    from ..edges_types import EdgePoints
+    from ..pose import wrap_angle
+
+    key = jax.random.fold_in(jax.random.key(cfg.seed), state["t"])
+    st, info = pf.step(key, state["pf"], frame["odom"], EdgePoints(frame["xy"], frame["valid"]), cfg.field, cfg.pf)
+    err = info.estimate - frame["truth"]
+    return {"pf": st, "t": state["t"] + 1}, {
+        "position_error": jnp.sqrt(err[0] ** 2 + err[1] ** 2),
+        "heading_error": jnp.abs(wrap_angle(err[2])),
+        "spread": info.spread,
+        "ess_fraction": info.ess / cfg.num_particles,
+        "best_cost": info.best_cost,
+    }
+
+
+def localize_stage(config) -> Stage:
+    """The particle filter (paper 002) as a sequential sweep stage: frames are the steps of one trajectory
+    (:func:`localize_frame`), in order; ``config`` from :func:`localize_config`. Metrics per step:
+    ``position_error`` (m) and ``heading_error`` (rad) of the weighted-mean estimate against the truth,
+    ``spread`` (m), ``ess_fraction``, ``best_cost``."""
+    from .. import particle_filter as pf
+
+    def check(c, frame):
+        pf.validate(c.pf)
+        if c.num_particles < 1:
+            raise ValueError(f"num_particles: expected >= 1, got {c.num_particles}")
+
+    return Stage("localize", config, init=_loc_init, step=_loc_step, check=check,
+                 choices={"pf.weight": pf.WEIGHTS})

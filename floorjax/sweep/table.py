@@ -49,12 +49,22 @@ def format_metric(v) -> str:
 
 def parse_cell(text: str):
     """CSV text -> int, float or str (the inverse of the formatting above, for reading tables back)."""
-    if re.fullmatch(r"-?\d+", text):
+    if _INT.fullmatch(text):
         return int(text)
     try:
         return float(text)
     except ValueError:
         return text
+
+
+_INT = re.compile(r"-?\d+")
+
+
+def _csv_cell(text: str) -> str:
+    """One CSV cell as the csv module writes it (quoted only when needed)."""
+    if any(c in text for c in ',"\n\r'):
+        return '"' + text.replace('"', '""') + '"'
+    return text
 
 
 class Table:
@@ -158,25 +168,45 @@ def write_parquet(table: Table, path) -> None:
 class Journal:
     """Rows done so far, backed by the table file and its part files (see the module docstring).
 
-    A row's key is ``(frame id, formatted config values..., metric)``; its stored value is the formatted metric.
+    Rows are keyed by integers ``(config index, frame position, metric position)`` of the current sweep; on disk a
+    row is ``frame, <config values>, metric, value`` (parts) or ``config, frame, <config values>, metric, value``
+    (the table), mapped back through the formatted config values, frame ids and metric names.
+
+    Args:
+        path: the table file (None: keep rows in memory only).
+        config_keys: grid keys (the config columns).
+        config_text: per config, its formatted values (one string per key).
+        frame_ids: the dataset's frame ids, in order.
+        metrics: the stage's metric names, in order.
+        resume: read the table and parts first (else start afresh, removing old parts).
+        meta: settings a resumed sweep must share (stored beside the parts, checked on resume).
     """
 
-    def __init__(self, path, config_keys: Sequence[str], *, resume: bool, meta: dict | None = None):
+    def __init__(self, path, config_keys: Sequence[str], config_text: Sequence[tuple], frame_ids: Sequence[str],
+                 metrics: Sequence[str], *, resume: bool, meta: dict | None = None):
         self.config_keys = tuple(config_keys)
         self.header = FIXED_LEFT + self.config_keys + FIXED_RIGHT
-        self.done: dict[tuple, str] = {}
+        self.done: dict[tuple[int, int, int], str] = {}
         self.run = 1
         self.seq = 0
+        self.meta = dict(meta or {})
+        self._cfg = [tuple(c) for c in config_text]
+        self._cfg_cells = [",".join(_csv_cell(v) for v in c) for c in self._cfg]
+        self._frames = list(frame_ids)
+        self._frame_cells = [_csv_cell(f) for f in self._frames]
+        self._metrics = list(metrics)
+        self._metric_cells = [_csv_cell(m) for m in self._metrics]
+        self._cfg_index = {c: i for i, c in enumerate(self._cfg)}
+        self._frame_index = {f: i for i, f in enumerate(self._frames)}
+        self._metric_index = {m: i for i, m in enumerate(self._metrics)}
         self.path = None if path is None else Path(path)
         if self.path is None:  # in memory only
             return
         self.parts = self.path.parent / f".{self.path.name}.parts"
-        self.meta = dict(meta or {})
         if not resume:
             if self.parts.exists():
                 shutil.rmtree(self.parts)
             return
-        self.meta = dict(meta or {})
         if self.path.exists():
             self._read(self.path, has_config=True)
         meta_path = self.parts / "meta.json"
@@ -209,50 +239,54 @@ class Journal:
             for row in reader:
                 if len(row) != len(want):
                     continue  # cannot happen with atomic writes; tolerate a foreign partial line
-                key = tuple(row[off:-1])
-                self.done[key] = row[-1]
+                frame, cfg, metric = row[off], tuple(row[off + 1:-2]), row[-2]
+                ci = self._cfg_index.get(cfg)
+                fi = self._frame_index.get(frame)
+                mi = self._metric_index.get(metric)
+                if ci is None or fi is None or mi is None:
+                    raise ValueError(f"resume: row {row} of {path} is not part of this sweep "
+                                     "(different grid, frames or stage); use another output path")
+                self.done[(ci, fi, mi)] = row[-1]
 
-    def is_done(self, key: tuple) -> bool:
-        return key in self.done
-
-    def add(self, rows: list[tuple[tuple, str]]) -> None:
-        """Record rows ``[(key, formatted value)]`` durably (one new part file, atomic)."""
-        if self.path is None:
-            self.done.update(rows)
-            return
-        if not rows:
+    def add(self, rows: list[tuple[int, int, int, str]]) -> None:
+        """Record rows ``[(config, frame position, metric position, formatted value)]`` durably (one new part
+        file, atomic)."""
+        for ci, fi, mi, val in rows:
+            self.done[(ci, fi, mi)] = val
+        if self.path is None or not rows:
             return
         self.seq += 1
         if not (self.parts / "meta.json").exists():
             atomic_write_text(self.parts / "meta.json", json.dumps(self.meta, sort_keys=True))
-        buf = io.StringIO()
-        w = csv.writer(buf, lineterminator="\n")
-        w.writerow(self.header[1:])
-        for key, val in rows:
-            w.writerow(list(key) + [val])
-            self.done[key] = val
-        atomic_write_text(self.parts / f"part-{self.run:04d}-{self.seq:06d}.csv", buf.getvalue())
+        fc, cc, mc = self._frame_cells, self._cfg_cells, self._metric_cells
+        lines = [",".join(_csv_cell(h) for h in self.header[1:])]
+        sep = "," if self.config_keys else ""
+        lines += [f"{fc[fi]},{cc[ci]}{sep}{mc[mi]},{val}" if self.config_keys else f"{fc[fi]},{mc[mi]},{val}"
+                  for ci, fi, mi, val in rows]
+        atomic_write_text(self.parts / f"part-{self.run:04d}-{self.seq:06d}.csv", "\n".join(lines) + "\n")
 
-    def render(self, config_index: dict[tuple, int], frame_pos: dict[str, int], metric_pos: dict[str, int]) -> str:
-        """The sorted table text of every row done. Rows from another grid or dataset raise ``ValueError``."""
-        lines = []
-        for key, val in self.done.items():
-            frame, cfg, metric = key[0], key[1:-1], key[-1]
-            if cfg not in config_index or frame not in frame_pos or metric not in metric_pos:
-                raise ValueError(f"resume: row {key} of {self.path} is not part of this sweep "
-                                 "(different grid, frames or stage); use another output path")
-            lines.append(((config_index[cfg], frame_pos[frame], metric_pos[metric]), key, val))
-        lines.sort(key=lambda t: t[0])
-        buf = io.StringIO()
-        w = csv.writer(buf, lineterminator="\n")
-        w.writerow(self.header)
-        for (ci, _, _), key, val in lines:
-            w.writerow([str(ci)] + list(key) + [val])
-        return buf.getvalue()
+    def render(self) -> str:
+        """The sorted table text of every row done."""
+        fc, cc, mc = self._frame_cells, self._cfg_cells, self._metric_cells
+        lines = [",".join(_csv_cell(h) for h in self.header)]
+        if self.config_keys:
+            lines += [f"{k[0]},{fc[k[1]]},{cc[k[0]]},{mc[k[2]]},{self.done[k]}" for k in sorted(self.done)]
+        else:
+            lines += [f"{k[0]},{fc[k[1]]},{mc[k[2]]},{self.done[k]}" for k in sorted(self.done)]
+        return "\n".join(lines) + "\n"
 
-    def flush(self, text: str) -> None:
+    def table(self) -> "Table":
+        """Every row done as a :class:`Table`, equal to ``Table.read_csv`` of the rendered text."""
+        cfg_vals = [tuple(parse_cell(v) for v in c) for c in self._cfg]
+        rows = []
+        for k in sorted(self.done):
+            ci, fi, mi = k
+            rows.append((ci, self._frames[fi]) + cfg_vals[ci] + (self._metrics[mi], parse_cell(self.done[k])))
+        return Table(self.header, rows)
+
+    def flush(self, text: str | None = None) -> None:
         if self.path is not None:
-            atomic_write_text(self.path, text)
+            atomic_write_text(self.path, self.render() if text is None else text)
 
     def close(self) -> None:
         """After the final flush: the table holds everything, the parts are no longer needed."""
