@@ -9,7 +9,8 @@ jittered (a random shift of up to 8 pixels and a brightness offset of up to +-10
 * floorjax, the same method (``PcamConfig.paper()``): the stack in chunks of ``--chunk`` frames (bounded memory),
   one jitted call (``pcam.run_chunked``: an outer scan over chunks computes each chunk's fused resize + cell means,
   an inner ``lax.scan`` carries the threshold); frames are passed as BGR (``order="bgr"``, no copy). The stack is
-  a jax array made once (``floorjax_s``); ``floorjax_s_from_numpy`` includes the numpy -> jax copy.
+  a jax array made once (``floorjax_s``); ``floorjax_s_from_numpy`` includes the numpy -> jax copy of the stack,
+  ``floorjax_s_from_numpy_dlpack`` hands the numpy memory over without a copy (``jnp.from_dlpack``).
 * floorjax, the default (improved) configuration, same chunks (chroma + region growing): reported as a second row.
 
     .venv/bin/python experiments/bench_pcam.py [--json] [--chunk 64]
@@ -108,13 +109,15 @@ def main(argv=None):
     t_peer = timeit(opencv_loop, frames, paper, repeat=3)
     t_fj = timeit(fj, frames_dev, repeat=5)
     t_fj_numpy = timeit(fj, frames, repeat=3)  # including the numpy -> jax copy of the stack
+    t_fj_dlpack = timeit(lambda f: fj(jax.numpy.from_dlpack(f)), frames, repeat=3)  # numpy memory, no copy
     t_def = timeit(make_floorjax(pcam.PcamConfig(), args.chunk), frames_dev, repeat=5)
     n = len(frames)
     rows = [
         Row(f"pcam paper pipeline {n} frames 640x480", t_fj, "opencv_loop", t_peer,
             {"frames_per_s": n / t_fj, "peer_frames_per_s": n / t_peer, "fm_cell_agreement": agree,
              "threshold_max_diff": t_max_diff, "chunk": args.chunk,
-             "floorjax_s_from_numpy": t_fj_numpy, "ratio_from_numpy": t_peer / t_fj_numpy}),
+             "floorjax_s_from_numpy": t_fj_numpy, "ratio_from_numpy": t_peer / t_fj_numpy,
+             "floorjax_s_from_numpy_dlpack": t_fj_dlpack, "ratio_from_numpy_dlpack": t_peer / t_fj_dlpack}),
         Row(f"pcam default (chroma+growing) {n} frames", t_def, "opencv_loop (paper method)", t_peer,
             {"frames_per_s": n / t_def}),
     ]

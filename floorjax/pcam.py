@@ -328,8 +328,10 @@ def _colour_grid_means(frames, size, grid):
         parts.append(acc)
     z = jnp.stack(parts, axis=-2)  # (*lead, R, W*3)
     # columns: one small GEMM; kron with the 3x3 identity keeps the channels apart
-    kx = jnp.asarray(np.kron(mx.T, np.eye(3)), jnp.float32)  # (W*3, C*3)
-    y = jnp.matmul(z, kx, precision=jax.lax.Precision.HIGHEST)
+    kx = np.kron(mx.T, np.eye(3))  # (W*3, C*3)
+    n_pad = -(-kx.shape[1] // 16) * 16  # zero columns up to a multiple of 16: ~2x faster XLA:CPU GEMM (15 -> 16)
+    kx = jnp.asarray(np.pad(kx, ((0, 0), (0, n_pad - kx.shape[1]))), jnp.float32)
+    y = jnp.matmul(z, kx, precision=jax.lax.Precision.HIGHEST)[..., : cols * 3]
     return y.reshape(*lead, rows, cols, 3)
 
 
