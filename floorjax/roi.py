@@ -112,3 +112,21 @@ def region_of_interest(intr: Intrinsics, floor: Plane, walls: Plane, walls_valid
     mask = jnp.where(fok, below & inside, lower)
     status = jnp.where(fok, jnp.where(nwall > 0, ROI_OK, ROI_NO_WALLS), ROI_NO_FLOOR).astype(jnp.int32)
     return Roi(mask, status, nwall)
+
+
+def bounding_walls(walls: Plane, walls_valid: Bool[Array, " m"], floor_xyz: Float[Array, "n 3"],
+                   floor_valid: Bool[Array, " n"], *, margin=0.05, max_beyond=0.02) -> Bool[Array, " m"]:
+    """Keep the walls that bound the floor seen by depth: at most ``max_beyond`` of the floor points lie more
+    than ``margin`` metres beyond the wall (on the side away from the camera).
+
+    A vertical plane that the floor continues behind (the backs of people, a box side, a desk front seen at an
+    angle) is not a wall-floor boundary and would cut the ROI short; a real wall or a far wall passes.
+    """
+    m = walls.offset.shape[0]
+    if m == 0:
+        return walls_valid
+    s = jnp.where(walls.offset < 0, -1.0, 1.0)
+    sd = floor_xyz @ (walls.normal * s[:, None]).T + walls.offset * s  # (n, m), camera side positive
+    nf = jnp.maximum(jnp.sum(floor_valid), 1).astype(jnp.float32)
+    beyond = jnp.sum((sd < -margin) & floor_valid[:, None], axis=0).astype(jnp.float32) / nf
+    return walls_valid & (beyond <= max_beyond) & (jnp.sum(floor_valid) > 0)

@@ -7,7 +7,8 @@ the ROI but never labels a pixel itself.
    into the image with eq. 2 (:func:`floor_pixels`).
 2. Colour model (section 2.4): k-means (k-means++ from a key) on the floor pixels' colour features in
    ``cfg.space`` (a subsample every ``stride`` pixels), clusters -> Gaussians with masses.
-3. ROI (section 2.5, :mod:`floorjax.roi`): below the floor's horizon and between the wall planes.
+3. ROI (section 2.5, :mod:`floorjax.roi`): below the floor's horizon and between the wall planes that bound
+   the depth floor (:func:`floorjax.roi.bounding_walls`).
 4. Labelling (section 2.6): floor where the minimum Mahalanobis distance is below ``threshold``, inside the ROI.
 5. Map (section 2.7, :mod:`floorjax.floormap`).
 
@@ -34,9 +35,9 @@ from jaxtyping import Array, Bool, Float, Int, Key
 from . import colour, gaussians as G, metrics
 from .camera import Intrinsics, RGBDFrame, depth_to_points, project
 from .floormap import FloorMap, FloorMapConfig, floor_map
-from .geometry import Plane
+from .geometry import Plane, PointCloud, fit_plane_lstsq
 from .kmeans import KMeansConfig
-from .roi import ROI_NO_FLOOR, Roi, RoiConfig, region_of_interest
+from .roi import ROI_NO_FLOOR, Roi, RoiConfig, bounding_walls, region_of_interest
 
 OK = 0
 NO_FLOOR = 1
@@ -62,13 +63,13 @@ class SegmentConfig(eqx.Module):
     stride: int = eqx.field(static=True, default=2)
     erode: int = eqx.field(static=True, default=6)
     use_roi: bool = eqx.field(static=True, default=True)
-    obstacle_k: int = eqx.field(static=True, default=0)
-    compare: str = eqx.field(static=True, default="mahalanobis")
+    obstacle_k: int = eqx.field(static=True, default=3)
+    compare: str = eqx.field(static=True, default="likelihood")
     threshold: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=3.5)
     reg: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=1.0)
     floor_tolerance: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=0.015)
     min_points: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=8.0)
-    min_mass_fraction: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=0.0)
+    min_mass_fraction: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=0.1)
     tol: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=1e-4)
     obstacle_height: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=0.05)
     noise_coeff: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=0.0043)
@@ -82,6 +83,10 @@ class SegmentConfig(eqx.Module):
 def validate(cfg: SegmentConfig) -> SegmentConfig:
     """Boundary value checks of a concrete config (ValueError naming the field)."""
     colour._check_space(cfg.space)
+    if cfg.compare not in ("mahalanobis", "likelihood"):
+        raise ValueError(f"compare: expected 'mahalanobis' or 'likelihood', got {cfg.compare!r}")
+    if cfg.obstacle_k < 0:
+        raise ValueError(f"obstacle_k: expected >= 0, got {cfg.obstacle_k}")
     if cfg.k < 1:
         raise ValueError(f"k: expected >= 1, got {cfg.k}")
     if cfg.stride < 1:
@@ -109,6 +114,51 @@ class Walls(NamedTuple):
         abcd = jnp.asarray(abcd, jnp.float32).reshape(-1, 4)
         v = jnp.ones((abcd.shape[0],), bool) if valid is None else jnp.asarray(valid, bool)
         return cls(Plane.from_coefficients(abcd), v)
+
+
+# ----------------------------------------------------------------------------------------------- planes
+class FramePlanes(NamedTuple):
+    """floor plane (camera frame); floor_ok ``()`` bool; walls :class:`Walls` (the vertical planes found)."""
+
+    floor: Plane
+    floor_ok: Bool[Array, ""]
+    walls: Walls
+
+
+def refine_floor(depth: Float[Array, "h w"], intr: Intrinsics, floor: Plane, *, rounds: int = 3,
+                 distance=0.03, noise_coeff=0.0043) -> Plane:
+    """Total-least-squares refinement of a floor plane on every depth pixel within ``distance + noise_coeff z^2``
+    (``rounds`` static). RANSAC on a subsampled cloud can sit a few centimetres off a small floor; the training
+    pixels need it on the floor. An invalid plane stays invalid; the normal keeps its orientation."""
+    xyz, valid = depth_to_points(depth, intr)
+    pts = xyz.reshape(-1, 3)
+    v = valid.reshape(-1)
+    z2 = pts[:, 2] ** 2
+    pl = floor
+    for _ in range(rounds):
+        w = (v & (jnp.abs(pts @ pl.normal + pl.offset) <= distance + noise_coeff * z2)).astype(jnp.float32)
+        new = fit_plane_lstsq(pts, w)
+        s = jnp.where(new.normal @ pl.normal < 0, -1.0, 1.0)
+        ok = new.is_valid() & pl.is_valid()
+        pl = Plane(jnp.where(ok, new.normal * s, pl.normal), jnp.where(ok, new.offset * s, pl.offset))
+    return pl
+
+
+def detect_planes(key: Key, frame: RGBDFrame, *, stride: int = 4, max_planes: int = 10, min_inliers: int = 150,
+                  refine: bool = True) -> FramePlanes:
+    """Floor and wall planes of a frame with :mod:`floorjax.planes` (RANSAC + classification) on every
+    ``stride``-th pixel's point (static), the floor refined on all pixels (:func:`refine_floor`)."""
+    from . import planes as P
+
+    xyz, valid = depth_to_points(frame.depth, frame.intrinsics)
+    cloud = PointCloud(xyz[::stride, ::stride].reshape(-1, 3), valid[::stride, ::stride].reshape(-1))
+    res = P.find_floor(key, cloud, P.SegmentConfig(max_planes=max_planes, min_inliers=min_inliers), P.ClassifyConfig())
+    floor = res.classes.floor
+    ok = res.classes.floor_index >= 0
+    if refine:
+        floor = refine_floor(frame.depth, frame.intrinsics, floor)
+    walls = Walls(res.planes.planes, res.planes.valid & (res.classes.labels == P.WALL))
+    return FramePlanes(floor, ok & floor.is_valid(), walls)
 
 
 # ------------------------------------------------------------------------------------------- training pixels
@@ -203,9 +253,13 @@ def _status(floor_ok, num_train, model_ok, roi: Roi, cfg: SegmentConfig):
     return s.astype(jnp.int32)
 
 
-def _roi(intr, floor, walls: Walls, cfg: SegmentConfig, floor_ok):
+def _roi(intr, floor, walls: Walls, cfg: SegmentConfig, floor_ok, depth=None, train=None):
     if cfg.use_roi:
-        return region_of_interest(intr, floor, walls.planes, walls.valid, cfg.roi, floor_ok=floor_ok)
+        wv = walls.valid
+        if depth is not None and train is not None:
+            xyz, _ = depth_to_points(depth, intr)
+            wv = bounding_walls(walls.planes, wv, xyz.reshape(-1, 3), train.reshape(-1), margin=cfg.roi.wall_margin)
+        return region_of_interest(intr, floor, walls.planes, wv, cfg.roi, floor_ok=floor_ok)
     h, w = intr.height, intr.width
     return Roi(jnp.ones((h, w), bool), jnp.int32(0), jnp.int32(0))
 
@@ -275,7 +329,7 @@ def segment_frame(key: Key, frame: RGBDFrame, floor: Plane, walls: Walls, cfg: S
     k_floor, k_obs = jax.random.split(key)
     fit = fit_model(k_floor, feats, train, cfg)
     g = fit.gaussians if model is None else model
-    roi = _roi(frame.intrinsics, floor, walls, cfg, fok)
+    roi = _roi(frame.intrinsics, floor, walls, cfg, fok, frame.depth, train)
     obs = fit_obstacles(k_obs, feats, obstacle_pixels(frame.depth, frame.intrinsics, floor, roi.mask, cfg), cfg)
     labels, dist = label_frame(feats, g, roi.mask, cfg, obs)
     model_ok = jnp.any(G.usable(g, cfg.min_mass_fraction))
@@ -324,7 +378,7 @@ def segment_sequence(key: Key, frames: RGBDFrame, floors: Plane, walls: Walls, c
         k_floor, k_obs = jax.random.split(k)
         fit = fit_model(k_floor, feats, train, cfg)
         state, upd = G.model_step(state, fit.gaussians, model_cfg)
-        roi = _roi(fr.intrinsics, fl, w, cfg, ok)
+        roi = _roi(fr.intrinsics, fl, w, cfg, ok, fr.depth, train)
         obs = fit_obstacles(k_obs, feats, obstacle_pixels(fr.depth, fr.intrinsics, fl, roi.mask, cfg), cfg)
         labels, _ = label_frame(feats, state.gaussians, roi.mask, cfg, obs)
         model_ok = jnp.any(G.usable(state.gaussians, cfg.min_mass_fraction))
@@ -339,9 +393,18 @@ def segment_sequence(key: Key, frames: RGBDFrame, floors: Plane, walls: Walls, c
 PAPER_THRESHOLDS = {"rgb": (2.0, 5.0, 10), "lab": (2.0, 5.0, 10), "hsv": (20.0, 50.0, 10)}
 
 
+HSV_PAPER_SCALE = 10.0  # seed 001, Fig. 11 caption: "Mahalanobis values of HSV are multiplied by 10"
+
+
+def paper_distance_scale(spaces: Sequence[str] = colour.SPACES) -> np.ndarray:
+    """Per-space distance multipliers that make the paper's threshold grids comparable: 10 for HSV, 1 otherwise."""
+    return np.asarray([HSV_PAPER_SCALE if s == "hsv" else 1.0 for s in spaces], np.float32)
+
+
 def paper_thresholds(spaces: Sequence[str] = colour.SPACES, *, rgb_lab=(2.0, 5.0, 10), hsv=(20.0, 50.0, 10)) -> np.ndarray:
     """The paper's threshold grids (section 3.1) as an ``(s, t)`` array: th 2..5 (10 steps) for RGB and LAB,
-    20..50 for HSV; both grids must have the same number of steps."""
+    20..50 for HSV (compared with 10 x the HSV distance, :func:`paper_distance_scale`); both grids must have the
+    same number of steps."""
     if rgb_lab[2] != hsv[2]:
         raise ValueError(f"thresholds: expected the same number of steps for every space, got {rgb_lab[2]} and {hsv[2]}")
     rows = []
@@ -366,11 +429,15 @@ class SweepInputs(NamedTuple):
 
 
 def sweep_frame(key: Key, inp: SweepInputs, thresholds: Float[Array, "s t"], cfg: SegmentConfig,
-                spaces: tuple[str, ...] = colour.SPACES) -> metrics.Scores:
+                spaces: tuple[str, ...] = colour.SPACES, distance_scale: Float[Array, " s"] | None = None
+                ) -> metrics.Scores:
     """Scores of one frame for every (space, threshold): fields ``(s, t)``.
 
     One model per space (the same key, so the same seeding positions), one minimum-distance image per space,
-    compared with all thresholds at once. ``spaces`` is static."""
+    compared with all thresholds at once. ``spaces`` is static. ``distance_scale`` multiplies each space's
+    distances before the comparison (the paper plots HSV distances x 10, so its HSV grid 20..50 is 2..5 in
+    Mahalanobis units: see :func:`paper_distance_scale`)."""
+    scale = jnp.ones((len(spaces),), jnp.float32) if distance_scale is None else jnp.asarray(distance_scale, jnp.float32)
     out = []
     k_floor, k_obs = jax.random.split(key)
     for i, sp in enumerate(spaces):
@@ -378,24 +445,24 @@ def sweep_frame(key: Key, inp: SweepInputs, thresholds: Float[Array, "s t"], cfg
         feats = colour.features(inp.rgb, sp)
         fit = fit_model(k_floor, feats, inp.train, c)
         obs = fit_obstacles(k_obs, feats, inp.obstacle, c)
-        dist = floor_distance(feats, fit.gaussians, inp.roi, c, obs)
+        dist = floor_distance(feats, fit.gaussians, inp.roi, c, obs) * scale[i]
         out.append(metrics.scores_by_threshold(dist, thresholds[i], inp.truth, inp.known))
     return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *out)
 
 
 def sweep(key: Key, inputs: SweepInputs, thresholds: Float[Array, "s t"], cfg: SegmentConfig,
-          spaces: tuple[str, ...] = colour.SPACES) -> metrics.Scores:
+          spaces: tuple[str, ...] = colour.SPACES, distance_scale: Float[Array, " s"] | None = None) -> metrics.Scores:
     """:func:`sweep_frame` vmapped over a frame batch (leading axis b): fields ``(b, s, t)``. Jit it with
     ``spaces`` static: ``jax.jit(sweep, static_argnames="spaces")``; it compiles once per shape."""
     keys = jax.random.split(key, inputs.rgb.shape[0])
-    return jax.vmap(lambda k, i: sweep_frame(k, i, thresholds, cfg, spaces))(keys, inputs)
+    return jax.vmap(lambda k, i: sweep_frame(k, i, thresholds, cfg, spaces, distance_scale))(keys, inputs)
 
 
 def sweep_inputs(frame: RGBDFrame, floor: Plane, walls: Walls, truth, cfg: SegmentConfig, *, floor_ok=None) -> SweepInputs:
     """Build a frame's :class:`SweepInputs` (training pixels and ROI from depth/planes, as :func:`segment_frame`)."""
     fok = floor.is_valid() if floor_ok is None else (jnp.asarray(floor_ok) & floor.is_valid())
     train = training_pixels(frame.depth, frame.intrinsics, floor, cfg, fok)
-    roi = _roi(frame.intrinsics, floor, walls, cfg, fok)
+    roi = _roi(frame.intrinsics, floor, walls, cfg, fok, frame.depth, train)
     known = jnp.isfinite(frame.depth) & (frame.depth > 0)
     obstacle = obstacle_pixels(frame.depth, frame.intrinsics, floor, roi.mask, cfg) & fok
     return SweepInputs(frame.rgb, train, roi.mask, jnp.asarray(truth, bool), known, obstacle)
