@@ -1,0 +1,146 @@
+"""Voxel grid vs Open3D-independent numpy references (float64 ``np.unique``), on real and random clouds."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from floorjax import voxel as V
+from floorjax.geometry import PointCloud
+
+voxel_jit = jax.jit(V.voxel_down_sample)
+
+
+def numpy_voxels(xyz, rgb, leaf, convention):
+    """Reference: grid indices in float64 (Open3D) or float32 (PCL), ``np.unique``, centroids in float64."""
+    ok = np.isfinite(xyz).all(1)
+    p = xyz[ok].astype(np.float64)
+    if convention == "open3d":
+        vmin = p.min(0) - leaf * 0.5
+        k = np.floor((p - vmin) / leaf).astype(np.int64)
+    else:
+        k = np.floor(xyz[ok].astype(np.float32) * (np.float32(1.0) / np.float32(leaf))).astype(np.int64)
+    keys, inv, cnt = np.unique(k, axis=0, return_inverse=True, return_counts=True)
+    inv = inv.ravel()
+    cen = np.zeros((len(keys), 3))
+    np.add.at(cen, inv, p)
+    cen /= cnt[:, None]
+    col = None
+    if rgb is not None:
+        col = np.zeros((len(keys), 3))
+        np.add.at(col, inv, rgb[ok].astype(np.float64))
+        col /= cnt[:, None]
+    return keys, cnt, cen, col
+
+
+def check_against_reference(grid, xyz, rgb, leaf, convention, tol=1e-5):
+    keys, cnt, cen, col = numpy_voxels(xyz, rgb, leaf, convention)
+    nv = int(grid.num_voxels)
+    assert nv == len(keys)
+    assert not bool(grid.overflow) and bool(grid.range_ok)
+    vi = np.asarray(grid.voxel_index)[:nv]
+    # floorjax sorts rows by grid index lexicographically, like np.unique(axis=0) (relative to its minimum)
+    np.testing.assert_array_equal(vi - vi.min(0), keys - keys.min(0))
+    np.testing.assert_array_equal(np.asarray(grid.counts)[:nv], cnt)
+    np.testing.assert_allclose(np.asarray(grid.cloud.xyz)[:nv], cen, atol=tol, rtol=0)
+    if col is not None:
+        np.testing.assert_allclose(np.asarray(grid.cloud.rgb)[:nv], col, atol=1e-5)
+    assert np.asarray(grid.cloud.valid)[:nv].all() and not np.asarray(grid.cloud.valid)[nv:].any()
+
+
+@pytest.fixture(scope="module")
+def real_clouds(shared_data):
+    from floorjax.io import load_pcd_cloud
+
+    return {name: load_pcd_cloud(shared_data / "pcl" / f"{name}.pcd") for name in ("five_people", "office1")}
+
+
+@pytest.mark.parametrize("name", ["five_people", "office1"])
+def test_open3d_convention_matches_exactly_on_real_clouds(real_clouds, name):
+    cloud = real_clouds[name]
+    grid = voxel_jit(cloud, V.VoxelConfig(0.03))
+    xyz = np.asarray(cloud.xyz)
+    xyz = np.where(np.asarray(cloud.valid)[:, None], xyz, np.nan)
+    check_against_reference(grid, xyz, np.asarray(cloud.rgb), 0.03, "open3d")
+    if name == "five_people":
+        assert int(grid.num_voxels) == 26658  # the issue's Open3D count
+
+
+def test_pcl_convention_on_five_people(real_clouds):
+    cloud = real_clouds["five_people"]
+    grid = voxel_jit(cloud, V.VoxelConfig(0.03, convention="pcl"))
+    xyz = np.where(np.asarray(cloud.valid)[:, None], np.asarray(cloud.xyz), np.nan)
+    check_against_reference(grid, xyz, None, 0.03, "pcl")
+    assert int(grid.num_voxels) == 26478  # the issue's PCL VoxelGrid count
+
+
+def test_point_voxel_maps_points_to_their_voxel(real_clouds):
+    cloud = real_clouds["five_people"]
+    grid = voxel_jit(cloud, V.VoxelConfig(0.03))
+    pv = np.asarray(grid.point_voxel)
+    valid = np.asarray(cloud.valid)
+    assert (pv[~valid] == -1).all() and (pv[valid] >= 0).all()
+    idx, _ = V.voxel_indices(cloud, V.VoxelConfig(0.03))
+    np.testing.assert_array_equal(np.asarray(grid.voxel_index)[pv[valid]], np.asarray(idx)[valid])
+    np.testing.assert_array_equal(np.bincount(pv[valid], minlength=grid.counts.shape[0]), np.asarray(grid.counts))
+
+
+def _random_cloud(rng, n=300, bad=20):
+    xyz = rng.uniform(-1.0, 2.0, size=(n, 3)).astype(np.float32)
+    xyz[:40] = np.round(xyz[:40] * 100) / 100  # points on voxel faces (like millimetre Kinect depths)
+    xyz[rng.choice(n, bad, replace=False)] = np.nan
+    rgb = rng.uniform(0, 1, size=(n, 3)).astype(np.float32)
+    return xyz, rgb
+
+
+@pytest.mark.parametrize("convention", ["open3d", "pcl"])
+def test_random_cloud_reference_jit_eager(rng, convention):
+    xyz, rgb = _random_cloud(rng)
+    cloud = PointCloud.from_numpy(xyz, rgb)
+    cfg = V.VoxelConfig(0.1, convention=convention)
+    grid = voxel_jit(cloud, cfg)
+    check_against_reference(grid, xyz, np.where(np.isfinite(xyz), rgb, 0), 0.1, convention)
+    eager = V.voxel_down_sample(cloud, cfg)
+    for a, b in zip(jax.tree_util.tree_leaves(grid), jax.tree_util.tree_leaves(eager)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-6)
+
+
+def test_vmap_equals_loop(rng):
+    clouds = [PointCloud.from_numpy(*_random_cloud(rng)) for _ in range(3)]
+    stacked = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *clouds)
+    cfg = V.VoxelConfig(0.1)
+    batched = jax.jit(jax.vmap(V.voxel_down_sample, in_axes=(0, None)))(stacked, cfg)
+    for i, c in enumerate(clouds):
+        single = voxel_jit(c, cfg)
+        np.testing.assert_array_equal(np.asarray(batched.num_voxels[i]), np.asarray(single.num_voxels))
+        np.testing.assert_allclose(np.asarray(batched.cloud.xyz[i]), np.asarray(single.cloud.xyz), atol=1e-6)
+
+
+def test_capacity_overflow_and_degenerate_inputs(rng):
+    xyz, rgb = _random_cloud(rng)
+    cloud = PointCloud.from_numpy(xyz, rgb)
+    small = voxel_jit(cloud, V.VoxelConfig(0.1, capacity=16))
+    assert bool(small.overflow) and int(small.num_voxels) == 16 and small.cloud.capacity == 16
+    assert np.isfinite(np.asarray(small.cloud.xyz)).all()
+    # zero / NaN leaf and an all-invalid cloud: empty grid, nothing NaN
+    for cfg, c in [(V.VoxelConfig(0.0), cloud), (V.VoxelConfig(float("nan")), cloud),
+                   (V.VoxelConfig(0.1), PointCloud.from_numpy(np.full((300, 3), np.nan, np.float32), rgb))]:
+        g = voxel_jit(c, cfg)
+        assert int(g.num_voxels) == 0 and not np.asarray(g.cloud.valid).any()
+        assert np.isfinite(np.asarray(g.cloud.xyz)).all() and np.isfinite(np.asarray(g.cloud.rgb)).all()
+        assert (np.asarray(g.point_voxel) == -1).all()
+
+
+def test_boundary_validation():
+    cloud = PointCloud.from_numpy(np.zeros((5, 3), np.float32))
+    with pytest.raises(ValueError, match="convention"):
+        V.voxel_down_sample_checked(cloud, V.VoxelConfig(0.1, convention="octree"))
+    with pytest.raises(ValueError, match="leaf"):
+        V.voxel_down_sample_checked(cloud, V.VoxelConfig(0.0))
+    with pytest.raises(ValueError, match="capacity"):
+        V.voxel_down_sample_checked(cloud, V.VoxelConfig(0.1, capacity=0))
+    with pytest.raises(ValueError, match="cloud"):
+        V.voxel_down_sample_checked(np.zeros((5, 3)), V.VoxelConfig(0.1))
+    assert V.round_capacity(1) == 4096 and V.round_capacity(4097) == 8192
