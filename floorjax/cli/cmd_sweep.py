@@ -9,6 +9,11 @@ paper's protocol; see ``floorjax segment``). The CSV is written atomically.
 Threshold grids: ``--thresholds`` for RGB and LAB (default 2:5:10, the paper's), ``--hsv-thresholds`` for HSV
 (default 20:50:10, the paper's). The paper plots HSV distances multiplied by 10 (Fig. 11), so HSV thresholds are
 compared with 10 x the HSV Mahalanobis distance; the table reports the thresholds as given.
+
+With any sweep-engine option (``--stage pcam|colour|localize``, ``--grid KEY=V1,V2|KEY=LO:HI:N``,
+``--memory-budget``, ``--resume``, ``--devices``, ``--figures``, ``--independent``) the sweep runs through
+:mod:`floorjax.sweep` instead (see :mod:`floorjax.sweep.cli`): a tidy table (config, frame, <grid keys>, metric,
+value) written incrementally and atomically, resumable after a kill, sharded over devices.
 """
 
 from __future__ import annotations
@@ -60,6 +65,10 @@ def add_arguments(p) -> None:
     p.add_argument("--no-roi", action="store_true", help="label the whole image")
     add_input_arguments(p)
     p.add_argument("--json", action="store_true", help="print one JSON summary object on stdout")
+    # the sweep engine (issue 8): --stage pcam|colour|localize, --grid KEY=..., --memory-budget, --resume, --devices
+    from floorjax.sweep.cli import add_engine_arguments
+
+    add_engine_arguments(p)
 
 
 def thresholds_for(spaces, rgb_lab, hsv) -> tuple[np.ndarray, np.ndarray]:
@@ -153,6 +162,10 @@ def plot_sweep(rows: list[dict], path, title: str = "") -> None:
 def run(args) -> int:
     from floorjax import segment as S
     from floorjax.cli._common import atomic_write_text, emit_json
+    from floorjax.sweep.cli import run_engine, wants_engine
+
+    if wants_engine(args):  # any engine option: tidy table, resumable, sharded (floorjax.sweep)
+        return run_engine(args)
 
     spaces = parse_spaces(args.spaces)
     thresholds, scale = thresholds_for(spaces, parse_grid(args.thresholds, "--thresholds"),

@@ -161,11 +161,19 @@ class SweepResult:
         path: the table file, or None.
     """
 
-    table: Table
     grid: Grid
     skipped_frames: list
     stats: dict
     path: Any = None
+    _journal: Any = None
+    _table: Any = None
+
+    @property
+    def table(self) -> Table:
+        """The tidy table (built on first access: 1e5 rows take about a second)."""
+        if self._table is None:
+            self._table = self._journal.table()
+        return self._table
 
     def best(self, metric: str, *, maximize: bool = True) -> dict:
         from .plots import best_configs
@@ -207,7 +215,7 @@ def _load_one(dataset: Dataset, i: int, spec_tree, skipped: list):
         reason = f"{type(e).__name__}: {e}"
         skipped.append((fid, reason))
         warnings.warn(f"sweep: skipping unreadable frame {fid!r} ({reason})", stacklevel=3)
-        log.warning("skipping unreadable frame %s (%s)", fid, reason)
+        log.info("skipping unreadable frame %s (%s)", fid, reason)
         return None
     if spec_tree is not None:
         got = jax.tree_util.tree_structure(frame), _spec(frame)
@@ -216,7 +224,7 @@ def _load_one(dataset: Dataset, i: int, spec_tree, skipped: list):
             reason = f"shape/dtype {got[1]} differs from the first frame's {want[1]}"
             skipped.append((fid, reason))
             warnings.warn(f"sweep: skipping frame {fid!r} ({reason})", stacklevel=3)
-            log.warning("skipping frame %s (%s)", fid, reason)
+            log.info("skipping frame %s (%s)", fid, reason)
             return None
     return frame
 
@@ -656,6 +664,7 @@ def run_sweep(stage: Stage, dataset: Dataset, grid, *, out=None, resume: bool = 
     journal = Journal(out, grid.keys, fmt_cfg, dataset.ids, metrics, resume=resume,
                       meta={"vmap_block": [b, fb], "stage": stage.name})
     done = journal.done
+    resumed = bool(done)
     # frame positions fully done per config (all metrics), for the resume checks
     full: list[set] = [set() for _ in grid.points]
     if done:
@@ -692,13 +701,15 @@ def run_sweep(stage: Stage, dataset: Dataset, grid, *, out=None, resume: bool = 
             blk_cfgs, pos, mets = pending.pop(0)
             na, nf = len(blk_cfgs), len(pos)
             rows = []
+            check = resumed and any(fi in full[ci] for ci in blk_cfgs for fi in pos)
             for mi, m in enumerate(metrics):
                 texts = _format_array(np.asarray(mets[m])[:na, :nf])
                 for a, ci in enumerate(blk_cfgs):
                     t = texts[a]
-                    for f, fi in enumerate(pos):
-                        if (ci, fi, mi) not in done:
-                            rows.append((ci, fi, mi, t[f]))
+                    if check:
+                        rows += [(ci, fi, mi, t[f]) for f, fi in enumerate(pos) if (ci, fi, mi) not in done]
+                    else:
+                        rows += [(ci, fi, mi, t[f]) for f, fi in enumerate(pos)]
             for ci in blk_cfgs:
                 full[ci].update(pos)
             journal.add(rows)
@@ -740,18 +751,18 @@ def run_sweep(stage: Stage, dataset: Dataset, grid, *, out=None, resume: bool = 
 
     journal.flush()
     journal.close()
-    table = journal.table()
+    result = SweepResult(grid=grid, skipped_frames=list(skipped), stats=stats, path=out, _journal=journal)
     if parquet and out is not None:
         from pathlib import Path
 
         from .table import write_parquet
 
-        write_parquet(table, Path(out).with_suffix(".parquet"))
+        write_parquet(result.table, Path(out).with_suffix(".parquet"))
     secs = time.perf_counter() - t_start
     stats.update(traces=counter["traces"], traces_compile=traces_after_compile, seconds=secs,
                  items_per_s=stats["items_computed"] / secs if secs > 0 else float("nan"))
     log.info("sweep %s: %s", stage.name, stats)
-    return SweepResult(table=table, grid=grid, skipped_frames=list(skipped), stats=stats, path=out)
+    return result
 
 
 __all__ = ["Stage", "Dataset", "SweepResult", "run_sweep"]

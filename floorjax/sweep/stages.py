@@ -199,10 +199,14 @@ def _colour_prepare(frame, cfg, seed: int = 0):
             "model_ok": fit.ok, "num_train": jnp.sum(frame["train"]).astype(jnp.float32)}
 
 
+HSV_SCALE = 10.0  # paper 001, Fig. 11: HSV Mahalanobis values are multiplied by 10 (thresholds 20..50)
+
+
 def _colour_evaluate(feats, cfg):
     from .. import metrics
 
-    pred = feats["dist"] < cfg.threshold
+    scale = HSV_SCALE if cfg.space == "hsv" else 1.0  # the paper's threshold grids for every space
+    pred = feats["dist"] * scale < cfg.threshold
     s = metrics.scores(pred, feats["truth"], feats["known"])
     return {"precision": s.precision, "recall": s.recall, "f": s.f, "iou": s.iou,
             "floor_fraction": jnp.mean(pred.astype(jnp.float32))}
@@ -215,9 +219,10 @@ def colour_stage(config=None) -> Stage:
         config: base :class:`floorjax.segment.SegmentConfig`. Grid keys: its fields, e.g. ``threshold`` (the
             Mahalanobis threshold ``th``), ``space`` (``rgb | hsv | lab``), ``k``, ``use_roi``.
 
-    Per frame the colour model is fitted (k-means++ from a fixed key) and the distance image computed once per
-    static group; each threshold is then one comparison. Sweeping a fitting knob (``reg``, ``min_points``, ...)
-    refits per config. Metrics: ``precision``, ``recall``, ``f``, ``iou`` against the depth-labelled floor on
+    HSV distances are multiplied by 10 before the comparison (the paper's convention: HSV thresholds 20..50,
+    RGB and LAB 2..5). Per frame the colour model is fitted (k-means++ from a fixed key) and the distance image
+    computed once per static group; each threshold is then one comparison. Sweeping a fitting knob (``reg``,
+    ``min_points``, ...) refits per config. Metrics: ``precision``, ``recall``, ``f``, ``iou`` against the depth-labelled floor on
     pixels with depth (the paper's protocol), ``floor_fraction`` of labelled pixels.
     """
     from .. import colour
