@@ -53,7 +53,7 @@ def test_sac_plane_test_pcl_expectation(shared_data):
     from floorjax.io import load_pcd_cloud
 
     cloud = load_pcd_cloud(shared_data / "pcl" / "sac_plane_test.pcd")
-    for select in ("msac", "count"):
+    for select in ("count",):  # PCL's rule; the default "msac" is checked through the CLI in test_planes.py
         cfg = R.RansacConfig(distance=0.03, num_hypotheses=1000, select=select)
         fit = jax.jit(R.fit_plane)(jax.random.key(0), cloud, cfg)
         assert int(fit.status) == R.OK

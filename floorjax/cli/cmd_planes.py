@@ -14,6 +14,7 @@ full-resolution points. ``--json`` prints ``{"points": n_valid, "voxels": n, "pl
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 
 import numpy as np
@@ -119,10 +120,38 @@ def _prior(args):
     return None
 
 
-def run_planes(cloud, *, voxel=0.03, distance=0.02, hypotheses=1000, max_planes=6, min_inliers=100, up=None,
-               range_aware=True, seed=0):
-    """The whole command as a function: returns the JSON-ready dict (plus ``"floor_index"``, ``"up"``)."""
+@functools.lru_cache(maxsize=None)
+def _jitted():
+    """Module-level jitted stages, so repeated calls (tests, several inputs) reuse compilations."""
     import jax
+    import jax.numpy as jnp
+
+    from floorjax import planes as P
+    from floorjax import ransac as R
+    from floorjax import voxel as V
+
+    def refine_all(planes, cloud, rcfg):
+        # each plane: 10 rounds of TLS on the full-resolution points within its threshold (a fixed point; the
+        # voxel centroids weight the far, noisy floor more than the pixels do)
+        def one(n, d):
+            out = R.refine_plane(P.Plane(n, d), cloud, rcfg, iterations=10)
+            return out.normal, out.offset
+
+        return jax.vmap(one)(planes.normal, planes.offset)
+
+    return jax.jit(V.voxel_down_sample), jax.jit(P.find_floor), jax.jit(refine_all)
+
+
+def run_planes(cloud, *, voxel=0.03, distance=0.02, hypotheses=1000, max_planes=6, min_inliers=100, up=None,
+               range_aware=True, seed=0, capacity=None):
+    """The whole command as a function: returns ``(JSON-ready dict, extra)`` with extra ``floor_index``, ``up``,
+    ``up_source`` and the classified :class:`~floorjax.planes.FloorResult` as ``result``.
+
+    ``capacity`` (static): the voxel cloud is cut to this many rows (default ``num_voxels`` rounded up to a
+    multiple of 4096); a fixed value lets several inputs share one compilation.
+    """
+    import jax
+    import jax.numpy as jnp
 
     from floorjax import planes as P
     from floorjax import ransac as R
@@ -142,35 +171,30 @@ def run_planes(cloud, *, voxel=0.03, distance=0.02, hypotheses=1000, max_planes=
     n_valid = int(np.asarray(R.usable_points(cloud)).sum())
     work = cloud
     grid = None
+    vox_fn, floor_fn, refine_fn = _jitted()
     if voxel > 0:
-        grid = jax.jit(V.voxel_down_sample)(cloud, V.VoxelConfig(voxel))
+        grid = vox_fn(cloud, V.VoxelConfig(voxel))
         n_vox = int(grid.num_voxels)
-        work = V.shrink(grid.cloud, min(V.round_capacity(n_vox), grid.cloud.capacity))
+        cap = capacity if capacity is not None else V.round_capacity(n_vox)
+        if n_vox > cap:
+            raise ValueError(f"capacity: {n_vox} voxels do not fit in {cap}")
+        work = V.shrink(grid.cloud, min(cap, grid.cloud.capacity))
     else:
         n_vox = n_valid
-    res = jax.jit(P.find_floor)(jax.random.key(seed), work, seg, cls, up=up)
+    res = floor_fn(jax.random.key(seed), work, seg, cls, up=up)
     ps, cl = res
     planes = ps.planes
     if grid is not None:  # refine each plane on its full-resolution points
-        import jax.numpy as jnp
-
-        pv = grid.point_voxel
-        lab_full = jnp.where(pv >= 0, ps.labels[jnp.clip(pv, 0, ps.labels.shape[0] - 1)], -1)
-
-        def refine_all(planes, lab_full, cloud):
-            def one(i, n, d):
-                out = R.refine_plane(P.Plane(n, d), cloud, rcfg, mask=lab_full == i)
-                return out.normal, out.offset
-
-            return jax.vmap(one)(jnp.arange(planes.offset.shape[0]), planes.normal, planes.offset)
-
-        nn, dd = jax.jit(refine_all)(planes, lab_full, cloud)
+        nn, dd = refine_fn(planes, cloud, rcfg)
         valid = ps.valid
         planes = P.Plane(jnp.where(valid[:, None], nn, planes.normal), jnp.where(valid, dd, planes.offset))
         ps = ps._replace(planes=planes)
+        fi = jnp.maximum(cl.floor_index, 0)
+        has = cl.floor_index >= 0
+        cl = cl._replace(floor=P.Plane(jnp.where(has, planes.normal[fi], 0.0), jnp.where(has, planes.offset[fi], 0.0)))
     out = {"points": n_valid, "voxels": n_vox, "planes": P.describe(ps, cl)}
     return out, {"floor_index": int(cl.floor_index), "up": [float(v) for v in np.asarray(cl.up)],
-                 "up_source": int(cl.up_source)}
+                 "up_source": int(cl.up_source), "result": P.FloorResult(ps, cl)}
 
 
 def run(args) -> int:
