@@ -49,12 +49,19 @@ ROI_FALLBACK = 8
 class SegmentConfig(eqx.Module):
     """Configuration of :func:`segment_frame`.
 
-    Static (changing them recompiles): ``space``, ``k``, ``max_iter``, ``stride``, ``erode`` (pixels: floor
-    pixels this close to something standing off the floor do not teach the model: contact zones of feet, boxes
-    and wall skirting lie within the floor tolerance but have the object's colour), ``use_roi``, and the map size
-    inside ``map``. Array leaves (sweepable): ``threshold`` (Mahalanobis units), ``reg`` (covariance
-    regulariser, feature units squared), ``floor_tolerance`` (metres), ``min_points``, ``min_mass_fraction``
-    (Gaussians lighter than this fraction of the model are not used for labelling), ``tol`` (k-means).
+    Static (changing them recompiles): ``space``; ``k`` floor clusters; ``max_iter`` k-means iterations;
+    ``stride`` (k-means sees every stride-th pixel); ``erode`` (pixels: floor pixels this close to something
+    standing off the floor do not teach the model: contact zones of feet, boxes and wall skirting lie within the
+    floor tolerance but have the object's colour); ``use_roi``; ``obstacle_k`` (clusters of an obstacle colour
+    model taught by the depth pixels standing ``obstacle_height`` off the floor inside the ROI, 0 = off: a pixel
+    is floor only when the floor model explains its colour better); ``compare`` (``"likelihood"``: Gaussian
+    log-likelihood d^2 + log det(cov), or ``"mahalanobis"``: the smaller distance); the map size in ``map``.
+
+    Array leaves (sweepable): ``threshold`` (Mahalanobis units), ``reg`` (covariance regulariser, feature units
+    squared), ``floor_tolerance`` (metres) and ``noise_coeff`` (metres^-1: the tolerance grows by
+    ``noise_coeff * z^2``), ``min_points`` per Gaussian, ``min_mass_fraction`` (Gaussians lighter than this
+    fraction of the model do not label: the paper's bright-patch failure), ``tol`` (k-means),
+    ``obstacle_height`` (metres).
     """
 
     space: str = eqx.field(static=True, default="lab")

@@ -231,3 +231,79 @@ def test_sequence_learning(scene, getkey):
     assert np.asarray(info.update.merged)[1:].any()  # the same frame again merges
     f = [float(S.evaluate(info.labels[i], jnp.asarray(truth), frame.depth).f) for i in range(3)]
     assert min(f) > 0.9
+
+
+def test_bounding_walls_and_floor_refinement(scene):
+    from floorjax.roi import bounding_walls
+
+    frame, floor, walls, truth = scene
+    from floorjax.camera import depth_to_points
+
+    xyz = np.asarray(depth_to_points(frame.depth, frame.intrinsics)[0]).reshape(-1, 3)
+    fl = jnp.asarray(truth.reshape(-1) & np.isfinite(np.asarray(frame.depth)).reshape(-1))
+    # the corridor's walls bound the floor; a "wall" at z = 2 m (e.g. people's backs) has floor behind it
+    extra = Plane(jnp.concatenate([walls.planes.normal, jnp.array([[0.0, 0.0, -1.0]])]),
+                  jnp.concatenate([walls.planes.offset, jnp.array([2.0])]))
+    keep = bounding_walls(extra, jnp.ones(3, bool), jnp.asarray(xyz), fl)
+    assert np.array_equal(np.asarray(keep), [True, True, False])
+    # a floor plane tilted by 1 degree and 2 cm off is pulled back onto the depth floor
+    a = np.radians(1.0)
+    off = Plane(jnp.asarray([0.0, -np.cos(a), -np.sin(a)], jnp.float32), jnp.asarray(1.02, jnp.float32))
+    ref = S.refine_floor(frame.depth, frame.intrinsics, off, distance=0.03, noise_coeff=0.0)
+    assert np.degrees(float(ref.angle_to(floor))) < 0.1
+    assert abs(float(ref.offset) - 1.0) < 5e-3
+
+
+def test_cli_segment_and_sweep(tmp_path, scene, capsys):
+    import csv
+    import json
+
+    import cv2
+
+    from floorjax.cli.main import main
+
+    rgb, depth, intr, *_ = corridor(h=96, w=128, max_depth=6.0)
+    cv2.imwrite(str(tmp_path / "c.png"), rgb[..., ::-1])
+    cv2.imwrite(str(tmp_path / "d.png"), np.nan_to_num(depth * 1000.0).astype(np.uint16))
+    intr_s = f"{float(intr.fx)},{float(intr.fy)},{float(intr.cx)},{float(intr.cy)}"
+    common = ["--rgb", str(tmp_path / "c.png"), "--depth", str(tmp_path / "d.png"), "--intrinsics", intr_s]
+    capsys.readouterr()
+    assert main(["segment"] + common + ["--json", "--mask", str(tmp_path / "m.png"), "--map", str(tmp_path / "map.png")]) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    for k in ("floor_plane", "gaussians", "floor_pixels", "precision", "recall", "f", "iou"):
+        assert k in out
+    assert out["f"] > 0.9 and len(out["floor_plane"]) == 4 and {"mean", "cov", "mass"} <= set(out["gaussians"][0])
+    m = cv2.imread(str(tmp_path / "m.png"), cv2.IMREAD_UNCHANGED)
+    assert m.shape == (96, 128) and set(np.unique(m)) <= {0, 255}
+    # bad input: one clear line, exit 2
+    assert main(["segment", str(tmp_path / "nope.pcd")]) == 2
+    assert "no such file" in capsys.readouterr().err
+    # the sweep CLI on two PCL-style tiff pairs (intrinsics XML beside them): one row per frame x space x th
+    xml = (f"<rgb><focal_length_x>{float(intr.fx)}</focal_length_x><focal_length_y>{float(intr.fy)}</focal_length_y>"
+           f"<principal_point_x>{float(intr.cx)}</principal_point_x><principal_point_y>{float(intr.cy)}"
+           f"</principal_point_y></rgb><depth><focal_length_x>{float(intr.fx)}</focal_length_x><focal_length_y>"
+           f"{float(intr.fy)}</focal_length_y><principal_point_x>{float(intr.cx)}</principal_point_x>"
+           f"<principal_point_y>{float(intr.cy)}</principal_point_y><z_multiplication_factor>0.001"
+           f"</z_multiplication_factor></depth>")
+    (tmp_path / "grabber_intrinsics.xml").write_text(xml)
+    for stem in ("a", "b"):
+        cv2.imwrite(str(tmp_path / f"{stem}_rgb.tiff"), rgb[..., ::-1])
+        cv2.imwrite(str(tmp_path / f"{stem}_depth.tiff"), np.nan_to_num(depth * 1000.0).astype(np.uint16))
+    table = tmp_path / "t.csv"
+    # two spaces keep the compile short; the three-space sweep is tested in-library above
+    assert main(["sweep", str(tmp_path / "a_rgb.tiff"), str(tmp_path / "b_depth.tiff"), "--spaces", "hsv,lab",
+                 "--out", str(table), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    rows = list(csv.DictReader(table.open()))
+    assert len(rows) == 2 * 2 * 10 == summary["rows"]
+    assert {r_["space"] for r_ in rows} == {"hsv", "lab"} and {r_["frame"] for r_ in rows} == {"a_rgb", "b_depth"}
+    hsv_th = sorted({float(r_["threshold"]) for r_ in rows if r_["space"] == "hsv"})
+    assert hsv_th[0] == 20.0 and hsv_th[-1] == 50.0
+    assert all(0.0 <= float(r_["f"]) <= 1.0 for r_ in rows)
+    assert max(float(r_["f"]) for r_ in rows if r_["space"] == "lab") > 0.9
+    from floorjax.cli.cmd_sweep import parse_grid, parse_spaces
+
+    with pytest.raises(ValueError, match="--spaces"):
+        parse_spaces("rgb,xyz")
+    with pytest.raises(ValueError, match="LO:HI:N"):
+        parse_grid("2-5", "--thresholds")

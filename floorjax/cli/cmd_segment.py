@@ -21,7 +21,7 @@ import numpy as np
 NAME = "segment"
 HELP = "learned colour floor segmentation of an RGB-D frame (Gaussian colour models, Mahalanobis labels, ROI, map)"
 
-DEFAULT_THRESHOLDS = {"rgb": 4.0, "hsv": 4.0, "lab": 4.0}
+DEFAULT_THRESHOLDS = {"rgb": 5.0, "hsv": 5.0, "lab": 5.0}  # best mean F on the real frames, paper grid (HSV: 50 / 10)
 
 
 def add_input_arguments(p) -> None:
@@ -40,7 +40,7 @@ def add_arguments(p) -> None:
     add_input_arguments(p)
     p.add_argument("--space", choices=("rgb", "hsv", "lab"), default="lab", help="colour space (default lab)")
     p.add_argument("--threshold", type=float, default=None,
-                   help="Mahalanobis threshold (default 4 in every space)")
+                   help="Mahalanobis threshold (default 5 in every space)")
     p.add_argument("--k", type=int, default=3, help="k-means clusters of floor colour (default 3)")
     p.add_argument("--obstacle-k", type=int, default=3,
                    help="clusters of the obstacle colour model taught by depth, 0 = off (default 3)")

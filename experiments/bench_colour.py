@@ -1,0 +1,195 @@
+"""Benchmark: colour floor labelling sweeps, floorjax batched vs a numpy/OpenCV/scikit-learn per-frame loop.
+
+Workload (seed 001's experiment): 640x480 frames, k = 3 Gaussians per colour space, 3 spaces (RGB, HSV, LAB) x 10
+thresholds, precision / recall / F against a reference floor on the pixels with depth.
+
+* ``label``: the Gaussians given (fitted once, shared by both sides); per frame and space the colour conversion,
+  the minimum Mahalanobis distance over the mixture and the 10 threshold comparisons with their counts.
+  floorjax: one jitted, vmapped :func:`floorjax.segment.sweep`-style computation over the frame batch (distance
+  computed once per (pixel, space), all thresholds compared at once). Peer: a per-frame loop with
+  ``cv2.cvtColor`` (float32), a Cholesky factor and a triangular solve per Gaussian (numpy/scipy) and a loop
+  over thresholds.
+* ``fit+label``: the whole sweep including k-means on the floor pixels (every 2nd pixel) -> Gaussians.
+  floorjax: :func:`floorjax.segment.sweep` (k-means++ and Lloyd in JAX); peer: the same loop with scikit-learn's
+  ``KMeans(n_clusters=3, n_init=1, max_iter=30)``.
+* the paper's whole experiment: 45 frames x 10 thresholds x 3 spaces with floorjax, time and peak memory.
+
+Frames: the five real frames of ../shared/data/pcl (repeated to the batch size) with their floor truth as the
+training mask and reference. ``python experiments/bench_colour.py [--frames 8] [--json]``.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "experiments"))
+
+import cv2  # noqa: E402
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+from scipy.linalg import solve_triangular  # noqa: E402
+from sklearn.cluster import KMeans  # noqa: E402
+
+from _bench import Row, parser, peak_rss_mb, report, timeit  # noqa: E402
+from floorjax import colour, gaussians as G, metrics, segment as S  # noqa: E402
+
+SPACES = ("rgb", "hsv", "lab")
+CV_CODES = {"hsv": cv2.COLOR_RGB2HSV, "lab": cv2.COLOR_RGB2Lab}
+SCALE = {"rgb": np.array([255.0, 255, 255], np.float32), "hsv": np.array([0.5, 255, 255], np.float32),
+         "lab": np.array([2.55, 1, 1], np.float32)}
+OFFSET = {"rgb": np.zeros(3, np.float32), "hsv": np.zeros(3, np.float32), "lab": np.array([0, 128, 128], np.float32)}
+
+
+def np_features(rgb_u8, space):
+    x = rgb_u8.astype(np.float32) / 255.0
+    if space != "rgb":
+        x = cv2.cvtColor(x, CV_CODES[space])
+    return x * SCALE[space] + OFFSET[space]
+
+
+def np_min_mahalanobis(x, means, covs):
+    flat = x.reshape(-1, 3).astype(np.float64)
+    best = np.full(len(flat), np.inf)
+    for mu, cov in zip(means, covs):
+        L = np.linalg.cholesky(cov)
+        y = solve_triangular(L, (flat - mu).T, lower=True)
+        best = np.minimum(best, np.einsum("ij,ij->j", y, y))
+    return np.sqrt(best).reshape(x.shape[:2])
+
+
+def np_scores(dist, thresholds, truth, known):
+    out = []
+    for th in thresholds:
+        pred = dist < th
+        tp = np.sum(pred & truth & known)
+        fp = np.sum(pred & ~truth & known)
+        fn = np.sum(~pred & truth & known)
+        p = tp / max(tp + fp, 1)
+        r = tp / max(tp + fn, 1)
+        out.append((p, r, 2 * tp / max(2 * tp + fp + fn, 1)))
+    return out
+
+
+def np_fit(feats, train, seed):
+    pts = feats[::2, ::2][train[::2, ::2]].astype(np.float64)
+    km = KMeans(3, n_init=1, max_iter=30, tol=1e-4, random_state=seed).fit(pts)
+    means, covs = [], []
+    for i in range(3):
+        p = pts[km.labels_ == i]
+        means.append(p.mean(0))
+        covs.append(np.cov(p.T, bias=True) + np.eye(3))
+    return means, covs
+
+
+def peer_label(frames, models, thresholds):
+    res = []
+    for (rgb, train, truth, known), mdl in zip(frames, models):
+        for i, sp in enumerate(SPACES):
+            d = np_min_mahalanobis(np_features(rgb, sp), *mdl[sp])
+            res.append(np_scores(d, thresholds[i], truth, known))
+    return res
+
+
+def peer_fit_label(frames, thresholds):
+    res = []
+    for j, (rgb, train, truth, known) in enumerate(frames):
+        for i, sp in enumerate(SPACES):
+            f = np_features(rgb, sp)
+            means, covs = np_fit(f, train, j)
+            res.append(np_scores(np_min_mahalanobis(f, means, covs), thresholds[i], truth, known))
+    return res
+
+
+def fj_label(rgb, models: G.Gaussians, thresholds, truth, known):
+    """Batched labelling sweep: rgb (b, h, w, 3); models per (b, s) Gaussians; thresholds (s, t)."""
+
+    def one(img, mdl, t, k):
+        out = []
+        for i, sp in enumerate(SPACES):
+            g = jax.tree_util.tree_map(lambda a: a[i], mdl)
+            d = G.min_mahalanobis(colour.features(img, sp), g).distance
+            out.append(metrics.scores_by_threshold(d, thresholds[i], t, k))
+        return jax.tree_util.tree_map(lambda *a: jnp.stack(a), *out)
+
+    return jax.vmap(one)(rgb, models, truth, known)
+
+
+def main() -> int:
+    p = parser(__doc__.splitlines()[0])
+    p.add_argument("--frames", type=int, default=8, help="frames in the timed batch (default 8)")
+    p.add_argument("--paper-frames", type=int, default=45, help="frames of the whole-experiment run (default 45)")
+    p.add_argument("--data", default=str(ROOT.parent / "shared" / "data"))
+    args = p.parse_args()
+    from _floor_truth import floor_truth, real_frames
+
+    real = []
+    for name, rgb, depth, intr in real_frames(args.data):
+        _, mask = floor_truth(name, rgb, depth, intr)
+        real.append((rgb, mask, mask, np.isfinite(depth)))
+    frames = [real[i % len(real)] for i in range(args.frames)]
+    thresholds = S.paper_thresholds(SPACES) / S.paper_distance_scale(SPACES)[:, None]  # 2..5 in every space
+    cfg = S.SegmentConfig(obstacle_k=0, min_mass_fraction=0.0, erode=0, use_roi=False, compare="mahalanobis")
+
+    # shared models for the labelling benchmark (fitted by floorjax once)
+    fit = jax.jit(S.fit_model)
+    models, np_models = [], []
+    for j, (rgb, train, _, _) in enumerate(frames):
+        per, per_np = [], {}
+        for sp in SPACES:
+            g = fit(jax.random.key(j), colour.features(jnp.asarray(rgb), sp), jnp.asarray(train),
+                    dataclasses_replace(cfg, sp)).gaussians
+            per.append(g)
+            per_np[sp] = ([np.asarray(g.mean[i], np.float64) for i in range(3)],
+                          [np.asarray(g.cov[i], np.float64) for i in range(3)])
+        models.append(jax.tree_util.tree_map(lambda *a: jnp.stack(a), *per))
+        np_models.append(per_np)
+    mdl = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *models)
+    rgb_b = jnp.asarray(np.stack([f[0] for f in frames]))
+    truth_b = jnp.asarray(np.stack([f[2] for f in frames]))
+    known_b = jnp.asarray(np.stack([f[3] for f in frames]))
+    th = jnp.asarray(thresholds)
+    label_fn = jax.jit(fj_label)
+
+    # agreement check: floorjax and the peer give the same F (same models)
+    fj = label_fn(rgb_b, mdl, th, truth_b, known_b)
+    pr = peer_label(frames[:2], np_models[:2], thresholds)
+    agree = max(abs(float(fj.f[0, i, j]) - pr[i][j][2]) for i in range(3) for j in range(10))
+
+    t_fj = timeit(label_fn, rgb_b, mdl, th, truth_b, known_b, repeat=3)
+    t_np = timeit(lambda: peer_label(frames, np_models, thresholds), repeat=1, warmup=0)
+    rows = [Row(f"label {args.frames}x640x480, 3 spaces x 10 th", t_fj, "numpy/cv2 loop", t_np,
+                {"max |F_floorjax - F_peer|": round(agree, 6)})]
+
+    # fit + label: the whole sweep
+    inputs = S.SweepInputs(rgb_b, truth_b, jnp.ones_like(truth_b), truth_b, known_b, jnp.zeros_like(truth_b))
+    sweep = jax.jit(S.sweep, static_argnames="spaces")
+    t_fj2 = timeit(sweep, jax.random.key(0), inputs, th, cfg, repeat=3)
+    t_np2 = timeit(lambda: peer_fit_label(frames, thresholds), repeat=1, warmup=0)
+    rows.append(Row(f"fit+label {args.frames}x640x480, 3 spaces x 10 th", t_fj2, "sklearn KMeans + numpy loop", t_np2))
+
+    # the paper's whole experiment size with floorjax (time and peak memory of this process)
+    n = args.paper_frames
+    big = [real[i % len(real)] for i in range(n)]
+    inputs_b = S.SweepInputs(jnp.asarray(np.stack([f[0] for f in big])), jnp.asarray(np.stack([f[1] for f in big])),
+                             jnp.ones((n, 480, 640), bool), jnp.asarray(np.stack([f[2] for f in big])),
+                             jnp.asarray(np.stack([f[3] for f in big])), jnp.zeros((n, 480, 640), bool))
+    rss0 = peak_rss_mb()
+    t_paper = timeit(sweep, jax.random.key(1), inputs_b, th, cfg, repeat=1)
+    rows.append(Row(f"paper experiment {n} frames x 10 th x 3 spaces (fit+label)", t_paper, "-", None,
+                    {"peak_rss_mb_before": round(rss0), "peak_rss_mb_after": round(peak_rss_mb())}))
+    report(rows, as_json=args.json, extra={"frames_per_second_fit_label": round(args.frames / t_fj2, 2)})
+    return 0
+
+
+def dataclasses_replace(cfg, space):
+    import dataclasses
+
+    return dataclasses.replace(cfg, space=space)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
