@@ -592,3 +592,21 @@ def test_localize_stage_matches_particle_filter_steps():
             np.testing.assert_allclose(got, err, rtol=1e-4, atol=1e-5)
     with pytest.raises(ValueError, match="pf.weight"):
         sweep.make_grid(base, {"pf.weight": ["psychic"]}, {"pf.weight": pf.WEIGHTS})
+
+
+def test_tour_notebook_executes(tmp_path, monkeypatch):
+    """experiments/tour.ipynb runs top to bottom (real frames when ../shared/data exists, synthetic otherwise)."""
+    nbformat = pytest.importorskip("nbformat", reason="notebook test needs nbformat, nbclient, ipykernel")
+    nbclient = pytest.importorskip("nbclient", reason="notebook test needs nbformat, nbclient, ipykernel")
+    pytest.importorskip("ipykernel", reason="notebook test needs nbformat, nbclient, ipykernel")
+    root = Path(__file__).resolve().parents[1]
+    nb = nbformat.read(root / "experiments" / "tour.ipynb", as_version=4)
+    monkeypatch.setenv("FLOORJAX_TOUR_OUT", str(tmp_path))
+    nbclient.NotebookClient(nb, timeout=600, kernel_name="python3",
+                            resources={"metadata": {"path": str(root / "experiments")}}).execute()
+    for name in ("frames.png", "pcam_fm.png", "colour_pr_f.png", "localization.png", "pcam_sweep.png",
+                 "colour_sweep.csv", "pcam_sweep.csv"):
+        assert (tmp_path / name).stat().st_size > 0, name
+    table = sweep.Table.read_csv(tmp_path / "pcam_sweep.csv")
+    acc = [v for v in table.where(metric="cell_accuracy").column("value") if np.isfinite(v)]
+    assert acc and max(acc) > 0.5
