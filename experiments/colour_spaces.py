@@ -96,7 +96,6 @@ def main(argv=None) -> int:
     names = [n for n, _, _ in real]
     detect = jax.jit(S.detect_planes)
     planes = [detect(jax.random.fold_in(key, i), fr) for i, (_, fr, _) in enumerate(real)]
-    from _floor_truth import floor_truth, plane_error, real_frames  # noqa: F401
 
     summary["planes"] = {}
     for (n, fr, _), fp in zip(real, planes):

@@ -10,7 +10,7 @@ from sklearn.metrics import f1_score, jaccard_score, precision_score, recall_sco
 
 from floorjax import metrics, segment as S
 from floorjax.camera import RGBDFrame, project
-from floorjax.floormap import FloorMapConfig, floor_map, pixels_to_plane
+from floorjax.floormap import FloorMapConfig, pixels_to_plane
 from floorjax.geometry import Plane
 from floorjax.roi import ROI_NO_FLOOR, ROI_NO_WALLS, ROI_OK, RoiConfig, region_of_interest
 from helpers import assert_close
@@ -254,6 +254,7 @@ def test_bounding_walls_and_floor_refinement(scene):
     assert abs(float(ref.offset) - 1.0) < 5e-3
 
 
+@pytest.mark.slow
 def test_cli_segment_and_sweep(tmp_path, scene, capsys):
     import csv
     import json
