@@ -610,3 +610,51 @@ def test_tour_notebook_executes(tmp_path, monkeypatch):
     table = sweep.Table.read_csv(tmp_path / "pcam_sweep.csv")
     acc = [v for v in table.where(metric="cell_accuracy").column("value") if np.isfinite(v)]
     assert acc and max(acc) > 0.5
+
+
+def test_cli_pcam_sweep_resume_and_bad_input(tmp_path, capsys):
+    import cv2
+    import json
+
+    from floorjax.cli.main import main
+
+    rng = np.random.default_rng(0)
+    imgs = tmp_path / "imgs"
+    imgs.mkdir()
+    for i in range(3):
+        im = np.full((40, 60, 3), 120, np.uint8)
+        im[20:] = rng.integers(90, 130, (20, 60, 3))
+        im[20:26, 15 * i: 15 * i + 15] = 250
+        cv2.imwrite(str(imgs / f"f{i}.png"), im)
+    (imgs / "broken.png").write_bytes(b"not an image")
+    out = tmp_path / "t.csv"
+    argv = ["sweep", "--stage", "pcam", str(imgs), "--grid", "threshold=20:40:3", "--grid", "rule=algorithm,text",
+            "--grid", "size=20x30", "--grid", "grid=5x3", "--out", str(out), "--json", "--no-progress",
+            "--memory-budget", "64M"]
+    rc = main(argv)
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert rc == 1, "an unreadable image gives a nonzero exit, the others are still swept"
+    assert [s[0] for s in summary["skipped_frames"]] == ["broken"]
+    assert summary["configs"] == 6 and summary["frames"] == 3
+    table = sweep.Table.read_csv(out)
+    assert table.columns == ("config", "frame", "threshold", "rule", "size", "grid", "metric", "value")
+    # the same sweep from Python gives the same rows
+    from floorjax import pcam
+    from floorjax.sweep import stages
+
+    frames = [stages.pcam_frame(cv2.cvtColor(cv2.imread(str(imgs / f"f{i}.png")), cv2.COLOR_BGR2RGB))
+              for i in range(3)]
+    ref = sweep.run_sweep(stages.pcam_stage(pcam.PcamConfig()), sweep.Dataset(["f0", "f1", "f2"], lambda i: frames[i]),
+                          {"threshold": [20.0, 30.0, 40.0], "rule": ["algorithm", "text"], "size": [(20, 30)],
+                           "grid": [(5, 3)]}, out=tmp_path / "ref.csv", progress=False)
+    assert (tmp_path / "ref.csv").read_bytes() == out.read_bytes()  # (no truth here: accuracy rows are NaN)
+    assert len(ref.table) == len(table)
+    before = out.read_bytes()
+    assert main(argv + ["--resume"]) == 1
+    assert out.read_bytes() == before
+    capsys.readouterr()
+    assert main(["sweep", "--stage", "pcam", str(imgs), "--grid", "treshold=1,2", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "unknown key 'treshold'" in err and "threshold" in err
+    assert main(["sweep", "--stage", "pcam", str(imgs), "--grid", "rule=3:4:2", "--out", str(out)]) == 2
+    assert "expected one of" in capsys.readouterr().err
