@@ -101,3 +101,29 @@ def test_short_tracking_run_on_real_log(orebro):
     assert err.ate_rmse < 0.2
     with pytest.raises(ValueError, match="init"):
         carmen.localize_window(jax.random.key(0), 0, seq, pf.PFConfig(), num_particles=10, num_updates=2, init="x")
+
+
+def test_localize_cli_json_and_trajectory(shared_data, tmp_path, capsys):
+    import json
+
+    from floorjax.cli.main import main
+    from floorjax.io import read_tum_trajectory
+
+    log = str(shared_data / "carmen" / "orebro-corrected.log.gz")
+    traj = tmp_path / "est.txt"
+    rc = main(["localize", log, "--particles", "300", "--init", "box", "--start", "10", "--updates", "6", "--seed", "4",
+               "--trajectory", str(traj), "--json"])
+    assert rc == 0
+    out = json.loads(capsys.readouterr().out)
+    assert set(out) == {"ate_rmse_m", "max_error_m", "final_error_m", "final_heading_error_deg", "final_spread_m",
+                        "converged", "updates", "particles"}
+    assert out["updates"] == 6 and out["particles"] == 300 and isinstance(out["converged"], bool)
+    assert out["max_error_m"] >= out["ate_rmse_m"] >= 0
+    assert len(read_tum_trajectory(traj)) == 6
+    # bad input: one clear line and exit status 2
+    assert main(["localize", log, "--start", "100000"]) == 2
+    assert main(["localize", log, "--updates", "0"]) == 2
+    bad = tmp_path / "bad.log"
+    bad.write_text("not a carmen log\n")
+    assert main(["localize", str(bad)]) == 2
+    assert "bad.log" in capsys.readouterr().err
