@@ -4,6 +4,8 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 OUT    ?= out/demo
+# the demo includes the real frames when the shared data folder sits beside the repository
+DATA   ?= $(wildcard ../shared/data)
 
 .PHONY: demo test bench install clean
 
@@ -18,7 +20,7 @@ $(STAMP): pyproject.toml | $(PY)
 install: $(STAMP)
 
 demo: $(STAMP)
-	$(PY) -m floorjax.cli.main demo --out $(OUT)
+	$(PY) -m floorjax.cli.main demo --out $(OUT) $(if $(DATA),--data $(DATA))
 
 test: $(STAMP)
 	$(PY) -m pytest -q
