@@ -13,6 +13,28 @@ from .pose import Pose2 as Pose2, wrap_angle as wrap_angle
 
 __version__ = "0.1.0"
 
+# Stage modules load on first use (``floorjax.pcam``), so ``import floorjax`` stays cheap.
+_STAGES = (
+    "pcam", "avoidance",                                            # paper 000
+    "voxel", "ransac", "planes",                                    # depth geometry
+    "colour", "kmeans", "gaussians", "roi", "floormap", "metrics", "segment",  # paper 001
+    "floorcal", "band", "ground_edges", "edges_types", "distance_field", "particle_filter",
+    "rgbd_localize", "carmen",                                      # paper 002
+    "calibrate", "sweep", "synth", "io", "report", "demo",
+)
+
+
+def __getattr__(name):
+    if name in _STAGES:
+        import importlib
+
+        return importlib.import_module(f"{__name__}.{name}")
+    raise AttributeError(f"module 'floorjax' has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(list(globals()) + list(_STAGES))
+
 __all__ = [
     "Intrinsics", "RGBDFrame", "project", "back_project", "depth_to_points",
     "PointCloud", "Plane", "fit_plane_lstsq", "OccupancyMap", "Pose2", "wrap_angle",
