@@ -56,25 +56,33 @@ class VoxelConfig(eqx.Module):
         when sweeping ``leaf`` with ``dataclasses.replace``: the constructor sets 0 for traced leaves).
       convention: ``"open3d"`` or ``"pcl"`` (static).
       capacity: output capacity (static); None = the input cloud's capacity.
+      method: ``"hash"`` (default: open-addressing hash table built with scatter-min rounds, rows in order of each
+        voxel's first point) or ``"sort"`` (one sort of packed int64 keys, rows in lexicographic voxel order)
+        (static). Both give the same voxels; ``hash`` avoids XLA:CPU's slow sort.
     """
 
     leaf: Float[Array, ""]
     leaf_lo: Float[Array, ""]
     convention: str = eqx.field(static=True)
     capacity: int | None = eqx.field(static=True)
+    method: str = eqx.field(static=True)
 
-    def __init__(self, leaf=0.03, *, convention: str = "open3d", capacity: int | None = None, leaf_lo=None):
+    def __init__(self, leaf=0.03, *, convention: str = "open3d", capacity: int | None = None, leaf_lo=None,
+                 method: str = "hash"):
         hi, lo = _leaf_parts(leaf)
         self.leaf = hi
         self.leaf_lo = lo if leaf_lo is None else jnp.broadcast_to(jnp.asarray(leaf_lo, jnp.float32), (2,))
         self.convention = convention
         self.capacity = capacity
+        self.method = method
 
 
 def validate(cfg: VoxelConfig) -> VoxelConfig:
     """Boundary checks (ValueError naming the field)."""
     if cfg.convention not in CONVENTIONS:
         raise ValueError(f"convention: expected one of {CONVENTIONS}, got {cfg.convention!r}")
+    if cfg.method not in ("hash", "sort"):
+        raise ValueError(f"method: expected 'hash' or 'sort', got {cfg.method!r}")
     if cfg.capacity is not None and (not isinstance(cfg.capacity, int) or cfg.capacity < 1):
         raise ValueError(f"capacity: expected a positive int or None, got {cfg.capacity!r}")
     check_range("leaf", cfg.leaf, 0.0, None, lo_open=True)
@@ -171,6 +179,85 @@ def _sorted_keys(idx, ok, n):
     return perm, new, range_ok
 
 
+def _hash_groups(idx, ok, n):
+    """Group points by voxel with an open-addressing hash table (linear probing), no sort.
+
+    Each round, the unresolved points look at their current bucket: a bucket owned by a point of the same voxel
+    resolves them, one owned by another voxel sends them to the next bucket, an empty one is claimed by scatter-min
+    of the point index (all points of a voxel probe in lockstep, so the owner is the voxel's first point).
+    Returns ``owner_of_point (n,)`` int32: the first point of each point's voxel (n for unusable points).
+    """
+    bits = max(4, int(np.ceil(np.log2(4 * n + 1))))  # table >= 4n: load factor <= 1/4
+    size = 1 << bits
+    u = idx.astype(jnp.uint32)
+    h = (u[:, 0] * jnp.uint32(73856093)) ^ (u[:, 1] * jnp.uint32(19349663)) ^ (u[:, 2] * jnp.uint32(83492791))
+    h = ((h * jnp.uint32(0x9E3779B1)) >> jnp.uint32(32 - bits)).astype(jnp.int32)
+    ar = jnp.arange(n, dtype=jnp.int32)
+    sentinel = jnp.int32(n)
+
+    def look(owner, bucket):
+        own = owner[bucket]
+        occupied = own < sentinel
+        same = occupied & jnp.all(idx[jnp.minimum(own, n - 1)] == idx, axis=-1)
+        return own, occupied, same
+
+    def body(state):
+        owner, bucket, done, first, rounds = state
+        own, occupied, same = look(owner, bucket)
+        claim = ~done & ~occupied
+        owner = owner.at[jnp.where(claim, bucket, size)].min(ar, mode="drop")
+        own, occupied, same = look(owner, bucket)
+        newly = ~done & same
+        first = jnp.where(newly, own, first)
+        moved = ~done & ~same
+        bucket = jnp.where(moved, (bucket + 1) & (size - 1), bucket)
+        return owner, bucket, done | newly, first, rounds + 1
+
+    def cond(state):
+        return jnp.any(~state[2]) & (state[4] < size)
+
+    owner0 = jnp.full((size,), sentinel, jnp.int32)
+    state = (owner0, h, ~ok, jnp.full((n,), sentinel, jnp.int32), jnp.int32(0))
+    _, _, _, first, _ = jax.lax.while_loop(cond, body, state)
+    return jnp.where(ok, first, sentinel)
+
+
+def _voxel_hash(cloud: PointCloud, cfg: VoxelConfig) -> VoxelGrid:
+    n = cloud.capacity
+    cap = n if cfg.capacity is None else cfg.capacity
+    idx, ok, offset, origin, leaf32 = _indices(cloud, cfg)
+    first = _hash_groups(idx, ok, n)
+    ar = jnp.arange(n, dtype=jnp.int32)
+    is_first = ok & (first == ar)
+    rows = jnp.cumsum(is_first.astype(jnp.int32)) - 1  # voxel rows in order of their first point
+    total = jnp.sum(is_first.astype(jnp.int32))
+    seg = jnp.where(ok, rows[jnp.minimum(first, n - 1)], cap)
+    keep = ok & (seg < cap)
+    seg = jnp.where(keep, seg, cap)
+    cols = [offset, jnp.ones((n, 1), jnp.float32)]
+    if cloud.rgb is not None:
+        cols.insert(1, cloud.rgb.astype(jnp.float32))
+    payload = jnp.where(keep[:, None], jnp.concatenate(cols, axis=1), 0.0)
+    sums = jax.ops.segment_sum(payload, seg, num_segments=cap + 1)[:cap]
+    counts = sums[:, -1].astype(jnp.int32)
+    vvalid = counts > 0
+    denom = jnp.maximum(sums[:, -1:], 1.0)
+    first_of_row = jnp.zeros((cap + 1,), jnp.int32).at[jnp.where(is_first & keep, seg, cap)].set(ar, mode="drop")
+    vox_index = jnp.where(vvalid[:, None], idx[first_of_row[:cap]], 0)
+    corner = origin + vox_index.astype(jnp.float32) * leaf32
+    centroid = jnp.where(vvalid[:, None], corner + sums[:, :3] / denom, 0.0)
+    rgb = None if cloud.rgb is None else jnp.where(vvalid[:, None], sums[:, 3:6] / denom, 0.0)
+    return VoxelGrid(
+        cloud=PointCloud(centroid, vvalid, rgb),
+        counts=counts,
+        voxel_index=vox_index,
+        point_voxel=jnp.where(keep, seg, -1).astype(jnp.int32),
+        num_voxels=jnp.minimum(total, cap).astype(jnp.int32),
+        overflow=total > cap,
+        range_ok=jnp.asarray(True),
+    )
+
+
 def voxel_down_sample(cloud: PointCloud, cfg: VoxelConfig) -> VoxelGrid:
     """Replace the points of each occupied voxel by their centroid.
 
@@ -181,10 +268,13 @@ def voxel_down_sample(cloud: PointCloud, cfg: VoxelConfig) -> VoxelGrid:
     Returns:
       :class:`VoxelGrid` with output capacity ``cfg.capacity or n``.
 
-    Vectorised: one sort of packed int64 (voxel, point) keys, segment ids from key changes, ``segment_sum`` for
-    counts, positions and colours. Centroids are accumulated as offsets from each voxel's corner, which keeps
+    Vectorised, no Python loops: voxel membership by a hash table (``method="hash"``, a ``while_loop`` of
+    scatter-min rounds, 2-3 rounds on real clouds) or one sort of packed int64 (voxel, point) keys
+    (``method="sort"``), then one ``segment_sum`` for counts, positions and colours. Centroids are accumulated as offsets from each voxel's corner, which keeps
     float32 sums accurate to ~1e-7 m.
     """
+    if cfg.method == "hash":
+        return _voxel_hash(cloud, cfg)
     n = cloud.capacity
     cap = n if cfg.capacity is None else cfg.capacity
     idx, ok, offset, origin, leaf32 = _indices(cloud, cfg)

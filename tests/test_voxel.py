@@ -41,12 +41,13 @@ def check_against_reference(grid, xyz, rgb, leaf, convention, tol=1e-5):
     assert nv == len(keys)
     assert not bool(grid.overflow) and bool(grid.range_ok)
     vi = np.asarray(grid.voxel_index)[:nv]
-    # floorjax sorts rows by grid index lexicographically, like np.unique(axis=0) (relative to its minimum)
-    np.testing.assert_array_equal(vi - vi.min(0), keys - keys.min(0))
-    np.testing.assert_array_equal(np.asarray(grid.counts)[:nv], cnt)
-    np.testing.assert_allclose(np.asarray(grid.cloud.xyz)[:nv], cen, atol=tol, rtol=0)
+    # row order differs (hash: first point; sort: lexicographic); compare in np.unique's lexicographic order
+    o = np.lexsort(vi.T[::-1])
+    np.testing.assert_array_equal(vi[o] - vi.min(0), keys - keys.min(0))
+    np.testing.assert_array_equal(np.asarray(grid.counts)[:nv][o], cnt)
+    np.testing.assert_allclose(np.asarray(grid.cloud.xyz)[:nv][o], cen, atol=tol, rtol=0)
     if col is not None:
-        np.testing.assert_allclose(np.asarray(grid.cloud.rgb)[:nv], col, atol=1e-5)
+        np.testing.assert_allclose(np.asarray(grid.cloud.rgb)[:nv][o], col, atol=1e-5)
     assert np.asarray(grid.cloud.valid)[:nv].all() and not np.asarray(grid.cloud.valid)[nv:].any()
 
 
@@ -95,11 +96,11 @@ def _random_cloud(rng, n=300, bad=20):
     return xyz, rgb
 
 
-@pytest.mark.parametrize("convention", ["open3d", "pcl"])
-def test_random_cloud_reference_jit_eager(rng, convention):
+@pytest.mark.parametrize("convention,method", [("open3d", "hash"), ("pcl", "hash"), ("open3d", "sort")])
+def test_random_cloud_reference_jit_eager(rng, convention, method):
     xyz, rgb = _random_cloud(rng)
     cloud = PointCloud.from_numpy(xyz, rgb)
-    cfg = V.VoxelConfig(0.1, convention=convention)
+    cfg = V.VoxelConfig(0.1, convention=convention, method=method)
     grid = voxel_jit(cloud, cfg)
     check_against_reference(grid, xyz, np.where(np.isfinite(xyz), rgb, 0), 0.1, convention)
     eager = V.voxel_down_sample(cloud, cfg)
@@ -141,6 +142,8 @@ def test_boundary_validation():
         V.voxel_down_sample_checked(cloud, V.VoxelConfig(0.0))
     with pytest.raises(ValueError, match="capacity"):
         V.voxel_down_sample_checked(cloud, V.VoxelConfig(0.1, capacity=0))
+    with pytest.raises(ValueError, match="method"):
+        V.voxel_down_sample_checked(cloud, V.VoxelConfig(0.1, method="octree"))
     with pytest.raises(ValueError, match="cloud"):
         V.voxel_down_sample_checked(np.zeros((5, 3)), V.VoxelConfig(0.1))
     assert V.round_capacity(1) == 4096 and V.round_capacity(4097) == 8192
