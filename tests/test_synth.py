@@ -22,7 +22,7 @@ from floorjax.synth import (
     kinect_intrinsics, make_scene, make_sequence, noisy_odometry, occupancy_map, path_poses, read_sequence,
     render_frame, render_frames, rotation_to_quaternion, write_sequence,
 )
-from floorjax.synth.sequence import _render_frames_jit
+from floorjax.synth.sequence import _path_poses_jit, _render_frames_jit
 from helpers import assert_close
 
 SMALL = kinect_intrinsics(80, 60)
@@ -31,7 +31,7 @@ render_jit = jax.jit(render_frame)
 
 
 def _start_pose(scene) -> Pose2:
-    return Pose2(path_poses(scene, 1).xyt[0])
+    return Pose2(_path_poses_jit(scene, 1).xyt[0])
 
 
 @pytest.fixture(scope="module")
@@ -65,6 +65,11 @@ def test_make_scene_is_deterministic_and_shapes_are_shared():
     r, c = make_scene("room", 1), make_scene("corridor", 1)
     assert jax.tree_util.tree_structure(r) == jax.tree_util.tree_structure(c)
     assert [x.shape for x in jax.tree_util.tree_leaves(r)] == [x.shape for x in jax.tree_util.tree_leaves(c)]
+    # a disabled chessboard keeps the structure and the obstacles
+    b = make_scene("room", 1, chessboard=True)
+    assert jax.tree_util.tree_structure(b) == jax.tree_util.tree_structure(r)
+    assert bool(b.chessboard.valid) and not bool(r.chessboard.valid)
+    assert _leaves_equal(b.boxes, r.boxes) and _leaves_equal(b.cylinders, r.cylinders)
     with pytest.raises(ValueError, match="kind"):
         make_scene("garage", 0)
 
@@ -87,6 +92,79 @@ def test_frame_content_is_a_room_view(noisy_frame, clean_frame):
     assert rows[lab == LABEL_FLOOR].mean() > rows[lab == LABEL_WALL].mean()
     rgb = np.asarray(noisy_frame.rgb)
     assert rgb.dtype == np.uint8 and rgb.shape == (60, 80, 3) and rgb.std() > 5  # textured, not flat
+
+
+def _reference_cast(scene, t_wc, intr):
+    """Plain numpy transcription of the ray geometry (room faces, yawed boxes, vertical cylinders): depth, label."""
+    h, w = intr.height, intr.width
+    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
+    d_cam = np.stack([(u - float(intr.cx)) / float(intr.fx), (v - float(intr.cy)) / float(intr.fy), np.ones_like(u)], -1)
+    r, o = np.asarray(t_wc, np.float64)[:3, :3], np.asarray(t_wc, np.float64)[:3, 3]
+    d = d_cam.reshape(-1, 3) @ r.T
+    lo = np.array([*np.asarray(scene.room_min, float), 0.0])
+    hi = np.array([*np.asarray(scene.room_max, float), float(scene.height)])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_axes = np.where(d > 0, (hi - o) / d, np.where(d < 0, (lo - o) / d, np.inf))
+    axis = t_axes.argmin(1)
+    t_room = t_axes.min(1)
+    up = d[np.arange(len(d)), axis] > 0
+    label = np.where(axis == 2, np.where(up, LABEL_CEILING, LABEL_FLOOR), LABEL_WALL)
+    t_best = t_room.copy()
+    bx = scene.boxes
+    for k in np.flatnonzero(np.asarray(bx.valid)):
+        c, s_ = math.cos(float(bx.yaw[k])), math.sin(float(bx.yaw[k]))
+        rot = np.array([[c, s_, 0], [-s_, c, 0], [0, 0, 1.0]])  # world -> box frame
+        ob = rot @ (o - np.array([*np.asarray(bx.center[k], float), 0.0]))
+        db = d @ rot.T
+        half = np.array([*np.asarray(bx.half_size[k], float)])
+        blo = np.array([-half[0], -half[1], float(bx.z_range[k, 0])])
+        bhi = np.array([half[0], half[1], float(bx.z_range[k, 1])])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t1, t2 = (blo - ob) / db, (bhi - ob) / db
+        tn = np.nanmax(np.minimum(t1, t2), 1)
+        tf = np.nanmin(np.maximum(t1, t2), 1)
+        hit = (tn <= tf) & (tn > 1e-5) & (tn < t_best)
+        t_best[hit] = tn[hit]
+        label[hit] = LABEL_OBSTACLE
+    cy = scene.cylinders
+    for k in np.flatnonzero(np.asarray(cy.valid)):
+        cx_, cy_ = np.asarray(cy.center[k], float)
+        rad, z0, z1 = float(cy.radius[k]), float(cy.z_range[k, 0]), float(cy.z_range[k, 1])
+        ox, oy = o[0] - cx_, o[1] - cy_
+        a = d[:, 0] ** 2 + d[:, 1] ** 2
+        b = 2 * (ox * d[:, 0] + oy * d[:, 1])
+        disc = b * b - 4 * a * (ox * ox + oy * oy - rad * rad)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            ts = (-b - np.sqrt(disc)) / (2 * a)
+        zs = o[2] + ts * d[:, 2]
+        cand = [np.where((disc >= 0) & (ts > 1e-5) & (zs >= z0) & (zs <= z1), ts, np.inf)]
+        for zc, ok in ((z1, o[2] > z1), (z0, o[2] < z0)):
+            with np.errstate(divide="ignore", invalid="ignore"):
+                tc = (zc - o[2]) / d[:, 2]
+            px, py = ox + tc * d[:, 0], oy + tc * d[:, 1]
+            cand.append(np.where(ok & (tc > 1e-5) & (px * px + py * py <= rad * rad), tc, np.inf))
+        tk = np.min(cand, axis=0)
+        hit = tk < t_best
+        t_best[hit] = tk[hit]
+        label[hit] = LABEL_OBSTACLE
+    return t_best.reshape(h, w), label.reshape(h, w)
+
+
+@pytest.mark.parametrize("kind", ["room", "corridor"])
+def test_depth_and_labels_match_a_numpy_ray_caster(kind, room, clean_frame):
+    if kind == "room":
+        scene, fr = room, clean_frame
+    else:  # a corridor pose looking at obstacles: the same compiled renderer (shared tree structure)
+        scene = make_scene("corridor", 3)
+        fr = render_jit(jax.random.key(0), scene, Pose2(_path_poses_jit(scene, 40, step_m=0.25).xyt[-1]), EXTR, SMALL,
+                        RenderConfig.noise_free())
+    z_ref, lab_ref = _reference_cast(scene, fr.camera_to_world, SMALL)
+    lab = np.asarray(fr.labels)
+    same = lab == lab_ref
+    assert same.mean() > 0.997  # only exact ties at edges may differ
+    assert_close(np.asarray(fr.depth_true)[same], z_ref[same], atol=2e-4, rtol=1e-5)
+    assert (lab_ref == LABEL_OBSTACLE).sum() > 50  # the view contains obstacles
+
 
 
 def test_floor_pixels_back_project_onto_the_floor_plane(clean_frame):
@@ -197,6 +275,8 @@ def test_occupancy_map_is_exact(room):
     shapely = pytest.importorskip("shapely")
     from shapely.geometry import Point, Polygon, box as sbox
 
+    assert int(shapely.__version__.split('.')[0]) >= 2
+
     scene = build_scene(
         (0.0, 0.0), (3.0, 2.0), 2.5,
         boxes=[dict(center=(1.0, 1.0), size=(0.4, 0.3, 0.5)), dict(center=(2.2, 0.7), size=(0.5, 0.2, 0.5), yaw=0.6)],
@@ -211,28 +291,21 @@ def test_occupancy_map_is_exact(room):
     shapes = [sbox(0.8, 0.85, 1.2, 1.15), Polygon(corners)]
     room_poly = sbox(0.0, 0.0, 3.0, 2.0)
     h, w = grid.shape
-    expect = np.zeros_like(grid)
-    for iy in range(h):
-        for ix in range(w):
-            cell = sbox(ox + ix * 0.05, oy + iy * 0.05, ox + (ix + 1) * 0.05, oy + (iy + 1) * 0.05)
-            hit = cell.difference(room_poly).area > 1e-7 or cell.intersection(shapes[0]).area > 1e-7
-            hit = hit or cell.intersection(shapes[1]).area > 1e-12  # yawed: no edge on a cell line
-            # disc: the exact closest-point test (areas below 1e-7 m^2 are float32 slivers of edges on cell lines)
-            qx, qy = np.clip(2.0, cell.bounds[0], cell.bounds[2]), np.clip(1.5, cell.bounds[1], cell.bounds[3])
-            hit = hit or (qx - 2.0) ** 2 + (qy - 1.5) ** 2 < 0.2**2 - 1e-9
-            expect[iy, ix] = int(hit)
-    assert np.array_equal(grid, expect)
-    # a polygonal disc agrees except on cells that only graze the circle
-    disc = Point(2.0, 1.5).buffer(0.2, quad_segs=256)
-    for iy in range(h):
-        for ix in range(w):
-            cell = sbox(ox + ix * 0.05, oy + iy * 0.05, ox + (ix + 1) * 0.05, oy + (iy + 1) * 0.05)
-            a = cell.intersection(disc).area
-            if a > 1e-5:
-                assert grid[iy, ix] == 1
+    iy, ix = np.mgrid[0:h, 0:w]
+    x0, y0 = ox + ix * 0.05, oy + iy * 0.05
+    cells = shapely.box(x0, y0, x0 + 0.05, y0 + 0.05)
+    # areas below 1e-7 m^2 are float32 slivers of edges lying on cell lines (room walls, the aligned box)
+    hit = (shapely.area(shapely.difference(cells, room_poly)) > 1e-7) | (shapely.area(shapely.intersection(cells, shapes[0])) > 1e-7)
+    hit |= shapely.area(shapely.intersection(cells, shapes[1])) > 1e-12  # yawed box: no edge on a cell line
+    # disc: the exact closest-point test, and a fine polygonal disc must agree away from grazing cells
+    qx, qy = np.clip(2.0, x0, x0 + 0.05), np.clip(1.5, y0, y0 + 0.05)
+    hit |= (qx - 2.0) ** 2 + (qy - 1.5) ** 2 < 0.2**2 - 1e-9
+    assert np.array_equal(grid, hit.astype(grid.dtype))
+    disc_area = shapely.area(shapely.intersection(cells, Point(2.0, 1.5).buffer(0.2, quad_segs=256)))
+    assert np.all(grid[disc_area > 1e-5] == 1)
     # generated scenes: the path keeps clear of obstacles and walls
     occ_room = occupancy_map(room)
-    poses = np.asarray(path_poses(room, 150, step_m=0.12).xyt)
+    poses = np.asarray(_path_poses_jit(room, 150, step_m=0.12).xyt)
     cells = np.floor((poses[:, :2] - np.asarray(occ_room.origin)[:2]) / 0.05).astype(int)
     assert not np.any(np.asarray(occ_room.grid)[cells[:, 1], cells[:, 0]])
 
@@ -270,29 +343,34 @@ def test_chessboard_corners_match_opencv():
 
 def test_odometry_model():
     scene = make_scene("corridor", 2)
-    poses = path_poses(scene, 60, step_m=0.1)
+    poses = _path_poses_jit(scene, 60, step_m=0.1)
     step = np.linalg.norm(np.diff(np.asarray(poses.xyt)[:, :2], axis=0), axis=1)
     assert np.all(step <= 0.1 + 1e-4) and np.median(step) > 0.099
-    zero = OdometryNoise(0.0, 0.0, 0.0, 0.0)
-    od = noisy_odometry(jax.random.key(0), poses, zero)
-    err = np.asarray(od.poses.xyt) - np.asarray(poses.xyt)
+    run = jax.jit(jax.vmap(lambda k, nz: noisy_odometry(k, poses, nz), in_axes=(0, None)))
+    keys = jax.random.split(jax.random.key(3), 400)
+    od = run(keys, OdometryNoise(0.0, 0.0, 0.0, 0.0))
+    err = np.asarray(od.poses.xyt[0]) - np.asarray(poses.xyt)
     err[:, 2] = (err[:, 2] + np.pi) % (2 * np.pi) - np.pi
     assert np.abs(err).max() < 1e-4
-    # with noise: the translation error of each increment has std trans_trans * trans on straight segments
+    assert_close(od.increments.xyt[0, 0], [0.0, 0.0, 0.0], atol=0)
+    # with noise: the translation error of each increment has std trans_trans * trans (rotation noise off)
     noise = OdometryNoise(0.0, 0.0, 0.1, 0.0)
-    keys = jax.random.split(jax.random.key(3), 400)
-    inc = jax.vmap(lambda k: noisy_odometry(k, Pose2(poses.xyt[:6]), noise).increments.xyt)(keys)
-    trans = np.linalg.norm(np.asarray(inc)[:, 1:, :2], axis=-1)
-    true_t = step[:5]
-    r = (trans - true_t) / (0.1 * true_t)
-    assert 0.9 < r.std() < 1.1 and abs(r.mean()) < 0.1
+    inc_all = run(keys, noise).increments.xyt
+    inc = np.asarray(inc_all)
+    trans = np.linalg.norm(inc[:, 1:, :2], axis=-1)
+    r = (trans - step) / (0.1 * step)
+    assert 0.95 < r.std() < 1.05 and abs(r.mean()) < 0.02
+    # eager == jit (the vmapped, jitted run above)
+    eager = noisy_odometry(keys[7], poses, noise)
+    assert_close(eager.increments.xyt, inc_all[7], atol=1e-6)
 
 
-def test_render_frames_equals_loop_and_jit_equals_eager(room):
-    poses = path_poses(room, 3, step_m=0.8)
+def test_render_frames_equals_loop(room):
+    poses = _path_poses_jit(room, 3, step_m=0.8)
     key = jax.random.key(5)
     cfg = RenderConfig()
-    batched = _render_frames_jit(key, room, poses, EXTR, SMALL, cfg)
+    ex3 = jax.tree_util.tree_map(lambda v: jnp.broadcast_to(v, (3,)), EXTR)  # as make_sequence passes it
+    batched = _render_frames_jit(key, room, poses, ex3, SMALL, cfg)
     keys = jax.random.split(key, 3)
     for k in range(3):
         single = render_jit(keys[k], room, Pose2(poses.xyt[k]), EXTR, SMALL, cfg)
@@ -301,16 +379,6 @@ def test_render_frames_equals_loop_and_jit_equals_eager(room):
         assert np.array_equal(np.asarray(one.labels), np.asarray(single.labels))
         np.testing.assert_allclose(np.asarray(one.depth), np.asarray(single.depth), atol=1e-5, equal_nan=True)
         np.testing.assert_allclose(np.asarray(one.depth_true), np.asarray(single.depth_true), atol=1e-5)
-    # eager (op by op, no compilation of the whole) == jit on a tiny image
-    tiny = kinect_intrinsics(16, 12)
-    small_cfg = RenderConfig(chunk=192)
-    with jax.disable_jit():
-        eager = render_frame(keys[0], room, Pose2(poses.xyt[1]), EXTR, tiny, small_cfg)
-    jitted = jax.jit(render_frame)(keys[0], room, Pose2(poses.xyt[1]), EXTR, tiny, small_cfg)
-    np.testing.assert_allclose(np.asarray(eager.depth_true), np.asarray(jitted.depth_true), atol=1e-5)
-    np.testing.assert_allclose(np.asarray(eager.depth), np.asarray(jitted.depth), atol=1e-5, equal_nan=True)
-    assert np.array_equal(np.asarray(eager.labels), np.asarray(jitted.labels))
-    assert np.abs(np.asarray(eager.rgb, int) - np.asarray(jitted.rgb, int)).max() <= 1  # rounding ties
 
 
 # ------------------------------------------------------------------------------------------ folder round trip

@@ -26,6 +26,7 @@ from .scene import (
     chessboard_for_pose as chessboard_for_pose,
     make_chessboard as make_chessboard,
     make_scene as make_scene,
+    no_chessboard as no_chessboard,
     occupancy_map as occupancy_map,
 )
 from .render import (

@@ -144,6 +144,8 @@ def write_sequence(out_dir, seq: SynthSequence, *, map_resolution: float = 0.05,
     files = ["meta.json", "poses.txt", "odometry.txt", "groundtruth.txt", "rgb.txt", "depth.txt", "intrinsics.json", "map.yaml", "map.pgm"]
 
     board = seq.scene.chessboard
+    if board is not None and not bool(board.valid):
+        board = None
     if board is not None:
         bt = f.board
         cj = {

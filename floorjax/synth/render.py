@@ -101,8 +101,8 @@ class BoardTruth(eqx.Module):
     """Chessboard ground truth of one frame (``n`` inner corners, order of :class:`~floorjax.synth.Chessboard`).
 
     ``corners_world (n, 3)`` (m, z = 0), ``corners_cam (n, 3)`` (camera frame, m), ``corners_uv (n, 2)`` pixels
-    (0 where behind the camera), ``visible (n,)``: in front of the camera, inside the image and not hidden by an
-    obstacle."""
+    (0 where behind the camera), ``visible (n,)``: the board is valid, the corner is in front of the camera,
+    inside the image and not hidden by an obstacle."""
 
     corners_world: Float[Array, "n 3"]
     corners_cam: Float[Array, "n 3"]
@@ -122,7 +122,8 @@ class SynthFrame(eqx.Module):
       floor_plane: the floor in the camera frame (unit normal up, offset = camera height).
       camera_to_world: ``(4, 4)`` ``T_world_cam``.
       pose: the robot's :class:`Pose2` in the world.
-      board: :class:`BoardTruth` or None (scene without chessboard).
+      board: :class:`BoardTruth` (all ``visible`` False for a disabled board), or None when the scene's
+        ``chessboard`` is None.
     """
 
     rgb: UInt8[Array, "h w 3"]
@@ -306,7 +307,7 @@ def _floor_albedo(xy, tex: FloorTexture, board: Chessboard | None):
         j = jnp.floor(bv / board.square_m).astype(jnp.int32)
         black = inside & (jnp.mod(i + j, 2) == 0)
         paper = jnp.where(black, 0.05, 0.88) * jnp.ones(3)
-        col = jnp.where(outer, paper, col)
+        col = jnp.where(outer & board.valid, paper, col)
     return col
 
 
@@ -430,6 +431,39 @@ def _subgrid(base, off):
     return jnp.stack([u, v], -1).reshape(h * s, w * s, 2)
 
 
+def _mix32(x):
+    """murmur3's 32-bit finaliser (a bijective avalanche mix)."""
+    x = x ^ (x >> 16)
+    x = x * jnp.uint32(0x85EBCA6B)
+    x = x ^ (x >> 13)
+    x = x * jnp.uint32(0xC2B2AE35)
+    return x ^ (x >> 16)
+
+
+def _sensor_noise(key, shape):
+    """Standard normal noise of ``shape`` from a counter-based hash of the key's data (Box-Muller).
+
+    Sensor noise only: a murmur3-style mix of (element index, key words) instead of ``jax.random.normal`` keeps the
+    renderer's compile time down (threefry's unrolled rounds dominated it). Deterministic in the key."""
+    words = jax.random.key_data(key).reshape(-1).astype(jnp.uint32)
+    n = 1
+    for s in shape:
+        n *= s
+    i = jnp.arange(2 * n, dtype=jnp.uint32)
+    x = i * jnp.uint32(0x9E3779B9)
+    for k in range(words.shape[0]):  # static: 2 words for threefry keys
+        x = _mix32(x ^ words[k] + jnp.uint32(0x632BE5AB * (k + 1) & 0xFFFFFFFF))
+    x = _mix32(x)
+    u = ((x >> 8).astype(jnp.float32) + 0.5) * (1.0 / 16777216.0)  # (0, 1)
+    u1, u2 = u[:n], u[n:]
+    z = jnp.sqrt(-2.0 * jnp.log(u1)) * jnp.cos(2.0 * jnp.pi * u2)
+    return z.reshape(shape)
+
+
+def _normal_cdf(z):
+    return 0.5 * (1.0 + jax.lax.erf(z / jnp.sqrt(2.0).astype(jnp.float32)))
+
+
 def _to_uint8(colour_linear, noise):
     srgb = jnp.clip(colour_linear, 0.0, 1.0) ** (1.0 / 2.2) * 255.0
     return jnp.clip(jnp.round(srgb + noise), 0, 255).astype(jnp.uint8)
@@ -443,7 +477,7 @@ def board_truth(board: Chessboard, scene: Scene, t_world_cam, intr: Intrinsics) 
     uv, in_front = project(pc, intr)
     o = t_world_cam[:3, 3]
     hidden = jax.vmap(lambda q: _occluded(o, q - o, scene, 1.0 - 1e-6))(pw)
-    return BoardTruth(pw, pc, uv, in_front & in_image(uv, intr) & ~hidden)
+    return BoardTruth(pw, pc, uv, board.valid & in_front & in_image(uv, intr) & ~hidden)
 
 
 def chessboard_corners_world(board: Chessboard) -> Float[Array, "n 3"]:
@@ -475,7 +509,7 @@ def render_frame(
       :class:`SynthFrame` with images ``(h, w)`` and exact ground truth.
     """
     h, w = intr.height, intr.width
-    k_depth, k_drop, k_rgb = jax.random.split(key, 3)
+    noise = _sensor_noise(key, (h, w, 6))  # N(0, 1): depth, dropout (as a uniform), r, g, b
     t_wc = camera_to_world(pose, extrinsics)
     r, o = t_wc[:3, :3], t_wc[:3, 3]
     rays_cam = _camera_rays(intr, 1).reshape(h * w, 3)
@@ -488,7 +522,7 @@ def render_frame(
         col = _trace_many(o, sub @ r.T, scene, cfg).colour.reshape(h, s, w, s, 3).mean(axis=(1, 3))
     else:
         col = out.colour.reshape(h, w, 3)
-    rgb = _to_uint8(col, cfg.rgb_noise * jax.random.normal(k_rgb, (h, w, 3)))
+    rgb = _to_uint8(col, cfg.rgb_noise * noise[..., 2:5])
 
     cos_graze = jnp.cos(cfg.grazing_deg * jnp.pi / 180.0)
     reading = (
@@ -496,10 +530,10 @@ def render_frame(
         & (z >= cfg.min_range_m)
         & (z <= cfg.max_range_m)
         & (out.cos_inc.reshape(h, w) >= cos_graze)
-        & (jax.random.uniform(k_drop, (h, w)) >= cfg.dropout)
+        & (_normal_cdf(noise[..., 1]) >= cfg.dropout)
     )
     z_safe = jnp.where(jnp.isfinite(z), z, 0.0)
-    noisy = z_safe + depth_sigma(z_safe, cfg) * jax.random.normal(k_depth, (h, w))
+    noisy = z_safe + depth_sigma(z_safe, cfg) * noise[..., 0]
     depth = jnp.where(reading, noisy, jnp.nan).astype(jnp.float32)
 
     plane = camera_extrinsics_to_floor_plane(extrinsics.height_m, extrinsics.pitch_deg, extrinsics.roll_deg)

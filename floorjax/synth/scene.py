@@ -121,12 +121,16 @@ class Chessboard(eqx.Module):
     even. A white margin of ``margin_m`` surrounds the squares. ``cols x rows`` squares (static) give
     ``(cols - 1) x (rows - 1)`` inner corners, OpenCV ``pattern_size = (cols - 1, rows - 1)``; corner ``(i, j)``
     (0-based) is at board ``((i + 1) s, (j + 1) s)`` and has index ``j * (cols - 1) + i``.
+
+    ``valid`` (bool leaf) False means "no board in this scene": scenes carry a disabled board so that scenes
+    with and without one share a tree structure (and a compiled renderer).
     """
 
     origin: Float[Array, "2"]
     yaw: Float[Array, ""]
     square_m: Float[Array, ""]
     margin_m: Float[Array, ""]
+    valid: Bool[Array, ""]
     cols: int = eqx.field(static=True, default=8)
     rows: int = eqx.field(static=True, default=6)
 
@@ -146,7 +150,7 @@ class Scene(eqx.Module):
     ``ceiling_colour (3,)``; ``baseboard_colour (3,)`` and ``baseboard_m ()`` (a skirting band at the foot of the
     walls); ``floor`` (:class:`FloorTexture`); ``boxes``, ``cylinders``, ``lights``, ``doors``; ``path (k, 2)``
     a closed loop (world xy, m) that keeps clear of the obstacles, used by :func:`~floorjax.synth.path_poses`;
-    ``chessboard`` (:class:`Chessboard`) or None.
+    ``chessboard`` (:class:`Chessboard`; check its ``valid``) or None.
     """
 
     room_min: Float[Array, "2"]
@@ -257,20 +261,26 @@ def make_floor_texture(
     )
 
 
-def make_chessboard(origin_xy, yaw: float = 0.0, *, squares: tuple[int, int] = (8, 6), square_m: float = 0.08,
-                    margin_m: float | None = None) -> Chessboard:
+def make_chessboard(origin_xy, yaw: float = 0.0, *, squares: tuple[int, int] = (8, 6), square_m: float = 0.1,
+                    margin_m: float | None = None, valid: bool = True) -> Chessboard:
     """A chessboard on the floor with ``squares = (cols, rows)`` squares of ``square_m`` metres (see
-    :class:`Chessboard`); the margin defaults to one square."""
+    :class:`Chessboard`); the margin defaults to one square. ``valid=False`` gives a disabled board."""
     cols, rows = int(squares[0]), int(squares[1])
     if cols < 3 or rows < 3:
         raise ValueError(f"squares: expected at least 3x3 squares, got {cols}x{rows}")
     if not square_m > 0:
         raise ValueError(f"square_m: expected > 0, got {square_m}")
     margin = square_m if margin_m is None else margin_m
-    return Chessboard(_f32(origin_xy), _f32(yaw), _f32(square_m), _f32(margin), cols, rows)
+    return Chessboard(_f32(origin_xy), _f32(yaw), _f32(square_m), _f32(margin), jnp.asarray(bool(valid)), cols, rows)
 
 
-def chessboard_for_pose(pose_xyt, *, distance_m: float = 1.2, squares=(8, 6), square_m: float = 0.08) -> Chessboard:
+def no_chessboard(squares: tuple[int, int] = (8, 6)) -> Chessboard:
+    """A disabled board (``valid = False``): the scene has no chessboard but keeps the common tree structure."""
+    return make_chessboard((0.0, 0.0), 0.0, squares=squares, valid=False)
+
+
+def chessboard_for_pose(pose_xyt, *, distance_m: float = 1.1, squares=(8, 6), square_m: float = 0.1,
+                        valid: bool = True) -> Chessboard:
     """A chessboard centred ``distance_m`` ahead of a robot pose, its u axis across the robot's heading (so it
     faces a forward-looking camera squarely)."""
     x, y, th = (float(v) for v in pose_xyt)
@@ -282,7 +292,7 @@ def chessboard_for_pose(pose_xyt, *, distance_m: float = 1.2, squares=(8, 6), sq
     u = np.array([math.cos(yaw), math.sin(yaw)])
     v = np.array([-math.sin(yaw), math.cos(yaw)])
     origin = np.array([cx, cy]) - u * cols * square_m / 2 - v * rows * square_m / 2
-    return make_chessboard(origin, yaw, squares=squares, square_m=square_m)
+    return make_chessboard(origin, yaw, squares=squares, square_m=square_m, valid=valid)
 
 
 def build_scene(
@@ -303,7 +313,7 @@ def build_scene(
 ) -> Scene:
     """Build a scene from explicit parts (host side). ``lights`` is a list of ``(position, intensity)``; default:
     one light under the ceiling at the room centre. ``path`` defaults to an ellipse-like loop inset from the walls.
-    ``seed`` only seeds the floor noise image when ``floor`` is None."""
+    ``seed`` only seeds the floor noise image when ``floor`` is None; ``chessboard`` None gives a disabled board."""
     lo, hi = np.asarray(room_min, float), np.asarray(room_max, float)
     if not (np.all(hi > lo) and height > 0):
         raise ValueError(f"room_min/room_max/height: expected room_max > room_min and height > 0, got {lo}, {hi}, {height}")
@@ -321,7 +331,8 @@ def build_scene(
         baseboard_colour=_f32((0.22, 0.2, 0.19)), baseboard_m=_f32(0.08),
         floor=floor, boxes=make_boxes(list(boxes)), cylinders=make_cylinders(list(cylinders)),
         lights=make_lights([p for p, _ in lights], [i for _, i in lights]), doors=make_doors(list(doors)),
-        path=_f32(_resample_closed(np.asarray(path, float), PATH_POINTS)), chessboard=chessboard,
+        path=_f32(_resample_closed(np.asarray(path, float), PATH_POINTS)),
+        chessboard=no_chessboard() if chessboard is None else chessboard,
     )
 
 
@@ -463,7 +474,8 @@ def make_scene(
         bins along the walls, a person).
       seed: non-negative integer.
       chessboard: put a chessboard on the floor ``board_distance_m`` ahead of the path's start pose (the first
-        pose of :func:`~floorjax.synth.path_poses`), squarely facing the robot.
+        pose of :func:`~floorjax.synth.path_poses`), squarely facing the robot. Without it the scene carries a
+        disabled board (``valid = False``) with the same squares, so both share one compiled renderer.
       board_squares: ``(cols, rows)`` squares; inner corners ``(cols - 1) x (rows - 1)``.
       square_m: square size (m).
 
@@ -489,12 +501,11 @@ def make_scene(
     path = _resample_closed(path, PATH_POINTS)
     start = np.array([path[0, 0], path[0, 1], math.atan2(*(path[1] - path[0])[::-1])])
 
-    board = None
-    keep_out = []
-    if chessboard:
-        board = chessboard_for_pose(start, distance_m=board_distance_m, squares=board_squares, square_m=square_m)
-        bc = start[:2] + board_distance_m * np.array([math.cos(start[2]), math.sin(start[2])])
-        keep_out.append((bc, 0.5 * math.hypot(board_squares[0] + 2, board_squares[1] + 2) * square_m + 0.3))
+    board = chessboard_for_pose(start, distance_m=board_distance_m, squares=board_squares, square_m=square_m,
+                                valid=bool(chessboard))
+    # the board's area stays clear whether or not the board is shown: the same seed gives the same obstacles
+    bc = start[:2] + board_distance_m * np.array([math.cos(start[2]), math.sin(start[2])])
+    keep_out = [(bc, 0.5 * math.hypot(board_squares[0] + 2, board_squares[1] + 2) * square_m + 0.3)]
     # keep the view of the start (where a board or calibration would be) and the path clear
     placer = _Placer(rng, lo, hi, path, clearance=0.4, keep_out=keep_out)
     boxes: list[dict] = []

@@ -170,6 +170,7 @@ class SynthSequence(eqx.Module):
 
 _render_frames_jit = jax.jit(render_frames)
 _odometry_jit = jax.jit(noisy_odometry)
+_path_poses_jit = jax.jit(path_poses, static_argnums=(1,))
 
 
 def make_sequence(
@@ -212,8 +213,8 @@ def make_sequence(
     odometry_noise = OdometryNoise() if odometry_noise is None else odometry_noise
     jitter = ExtrinsicsJitter() if jitter is None else jitter
     k_render, k_odom, k_jit = jax.random.split(key, 3)
-    poses = path_poses(scene, int(n_frames), step_m=step_m, start_m=start_m)
-    ex = jitter_extrinsics(k_jit, extrinsics, jitter, int(n_frames))
+    poses = _path_poses_jit(scene, int(n_frames), step_m=step_m, start_m=start_m)
+    ex = jax.jit(jitter_extrinsics, static_argnums=(3,))(k_jit, extrinsics, jitter, int(n_frames))
     frames = _render_frames_jit(k_render, scene, poses, ex, intrinsics, cfg)
     odom = _odometry_jit(k_odom, poses, odometry_noise)
     ts = jnp.arange(n_frames, dtype=jnp.float32) * jnp.float32(dt_s)
