@@ -19,8 +19,8 @@ from floorjax.pose import Pose2
 from floorjax.synth import (
     LABEL_CEILING, LABEL_FLOOR, LABEL_OBSTACLE, LABEL_WALL, CameraExtrinsics, OdometryNoise, RenderConfig,
     build_scene, camera_extrinsics_to_floor_plane, camera_to_world, depth_sigma, floor_plane_to_camera_extrinsics,
-    kinect_intrinsics, make_scene, make_sequence, noisy_odometry, occupancy_map, path_poses, read_sequence,
-    render_frame, render_frames, rotation_to_quaternion, write_sequence,
+    kinect_intrinsics, make_scene, make_sequence, noisy_odometry, occupancy_map, read_sequence,
+    render_frame, rotation_to_quaternion, write_sequence,
 )
 from floorjax.synth.sequence import _path_poses_jit, _render_frames_jit
 from helpers import assert_close
@@ -384,7 +384,7 @@ def test_render_frames_equals_loop(room):
 # ------------------------------------------------------------------------------------------ folder round trip
 
 
-def test_cli_writes_a_folder_that_reads_back(tmp_path, room):
+def test_cli_writes_a_folder_that_reads_back(tmp_path, room, capsys):
     from floorjax.cli.main import main
     from floorjax.io import load_tum_sequence, read_map, read_tum_trajectory
 
@@ -392,6 +392,10 @@ def test_cli_writes_a_folder_that_reads_back(tmp_path, room):
     rc = main(["synth", str(out), "--scene", "room", "--frames", "3", "--seed", "0", "--size", "80x60",
                "--camera-height", "0.6", "--pitch", "20", "--roll", "1.5", "--step", "0.1", "--json"])
     assert rc == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["num_frames"] == 3 and summary["width"] == 80 and "map.yaml" in summary["files"]
+    assert main(["synth", str(tmp_path / "x"), "--size", "80by60"]) == 2
+    assert "--size" in capsys.readouterr().err and not (tmp_path / "x").exists()
     seq = make_sequence(jax.random.key(0), room, 3, intrinsics=SMALL, extrinsics=EXTR, step_m=0.1, scene_kind="room", seed=0)
     back = read_sequence(out)
     assert len(back) == 3 and back.meta["kind"] == "floorjax-synth" and back.meta["scene_kind"] == "room"

@@ -178,7 +178,7 @@ def write_sequence(out_dir, seq: SynthSequence, *, map_resolution: float = 0.05,
         "depth_encoding": "uint16 png; depth_m = value * depth_scale; 0 = no reading (TUM would be 1/5000: not here)",
         "rgb_encoding": "8-bit png stored BGR (OpenCV order)",
         "sensor": {**sensor, "depth_noise_model": "sigma(z) = depth_sigma_a + depth_sigma_b * (z - depth_z0)^2"},
-        "map": {"yaml": "map.yaml", "resolution_m": float(occ.resolution), "shape": list(occ.shape),
+        "map": {"yaml": "map.yaml", "resolution_m": round(float(occ.resolution), 9), "shape": list(occ.shape),
                 "origin": np.asarray(occ.origin, np.float64).tolist(), "occupied_cells": int(np.asarray(occ.occupied_mask()).sum())},
         "files": {"poses": "poses.txt", "odometry": "odometry.txt", "groundtruth": "groundtruth.txt", "rgb_list": "rgb.txt",
                   "depth_list": "depth.txt", "intrinsics": "intrinsics.json", "map": "map.yaml",
@@ -189,7 +189,7 @@ def write_sequence(out_dir, seq: SynthSequence, *, map_resolution: float = 0.05,
     atomic_write_text(out / "meta.json", json.dumps(meta, indent=1) + "\n")
     return {
         "out_dir": str(out), "num_frames": t, "width": intr.width, "height": intr.height, "files": files,
-        "map": {"shape": list(occ.shape), "resolution_m": float(occ.resolution), "occupied_cells": meta["map"]["occupied_cells"]},
+        "map": {"shape": list(occ.shape), "resolution_m": round(float(occ.resolution), 9), "occupied_cells": meta["map"]["occupied_cells"]},
         "chessboard": board is not None, "labels": bool(labels),
     }
 
