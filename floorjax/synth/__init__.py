@@ -2,6 +2,18 @@
 
 World frame: x, y on the floor, z up (floor z = 0). Robot frame: x forward, y left, z up. Camera frame: x right,
 y down, z forward. See :mod:`floorjax.synth.rig` for the camera mount and the closed-form floor plane.
+
+Typical use::
+
+    scene = synth.make_scene("corridor", seed=3, chessboard=True)          # host side, numpy RNG
+    intr = synth.kinect_intrinsics(160, 120)
+    frame = jax.jit(synth.render_frame)(key, scene, pose, synth.CameraExtrinsics(0.5, 20.0), intr,
+                                        synth.RenderConfig())               # one frame + ground truth
+    seq = synth.make_sequence(key, scene, 30, intrinsics=intr)              # lax.map over path poses
+    synth.write_sequence("out", seq); back = synth.read_sequence("out")     # folder layout (folder.py)
+
+Modules: ``rig`` (frames, mount, floor plane), ``scene`` (pytrees, generators, occupancy map), ``render`` (ray
+caster, sensor model, ground truth), ``sequence`` (path poses, odometry, sequences), ``folder`` (files).
 """
 
 from .rig import (
