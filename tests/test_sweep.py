@@ -579,14 +579,14 @@ def test_localize_stage_matches_particle_filter_steps():
     base = stages.localize_config(field, num_particles=64, start=(1.5, 1.5, 0.0))
     grid = {"pf.sigma": [0.05, 0.2], "num_particles": [64]}
     res = sweep.run_sweep(stages.localize_stage(base), ds, grid, vmap_block=(2, 2), progress=False)
+    # jitted reference, compiled once (eager lax.map / lax.cond recompile on every call)
+    stepper = jax.jit(lambda k, s, o, xy, v, c: pf.step(k, s, o, EdgePoints(xy, v), c.field, c.pf))
     for ci, sig in enumerate([0.05, 0.2]):
         cfg = sweep.grid.with_traced(base, {"pf.sigma": sig})
         st = pf.init_gaussian(jax.random.key(0), 64, cfg.start, cfg.start_std)
-        for t in range(6):  # eager reference (cheaper than compiling it here)
+        for t in range(6):
             key = jax.random.fold_in(jax.random.key(0), t)
-            st, info = pf.step(key, st, jnp.asarray(steps[t]["odom"]),
-                               EdgePoints(jnp.asarray(steps[t]["xy"]), jnp.asarray(steps[t]["valid"])),
-                               cfg.field, cfg.pf)
+            st, info = stepper(key, st, steps[t]["odom"], steps[t]["xy"], steps[t]["valid"], cfg)
             err = np.hypot(*(np.asarray(info.estimate[:2]) - steps[t]["truth"][:2]))
             got = res.table.where(config=ci, frame=f"s{t}", metric="position_error").column("value")[0]
             np.testing.assert_allclose(got, err, rtol=1e-4, atol=1e-5)
@@ -594,6 +594,7 @@ def test_localize_stage_matches_particle_filter_steps():
         sweep.make_grid(base, {"pf.weight": ["psychic"]}, {"pf.weight": pf.WEIGHTS})
 
 
+@pytest.mark.slow
 def test_tour_notebook_executes(tmp_path, monkeypatch):
     """experiments/tour.ipynb runs top to bottom (real frames when ../shared/data exists, synthetic otherwise)."""
     nbformat = pytest.importorskip("nbformat", reason="notebook test needs nbformat, nbclient, ipykernel")

@@ -441,7 +441,8 @@ def _abstract(tree, lead: int | None = None):
 def _size_by_budget(compile_for, ndev: int, need: int, budget: float, host_bytes: int, unit_bytes):
     """Units (micro-batches of configs per device) that fit ``budget`` (bytes per device).
 
-    Compiles one unit and reads XLA's ``memory_analysis()``; every further unit adds only its arguments and
+    First compiles the whole group as one chunk and keeps it if XLA's ``memory_analysis()`` fits the budget.
+    Otherwise compiles one unit; every further unit adds only its arguments and
     outputs (``unit_bytes``: the chunk loops over micro-batches, so XLA's temporaries do not grow), which sizes the
     chunk (``unit_bytes(compiled)`` reads them from the one-unit compile); the chosen size is compiled and
     shrunk while its measured memory is over budget. Returns
@@ -455,6 +456,8 @@ def _size_by_budget(compile_for, ndev: int, need: int, budget: float, host_bytes
         return cache[c][1]
 
     avail = budget - host_bytes
+    if need > 1 and mem(need) <= avail:  # the whole group in one chunk fits: one compile, done
+        return need, cache[need][0], cache[need][1]
     m1 = mem(1)
     if m1 > avail:
         warnings.warn(f"sweep: one micro-batch per device needs ~{m1 + host_bytes} bytes, over the memory budget "
