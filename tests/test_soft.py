@@ -23,8 +23,7 @@ def _two_class(rng, n=3000):
 def test_soft_pcam_tends_to_the_hard_fm(rng):
     cfg = pcam.PcamConfig.paper()
     cm = jnp.asarray(rng.uniform(20, 230, (*cfg.grid, 3)), jnp.float32)
-    det = pcam.detect_means(cm, 40.0, cfg)
-    prob = soft.soft_pcam_floor(det.pcam, 40.0, 1e-3)
+    det, prob = jax.jit(lambda c: (lambda d: (d, soft.soft_pcam_floor(d.pcam, 40.0, 1e-3)))(pcam.detect_means(c, 40.0, cfg)))(cm)
     ok = np.abs(np.asarray(det.pcam) - 40.0) > 1e-2  # away from the threshold itself
     assert np.array_equal((np.asarray(prob) > 0.5)[ok], (np.asarray(det.filtered) == 0)[ok])
 
@@ -33,9 +32,8 @@ def test_soft_labels_tend_to_the_hard_labels(rng):
     x = jnp.asarray(rng.normal(0, 3, (500, 3)), jnp.float32)
     g = gaussians.from_clusters(x, jnp.ones(500), jnp.asarray(rng.integers(0, 2, 500)), 3)  # slot 2 invalid
     q = jnp.asarray(rng.normal(0, 5, (40, 30, 3)), jnp.float32)
-    d = gaussians.min_mahalanobis(q, g).distance
-    hard = gaussians.label(q, g, 2.5)
-    prob = soft.soft_labels(d, 2.5, 1e-4)
+    d, hard, prob = jax.jit(lambda q, g: (lambda d: (d, gaussians.label(q, g, 2.5), soft.soft_labels(d, 2.5, 1e-4)))(
+        gaussians.min_mahalanobis(q, g).distance))(q, g)
     ok = np.abs(np.asarray(d) - 2.5) > 1e-2
     assert np.array_equal((np.asarray(prob) > 0.5)[ok], np.asarray(hard)[ok])
 
@@ -43,8 +41,7 @@ def test_soft_labels_tend_to_the_hard_labels(rng):
 def test_soft_scores_tend_to_metrics_scores(rng):
     v, y = _two_class(rng)
     m = jnp.asarray(rng.random(v.shape[0]) < 0.9)
-    s = soft.soft_scores(soft.soft_below(v, 30.0, 1e-4), y, m)
-    h = metrics.scores(v < 30.0, y, m)
+    s, h = jax.jit(lambda v, y, m: (soft.soft_scores(soft.soft_below(v, 30.0, 1e-4), y, m), metrics.scores(v < 30.0, y, m)))(v, y, m)
     for a, b in zip(s, h):
         assert_close(a, b, rtol=1e-4, atol=1e-2)
 
@@ -77,7 +74,7 @@ def test_tuned_threshold_matches_the_sweep(rng):
     grid = jnp.linspace(1.0, 100.0, 397)
     best = soft.hard_sweep(v, y, None, grid)
     res = jax.jit(soft.tune_threshold)(v, y, None, 50.0, 0.5)
-    assert bool(res.converged), soft  # noqa
+    assert bool(res.converged), res
     step = float(grid[1] - grid[0])
     # the soft optimum sits within a few sweep steps of the hard one and scores (hard F) within 0.01 of it
     assert abs(float(res.threshold) - float(best.threshold)) < 8 * step, (res, best.threshold)

@@ -32,13 +32,24 @@ from ..distance_field import DistanceField, distance_field, lookup, transform_po
 from ..occupancy import FREE, OCCUPIED, OccupancyMap
 from .params import CalibParams, camera_to_robot, floor_plane
 
-LOSSES = ("linear", "huber", "cauchy")
+LOSSES = ("linear", "huber", "cauchy", "support")
+SUPPORT_BELOW_WEIGHT = 3.0  #: "support" loss: weight of a point below the floor relative to one above it
+SUPPORT_BELOW_SCALE = 0.02  #: "support" loss: Huber scale (m) below the floor
 
 
 def robust_residual(r: Float[Array, "*n"], loss: str, scale) -> Float[Array, "*n"]:
-    """``r * sqrt(2 rho(r) / r^2)``: a residual whose square is ``2 rho(r)`` (``loss`` static, ``scale`` m)."""
+    """``r * sqrt(2 rho(r) / r^2)``: a residual whose square is ``2 rho(r)`` (``loss`` static, ``scale`` m).
+
+    ``"support"`` is one-sided, for fitting a floor to *unlabelled* points: above the plane (``r >= 0``:
+    obstacles, walls) Cauchy at ``scale``; below it (``r < 0``: physically impossible for a floor, only noise)
+    ``SUPPORT_BELOW_WEIGHT`` times a Huber residual at ``SUPPORT_BELOW_SCALE``, so a plane through a wall, with
+    the floor beneath it, costs much more than the floor itself."""
     if loss == "linear":
         return r
+    if loss == "support":
+        up = robust_residual(r, "cauchy", scale)
+        down = SUPPORT_BELOW_WEIGHT * robust_residual(r, "huber", SUPPORT_BELOW_SCALE)
+        return jnp.where(r >= 0, up, down)
     c = jnp.asarray(scale, r.dtype)
     if loss == "huber":
         a = jnp.abs(r)

@@ -3,8 +3,9 @@
 Two stages, both pure and jit/vmap-able (one example per call):
 
 1. **Plane stage** (height, pitch, roll): every valid depth point of every frame (subsampled by a static
-   ``stride``) goes to :func:`~floorjax.calibrate.solve.calibrate_plane_annealed` (Cauchy, decreasing scale), so
-   no floor labels are needed: from a start a few degrees / centimetres off, the dominant low plane wins.
+   ``stride``) is used, no floor labels: :func:`~floorjax.calibrate.solve.calibrate_plane_annealed` (one-sided
+   "support" loss with a decreasing scale, then Cauchy at 1 cm). A symmetric wide loss alone lets a large wall
+   pull a near-level camera's floor away.
 2. **Map stage** (all six, cost ``"map"``): with the stage-1 floor, points within ``floor_band`` of it are floor
    points and points ``min_height..max_height`` above it are *structure* (walls, obstacle faces: vertical surfaces
    project onto their footprints in the map); a fixed-capacity random subset of the structure points of every
@@ -63,7 +64,7 @@ class SequenceCalibration(NamedTuple):
 
 def calibrate_depth_sequence(key, depth: Float[Array, "t h w"], intr: Intrinsics, init: CalibParams,
                              poses: Float[Array, "t 3"] | None = None, field: DistanceField | None = None, *,
-                             cost: str = "plane", stride: int = 2, scales=(0.3, 0.1, 0.03, 0.01),
+                             cost: str = "plane", stride: int = 2, scales=(0.3, 0.1, 0.03),
                              floor_band: float = 0.03, min_height: float = 0.08, max_height: float = 1.5,
                              structure_per_frame: int = 512, floor_capacity: int = 4096,
                              max_steps: int = 100) -> SequenceCalibration:

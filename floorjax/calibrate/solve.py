@@ -92,7 +92,7 @@ def _solver(name: str, rtol, atol):
 
 
 def solve_least_squares(residual_fn: Callable[[CalibParams, object], Float[Array, " m"]], init: CalibParams, args=None,
-                        *, free=PLANE_FIELDS, solver: str = "lm", rtol: float = 1e-8, atol: float = 1e-10,
+                        *, free=PLANE_FIELDS, solver: str = "lm", rtol: float = 1e-6, atol: float = 1e-8,
                         max_steps: int = 100) -> CalibResult:
     """Minimise ``0.5 |residual_fn(params, args)|^2`` over the ``free`` fields, from ``init``.
 
@@ -103,7 +103,8 @@ def solve_least_squares(residual_fn: Callable[[CalibParams, object], Float[Array
       args: data pytree for ``residual_fn``.
       free: static tuple of field names to optimise.
       solver: ``"lm"`` (Levenberg-Marquardt), ``"gn"`` (Gauss-Newton) or ``"bfgs"`` (static).
-      rtol, atol: optimistix step/cost tolerances; max_steps: iteration cap (static).
+      rtol, atol: optimistix step/cost tolerances (defaults suit float32: tighter ones can stall on a one-ulp
+        oscillation and report ``nonlinear_max_steps_reached``); max_steps: iteration cap (static).
 
     Returns:
       :class:`CalibResult` (a failed solve has ``converged = False`` and its result code).
@@ -117,7 +118,7 @@ def solve_least_squares(residual_fn: Callable[[CalibParams, object], Float[Array
 
 
 def solve_minimise(cost_fn: Callable[[CalibParams, object], Float[Array, ""]], init: CalibParams, args=None, *,
-                   free=PLANE_FIELDS, rtol: float = 1e-8, atol: float = 1e-10, max_steps: int = 200) -> CalibResult:
+                   free=PLANE_FIELDS, rtol: float = 1e-6, atol: float = 1e-8, max_steps: int = 200) -> CalibResult:
     """Minimise a scalar cost ``cost_fn(params, args)`` over the ``free`` fields with BFGS (``optimistix.minimise``)."""
     free = _check_free(free)
     cost_of = lambda p: cost_fn(p, args)  # noqa: E731
@@ -143,7 +144,7 @@ def _plane_fn(loss):
     return fn
 
 
-_PLANE_FNS = {loss: _plane_fn(loss) for loss in ("linear", "huber", "cauchy")}
+_PLANE_FNS = {loss: _plane_fn(loss) for loss in ("linear", "huber", "cauchy", "support")}
 
 
 def calibrate_plane(init: CalibParams, points: Float[Array, "n 3"], valid: Bool[Array, " n"], *,
@@ -152,7 +153,8 @@ def calibrate_plane(init: CalibParams, points: Float[Array, "n 3"], valid: Bool[
 
     Args:
       init: initial guess; points: ``(n, 3)`` camera-frame floor points (m); valid: ``(n,)``.
-      loss: ``"linear" | "huber" | "cauchy"`` (static); scale: robust scale (m).
+      loss: ``"linear" | "huber" | "cauchy" | "support"`` (static, see
+        :func:`floorjax.calibrate.costs.robust_residual`); scale: robust scale (m).
     """
     if loss not in _PLANE_FNS:
         raise ValueError(f"loss: expected one of {tuple(_PLANE_FNS)}, got {loss!r}")
@@ -160,24 +162,26 @@ def calibrate_plane(init: CalibParams, points: Float[Array, "n 3"], valid: Bool[
     return solve_least_squares(_PLANE_FNS[loss], init, args, free=PLANE_FIELDS, solver=solver, max_steps=max_steps)
 
 
-def calibrate_plane_annealed(init: CalibParams, points, valid, *, scales=(0.3, 0.1, 0.03, 0.01),
+def calibrate_plane_annealed(init: CalibParams, points, valid, *, scales=(0.3, 0.1, 0.03), final_scale=0.01,
                              solver: str = "lm", max_steps: int = 100) -> CalibResult:
-    """Robust plane calibration from *unlabelled* points (floor plus walls, obstacles): Cauchy solves with a
-    decreasing scale (graduated non-convexity, ``lax.scan`` over ``scales`` in m), each starting from the last.
+    """Robust plane calibration from *unlabelled* points (floor plus walls, obstacles).
 
-    The first, wide scale pulls the plane onto the dominant low structure from a start that is several degrees
-    off; the last, narrow one ignores everything more than a few centimetres away. ``iterations`` is the total,
-    ``converged`` that of the last stage, ``cost`` the last stage's (Cauchy at ``scales[-1]``)."""
+    One-sided ``"support"`` solves (Cauchy above the plane, a stiff penalty below it: the floor is the plane
+    the scene stands on) with a decreasing scale (graduated non-convexity, ``lax.scan`` over ``scales`` in m),
+    each starting from the last, then one symmetric Cauchy solve at ``final_scale`` (unbiased by the noise of
+    the floor points). The wide first scale pulls the plane onto the lowest dominant structure from a start that
+    is several degrees off; the last ignores everything more than a few centimetres away. ``iterations`` is the
+    total, ``converged`` that of the final solve, ``cost`` the final solve's."""
     scales = jnp.asarray(scales, points.dtype)
 
     def stage(carry, c):
         p, it = carry
-        r = calibrate_plane(p, points, valid, loss="cauchy", scale=c, solver=solver, max_steps=max_steps)
-        return (r.params, it + r.iterations), r
+        r = calibrate_plane(p, points, valid, loss="support", scale=c, solver=solver, max_steps=max_steps)
+        return (r.params, it + r.iterations), r.initial_cost
 
-    (params, iters), stages = jax.lax.scan(stage, (init, jnp.int32(0)), scales)
-    last = jax.tree_util.tree_map(lambda a: a[-1], stages)
-    return last._replace(params=params, iterations=iters, initial_cost=stages.initial_cost[0])
+    (params, iters), first_costs = jax.lax.scan(stage, (init, jnp.int32(0)), scales)
+    last = calibrate_plane(params, points, valid, loss="cauchy", scale=final_scale, solver=solver, max_steps=max_steps)
+    return last._replace(iterations=iters + last.iterations, initial_cost=first_costs[0])
 
 
 class _JointArgs(NamedTuple):

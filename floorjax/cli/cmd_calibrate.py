@@ -5,7 +5,9 @@ sequence, by differentiable least squares (:mod:`floorjax.calibrate`).
 reports height, pitch and roll; yaw and x/y are not observable from a plane and are reported as the initial
 guess's. ``--cost map`` adds the map-alignment stage: structure points (walls, obstacle faces) of every frame,
 mapped through the extrinsics and the recorded robot poses, are pulled onto the map's obstacle surfaces (signed
-distance field), which estimates all six. Only depth, intrinsics, robot poses and the map are read — never the
+distance field), which estimates all six — given enough structure in view and varied viewpoints (a straight
+corridor leaves the forward offset undetermined; a camera looking steeply down at a low height sees almost no
+walls: a warning names the number of structure points). Only depth, intrinsics, robot poses and the map are read — never the
 folder's recorded extrinsics or floor planes.
 
 Folders: written by ``floorjax synth`` (``meta.json`` with ``"kind": "floorjax-synth"``). Exit status 0 when the
@@ -85,6 +87,11 @@ def run(args) -> int:
         print(f"  yaw {d['yaw_deg']:.3f} deg  x {d['x_m']:.4f} m  y {d['y_m']:.4f} m"
               + ("  (not observed by the plane cost)" if args.cost == "plane" else ""))
         print(f"  cost {report['cost']:.3e}  iterations {report['iterations']}  converged {report['converged']}")
+        if args.cost == "map":
+            print(f"  map stage: {int(out.num_floor)} floor points, {int(out.num_structure)} structure points")
+    if args.cost == "map" and int(out.num_structure) < 200:
+        print(f"floorjax calibrate: warning: only {int(out.num_structure)} structure points (walls, obstacles) in view; "
+              "yaw and x/y are poorly determined", file=sys.stderr)
     if not report["converged"]:
         print(f"floorjax calibrate: the solve did not converge ({result_message(res.result)})", file=sys.stderr)
         return 1
