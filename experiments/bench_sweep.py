@@ -127,7 +127,9 @@ def main(argv=None):
              "configs_per_chunk": res.stats["configs_per_chunk"], "frames_per_chunk": res.stats["frames_per_chunk"],
              "chunk_bytes_per_device_xla": res.stats["chunk_bytes"], "memory_budget": args.budget,
              "peak_rss_mb_before_sweep": rss0, "peak_rss_mb_after_sweep": rss_sweep,
-             "devices": res.stats["devices"]}
+             "devices": res.stats["devices"],
+             "sweep_device_wait_s": res.stats["device_wait_s"],
+             "sweep_host_s (formatting, journal, table write)": t_sweep - res.stats["device_wait_s"]}
     name = f"pcam sweep {n_cfg} cfg x {len(frames)} frames"
     rows_out = [
         Row(name, t_sweep, "loop(jit run)", t_peer_run,

@@ -692,6 +692,7 @@ def run_sweep(stage: Stage, dataset: Dataset, grid, *, out=None, resume: bool = 
     bar = tqdm(total=total, initial=n_done0, unit="item", desc=f"sweep {stage.name}", disable=not progress,
                smoothing=0.1, dynamic_ncols=True)
     stats = {"chunks_computed": 0, "chunks_skipped": 0, "items_computed": 0, "frames_per_chunk": F,
+             "device_wait_s": 0.0,
              "configs_per_chunk": [g.C for g in groups], "chunk_bytes": [g.chunk_bytes for g in groups],
              "devices": ndev, "groups": len(groups)}
     last_flush = time.perf_counter()
@@ -705,8 +706,11 @@ def run_sweep(stage: Stage, dataset: Dataset, grid, *, out=None, resume: bool = 
             na, nf = len(blk_cfgs), len(pos)
             rows = []
             check = resumed and any(fi in full[ci] for ci in blk_cfgs for fi in pos)
+            t_wait = time.perf_counter()
+            host = [np.asarray(mets[m])[:na, :nf] for m in metrics]
+            stats["device_wait_s"] += time.perf_counter() - t_wait
             for mi, m in enumerate(metrics):
-                texts = _format_array(np.asarray(mets[m])[:na, :nf])
+                texts = _format_array(host[mi])
                 for a, ci in enumerate(blk_cfgs):
                     t = texts[a]
                     if check:
