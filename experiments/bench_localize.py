@@ -100,6 +100,20 @@ class NumpyFilter:
         return poses[idx], np.full(num, -np.log(num), np.float32)
 
 
+def cpu_seconds(fn, repeat: int = 7) -> float:
+    """Median process CPU time (s) of ``fn()`` after a warm-up: less sensitive than wall time to other jobs
+    sharing the cores (both implementations run single-threaded here)."""
+    import time
+
+    jax.block_until_ready(fn())
+    ts = []
+    for _ in range(repeat):
+        t0 = time.process_time()
+        jax.block_until_ready(fn())
+        ts.append(time.process_time() - t0)
+    return float(np.median(ts))
+
+
 def main():
     ap = parser(__doc__.split("\n")[0])
     ap.add_argument("--sizes", type=int, nargs="+", default=[1000, 10000, 100000])
@@ -122,6 +136,8 @@ def main():
         poses_np, lw_np = np.asarray(state.poses), np.asarray(state.log_w)
         xy_np, valid_np, odom_np = np.asarray(edges.xy), np.asarray(edges.valid), np.asarray(odom)
         fn = timeit(lambda: ref.step(rng, poses_np, lw_np, odom_np, xy_np, valid_np), repeat=7)
+        cj = cpu_seconds(lambda: step(key, state, odom, edges, seq.field, cfg)[0])
+        cn = cpu_seconds(lambda: ref.step(rng, poses_np, lw_np, odom_np, xy_np, valid_np))
         # the two compute the same likelihoods (same poses in, float32 both)
         ll_j = np.asarray(jax.jit(pf.log_likelihood)(seq.field, state.poses, edges, cfg)[0])
         ll_n = ref.loglik(poses_np, xy_np, valid_np)
@@ -129,6 +145,7 @@ def main():
         rows.append(Row(f"pf step {p} particles, 64 edges", fj, "numpy chunked float32", fn, extra={
             "floorjax_updates_per_s": round(1 / fj, 2), "numpy_updates_per_s": round(1 / fn, 2),
             "floorjax_lookups_per_s": round(lookups / fj), "numpy_lookups_per_s": round(lookups / fn),
+            "floorjax_cpu_s": round(cj, 5), "numpy_cpu_s": round(cn, 5), "cpu_time_ratio": round(cn / cj, 2),
             "max_abs_loglik_diff": float(np.max(np.abs(ll_j - ll_n)))}))
     report(rows, as_json=args.json, extra={"map_cells": int(np.prod(seq.field.shape)), "note": "2-core CPU shared with other jobs"})
 
