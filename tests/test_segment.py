@@ -18,6 +18,7 @@ from _colour_scene import corridor
 
 CFG = S.SegmentConfig(space="lab", threshold=3.5, erode=1, stride=1, min_points=4.0,
                       map=FloorMapConfig(rows=200, cols=80, resolution=0.05, x_min=-2.0, y_min=0.0))
+PAPER = dataclasses.replace(CFG, obstacle_k=0)  # the paper's method: no obstacle colour model
 SEG = jax.jit(S.segment_frame)
 
 
@@ -131,10 +132,12 @@ def test_segment_frame_on_the_corridor(scene, getkey):
 
 
 def test_floor_coloured_obstacle_is_the_papers_failure(getkey):
-    # a box with the floor's colour: colour alone cannot tell it from the floor (paper, section 4)
+    # a box with the floor's colour: colour alone cannot tell it from the floor (paper, section 4). The paper's
+    # method (no obstacle model) labels it floor; floorjax's obstacle model cannot separate identical colours
+    # either (measured: it then halves the box's floor labels but also loses ~30 % of the floor's recall)
     rgb, depth, intr, coeffs, walls, floor = corridor(floor_box=True)
     frame = RGBDFrame(jnp.asarray(rgb), jnp.asarray(depth), intr)
-    seg = SEG(getkey(), frame, Plane.from_coefficients(coeffs), S.Walls.from_coefficients(walls), CFG)
+    seg = SEG(getkey(), frame, Plane.from_coefficients(coeffs), S.Walls.from_coefficients(walls), PAPER)
     box = (np.abs(np.asarray(rgb, float) - [150, 120, 90]).max(-1) < 40) & ~floor & np.isfinite(depth)
     assert box.sum() > 50 and np.asarray(seg.labels)[box].mean() > 0.9
     sc = S.evaluate(seg.labels, jnp.asarray(floor), frame.depth)
@@ -185,9 +188,10 @@ def test_degenerate_frames_flags_and_no_nan(scene, getkey):
     few = RGBDFrame(frame.rgb, jnp.asarray(d), frame.intrinsics)
     seg = SEG(getkey(), few, floor, walls, CFG)
     assert int(seg.status) & S.FEW_POINTS and not np.isnan(np.asarray(seg.distance)).any()
-    # a uniform colour: singular covariance without the regulariser; the model stays usable
+    # a uniform colour: singular covariance without the regulariser; the model stays usable (paper's method:
+    # with an obstacle model of the same single colour the two models tie)
     flat = RGBDFrame(jnp.full_like(frame.rgb, 100), frame.depth, frame.intrinsics)
-    seg = SEG(getkey(), flat, floor, walls, CFG)
+    seg = SEG(getkey(), flat, floor, walls, PAPER)
     assert int(seg.status) == S.OK and np.asarray(seg.labels)[np.asarray(seg.roi.mask)].all()
 
 
