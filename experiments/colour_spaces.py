@@ -206,36 +206,42 @@ def main(argv=None) -> int:
     }
     print("sequence:", json.dumps(summary["sequence_tiff"]))
 
+    (OUT / "summary.json").write_text(json.dumps(summary, indent=1))  # the real-frame part, before the synthetic one
+
     # ------------------------------------------------------------------ synthetic corridors (people, bins, boxes)
     if not args.quick:
-        from floorjax import synth
+      try:
+          from floorjax import synth
 
-        intr = synth.kinect_intrinsics(320, 240)
-        syn_names, syn_inputs, beyond = [], [], []
-        for seed in range(3):
-            scene = synth.make_scene("corridor", seed)
-            seq = synth.make_sequence(jax.random.key(seed), scene, 3, intrinsics=intr, step_m=0.5)
-            for t in range(3):
-                f = jax.tree_util.tree_map(lambda a: a[t], seq.frames)
-                fr = f.rgbd(intr)
-                fp = detect(jax.random.fold_in(key, 1000 + 3 * seed + t), fr)
-                truth = f.floor_mask & jnp.isfinite(fr.depth)
-                syn_inputs.append(build(fr, fp.floor, fp.walls, truth, cfg, floor_ok=fp.floor_ok))
-                syn_names.append(f"corridor{seed}_{t}")
-                seg = seg_fn(jax.random.fold_in(key, 2000 + 3 * seed + t), fr, fp.floor, fp.walls, seg_cfg, floor_ok=fp.floor_ok)
-                far = f.floor_mask & ~jnp.isfinite(fr.depth)  # floor beyond the depth range (exact truth)
-                beyond.append((float(jnp.sum(seg.labels & far)) / max(float(jnp.sum(far)), 1.0),
-                               float(jnp.sum(seg.labels & ~f.floor_mask & ~jnp.isfinite(fr.depth)))
-                               / max(float(jnp.sum(seg.labels & ~jnp.isfinite(fr.depth))), 1.0)))
-        rows_syn = run_grid(syn_inputs, syn_names, cfg, wide_th, wide_scale, key)
-        (OUT / "synth.csv").write_text(table_csv(rows_syn))
-        plot_sweep(rows_syn, OUT / "synth.png", "synthetic corridors with people, bins and boxes")
-        summary["synth_corridors"] = best_summary(rows_syn)
-        summary["synth_beyond_depth_range_lab_best"] = {
-            "recall_of_floor_beyond_depth": round(float(np.mean([b[0] for b in beyond])), 4),
-            "false_share_of_labels_beyond_depth": round(float(np.mean([b[1] for b in beyond])), 4)}
-        print("synthetic:", json.dumps({k: (v["threshold"], v["f"]) for k, v in summary["synth_corridors"].items()}),
-              json.dumps(summary["synth_beyond_depth_range_lab_best"]))
+          intr = synth.kinect_intrinsics(320, 240)
+          syn_names, syn_inputs, beyond = [], [], []
+          for seed in range(3):
+              scene = synth.make_scene("corridor", seed)
+              seq = synth.make_sequence(jax.random.key(seed), scene, 3, intrinsics=intr, step_m=0.5)
+              for t in range(3):
+                  f = jax.tree_util.tree_map(lambda a: jnp.asarray(np.asarray(a)[t]), seq.frames)
+                  fr = RGBDFrame(f.rgb, f.depth, intr)
+                  fp = detect(jax.random.fold_in(key, 1000 + 3 * seed + t), fr)
+                  truth = f.floor_mask & jnp.isfinite(fr.depth)
+                  syn_inputs.append(build(fr, fp.floor, fp.walls, truth, cfg, floor_ok=fp.floor_ok))
+                  syn_names.append(f"corridor{seed}_{t}")
+                  seg = seg_fn(jax.random.fold_in(key, 2000 + 3 * seed + t), fr, fp.floor, fp.walls, seg_cfg, floor_ok=fp.floor_ok)
+                  far = f.floor_mask & ~jnp.isfinite(fr.depth)  # floor beyond the depth range (exact truth)
+                  beyond.append((float(jnp.sum(seg.labels & far)) / max(float(jnp.sum(far)), 1.0),
+                                 float(jnp.sum(seg.labels & ~f.floor_mask & ~jnp.isfinite(fr.depth)))
+                                 / max(float(jnp.sum(seg.labels & ~jnp.isfinite(fr.depth))), 1.0)))
+          rows_syn = run_grid(syn_inputs, syn_names, cfg, wide_th, wide_scale, key)
+          (OUT / "synth.csv").write_text(table_csv(rows_syn))
+          plot_sweep(rows_syn, OUT / "synth.png", "synthetic corridors with people, bins and boxes")
+          summary["synth_corridors"] = best_summary(rows_syn)
+          summary["synth_beyond_depth_range_lab_best"] = {
+              "recall_of_floor_beyond_depth": round(float(np.mean([b[0] for b in beyond])), 4),
+              "false_share_of_labels_beyond_depth": round(float(np.mean([b[1] for b in beyond])), 4)}
+          print("synthetic:", json.dumps({k: (v["threshold"], v["f"]) for k, v in summary["synth_corridors"].items()}),
+                json.dumps(summary["synth_beyond_depth_range_lab_best"]))
+      except Exception as e:  # noqa: BLE001 - record the failure, keep the real-frame results
+        summary["synth_corridors_error"] = f"{type(e).__name__}: {e}"
+        print("synthetic part failed:", summary["synth_corridors_error"])
 
     summary["seconds"] = round(time.time() - t0, 1)
     (OUT / "summary.json").write_text(json.dumps(summary, indent=1))
