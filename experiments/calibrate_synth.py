@@ -78,14 +78,14 @@ def main():
                   f"dyaw {m['err_yaw_deg']:+.3f} dx {m['err_x_cm']:+.2f} cm dy {m['err_y_cm']:+.2f} cm conv {m['converged']}", flush=True)
 
     def worst(cost, key):
-        return max(abs(r[cost][key]) for r in rows)
+        return float(max(abs(r[cost][key]) for r in rows))
 
     summary = {cost: {k: worst(cost, k) for k in ("err_height_cm", "err_pitch_deg", "err_roll_deg", "err_yaw_deg", "err_x_cm", "err_y_cm")}
                for cost in ("plane", "map")}
     for cost in ("plane", "map"):
         summary[cost]["all_converged"] = all(r[cost]["converged"] for r in rows)
-        summary[cost]["within_1cm_0.5deg"] = sum(abs(r[cost]["err_height_cm"]) < 1 and abs(r[cost]["err_pitch_deg"]) < 0.5
-                                                  and abs(r[cost]["err_roll_deg"]) < 0.5 for r in rows)
+        summary[cost]["within_1cm_0.5deg"] = int(sum(abs(r[cost]["err_height_cm"]) < 1 and abs(r[cost]["err_pitch_deg"]) < 0.5
+                                                  and abs(r[cost]["err_roll_deg"]) < 0.5 for r in rows))
     summary["cases"] = len(rows)
     if args.json:
         print(json.dumps({"cases": rows, "worst": summary}))
