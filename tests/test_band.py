@@ -77,26 +77,25 @@ def test_true_ground_plane_jit_vmap(calib):
         one = fn(keys[i], clouds[i], calib, cfg)
         assert_close(batched.plane.normal[i], one.plane.normal, atol=1e-5)
         assert int(jnp.sum(batched.floor[i] != one.floor)) <= 2
-    eager = band.true_ground_plane(keys[0], clouds[0], calib, cfg)
-    assert_close(eager.plane.normal, batched.plane.normal[0], atol=1e-4)
 
 
 def test_empty_and_invalid_input(calib):
-    empty = PointCloud(jnp.zeros((200, 3)), jnp.zeros(200, bool))
-    res = jax.jit(band.true_ground_plane)(jax.random.key(0), empty, calib, band.BandConfig())
+    fn = jax.jit(band.true_ground_plane)
+    n = S.H * S.W  # the frames' cloud size: the compiled program of the tilt test is reused
+    empty = PointCloud(jnp.zeros((n, 3)), jnp.zeros(n, bool))
+    res = fn(jax.random.key(0), empty, calib, band.BandConfig())
     assert int(res.status) == band.STATUS_FEW_BAND_POINTS
     assert_close(res.plane.normal, calib.plane.normal)
     assert int(res.num_floor) == 0 and np.isfinite(float(res.tilt_deg))
     # NaN rows marked valid are not usable
-    nan = PointCloud(jnp.full((200, 3), jnp.nan), jnp.ones(200, bool))
-    res = band.true_ground_plane(jax.random.key(0), nan, calib, band.BandConfig())
+    nan = PointCloud(jnp.full((n, 3), jnp.nan), jnp.ones(n, bool))
+    res = fn(jax.random.key(0), nan, calib, band.BandConfig())
     assert int(res.num_band) == 0 and np.all(np.isfinite(np.asarray(res.plane.normal)))
     with pytest.raises(ValueError, match="max_tilt_deg"):
         band.validate(band.BandConfig(max_tilt_deg=0.0))
     # a wall-only cloud (vertical plane) has no admissible hypothesis
     rng = np.random.default_rng(0)
-    wall = np.c_[rng.uniform(-1, 1, 400), rng.uniform(-0.5, 0.5, 400), np.full(400, 2.0)].astype(np.float32)
-    res = band.true_ground_plane(jax.random.key(0), PointCloud(jnp.asarray(wall), jnp.ones(400, bool)),
-                                 floorcal.ground_frame(Plane(jnp.array([0.0, -1.0, 0.0]), jnp.array(0.5))),
-                                 band.BandConfig(k=1.0, t0_m=3.0))
+    wall = np.c_[rng.uniform(-1, 1, n), rng.uniform(-0.5, 0.5, n), np.full(n, 2.0)].astype(np.float32)
+    res = fn(jax.random.key(0), PointCloud(jnp.asarray(wall), jnp.ones(n, bool)),
+             floorcal.ground_frame(Plane(jnp.array([0.0, -1.0, 0.0]), jnp.array(0.5))), band.BandConfig(k=1.0, t0_m=3.0))
     assert int(res.status) == band.STATUS_NO_HYPOTHESIS

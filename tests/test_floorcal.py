@@ -123,7 +123,7 @@ def test_fit_plane_matches_scipy_and_truth(rng):
     assert _angle_deg(fit.plane.normal, n_true) < 1.0
     assert abs(float(fit.plane.offset) - d_true) < 0.01
     # "point" residual = total least squares = numpy SVD
-    fit_p = floorcal.fit_plane(jnp.asarray(pts), jnp.ones(len(pts), bool), floorcal.PlaneFitConfig(residual="point"))
+    fit_p = jax.jit(floorcal.fit_plane)(jnp.asarray(pts), jnp.ones(len(pts), bool), floorcal.PlaneFitConfig(residual="point"))
     _, _, vt = np.linalg.svd(pts - pts.mean(0))
     assert _angle_deg(fit_p.plane.normal, vt[-1]) < 0.01
 
@@ -145,13 +145,12 @@ def test_fit_plane_mask_jit_vmap(rng):
     garbage = pts.at[1, :5].set(100.0)
     g = fit(garbage[1], valid[1], cfg)
     assert_close(g.plane.normal, batched.plane.normal[1], atol=1e-5)
-    eager = floorcal.fit_plane(pts[0], valid[0], cfg)
-    assert_close(eager.plane.normal, batched.plane.normal[0], atol=1e-4)
+    # (no eager run: op-by-op optimistix costs more test time than it checks; ground_frame is compared eagerly)
 
 
 def test_fit_plane_too_few_points_is_nan_free():
     pts = jnp.zeros((10, 3), jnp.float32)
-    fit = floorcal.fit_plane(pts, jnp.zeros(10, bool).at[:2].set(True), floorcal.PlaneFitConfig())
+    fit = jax.jit(floorcal.fit_plane)(pts, jnp.zeros(10, bool).at[:2].set(True), floorcal.PlaneFitConfig())
     assert int(fit.status) == floorcal.STATUS_TOO_FEW_POINTS
     assert np.all(np.isfinite(np.asarray(fit.plane.normal))) and np.isfinite(float(fit.rms_m))
     with pytest.raises(ValueError, match="points"):

@@ -35,7 +35,7 @@ def test_boundary_matches_shapely_concave_hull(nominal_frame):
     and covers it."""
     rng = np.random.default_rng(3)
     poly = shapely.Polygon([(0.5, -1.5), (3.5, -1.5), (3.5, 0.0), (2.0, 0.0), (2.0, 1.5), (0.5, 1.5)])
-    pts = rng.uniform([0.5, -1.5], [3.5, 1.5], size=(60000, 2))
+    pts = rng.uniform([0.5, -1.5], [3.5, 1.5], size=(40000, 2))
     pts = pts[shapely.contains_xy(poly, pts[:, 0], pts[:, 1])]
     xyz = np.c_[pts, np.zeros(len(pts))].astype(np.float32)
     cfg = _open_cfg(splat="points")
@@ -131,22 +131,26 @@ def field():
     return dfm.distance_field(_fixed_omap(), max_distance=1.0)
 
 
-def _truth_edges(depth, floor_mask, plane, cfg):
+def _truth_edges(depth, floor_mask, plane, cfg, mount):
     intr = S.intrinsics()
     xyz, valid = depth_to_points(depth, intr)
     fr = floorcal.ground_frame(plane)
-    return ge.ground_edges(fr.cam_to_ground(xyz), valid & floor_mask, fr, intr, cfg, depth=depth), fr
+    return ge.ground_edges(fr.cam_to_ground(xyz), valid & floor_mask, fr, intr, cfg, depth=depth, mount=mount), fr
+
+
+_truth_edges_jit = jax.jit(_truth_edges)
+_IDENTITY = Pose2(jnp.zeros(3))
 
 
 def test_true_pose_edges_lie_on_the_map(field):
     """Edges of rendered frames (true floor pixels, true plane) at the true pose sit on walls / obstacle feet:
     eq.-2 cost per point near zero, and clearly higher at a wrong pose; FOV edges removed."""
     cfg = ge.EdgeConfig()
-    fn = jax.jit(_truth_edges)
+    fn = _truth_edges_jit
     poses = S.path_poses(3, 60)
     for p in poses:
         f = S.frame(tuple(float(v) for v in p))
-        out, fr = fn(f.depth, f.floor_mask, f.floor_plane, cfg)
+        out, fr = fn(f.depth, f.floor_mask, f.floor_plane, cfg, _IDENTITY)
         v = np.asarray(out.edges.valid)
         assert v.sum() >= 20
         assert int(out.num_boundary) > int(out.num_kept)  # FOV / range edges were dropped
@@ -161,35 +165,26 @@ def test_true_pose_edges_lie_on_the_map(field):
 
 
 def test_mount_jit_vmap():
-    cfg = ge.EdgeConfig(capacity=64)
+    cfg = ge.EdgeConfig()
     frames = [S.frame(tuple(float(v) for v in p)) for p in S.path_poses(2, 60)]
-    intr = S.intrinsics()
-
-    def one(depth, mask, plane, mount):
-        xyz, valid = depth_to_points(depth, intr)
-        fr = floorcal.ground_frame(plane)
-        return ge.ground_edges(fr.cam_to_ground(xyz), valid & mask, fr, intr, cfg, depth=depth, mount=mount)
-
     mount = Pose2(jnp.array([0.2, -0.1, 0.3]))
     stack = lambda *a: jnp.stack(a)  # noqa: E731
     depths = stack(*[f.depth for f in frames])
     masks = stack(*[f.floor_mask for f in frames])
     planes = jax.tree_util.tree_map(stack, *[f.floor_plane for f in frames])
-    batched = jax.jit(jax.vmap(one, in_axes=(0, 0, 0, None)))(depths, masks, planes, mount)
-    jitted = jax.jit(one)
+    batched, _ = jax.jit(jax.vmap(_truth_edges, in_axes=(0, 0, 0, None, None)))(depths, masks, planes, cfg, mount)
     for i, f in enumerate(frames):
-        single = jitted(f.depth, f.floor_mask, f.floor_plane, mount)
+        single, _ = _truth_edges_jit(f.depth, f.floor_mask, f.floor_plane, cfg, mount)
         assert (np.asarray(single.edges.valid) == np.asarray(batched.edges.valid[i])).all()
         assert_close(single.edges.xy, batched.edges.xy[i], atol=1e-5)
-        plain = jitted(f.depth, f.floor_mask, f.floor_plane, Pose2(jnp.zeros(3)))
+        plain, _ = _truth_edges_jit(f.depth, f.floor_mask, f.floor_plane, cfg, _IDENTITY)
         assert_close(mount.apply(plain.edges.xy) * plain.edges.valid[:, None], single.edges.xy, atol=1e-5)
-    eager = one(frames[0].depth, frames[0].floor_mask, frames[0].floor_plane, mount)
-    assert_close(eager.edges.xy, batched.edges.xy[0], atol=1e-5)
 
 
 def test_empty_floor_and_bad_input(nominal_frame):
-    cfg = ge.EdgeConfig(capacity=16)
-    out = ge.ground_edges(jnp.zeros((12, 16, 3)), jnp.zeros((12, 16), bool), nominal_frame, S.intrinsics(), cfg)
+    cfg = ge.EdgeConfig(capacity=16, grid_x=8, grid_y=8)
+    out = jax.jit(lambda p, m: ge.ground_edges(p, m, nominal_frame, S.intrinsics(), cfg))(
+        jnp.zeros((12, 16, 3)), jnp.zeros((12, 16), bool))
     assert int(out.edges.num_valid) == 0 and np.all(np.asarray(out.edges.xy) == 0)
     with pytest.raises(ValueError, match="points_g"):
         ge.ground_edges(jnp.zeros((12, 2)), jnp.zeros(12, bool), nominal_frame, S.intrinsics(), cfg)

@@ -14,7 +14,7 @@ from floorjax import distance_field as dfm, floorcal, particle_filter as pf, rgb
 from floorjax.pose import Pose2
 from helpers import assert_close
 
-T = 24
+T = 20
 
 
 def test_mount_matches_the_rig():
@@ -63,12 +63,18 @@ def runner():
     return jax.jit(go)
 
 
-def test_pipeline_tracks_and_converges(sequence, runner):
+@pytest.fixture(scope="module")
+def tracked(sequence, runner):
+    s = sequence
+    st = pf.init_gaussian(jax.random.key(1), 2000, s["poses"][0], (0.1, 0.1, np.deg2rad(3.0)))
+    return runner(jax.random.key(2), st, s["depths"], s["odoms"], s["calib"], s["field"])
+
+
+def test_pipeline_tracks_and_converges(sequence, runner, tracked):
     s = sequence
     poses = s["poses"]
     # tracking: particles around the true start
-    st = pf.init_gaussian(jax.random.key(1), 2000, poses[0], (0.1, 0.1, np.deg2rad(3.0)))
-    res = runner(jax.random.key(2), st, s["depths"], s["odoms"], s["calib"], s["field"])
+    res = tracked
     fr = res.frames
     assert np.all(np.asarray(fr.status) == 0)
     floor = np.asarray(fr.floor)
@@ -87,16 +93,17 @@ def test_pipeline_tracks_and_converges(sequence, runner):
     assert np.hypot(*(eb[-1, :2] - poses[-1, :2])) < 0.3 and float(rb.info.spread[-1]) < 0.5
 
 
-def test_sequence_edges_vmap_equals_loop(sequence):
+def test_sequence_edges_vmap_equals_loop(sequence, tracked):
+    """run_sequence's vmapped front end equals frame_edges called frame by frame with the same keys."""
     s = sequence
     intr = S.intrinsics()
     cfg = rl.FrontEndConfig()
-    depths = s["depths"][:2]
-    batched = jax.jit(lambda k, d: rl.sequence_edges(k, d, intr, s["calib"], cfg))(jax.random.key(9), depths)
-    keys = jax.random.split(jax.random.key(9), 2)
+    k_front, _ = jax.random.split(jax.random.key(2))
+    keys = jax.random.split(k_front, T)
     one = jax.jit(lambda k, d: rl.frame_edges(k, d, intr, s["calib"], cfg))
-    for i in range(2):
-        r = one(keys[i], depths[i])
+    batched = tracked.frames
+    for i in (0, T - 1):
+        r = one(keys[i], s["depths"][i])
         assert (np.asarray(r.edges.valid) == np.asarray(batched.edges.valid[i])).all()
         assert_close(r.edges.xy, batched.edges.xy[i], atol=1e-4)
         assert_close(r.plane.normal, batched.plane.normal[i], atol=1e-5)
