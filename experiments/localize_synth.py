@@ -19,28 +19,13 @@ import math
 import sys
 import time
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from floorjax import band, distance_field, floorcal, ground_edges, particle_filter as pf, rgbd_localize, synth
+from floorjax import distance_field, floorcal, ground_edges, particle_filter as pf, rgbd_localize, synth
 from floorjax.pose import Pose2
-
-
-def path_poses(scene, frames: int, stride: int) -> np.ndarray:
-    """Poses ``(t, 3)`` along the scene's closed path every ``stride`` path points, heading along the path."""
-    path = np.asarray(scene.path, float)
-    k = (np.arange(frames) * stride) % len(path)
-    nxt = path[(k + 1) % len(path)] - path[k]
-    return np.concatenate([path[k], np.arctan2(nxt[:, 1], nxt[:, 0])[:, None]], 1).astype(np.float32)
-
-
-def relative_odometry(poses: np.ndarray, rng: np.random.Generator, sigma=(0.01, 0.01, np.deg2rad(0.5))) -> np.ndarray:
-    """``(t, 3)`` noisy odometry: the true relative pose of frame k in frame k-1 plus Gaussian noise; row 0 zero."""
-    p = Pose2(jnp.asarray(poses))
-    rel = np.asarray(Pose2(p.xyt[:-1]).between(Pose2(p.xyt[1:])).xyt)
-    rel = rel + rng.normal(size=rel.shape) * np.asarray(sigma)
-    return np.concatenate([np.zeros((1, 3)), rel]).astype(np.float32)
 
 
 def ate(est: np.ndarray, truth: np.ndarray) -> float:
@@ -51,7 +36,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--size", default="320x240")
     ap.add_argument("--frames", type=int, default=60)
-    ap.add_argument("--stride", type=int, default=3, help="path points between frames (256 per loop)")
+    ap.add_argument("--step", type=float, default=0.12, help="path distance between frames (m)")
     ap.add_argument("--particles", type=int, default=5000)
     ap.add_argument("--starts", type=int, default=10, help="box-init runs (seeds)")
     ap.add_argument("--scene-seed", type=int, default=0)
@@ -63,9 +48,11 @@ def main(argv=None) -> int:
     t0 = time.time()
     intr = synth.kinect_intrinsics(w, h)
     scene = synth.make_scene("room", a.scene_seed, chessboard=True)
-    omap = synth.occupancy_map(scene, 0.05)
+    # synth.occupancy_map marks the last free row along a wall occupied when the wall's coordinate rounds down in
+    # float32 (4.85 here); nudging room_max by 10 um avoids that (reported to the synth owner)
+    omap = synth.occupancy_map(eqx.tree_at(lambda s: s.room_max, scene, scene.room_max + 1e-5), 0.05)
     field = distance_field.distance_field(omap, max_distance=1.0)
-    poses = path_poses(scene, a.frames, a.stride)
+    poses = np.asarray(synth.path_poses(scene, a.frames, step_m=a.step).xyt)
     nominal = synth.CameraExtrinsics(0.55, 25.0, 0.0)
     render = jax.jit(synth.render_frame)
     rcfg = synth.RenderConfig()
@@ -86,9 +73,9 @@ def main(argv=None) -> int:
                 return 1
 
     # the sequence, camera vibrating
-    rng = np.random.default_rng(7)
-    pitch = 25.0 + a.pitch_jitter * rng.standard_normal(a.frames)
-    roll = a.roll_jitter * rng.standard_normal(a.frames)
+    jit = synth.jitter_extrinsics(jax.random.key(7), nominal,
+                                  synth.ExtrinsicsJitter(pitch_deg=a.pitch_jitter, roll_deg=a.roll_jitter), a.frames)
+    pitch, roll = np.asarray(jit.pitch_deg), np.asarray(jit.roll_deg)
     frames = [render(jax.random.key(i), scene, Pose2(poses[i]), synth.CameraExtrinsics(0.55, pitch[i], roll[i]), intr, rcfg)
               for i in range(a.frames)]
     depths = jnp.stack([f.depth for f in frames])
@@ -109,7 +96,7 @@ def main(argv=None) -> int:
     valid = np.asarray(fe.edges.valid)
     edge_cost = float(d_true[valid].mean())
 
-    odoms = relative_odometry(poses, rng)
+    odoms = np.asarray(synth.noisy_odometry(jax.random.key(8), Pose2(jnp.asarray(poses)), synth.OdometryNoise()).increments.xyt)
     pcfg = pf.PFConfig()
     run = jax.jit(lambda k, s: pf.run(k, s, jnp.asarray(odoms), fe.edges, field, pcfg))
     # tracking: particles around the true start

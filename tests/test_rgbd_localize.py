@@ -11,7 +11,6 @@ import pytest
 
 import _rgbd_synth as S
 from floorjax import distance_field as dfm, floorcal, particle_filter as pf, rgbd_localize as rl, synth
-from floorjax.pose import Pose2
 from helpers import assert_close
 
 T = 20
