@@ -123,7 +123,7 @@ def section_synth(rep: Report, ctx: Context) -> None:
     from . import synth
     from .pose import Pose2
 
-    na, npth = (6, 16) if ctx.quick else (8, 30)
+    na, npth = (6, 12) if ctx.quick else (8, 30)
     w, h = (160, 120) if ctx.quick else (320, 240)
     intr = synth.kinect_intrinsics(w, h)
     scene = synth.make_scene("room", 1 + ctx.seed)
@@ -220,7 +220,9 @@ def section_pcam(rep: Report, ctx: Context) -> None:
     cfg = pcam.PcamConfig()
     paper = pcam.PcamConfig.paper()
     rows, res = [], {}
-    for name, c in (("floorjax default", cfg), ("paper (t=40, Algorithm 1)", paper)):
+    text = pcam.PcamConfig(rule="text")
+    methods = [("floorjax default", cfg), ("default with the text rule", text), ("paper (t=40, Algorithm 1)", paper)]
+    for name, c in methods[:2] if ctx.quick else methods:  # quick: one compilation less
         run = _jit(f"pcam_run_{name}", lambda f, c=c: pcam.run(pcam.init(c), f, c))
         t, (state, info) = _timed(run, rgb)
         acc = _cell_accuracy(info.filtered, floor, known, c)
@@ -233,22 +235,35 @@ def section_pcam(rep: Report, ctx: Context) -> None:
                 "`PcamConfig.paper()` is the plain transcription. Cell accuracy on the approach frames against the "
                 "exact floor (a cell is floor when at least half its pixels are):")
     rep.table(["method", "cell accuracy (mean)", "worst frame", "final threshold", "frames/s (jit, this machine)"], rows)
-    info, acc = res["floorjax default"]
-    cmd = jax.vmap(lambda fm: avoidance.command(fm, avoidance.AvoidanceConfig()))(info.filtered)
+    cmds = {n: jax.vmap(lambda fm: avoidance.command(fm, avoidance.AvoidanceConfig()))(res[n][0].filtered)
+            for n in ("floorjax default", "default with the text rule")}
     dist = np.asarray(ctx.approach_poses[:, :2])
     box = np.asarray(ctx.scene.boxes.center[0])
-    rep.text("Per approach frame (distance from the robot to the box centre, default configuration):")
-    rep.table(["frame", "distance to box (m)", "cell accuracy", "floor cells", "speed (m/s)", "steer (deg)"],
-              [[k, float(np.hypot(*(box - dist[k]))), float(acc[k]), float(np.mean(np.asarray(info.filtered[k]) == 0)),
-                float(cmd.speed_mps[k]), float(np.degrees(cmd.steer_rad[k]))] for k in range(len(acc))])
-    ks = sorted({0, len(acc) // 2, len(acc) - 1})
+    rep.text("Per approach frame (distance from the robot to the box centre), cell accuracy and the obstacle-avoidance "
+             "command (`floorjax.avoidance`: 0.25 m/s when the corridor ahead is free, slower as the free distance "
+             "shrinks) for the default (algorithm rule) / text rule:")
+    rows_k = []
+    for k in range(len(dist)):
+        a = [res[n][1][k] for n in cmds]
+        sp = [float(cmds[n].speed_mps[k]) for n in cmds]
+        st = [float(np.degrees(cmds[n].steer_rad[k])) for n in cmds]
+        rows_k.append([k, float(np.hypot(*(box - dist[k]))), f"{a[0]:.3f} / {a[1]:.3f}", f"{sp[0]:.3f} / {sp[1]:.3f}",
+                       f"{st[0]:.1f} / {st[1]:.1f}"])
+    rep.table(["frame", "distance to box (m)", "cell accuracy", "speed (m/s)", "steer (deg)"], rows_k)
+    ks = sorted({0, len(dist) // 2, len(dist) - 1})
     rep.figure("pcam_overlay", np.concatenate(
         [np.concatenate([_overlay(np.asarray(rgb[k]), res[n][0].filtered[k], cfg) for k in ks], axis=1) for n in res], axis=0),
-        "PCAM on the approach (far, middle, near): floorjax default (top), the paper's method (bottom); green = floor.")
+        "PCAM on the approach (far, middle, near); rows: floorjax default, text rule and (full run) the paper's "
+        "method; green = floor.")
     ctx.summary["pcam_cell_accuracy_synth"] = rows[0][1]
-    ctx.summary["pcam_cell_accuracy_synth_paper"] = rows[1][1]
+    ctx.summary["pcam_cell_accuracy_synth_text"] = rows[1][1]
+    if len(rows) > 2:
+        ctx.summary["pcam_cell_accuracy_synth_paper"] = rows[2][1]
     ctx.summary["pcam_fps"] = rows[0][4]
-    ctx.summary["pcam_speed_far_near_mps"] = [float(cmd.speed_mps[0]), float(cmd.speed_mps[-1])]
+    cf = _cell_fraction(floor[-1:], cfg)[0]
+    ctx.summary["pcam_truth_floor_cells_nearest"] = float(np.mean(cf >= 0.5))  # < 1: the box is in the grid
+    for n, key in (("floorjax default", "pcam"), ("default with the text rule", "pcam_text")):
+        ctx.summary[f"{key}_speed_far_near_mps"] = [float(cmds[n].speed_mps[0]), float(cmds[n].speed_mps[-1])]
     if ctx.real:
         _, truths = _real_planes(ctx)
         imgs = np.stack([np.asarray(f.rgb) for _, f in ctx.real])
@@ -258,14 +273,16 @@ def section_pcam(rep: Report, ctx: Context) -> None:
         for name, c in (("default", cfg), ("paper", paper)):
             d = det(jnp.asarray(imgs), c.threshold, c)
             accs[name] = (_cell_accuracy(d.filtered, np.stack(truths), kn, c), d)
+        has = np.array([t.any() for t in truths])
         for i, (n, _) in enumerate(ctx.real):
-            rrows.append([n, float(accs["default"][0][i]), float(accs["paper"][0][i])])
+            rrows.append([n, float(accs["default"][0][i]) if has[i] else "no depth floor",
+                          float(accs["paper"][0][i]) if has[i] else ""])
         rep.text("Real frames: cell accuracy against the depth-derived floor (RANSAC floor plane, pixels within "
                  "2 cm + 3 sigma of Kinect noise), cells with at least half their pixels having depth, fixed initial "
                  "threshold:")
         rep.table(["frame", "default", "paper"], rrows)
-        ctx.summary["pcam_cell_accuracy_real"] = float(np.mean(accs["default"][0]))
-        ctx.summary["pcam_cell_accuracy_real_paper"] = float(np.mean(accs["paper"][0]))
+        ctx.summary["pcam_cell_accuracy_real"] = float(np.mean(accs["default"][0][has]))
+        ctx.summary["pcam_cell_accuracy_real_paper"] = float(np.mean(accs["paper"][0][has]))
         rep.figure("pcam_real", np.concatenate([_overlay(imgs[i], accs["default"][1].filtered[i], cfg)
                                                 for i in range(min(3, len(imgs)))], axis=1),
                    "PCAM (default configuration) on real frames.")
@@ -300,7 +317,7 @@ def section_planes(rep: Report, ctx: Context) -> None:
     ang = float(np.degrees(np.asarray(fl.angle_to(truth))))
     off = float(abs(abs(float(fl.offset)) - abs(float(truth.offset))))
     desc = planes.describe(res.planes, res.classes)
-    rows = [[p["label"], np.round(p["coefficients"], 4).tolist(), p["inliers"]] for p in desc]
+    rows = [[p["label"], [round(float(v), 4) for v in p["coefficients"]], p["inliers"]] for p in desc]
     rep.section("RANSAC planes and classification (paper 001, section 2)",
                 f"Multi-plane RANSAC (vmapped hypothesis scoring, `lax.scan` over planes) on the synthetic approach "
                 f"frame {k}'s {int(cloud.num_valid())} points in {t * 1e3:.0f} ms; the floor is within {ang:.2f} "
@@ -329,7 +346,7 @@ def section_planes(rep: Report, ctx: Context) -> None:
                 labels[m] = j
                 kinds_r.append(kind)
             rrows.append([name, "found" if bool(fp.floor_ok) else "none",
-                          np.round(np.asarray(fp.floor.coefficients()), 4).tolist(), len(walls),
+                          [round(float(v), 4) for v in np.asarray(fp.floor.coefficients())], len(walls),
                           float(np.mean(labels == 0)) if bool(fp.floor_ok) else 0.0])
             if len(imgs) < 3:
                 imgs.append(_plane_colours(labels, kinds_r, np.asarray(f.rgb)))
@@ -369,12 +386,15 @@ def section_colour(rep: Report, ctx: Context) -> None:
         rows.append([f"synthetic approach {k}", float(s_all.precision), float(s_all.recall), float(s_all.f),
                      float(s_all.iou), float(s_d.f), float(sg.map.max_floor_range), dt * 1e3])
         summ["synth"].append(float(s_all.f))
-        shown.append((f"synthetic {k}", np.asarray(f.rgb), np.asarray(sg.labels), truth, sg.map))
+        shown.append((f"synthetic {k}", np.asarray(f.rgb), np.asarray(sg.labels), truth, np.ones_like(truth), sg.map))
     if ctx.real:
         fps, truths = _real_planes(ctx)
         from .cli.cmd_segment import _depth_floor_range
 
         for (name, f), fp, truth in zip(ctx.real, fps, truths):
+            if not truth.any():
+                rows.append([name, "no depth floor (no truth, not scored)", "", "", "", "", "", ""])
+                continue
             t0 = time.perf_counter()
             sg = jax.block_until_ready(segf(jax.random.key(ctx.seed), f, fp.floor, fp.walls, cfg, floor_ok=fp.floor_ok))
             dt = time.perf_counter() - t0
@@ -384,7 +404,8 @@ def section_colour(rep: Report, ctx: Context) -> None:
                          f"{float(sg.map.max_floor_range):.2f} (depth floor {reach:.2f})", dt * 1e3])
             summ["real"].append(float(s_d.f))
             if len(shown) < 5:
-                shown.append((name, np.asarray(f.rgb), np.asarray(sg.labels), truth, sg.map))
+                shown.append((name, np.asarray(f.rgb), np.asarray(sg.labels), truth, np.isfinite(np.asarray(f.depth)),
+                              sg.map))
     rep.section("Learned colour floor segmentation and the floor map (paper 001)",
                 "Depth teaches the model: floor pixels from the RANSAC floor plane train a k-means Gaussian mixture "
                 f"in {cfg.space.upper()} (k={cfg.k}, an obstacle model with k={cfg.obstacle_k}); pixels inside the "
@@ -396,7 +417,7 @@ def section_colour(rep: Report, ctx: Context) -> None:
                "ms (jit)"], rows)
     plt = _plt()
     fig, ax = plt.subplots(3, len(shown), figsize=(3.2 * len(shown), 8.5), squeeze=False)
-    for j, (name, rgb, lab, truth, fmap) in enumerate(shown):
+    for j, (name, rgb, lab, truth, known, fmap) in enumerate(shown):
         over = rgb.astype(np.float32).copy()
         over[lab] = 0.5 * over[lab] + 0.5 * np.array([40, 200, 40])
         ax[0, j].imshow(over.astype(np.uint8)); ax[0, j].set_title(f"{name}: colour floor", fontsize=8)
@@ -404,7 +425,8 @@ def section_colour(rep: Report, ctx: Context) -> None:
         err[lab & truth] = (40, 200, 40)
         err[lab & ~truth] = (230, 40, 40)
         err[~lab & truth] = (40, 80, 230)
-        ax[1, j].imshow(err); ax[1, j].set_title("TP green, FP red, FN blue", fontsize=8)
+        err[~known] = (128, 128, 128)
+        ax[1, j].imshow(err); ax[1, j].set_title("TP green, FP red, FN blue, grey no truth", fontsize=8)
         occ = np.asarray(fmap.occupancy().grid)
         im = np.full(occ.shape, 0.5)
         im[occ == 0] = 1.0
@@ -480,7 +502,7 @@ def section_localize(rep: Report, ctx: Context) -> None:
     err = carmen.trajectory_errors(est, poses)
     ate = float(np.sqrt(np.mean(err.position ** 2)))
     boxes = []
-    for s in range(2 if ctx.quick else 4):
+    for s in range(1 if ctx.quick else 3):
         sb = pf.init_uniform(jax.random.key(100 + s), n_part, poses[0], 2.0, np.deg2rad(10))
         rb = run(jax.random.key(200 + s), sb, depths, jnp.asarray(odoms), calib, fld)
         eb = np.asarray(rb.info.estimate)
@@ -547,7 +569,7 @@ def section_localize(rep: Report, ctx: Context) -> None:
             ["box starts", "", float(be.position.max()), "", bconv, "", ""]])
         a = ax[0, 1]
         _map_axes(a, seq.omap, f"intel: first {T} scans")
-        a.plot(truth[:, 0], truth[:, 1], "g-", lw=1, label="corrected poses (truth)")
+        a.plot(truth[:, 0], truth[:, 1], "g-", lw=3, alpha=0.6, label="corrected poses (truth)")
         a.plot(cest[:, 0], cest[:, 1], "r-", lw=1, label="particle filter")
         pad = 2.0
         a.set_xlim(truth[:, 0].min() - pad, truth[:, 0].max() + pad)
@@ -570,11 +592,13 @@ def section_sweep(rep: Report, ctx: Context) -> None:
     real_same = [i for i, (_, f) in enumerate(ctx.real) if f.depth.shape == (ctx.intr.height, ctx.intr.width)]
     if real_same:
         _, truths = _real_planes(ctx)
+        real_same = [i for i in real_same if truths[i].any()]  # frames without a depth floor have no truth
         for i in real_same:
             name, f = ctx.real[i]
             ids.append(name)
             pf_frames.append(stages.pcam_frame(np.asarray(f.rgb), truths[i], np.asarray(f.depth)))
-    grid = {"rule": ["algorithm", "text"], "threshold": sweep.linspace_values(20.0, 140.0, 4 if ctx.quick else 7)}
+    grid = {"rule": ["text"] if ctx.quick else ["algorithm", "text"],
+            "threshold": sweep.linspace_values(20.0, 140.0, 4 if ctx.quick else 7)}
     t0 = time.perf_counter()
     res_p = sweep.run_sweep(stages.pcam_stage(pcam.PcamConfig()), sweep.Dataset(ids, lambda i: pf_frames[i]), grid,
                             out=ctx.out / "pcam_sweep.csv", configs_per_chunk=8, progress=False)
@@ -598,7 +622,7 @@ def section_sweep(rep: Report, ctx: Context) -> None:
             cids.append(name)
             cframes.append(stages.colour_frame(jax.device_get(build(f, fps[i].floor, fps[i].walls, truths[i], cfg,
                                                                     floor_ok=fps[i].floor_ok))))
-    spaces = ("rgb", "hsv", "lab")
+    spaces = ("lab",) if ctx.quick else ("rgb", "hsv", "lab")
     nt = 5 if ctx.quick else 10
     th = S.paper_thresholds(spaces, rgb_lab=(2.0, 5.0, nt), hsv=(20.0, 50.0, nt))
     points = [{"space": s, "threshold": float(t)} for s, row in zip(spaces, np.asarray(th)) for t in row]

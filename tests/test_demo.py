@@ -50,8 +50,9 @@ def test_quick_demo_numbers_are_sane(quick_run):
     assert s["planes_floor_error_deg"] < 1.0
     assert s["planes_floor_error_cm"] < 2.0
     assert 0.8 < s["pcam_cell_accuracy_synth"] <= 1.0
-    assert s["pcam_cell_accuracy_synth"] < 1.0 or s["pcam_cell_accuracy_synth_paper"] < 1.0  # obstacles are seen
-    far, near = s["pcam_speed_far_near_mps"]
+    assert s["pcam_truth_floor_cells_nearest"] < 0.9  # the box is in the nearest frame's grid
+    assert s["pcam_cell_accuracy_synth_text"] > 0.9
+    far, near = s["pcam_text_speed_far_near_mps"]
     assert near < far  # the robot slows down in front of the box
     assert 0.7 < s["colour_f_synth"] <= 1.0
     assert s["localize_synth_ate_m"] < 0.3
