@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import json
-import os
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
+
+# one definition of the atomic writers (temp file beside the target, fsync, rename), shared with the loaders
+from ..io._files import atomic_write_bytes as atomic_write_bytes, atomic_write_text as atomic_write_text
 
 
 def _default(o):
@@ -27,27 +28,6 @@ def emit_json(obj) -> None:
     """Print exactly one JSON object on stdout."""
     sys.stdout.write(json.dumps(obj, default=_default) + "\n")
     sys.stdout.flush()
-
-
-def atomic_write_bytes(path, data: bytes) -> None:
-    """Write to a temporary file beside ``path``, then rename: a reader never sees a half-written file."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def atomic_write_text(path, text: str) -> None:
-    atomic_write_bytes(path, text.encode("utf-8"))
 
 
 def atomic_write_image(path, image_bgr_or_gray: np.ndarray) -> None:
