@@ -752,6 +752,10 @@ def run_demo(out_dir, data_dir=None, *, seed: int = 0, quick: bool = False) -> t
     ctx = Context(out=out, data_dir=Path(data_dir) if data_dir else None, seed=seed, quick=quick)
     rep.text(f"jax {jax.__version__} on `{jax.devices()[0]}`; seed {seed}{'; quick sizes' if quick else ''}. "
              "Times are wall-clock on this machine (shared, so they vary) and include compilation where said.")
+    rep.text("Contents: synthetic scenes with exact truth; PCAM floor detection and avoidance commands (paper 000); "
+             "RANSAC planes; learned colour floor segmentation and the floor map (paper 001); ground-edge "
+             "localization with the particle filter (paper 002); PCAM and colour sweeps; calibration; the summary "
+             "of every measured number at the end.")
     if ctx.data_dir is not None and ctx.data_dir.is_dir():
         ctx.real = _load_real(ctx.data_dir)
         rep.text(f"Real frames from `{ctx.data_dir}` (halved to 320x240): {', '.join(n for n, _ in ctx.real) or 'none'}.")
