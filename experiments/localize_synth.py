@@ -19,7 +19,6 @@ import math
 import sys
 import time
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -48,9 +47,7 @@ def main(argv=None) -> int:
     t0 = time.time()
     intr = synth.kinect_intrinsics(w, h)
     scene = synth.make_scene("room", a.scene_seed, chessboard=True)
-    # synth.occupancy_map marks the last free row along a wall occupied when the wall's coordinate rounds down in
-    # float32 (4.85 here); nudging room_max by 10 um avoids that (reported to the synth owner)
-    omap = synth.occupancy_map(eqx.tree_at(lambda s: s.room_max, scene, scene.room_max + 1e-5), 0.05)
+    omap = synth.occupancy_map(scene, 0.05)
     field = distance_field.distance_field(omap, max_distance=1.0)
     poses = np.asarray(synth.path_poses(scene, a.frames, step_m=a.step).xyt)
     nominal = synth.CameraExtrinsics(0.55, 25.0, 0.0)

@@ -3,7 +3,6 @@ true-pose edges of a rendered room against the distance field, selection, jit / 
 
 from __future__ import annotations
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -119,16 +118,9 @@ def test_fov_lines_are_the_image_borders_on_the_ground(pitch, roll):
             assert_close(cam[:, 2], np.full(2, 0.5 if i == 4 else 4.0), atol=1e-4)
 
 
-def _fixed_omap():
-    """The room's occupancy map. Workaround for synth.occupancy_map on this scene: room_max y = 4.85 rounds down
-    in float32, which marks the last free row along that wall occupied; nudge it up by 10 um."""
-    sc = S.scene()
-    return synth.occupancy_map(eqx.tree_at(lambda s: s.room_max, sc, sc.room_max + 1e-5), 0.05)
-
-
 @pytest.fixture(scope="module")
 def field():
-    return dfm.distance_field(_fixed_omap(), max_distance=1.0)
+    return dfm.distance_field(S.omap(), max_distance=1.0)
 
 
 def _truth_edges(depth, floor_mask, plane, cfg, mount):

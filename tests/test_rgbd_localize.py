@@ -3,7 +3,6 @@ filter; the mount against the synthetic rig; vmap == loop."""
 
 from __future__ import annotations
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -44,7 +43,7 @@ def sequence():
     cal = floorcal.calibrate_floor(np.asarray(board.rgb), np.asarray(board.depth), S.intrinsics(),
                                    sc.chessboard.pattern_size, method="depth")
     assert cal.status == floorcal.STATUS_OK
-    omap = synth.occupancy_map(eqx.tree_at(lambda s: s.room_max, sc, sc.room_max + 1e-5), 0.05)  # see test_ground_edges
+    omap = S.omap()
     return dict(poses=np.asarray(poses.xyt), depths=jnp.stack([f.depth for f in frames]),
                 floor=np.stack([np.asarray(f.floor_mask) for f in frames]), odoms=odom.increments.xyt,
                 calib=cal.frame, field=dfm.distance_field(omap, max_distance=1.0))

@@ -310,6 +310,30 @@ def test_occupancy_map_is_exact(room):
     assert not np.any(np.asarray(occ_room.grid)[cells[:, 1], cells[:, 0]])
 
 
+def test_occupancy_map_walls_on_cell_lines_despite_float32_rounding():
+    """Regression: walls and box edges meant on cell lines but rounded in float32 (4.85 -> 4.8499999 down, 4.15 ->
+    4.1500001 up, 2.6 -> 2.5999999) must not occupy the free cell beside them nor add a row or column."""
+    lo, hi = (4.15, 0.35), (13.85, 4.85)
+    for v, sign in ((4.85, -1), (4.15, 1), (2.6, -1)):  # the premise: these coordinates do round in float32
+        assert np.sign(float(np.float32(v)) - v) == sign
+    scene = build_scene(lo, hi, 2.5, boxes=[dict(center=(8.0, 2.6), size=(1.0, 0.5, 0.6))])
+    occ = occupancy_map(scene, 0.05)  # margin 0.25 m = 5 cells
+    grid = np.asarray(occ.grid)
+    assert grid.shape == (90 + 10, 194 + 10)
+    assert_close(np.asarray(occ.origin)[:2], [3.9, 0.1], atol=1e-6)
+    iy, ix = np.mgrid[0 : grid.shape[0], 0 : grid.shape[1]]
+    inside = (ix >= 5) & (ix < 5 + 194) & (iy >= 5) & (iy < 5 + 90)
+    in_box = (ix >= 5 + 67) & (ix < 5 + 87) & (iy >= 5 + 40) & (iy < 5 + 50)  # x 7.5..8.5, y 2.35..2.85
+    expect = (~inside | in_box).astype(grid.dtype)
+    assert np.array_equal(grid, expect)
+    assert np.all(grid[5 + 89, 5:-5] == 0) and np.all(grid[5 + 90, :] == 1)  # the row just inside y = 4.85 is free
+    # the generated room with its wall at y = 4.85 m: the row below the wall is free away from obstacles
+    room = make_scene("room", 0)
+    assert math.isclose(float(room.room_max[1]), 4.85, abs_tol=1e-6)
+    g = np.asarray(occupancy_map(room, 0.05).grid)
+    assert g.shape[0] == 97 + 10 and (g[5 + 96] == 0).sum() > 0.5 * (g.shape[1] - 10)
+
+
 def test_chessboard_corners_match_opencv():
     cv2 = pytest.importorskip("cv2")
     scene = make_scene("room", 0, chessboard=True)

@@ -569,19 +569,24 @@ def occupancy_map(scene: Scene, resolution: float = 0.05, *, margin_m: float = 0
     ``room_min - margin``. A cell is occupied (1) when it overlaps, with positive area, the outside of the room
     or the footprint of a valid box (separating-axis test for yawed boxes) or cylinder (closest point of the
     cell to the centre closer than the radius); all other cells are free (0). Chessboard and doors are texture
-    only and do not occupy cells.
+    only and do not occupy cells. Overlaps thinner than about 1 um (float32 rounding of the scene's coordinates)
+    do not count, so a wall at 4.85 m (4.8499999 in float32) leaves the row just inside it free.
     """
     if not resolution > 0:
         raise ValueError(f"resolution: expected > 0, got {resolution}")
     res = float(resolution)
     lo, hi = np.asarray(scene.room_min, float), np.asarray(scene.room_max, float)
-    m = math.ceil(margin_m / res - 1e-9) * res
+    # The scene stores float32, so a wall meant at 4.85 m arrives here as 4.8499999 (float32 rounding, up to half
+    # a float32 ulp of the coordinate): every comparison below treats lengths within ``tol`` as equal, so that
+    # an edge lying on a cell line (up to float32 rounding) neither occupies the cell beside it nor adds a row.
+    # ``tol`` is 1 um, or two float32 ulps of the largest coordinate in the scene when that is larger (from 8 m).
+    tol = max(1e-6, 2.0 * float(np.spacing(np.float32(_coordinate_scale(scene)))))
+    m = math.ceil((margin_m - tol) / res) * res
     origin = lo - m
-    w, h = (int(math.ceil((hi[i] - lo[i] + 2 * m) / res - 1e-9)) for i in range(2))
+    w, h = (int(math.ceil((hi[i] - lo[i] + 2 * m - tol) / res)) for i in range(2))
     ix, iy = np.meshgrid(np.arange(w), np.arange(h), indexing="xy")
-    c0x, c0y = origin[0] + ix * res, origin[1] + iy * res  # cell lower corners
+    c0x, c0y = origin[0] + ix * res, origin[1] + iy * res  # cell lower corners (float64)
     c1x, c1y = c0x + res, c0y + res
-    tol = 1e-6 * res
     occ = (c0x < lo[0] - tol) | (c1x > hi[0] + tol) | (c0y < lo[1] - tol) | (c1y > hi[1] + tol)
     b = scene.boxes
     for k in np.flatnonzero(np.asarray(b.valid)):
@@ -609,3 +614,13 @@ def occupancy_map(scene: Scene, resolution: float = 0.05, *, margin_m: float = 0
         occ |= (qx - cx) ** 2 + (qy - cy) ** 2 < (r - tol) ** 2
     grid = np.where(occ, OCCUPIED, FREE).astype(np.int8)
     return OccupancyMap(jnp.asarray(grid), res, np.array([origin[0], origin[1], 0.0]))
+
+
+def _coordinate_scale(scene: Scene) -> float:
+    """Largest absolute world coordinate among the room corners and the valid obstacle footprints (m)."""
+    vals = [np.abs(np.asarray(scene.room_min, float)).max(), np.abs(np.asarray(scene.room_max, float)).max()]
+    for part in (scene.boxes, scene.cylinders):
+        valid = np.asarray(part.valid)
+        if valid.any():
+            vals.append(np.abs(np.asarray(part.center, float)[valid]).max())
+    return float(max(vals))
