@@ -1,4 +1,4 @@
-"""``floorjax localize LOG [--map MAP.yaml] [--particles N] [--init track|box|global] [--start K] [--updates N]
+"""``floorjax localize LOG_OR_FOLDER [--map MAP.yaml] [--particles N] [--init track|box|global] [--start K] [--updates N]
 [--weight robust|likelihood|inverse] [--seed S] [--trajectory OUT.txt] [--json]``.
 
 Runs the ground-edge particle filter on a CARMEN log with the protocol of :mod:`floorjax.carmen`: map built from
@@ -9,7 +9,13 @@ seed ``--seed``). ``--start K`` begins at scan K (track: Gaussian around the tru
 
 JSON: ``{"ate_rmse_m", "max_error_m", "final_error_m", "final_heading_error_deg", "final_spread_m", "converged",
 "updates", "particles"}`` (converged = final position error < 0.3 m, heading error < 5 degrees and weighted RMS
-spread < 0.5 m). RGB-D sequences need the ground-edge front end, which this command does not run yet.
+spread < 0.5 m).
+
+A folder written by ``floorjax synth`` runs the RGB-D pipeline instead (:mod:`floorjax.cli._localize_sequence`):
+floor calibration from frame 0 (its chessboard when there is one, else its recorded floor plane), ground edges
+of every depth frame, the filter against the folder's map with its recorded odometry; ``--start``/``--updates``
+count frames, ``--seed`` seeds the filter and the front end (the odometry noise is the folder's), ``--map`` does
+not apply. Same options, same JSON keys.
 """
 
 from __future__ import annotations
@@ -19,11 +25,12 @@ from pathlib import Path
 import numpy as np
 
 NAME = "localize"
-HELP = "Ground-edge particle-filter localization on a CARMEN log (ATE, convergence, TUM trajectory)."
+HELP = ("Ground-edge particle-filter localization on a CARMEN log or a synthetic RGB-D sequence folder "
+        "(ATE, convergence, TUM trajectory).")
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("log", metavar="LOG_OR_SEQUENCE", help="CARMEN log (.log or .log.gz)")
+    parser.add_argument("log", metavar="LOG_OR_SEQUENCE", help="CARMEN log (.log or .log.gz) or a sequence folder written by `floorjax synth`")
     parser.add_argument("--map", help="ROS map_server YAML in the log's world frame (default: built from the log)")
     parser.add_argument("--particles", type=int, default=10000, help="number of particles (default 10000)")
     parser.add_argument("--init", choices=("track", "box", "global"), default="track")
@@ -52,12 +59,11 @@ def run(args) -> int:
 
     from floorjax import carmen
     from floorjax import particle_filter as pf
-    from floorjax.io import read_carmen, read_map, write_tum_trajectory
+    from floorjax.io import read_carmen, read_map
 
     path = Path(args.log)
     if path.is_dir():
-        raise ValueError(f"{path}: RGB-D sequence folders need the ground-edge front end, not available in this "
-                         "command yet; give a CARMEN log")
+        return _run_folder(args, path)
     if args.particles < 1:
         raise ValueError(f"--particles: expected >= 1, got {args.particles}")
     log = read_carmen(path)
@@ -74,8 +80,37 @@ def run(args) -> int:
     fn = jax.jit(lambda key, start, s, c: carmen.localize_window(key, start, s, c, num_particles=args.particles,
                                                                  num_updates=n, init=args.init))
     _, info = fn(jax.random.key(args.seed), args.start, seq.device(), cfg)
-    est = np.asarray(info.estimate, np.float64)
     truth = np.asarray(log.poses[args.start:args.start + n], np.float64)
+    header = (f"{path.name}: {n} updates from scan {args.start}, {args.particles} particles, init {args.init}, "
+              f"weight {args.weight}")
+    return _report(args, info, truth, seq.timestamps[args.start:args.start + n], n, [header])
+
+
+def _run_folder(args, path: Path) -> int:
+    """The folder branch: the RGB-D pipeline of :mod:`._localize_sequence`, then the same report."""
+    from floorjax import particle_filter as pf
+
+    from ._localize_sequence import localize_folder
+
+    if args.map:
+        raise ValueError(f"--map: a sequence folder brings its own map (map.yaml); got --map {args.map} with {path}")
+    r = localize_folder(path, particles=args.particles, init=args.init, start=args.start, updates=args.updates,
+                        pf_cfg=pf.validate(config_for(args.weight)), seed=args.seed)
+    n = r.num_updates
+    lines = [f"{path.name}: {n} frames from frame {args.start}, {args.particles} particles, init {args.init}, "
+             f"weight {args.weight}",
+             f"  floor: {r.floor_source}; edge points per frame: median {int(np.median(r.num_edges))}, "
+             f"min {int(r.num_edges.min())}; band failures: {int(np.sum(r.band_status != 0))}"]
+    return _report(args, r.info, r.truth, r.timestamps, n, lines)
+
+
+def _report(args, info, truth: np.ndarray, timestamps: np.ndarray, n: int, header: list[str]) -> int:
+    """Errors against ``truth (n, 3)``, convergence, the JSON object or text lines, and ``--trajectory``."""
+    from floorjax import carmen
+    from floorjax import particle_filter as pf
+    from floorjax.io import write_tum_trajectory
+
+    est = np.asarray(info.estimate, np.float64)
     err = carmen.trajectory_errors(est, truth)
     spread = float(info.spread[-1])
     out = {
@@ -89,15 +124,15 @@ def run(args) -> int:
         "particles": int(args.particles),
     }
     if args.trajectory:
-        write_tum_trajectory(args.trajectory, seq.timestamps[args.start:args.start + n], est)
+        write_tum_trajectory(args.trajectory, timestamps, est)
     if args.json:
         from ._common import emit_json
 
         emit_json(out)
     else:
         status = np.asarray(info.status)
-        print(f"{path.name}: {n} updates from scan {args.start}, {args.particles} particles, init {args.init}, "
-              f"weight {args.weight}")
+        for line in header:
+            print(line)
         print(f"  ATE RMSE {out['ate_rmse_m']:.3f} m, max {out['max_error_m']:.3f} m, final {out['final_error_m']:.3f} m "
               f"/ {out['final_heading_error_deg']:.2f} deg, spread {spread:.3f} m, converged {out['converged']}")
         print(f"  updates skipped (no edge point): {int(np.sum(status & pf.STATUS_NO_EDGES > 0))}")
