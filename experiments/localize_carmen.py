@@ -30,7 +30,7 @@ import numpy as np
 
 from floorjax import carmen
 from floorjax import particle_filter as pf
-from floorjax.cli.cmd_localize import config_for
+from floorjax.particle_filter import PFConfig
 from floorjax.edges_types import EdgePoints
 from floorjax.io import read_carmen, write_tum_trajectory
 
@@ -102,7 +102,7 @@ def main(argv=None):
         edges_n = np.asarray(seq.edges.num_valid)
         res = {"scans": T, "few_edges_fraction": float(np.mean(edges_n < 5))}
         for weight in args.weights:
-            cfg = config_for(weight)
+            cfg = PFConfig.for_weight(weight)
             if args.cfg:
                 cfg = type(cfg)(**{**{f: getattr(cfg, f) for f in cfg.__dataclass_fields__}, **eval(f"dict({args.cfg})")})
             r = {}

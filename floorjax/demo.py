@@ -389,7 +389,7 @@ def section_colour(rep: Report, ctx: Context) -> None:
         shown.append((f"synthetic {k}", np.asarray(f.rgb), np.asarray(sg.labels), truth, np.ones_like(truth), sg.map))
     if ctx.real:
         fps, truths = _real_planes(ctx)
-        from .cli.cmd_segment import _depth_floor_range
+        from .floormap import floor_reach
 
         for (name, f), fp, truth in zip(ctx.real, fps, truths):
             if not truth.any():
@@ -399,7 +399,7 @@ def section_colour(rep: Report, ctx: Context) -> None:
             sg = jax.block_until_ready(segf(jax.random.key(ctx.seed), f, fp.floor, fp.walls, cfg, floor_ok=fp.floor_ok))
             dt = time.perf_counter() - t0
             s_d = S.evaluate(sg.labels, jnp.asarray(truth), f.depth)
-            reach = _depth_floor_range(f, fp.floor, jnp.asarray(truth))
+            reach = float(floor_reach(f.intrinsics, fp.floor, jnp.asarray(truth)))
             rows.append([name, float(s_d.precision), float(s_d.recall), float(s_d.f), float(s_d.iou), float(s_d.f),
                          f"{float(sg.map.max_floor_range):.2f} (depth floor {reach:.2f})", dt * 1e3])
             summ["real"].append(float(s_d.f))
@@ -536,7 +536,6 @@ def section_localize(rep: Report, ctx: Context) -> None:
     ctx.summary["localize_synth_box_converged"] = conv
     ctx.summary["localize_synth_frames_per_s"] = len(poses) / t_run
     if real:
-        from .cli.cmd_localize import config_for
         from .io import read_carmen
 
         t0 = time.perf_counter()
@@ -544,7 +543,7 @@ def section_localize(rep: Report, ctx: Context) -> None:
         seq = carmen.prepare(log)
         t_prep = time.perf_counter() - t0
         T = int(min(log.num_scans, 150 if ctx.quick else 400))
-        ccfg = config_for("robust")
+        ccfg = pf.PFConfig.for_weight("robust")
         tr = _jit("carmen_track", lambda k, q, c: carmen.localize_window(k, 0, q, c, num_particles=n_part,
                                                                          num_updates=T, init="track")[1])
         t_track, info = _timed(lambda q: tr(jax.random.key(ctx.seed), q, ccfg), seq.device(), repeat=1)

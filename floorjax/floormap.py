@@ -85,6 +85,13 @@ def pixels_to_plane(intr: Intrinsics, floor: Plane) -> tuple[Float[Array, "h w 2
     return jnp.where(hit.hit[..., None], xy, 0.0), hit.hit, hit.points
 
 
+def floor_reach(intr: Intrinsics, floor: Plane, mask: Bool[Array, "h w"]) -> Float[Array, ""]:
+    """Farthest pixel of ``mask`` (e.g. the depth-labelled floor), in metres on the floor plane from the camera's
+    foot -- the same range the map reports, so the two can be compared. 0 for an empty mask."""
+    xy, hit, _ = pixels_to_plane(intr, floor)
+    return jnp.max(jnp.where(mask & hit, jnp.linalg.norm(xy, axis=-1), 0.0))
+
+
 def floor_map(labels: Bool[Array, "h w"], region: Bool[Array, "h w"], intr: Intrinsics, floor: Plane,
               cfg: FloorMapConfig) -> FloorMap:
     """Accumulate floor-labelled pixels (and the region's pixels as "seen") into a top-down grid.

@@ -92,6 +92,16 @@ class PFConfig(eqx.Module):
         base = dict(weight="inverse", ess_frac=1.0, predict_noise=(0.1, 0.1, np.deg2rad(5.0)))
         return cls(**{**base, **kw})
 
+    @classmethod
+    def for_weight(cls, weight: str) -> "PFConfig":
+        """The preset the CLI, the demo and the experiments use for each weight: ``"inverse"`` is the paper's
+        filter (:meth:`paper`), ``"likelihood"`` and ``"robust"`` the defaults with that weight."""
+        if weight == "inverse":
+            return cls.paper()
+        if weight not in WEIGHTS:
+            raise ValueError(f"weight: expected one of {WEIGHTS}, got {weight!r}")
+        return cls(weight=weight)
+
 
 def validate(cfg: PFConfig) -> PFConfig:
     """Boundary checks of a concrete config (ValueError naming the field)."""

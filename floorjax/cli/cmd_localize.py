@@ -44,14 +44,10 @@ def add_arguments(parser) -> None:
 
 
 def config_for(weight: str):
-    """The filter configuration the CLI and the experiments use for each ``--weight``."""
+    """The filter configuration for each ``--weight`` (:meth:`PFConfig.for_weight`)."""
     from floorjax import particle_filter as pf
 
-    if weight == "inverse":
-        return pf.PFConfig.paper()
-    if weight == "likelihood":
-        return pf.PFConfig(weight="likelihood")
-    return pf.PFConfig()
+    return pf.PFConfig.for_weight(weight)
 
 
 def run(args) -> int:

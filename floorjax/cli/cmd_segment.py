@@ -144,16 +144,6 @@ def segment_one(frame, cfg, seed: int):
     return fp, seg, truth
 
 
-def _depth_floor_range(frame, floor, truth) -> float:
-    """Farthest depth-labelled floor pixel, in metres on the floor from the camera's foot (as the map's range)."""
-    import jax.numpy as jnp
-
-    from floorjax.floormap import pixels_to_plane
-
-    xy, hit, _ = pixels_to_plane(frame.intrinsics, floor)
-    return float(jnp.max(jnp.where(truth & hit, jnp.linalg.norm(xy, axis=-1), 0.0)))
-
-
 def map_image(fmap) -> np.ndarray:
     """Top-down map as an 8-bit image, forward up: floor 255, seen-but-not-floor 0, unknown 128."""
     occ = np.asarray(fmap.occupancy().grid)
@@ -168,6 +158,7 @@ def run(args) -> int:
 
     from floorjax import segment as S
     from floorjax.cli._common import atomic_write_image, emit_json
+    from floorjax.floormap import floor_reach
 
     frame, source = load_frame(args.input, args)
     cfg = make_config(args)
@@ -191,7 +182,7 @@ def run(args) -> int:
         "labelled_pixels": int(jnp.sum(seg.labels)), "reference_pixels": int(jnp.sum(truth)),
         "precision": float(sc.precision), "recall": float(sc.recall), "f": float(sc.f), "iou": float(sc.iou),
         "map_max_range_m": float(seg.map.max_floor_range),
-        "depth_max_floor_range_m": _depth_floor_range(frame, fp.floor, truth),
+        "depth_max_floor_range_m": float(floor_reach(frame.intrinsics, fp.floor, truth)),
         "status": status,
         "flags": [n for bit, n in ((S.NO_FLOOR, "no_floor"), (S.FEW_POINTS, "few_floor_pixels"),
                                    (S.NO_MODEL, "no_model"), (S.ROI_FALLBACK, "roi_fallback")) if status & bit],
