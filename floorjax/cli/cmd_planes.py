@@ -15,7 +15,6 @@ full-resolution points. ``--json`` prints ``{"points": n_valid, "voxels": n, "pl
 from __future__ import annotations
 
 import functools
-from pathlib import Path
 
 import numpy as np
 
@@ -47,61 +46,12 @@ def add_arguments(p) -> None:
 
 def load_input(args):
     """``(PointCloud, source description)`` from the CLI arguments (host side; ValueError on bad input)."""
-    from floorjax.camera import Intrinsics, frame_from_numpy
-    from floorjax.cli._common import parse_floats
-    from floorjax.io import load_pcd, load_pcd_cloud, load_pcl_frame, load_tum_sequence
-    from floorjax.io._images import raw_depth_to_metres, read_depth16, read_rgb8
+    from floorjax.geometry import PointCloud
 
-    if args.input is None:
-        if not (args.rgb and args.depth and args.intrinsics):
-            raise ValueError("input: give INPUT, or all of --rgb FILE --depth FILE --intrinsics fx,fy,cx,cy")
-        vals = parse_floats(args.intrinsics, 4, "--intrinsics")
-        if not all(np.isfinite(v) for v in vals) or vals[0] <= 0 or vals[1] <= 0:
-            raise ValueError(f"--intrinsics: expected finite fx,fy > 0 and cx,cy, got {args.intrinsics!r}")
-        if not args.depth_scale > 0:
-            raise ValueError(f"--depth-scale: expected a positive number, got {args.depth_scale}")
-        rgb = read_rgb8(args.rgb)
-        raw = read_depth16(args.depth)
-        if rgb.shape[:2] != raw.shape:
-            raise ValueError(f"{args.depth}: depth size {raw.shape[::-1]} differs from colour {rgb.shape[1::-1]}")
-        h, w = raw.shape
-        intr = Intrinsics(*vals, w, h)
-        return frame_from_numpy(rgb, raw_depth_to_metres(raw, args.depth_scale), intr).to_cloud(), "rgbd"
-    path = Path(args.input)
-    if not path.exists():
-        raise FileNotFoundError(f"{path}: no such file or folder")
-    if path.is_dir():
-        if (path / "meta.json").is_file():
-            from floorjax.synth.folder import read_sequence
+    from ._inputs import load_input as load
 
-            seq = read_sequence(path)
-            _check_frame(args.frame, len(seq), path)
-            return seq.frame(args.frame).to_cloud(), "synthetic"
-        if (path / "rgb.txt").is_file():
-            seq = load_tum_sequence(path)
-            _check_frame(args.frame, len(seq), path)
-            return seq.frame(args.frame).to_cloud(), "tum"
-        raise ValueError(f"{path}: a folder must hold meta.json (synthetic) or rgb.txt (TUM RGB-D)")
-    name = path.name.lower()
-    if name.endswith(".pcd"):
-        d = load_pcd(path)
-        if d.organized:
-            from floorjax.io import load_pcd_frame
-
-            return load_pcd_frame(path).to_cloud(), "pcd-organized"
-        return load_pcd_cloud(path), "pcd"
-    for tag in ("_rgb.", "_depth."):
-        if tag in path.name and path.suffix.lower() in (".tif", ".tiff"):
-            stem, ext = path.name.split(tag, 1)
-            rgb_p = path.with_name(f"{stem}_rgb.{ext}")
-            depth_p = path.with_name(f"{stem}_depth.{ext}")
-            return load_pcl_frame(rgb_p, depth_p).to_cloud(), "pcl-tiff"
-    raise ValueError(f"{path}: expected a .pcd file, a PCL *_rgb.tiff / *_depth.tiff, or a folder")
-
-
-def _check_frame(i, n, path):
-    if not 0 <= i < n:
-        raise ValueError(f"--frame: expected 0 <= frame < {n} for {path}, got {i}")
+    data, source = load(args.input, args, allow_unorganized=True)
+    return (data if isinstance(data, PointCloud) else data.to_cloud()), source
 
 
 def _prior(args):

@@ -13,7 +13,6 @@ depth: the paper's protocol, so they measure the colour model.
 
 from __future__ import annotations
 
-from pathlib import Path
 
 import numpy as np
 
@@ -52,56 +51,11 @@ def add_arguments(p) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
 
 
-def _check_frame(i, n, path):
-    if not 0 <= i < n:
-        raise ValueError(f"--frame: expected 0 <= frame < {n} for {path}, got {i}")
-
-
 def load_frame(input_path, args):
     """``(RGBDFrame, source)`` from INPUT or ``--rgb/--depth/--intrinsics`` (host side; ValueError on bad input)."""
-    from floorjax.camera import Intrinsics, frame_from_numpy
-    from floorjax.cli._common import parse_floats
-    from floorjax.io import load_pcd, load_pcd_frame, load_pcl_frame, load_tum_sequence
-    from floorjax.io._images import raw_depth_to_metres, read_depth16, read_rgb8
+    from ._inputs import load_input
 
-    if input_path is None:
-        if not (args.rgb and args.depth and args.intrinsics):
-            raise ValueError("input: give INPUT, or all of --rgb FILE --depth FILE --intrinsics fx,fy,cx,cy")
-        vals = parse_floats(args.intrinsics, 4, "--intrinsics")
-        if not all(np.isfinite(v) for v in vals) or vals[0] <= 0 or vals[1] <= 0:
-            raise ValueError(f"--intrinsics: expected finite fx,fy > 0 and cx,cy, got {args.intrinsics!r}")
-        if not args.depth_scale > 0:
-            raise ValueError(f"--depth-scale: expected a positive number, got {args.depth_scale}")
-        rgb = read_rgb8(args.rgb)
-        raw = read_depth16(args.depth)
-        if rgb.shape[:2] != raw.shape:
-            raise ValueError(f"{args.depth}: depth size {raw.shape[::-1]} differs from colour {rgb.shape[1::-1]}")
-        h, w = raw.shape
-        return frame_from_numpy(rgb, raw_depth_to_metres(raw, args.depth_scale), Intrinsics(*vals, w, h)), "rgbd"
-    path = Path(input_path)
-    if not path.exists():
-        raise FileNotFoundError(f"{path}: no such file or folder")
-    if path.is_dir():
-        if (path / "meta.json").is_file():
-            from floorjax.synth.folder import read_sequence
-
-            seq = read_sequence(path)
-            _check_frame(args.frame, len(seq), path)
-            return seq.frame(args.frame), "synthetic"
-        if (path / "rgb.txt").is_file():
-            seq = load_tum_sequence(path)
-            _check_frame(args.frame, len(seq), path)
-            return seq.frame(args.frame), "tum"
-        raise ValueError(f"{path}: a folder must hold meta.json (synthetic) or rgb.txt (TUM RGB-D)")
-    if path.name.lower().endswith(".pcd"):
-        if not load_pcd(path).organized:
-            raise ValueError(f"{path}: colour segmentation needs an organized (image-shaped) cloud")
-        return load_pcd_frame(path), "pcd-organized"
-    for tag in ("_rgb.", "_depth."):
-        if tag in path.name and path.suffix.lower() in (".tif", ".tiff"):
-            stem, ext = path.name.split(tag, 1)
-            return load_pcl_frame(path.with_name(f"{stem}_rgb.{ext}"), path.with_name(f"{stem}_depth.{ext}")), "pcl-tiff"
-    raise ValueError(f"{path}: expected an organized .pcd file, a PCL *_rgb.tiff / *_depth.tiff, or a folder")
+    return load_input(input_path, args)
 
 
 def make_config(args, space: str | None = None):
