@@ -111,6 +111,37 @@ def fit(key: Key, points: Float[Array, "n d"], weights: Float[Array, " n"], cfg:
     return FitResult(g, km, km.ok & jnp.any(g.valid))
 
 
+def sample_points(key: Key, weights: Float[Array, " n"], m: int) -> tuple[Int[Array, " m"], Bool[Array, " m"]]:
+    """``m`` (static) indices drawn uniformly without replacement among the points with weight > 0, and their
+    validity (False where fewer than ``m`` points have weight): the top ``m`` of uniform random keys, with -1
+    for unweighted points (``jax.lax.top_k``, fixed shape)."""
+    u = jax.random.uniform(key, weights.shape, jnp.float32)
+    vals, idx = jax.lax.top_k(jnp.where(weights > 0, u, -1.0), m)
+    return idx.astype(jnp.int32), vals >= 0.0
+
+
+def fit_sampled(key: Key, points: Float[Array, "n d"], weights: Float[Array, " n"], cfg: KMeansConfig, *,
+                samples: int, reg: float | Float[Array, ""] = 1.0,
+                min_points: float | Float[Array, ""] = 4.0) -> FitResult:
+    """:func:`fit` with k-means (k-means++ and Lloyd) on ``samples`` (static) points drawn uniformly among the
+    weighted ones (:func:`sample_points`), then every weighted point assigned once to the nearest final centre
+    for the Gaussians: means, covariances and masses (total weight per cluster) come from all points, as in
+    :func:`fit`; only the centres are estimated from the sample. The returned ``kmeans`` is the sample's
+    clustering (its labels/counts refer to the sample). With ``samples >= n`` this is :func:`fit` (unit weights
+    are not assumed: sampled points keep their weights in k-means)."""
+    n = points.shape[0]
+    if samples <= 0 or samples >= n:
+        return fit(key, points, weights, cfg, reg=reg, min_points=min_points)
+    x = jnp.asarray(points, jnp.float32)
+    w = jnp.maximum(jnp.asarray(weights, jnp.float32), 0.0)
+    k_sample, k_seed = jax.random.split(key)
+    idx, ok = sample_points(k_sample, w, samples)
+    km = kmeans(k_seed, x[idx], jnp.where(ok, w[idx], 0.0), cfg)
+    labels = jnp.argmin(jnp.sum((x[:, None, :] - km.centers[None]) ** 2, axis=-1), axis=1).astype(jnp.int32)
+    g = from_clusters(x, w, labels, cfg.k, reg=reg, min_points=min_points)
+    return FitResult(g, km, km.ok & jnp.any(g.valid))
+
+
 def cholesky(g: Gaussians) -> tuple[Float[Array, "k d d"], Bool[Array, " k"]]:
     """Lower Cholesky factors of the covariances and a per-slot ``ok`` (valid and finite factor).
 

@@ -6,7 +6,7 @@ the ROI but never labels a pixel itself.
 1. Floor pixels from depth (section 2.3): points within ``floor_tolerance`` of the floor plane are projected
    into the image with eq. 2 (:func:`floor_pixels`).
 2. Colour model (section 2.4): k-means (k-means++ from a key) on the floor pixels' colour features in
-   ``cfg.space`` (a subsample every ``stride`` pixels), clusters -> Gaussians with masses.
+   ``cfg.space`` (every ``stride``-th pixel; k-means on ``fit_samples`` of them), clusters -> Gaussians with masses.
 3. ROI (section 2.5, :mod:`floorjax.roi`): below the floor's horizon and between the wall planes that bound
    the depth floor (:func:`floorjax.roi.bounding_walls`).
 4. Labelling (section 2.6): floor where the minimum Mahalanobis distance is below ``threshold``, inside the ROI.
@@ -50,7 +50,8 @@ class SegmentConfig(eqx.Module):
     """Configuration of :func:`segment_frame`.
 
     Static (changing them recompiles): ``space``; ``k`` floor clusters; ``max_iter`` k-means iterations;
-    ``stride`` (k-means sees every stride-th pixel); ``erode`` (pixels: floor pixels this close to something
+    ``stride`` (the model is taught by every stride-th pixel); ``fit_samples`` (k-means runs on this many
+    training pixels drawn uniformly from those, the Gaussians then take every training pixel; 0 = all); ``erode`` (pixels: floor pixels this close to something
     standing off the floor do not teach the model: contact zones of feet, boxes and wall skirting lie within the
     floor tolerance but have the object's colour); ``use_roi``; ``obstacle_k`` (clusters of an obstacle colour
     model taught by the depth pixels standing ``obstacle_height`` off the floor inside the ROI, 0 = off: a pixel
@@ -68,6 +69,7 @@ class SegmentConfig(eqx.Module):
     k: int = eqx.field(static=True, default=3)
     max_iter: int = eqx.field(static=True, default=30)
     stride: int = eqx.field(static=True, default=2)
+    fit_samples: int = eqx.field(static=True, default=4096)
     erode: int = eqx.field(static=True, default=6)
     use_roi: bool = eqx.field(static=True, default=True)
     obstacle_k: int = eqx.field(static=True, default=3)
@@ -96,6 +98,8 @@ def validate(cfg: SegmentConfig) -> SegmentConfig:
         raise ValueError(f"obstacle_k: expected >= 0, got {cfg.obstacle_k}")
     if cfg.k < 1:
         raise ValueError(f"k: expected >= 1, got {cfg.k}")
+    if cfg.fit_samples < 0:
+        raise ValueError(f"fit_samples: expected >= 0, got {cfg.fit_samples}")
     if cfg.stride < 1:
         raise ValueError(f"stride: expected >= 1, got {cfg.stride}")
     from ._checks import check_range
@@ -227,9 +231,12 @@ def _subsample(x: Float[Array, "h w d"], m: Bool[Array, "h w"], stride: int):
 
 
 def fit_model(key: Key, feats: Float[Array, "h w 3"], train: Bool[Array, "h w"], cfg: SegmentConfig) -> G.FitResult:
-    """The frame's Gaussian colour model from the training (floor) pixels' features (every ``stride`` pixel)."""
+    """The frame's Gaussian colour model from the training (floor) pixels' features (every ``stride`` pixel):
+    k-means on ``cfg.fit_samples`` of them drawn with ``key`` (:func:`floorjax.gaussians.fit_sampled`), the
+    Gaussians' means, covariances and masses from all of them."""
     pts, wts = _subsample(feats, train, cfg.stride)
-    return G.fit(key, pts, wts, cfg.kmeans_config(), reg=cfg.reg, min_points=cfg.min_points)
+    return G.fit_sampled(key, pts, wts, cfg.kmeans_config(), samples=cfg.fit_samples, reg=cfg.reg,
+                         min_points=cfg.min_points)
 
 
 # ------------------------------------------------------------------------------------------------ one frame

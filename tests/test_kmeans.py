@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from sklearn.cluster import KMeans
 
-from floorjax import kmeans as K
+from floorjax import gaussians as G, kmeans as K
 from helpers import assert_close
 
 
@@ -98,3 +98,57 @@ def test_bad_input(getkey):
         K.kmeans(getkey(), jnp.zeros((5,)), jnp.ones(5), CFG)
     with pytest.raises(ValueError, match="weights"):
         K.kmeans(getkey(), jnp.zeros((5, 3)), jnp.ones(4), CFG)
+
+
+# ---------------------------------------------------------------------------------- sampled fit (segment's)
+FIT_SAMPLED = jax.jit(lambda k, x, w: G.fit_sampled(k, x, w, CFG, samples=256, reg=1.0, min_points=4.0))
+SAMPLE = jax.jit(G.sample_points, static_argnums=2)
+
+
+@pytest.fixture(scope="module")
+def many():
+    rng = np.random.default_rng(1)
+    x = np.concatenate([rng.normal(m, s, (1000, 3)) for m, s in [((0, 0, 0), 1.0), ((8, 2, 0), 1.5), ((12, 12, 3), 0.5)]])
+    w = (rng.random(len(x)) < 0.6).astype(np.float32)  # ~1800 weighted points of 3000
+    return x.astype(np.float32), w
+
+
+def test_sample_points_uniform_without_replacement(many, getkey):
+    x, w = many
+    idx, ok = SAMPLE(getkey(), jnp.asarray(w), 256)
+    idx, ok = np.asarray(idx), np.asarray(ok)
+    assert ok.all() and len(np.unique(idx)) == 256 and np.all(w[idx] > 0)
+    # fewer weighted points than the sample: exactly those are valid, once each
+    few = np.zeros_like(w)
+    few[::40] = 1.0  # 75 points
+    idx, ok = SAMPLE(getkey(), jnp.asarray(few), 256)
+    idx, ok = np.asarray(idx), np.asarray(ok)
+    assert ok.sum() == 75 and np.array_equal(np.sort(idx[ok]), np.flatnonzero(few))
+    # uniform: each cluster's share of the sample is its share of the weighted points (3 sigma, 20 draws)
+    lab = np.repeat(np.arange(3), 1000)
+    share = np.mean([np.bincount(lab[np.asarray(SAMPLE(getkey(), jnp.asarray(w), 256)[0])], minlength=3) / 256
+                     for _ in range(20)], axis=0)
+    want = np.bincount(lab, weights=w) / w.sum()
+    assert np.all(np.abs(share - want) < 3 * np.sqrt(want * (1 - want) / (20 * 256)))
+
+
+def test_fit_sampled_gaussians_take_every_point(many, getkey):
+    """k-means on 256 of ~1800 points; the Gaussians are the moments (numpy) of ALL weighted points assigned to
+    the final centres, and the centres are nearly as good as scikit-learn's on all the points: centres estimated
+    from n_i sampled points cost about sum_i N_i d sigma_i^2 / n_i of extra inertia (~1.2% here), allow 3%."""
+    x, w = many
+    res = FIT_SAMPLED(getkey(), jnp.asarray(x), jnp.asarray(w))
+    c = np.asarray(res.kmeans.centers, np.float64)
+    xs = x[w > 0].astype(np.float64)
+    lab = np.argmin(((xs[:, None] - c[None]) ** 2).sum(-1), axis=1)
+    g = res.gaussians
+    assert float(jnp.sum(g.mass)) == w.sum()
+    for i in range(3):
+        xi = xs[lab == i]
+        assert float(g.mass[i]) == len(xi)
+        assert_close(g.mean[i], xi.mean(0), rtol=1e-5, atol=1e-3)
+        assert_close(g.cov[i], np.cov(xi.T, bias=True) + np.eye(3), rtol=1e-4, atol=1e-3)
+    sk = KMeans(3, n_init=10, random_state=0).fit(xs)
+    inertia = ((xs - c[lab]) ** 2).sum()
+    assert inertia <= 1.03 * sk.inertia_
+    assert float(res.kmeans.num_points) == 256.0 and bool(res.ok)
