@@ -82,18 +82,3 @@ def check_range(name: str, value, lo=None, hi=None, *, lo_open=False, hi_open=Fa
             f"{name}: expected values in {lb}{'-inf' if lo is None else lo}, {'inf' if hi is None else hi}{rb}, got {v if v.size < 8 else f'min {v.min()} max {v.max()}'}"
         )
     return value
-
-
-def safe_divide(num, den, eps=None):
-    """``num / den`` with ``den`` replaced by 1 where ``|den| <= eps`` *before* dividing (NaN-free gradients).
-
-    Returns ``(quotient, ok)`` where ``ok`` marks entries where the division was well defined; masked entries are 0.
-    """
-    import jax.numpy as jnp
-
-    den = jnp.asarray(den)
-    if eps is None:
-        eps = jnp.finfo(jnp.result_type(den, jnp.float32)).eps
-    ok = jnp.abs(den) > eps
-    safe_den = jnp.where(ok, den, 1.0)
-    return jnp.where(ok, num / safe_den, 0.0), ok

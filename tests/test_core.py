@@ -99,6 +99,12 @@ def test_plane_normalisation_distance_and_lstsq_fit(rng):
     assert_close(p.coefficients(), [0, 1, 0, -1])
     assert_close(p.signed_distance(jnp.array([[0.0, 3.0, 1.0]])), [2.0])
     assert not bool(Plane.from_coefficients(jnp.zeros(4)).is_valid())
+    # point-normal form and orthogonal projection onto the plane
+    q = Plane.from_point_normal(jnp.array([0.0, 1.0, 0.0]), jnp.array([0.0, 3.0, 0.0]))
+    assert_close(q.coefficients(), [0, 1, 0, -1])
+    pts = jnp.array([[0.5, 3.0, 2.0], [1.0, -1.0, 0.0]])
+    assert_close(q.project_points(pts), [[0.5, 1.0, 2.0], [1.0, 1.0, 0.0]])
+    assert_close(q.signed_distance(q.project_points(pts)), [0.0, 0.0], atol=1e-6)
     # least squares vs numpy SVD on noisy points of a tilted plane
     n = np.array([0.1, -0.95, 0.3])
     n /= np.linalg.norm(n)
