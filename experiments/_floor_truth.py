@@ -9,7 +9,7 @@ Used by the PCAM, colour-segmentation and plane experiments/tests to score floor
 ``real_frames(data_dir)`` -> list of ``(name, rgb, depth, intr)``:
   name: ``"five_people"``, ``"office1"``, ``"frame_20121214T142255.814212"`` (and the two other tiff frames);
   rgb: ``(H, W, 3)`` uint8, RGB order; depth: ``(H, W)`` float32 metres along z, NaN = no reading;
-  intr: :class:`floorjax.camera.Intrinsics` (525/525, principal point from the loader).
+  intr: :class:`floorjax.core.camera.Intrinsics` (525/525, principal point from the loader).
 
 ``floor_truth(name, rgb, depth, intr)`` -> ``(coeffs, mask)``:
   coeffs: ``(4,)`` float64 ``a b c d`` with a unit normal pointing up, towards the camera, so ``d > 0`` is the
@@ -61,14 +61,18 @@ def _from_frame(fr):
 
 
 def _load_tiff(data_dir: Path, stamp: str):
-    from floorjax.io import load_pcl_frame  # intrinsics from grabber_intrinsics.xml beside the depth file
+    from floorjax.io import (
+        load_pcl_frame,  # intrinsics from grabber_intrinsics.xml beside the depth file
+    )
 
     pcl = data_dir / "pcl"
     return _from_frame(load_pcl_frame(pcl / f"frame_{stamp}_rgb.tiff", pcl / f"frame_{stamp}_depth.tiff"))
 
 
 def _load_pcd(path: Path):
-    from floorjax.io import load_pcd_frame  # depth = z, intrinsics fitted to the organized cloud
+    from floorjax.io import (
+        load_pcd_frame,  # depth = z, intrinsics fitted to the organized cloud
+    )
 
     return _from_frame(load_pcd_frame(path))
 

@@ -19,7 +19,7 @@ import scipy.optimize
 from _bench import Row, parser, report, timeit
 
 from floorjax import calibrate as C
-from floorjax.occupancy import OccupancyMap
+from floorjax.core.occupancy import OccupancyMap
 
 DEG = np.pi / 180
 

@@ -5,12 +5,12 @@ thresholds, precision / recall / F against a reference floor on the pixels with 
 
 * ``label``: the Gaussians given (fitted once, shared by both sides); per frame and space the colour conversion,
   the minimum Mahalanobis distance over the mixture and the 10 threshold comparisons with their counts.
-  floorjax: one jitted, vmapped :func:`floorjax.segment.sweep`-style computation over the frame batch (distance
+  floorjax: one jitted, vmapped :func:`floorjax.colour.segment.sweep`-style computation over the frame batch (distance
   computed once per (pixel, space), all thresholds compared at once). Peer: a per-frame loop with
   ``cv2.cvtColor`` (float32), a Cholesky factor and a triangular solve per Gaussian (numpy/scipy) and a loop
   over thresholds.
 * ``fit+label``: the whole sweep including k-means on the floor pixels (every 2nd pixel) -> Gaussians.
-  floorjax: :func:`floorjax.segment.sweep` (k-means++ and Lloyd in JAX); peer: the same loop with scikit-learn's
+  floorjax: :func:`floorjax.colour.segment.sweep` (k-means++ and Lloyd in JAX); peer: the same loop with scikit-learn's
   ``KMeans(n_clusters=3, n_init=1, max_iter=30)``.
 * the paper's whole experiment: 45 frames x 10 thresholds x 3 spaces with floorjax, time and peak memory.
 
@@ -31,11 +31,14 @@ sys.path.insert(0, str(ROOT / "experiments"))
 import cv2  # noqa: E402
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
+from _bench import Row, parser, peak_rss_mb, report, timeit  # noqa: E402
 from scipy.linalg import solve_triangular  # noqa: E402
 from sklearn.cluster import KMeans  # noqa: E402
 
-from _bench import Row, parser, peak_rss_mb, report, timeit  # noqa: E402
-from floorjax import colour, gaussians as G, metrics, segment as S  # noqa: E402
+from floorjax.colour import gaussians as G
+from floorjax.colour import segment as S
+from floorjax.colour import spaces as colour
+from floorjax.core import metrics  # noqa: E402
 
 SPACES = ("rgb", "hsv", "lab")
 CV_CODES = {"hsv": cv2.COLOR_RGB2HSV, "lab": cv2.COLOR_RGB2Lab}

@@ -19,10 +19,10 @@ import jax.numpy as jnp
 import numpy as np
 from _bench import Row, parser, report, timeit
 
-from floorjax import carmen
-from floorjax import particle_filter as pf
-from floorjax.edges_types import EdgePoints
 from floorjax.io import read_carmen
+from floorjax.localize import carmen
+from floorjax.localize import particle_filter as pf
+from floorjax.localize.edges import EdgePoints
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "carmen"
 

@@ -24,12 +24,11 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _bench import Row, block, parser, peak_rss_mb, report, timeit  # noqa: E402
-
 import cv2  # noqa: E402
 import jax  # noqa: E402
+from _bench import Row, block, parser, peak_rss_mb, report, timeit  # noqa: E402
 
-from floorjax import pcam  # noqa: E402
+from floorjax.pcam import detector as pcam  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT.parent / "shared" / "data" / "pcl"

@@ -1,8 +1,8 @@
 """floorjax voxel grid and RANSAC against Open3D on the real Kinect clouds (five_people, office1).
 
-Same input, same process: Open3D's ``voxel_down_sample(0.03)`` vs ``floorjax.voxel.voxel_down_sample`` (Open3D's
+Same input, same process: Open3D's ``voxel_down_sample(0.03)`` vs ``floorjax.depth.voxel.voxel_down_sample`` (Open3D's
 grid), and Open3D's ``segment_plane(distance, 3, iterations, probability=1.0)`` (probability 1 disables its early
-exit, so both run exactly ``iterations`` hypotheses) vs ``floorjax.ransac.fit_plane`` with the same threshold and
+exit, so both run exactly ``iterations`` hypotheses) vs ``floorjax.depth.ransac.fit_plane`` with the same threshold and
 number of hypotheses (fixed threshold, MSAC selection), on the voxelized clouds (3 cm; floorjax's voxel cloud cut to
 ``num_voxels`` rounded up to 4096 rows) and on the full clouds. Ratios are peer_s / floorjax_s (> 1: floorjax
 faster). Without Open3D (``pip install open3d``; it needs the system library libusb-1.0) the peer is a numpy
@@ -22,8 +22,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _bench import Row, parser, report, timeit  # noqa: E402
 
-from floorjax import ransac as R  # noqa: E402
-from floorjax import voxel as V  # noqa: E402
+from floorjax.depth import ransac as R  # noqa: E402
+from floorjax.depth import voxel as V  # noqa: E402
 from floorjax.io import load_pcd_cloud  # noqa: E402
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "pcl"

@@ -28,7 +28,8 @@ import jax  # noqa: E402
 import numpy as np  # noqa: E402
 from _bench import Row, block, parser, peak_rss_mb, report  # noqa: E402
 
-from floorjax import pcam, sweep  # noqa: E402
+from floorjax import sweep  # noqa: E402
+from floorjax.pcam import detector as pcam
 from floorjax.sweep import stages  # noqa: E402
 
 

@@ -1,10 +1,10 @@
 """Plane-cost calibration on the five real RGB-D frames of ../shared/data (issue 7's real-data accuracy check).
 
-For each frame: the floor found by RANSAC (``floorjax.planes.find_floor`` on every 4th pixel) is the reference
+For each frame: the floor found by RANSAC (``floorjax.depth.planes.find_floor`` on every 4th pixel) is the reference
 (where RANSAC finds none, office1, the careful ground truth of ``experiments/_floor_truth.py`` is, flagged); the
 start is that floor tilted 5 degrees (pitch +5, roll +3) and 5 cm higher. Two plane-cost solves from there:
 
-* ``labelled``: the floor points are the reference floor's pixels (``floorjax.planes.floor_mask``, 2 cm + Kinect
+* ``labelled``: the floor points are the reference floor's pixels (``floorjax.depth.planes.floor_mask``, 2 cm + Kinect
   noise band), solved with ``calibrate_plane`` (Huber, 2 cm): the cost + solver recovering the RANSAC floor;
 * ``unlabelled``: every 2nd pixel's point, no floor labels, ``calibrate_plane_annealed`` (Cauchy, decreasing
   scale): works when the floor dominates the view (looking down), fails when a level camera sees the floor only
@@ -34,10 +34,11 @@ sys.path.insert(0, str(ROOT / "experiments"))
 from _floor_truth import floor_truth, plane_error, real_frames  # noqa: E402
 
 from floorjax import calibrate as C  # noqa: E402
-from floorjax import pcam, planes  # noqa: E402
 from floorjax.calibrate import soft  # noqa: E402
-from floorjax.camera import depth_to_points  # noqa: E402
-from floorjax.geometry import Plane, PointCloud  # noqa: E402
+from floorjax.core.camera import depth_to_points  # noqa: E402
+from floorjax.core.geometry import Plane, PointCloud  # noqa: E402
+from floorjax.depth import planes  # noqa: E402
+from floorjax.pcam import detector as pcam
 
 
 def cloud_of(depth, intr, stride):

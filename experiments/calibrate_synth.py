@@ -23,7 +23,12 @@ import numpy as np
 
 from floorjax import calibrate as C
 from floorjax.calibrate.sequence import calibrate_depth_sequence
-from floorjax.synth import CameraExtrinsics, kinect_intrinsics, make_scene, occupancy_map
+from floorjax.synth import (
+    CameraExtrinsics,
+    kinect_intrinsics,
+    make_scene,
+    occupancy_map,
+)
 from floorjax.synth.sequence import make_sequence
 
 

@@ -2,7 +2,7 @@
 
 Protocol (the paper's): depth teaches the colour model, the floor plane and the ROI but never labels a pixel;
 precision / recall / F are computed against the floor labelled by depth, on the pixels that have depth. Planes
-come from floorjax's RANSAC (:func:`floorjax.segment.detect_planes`); the reference floor of the real frames is
+come from floorjax's RANSAC (:func:`floorjax.colour.segment.detect_planes`); the reference floor of the real frames is
 ``experiments/_floor_truth.py`` (an independent numpy fit), of the synthetic frames the renderer's exact floor mask.
 
 Writes ``results/colour_spaces/``: ``real.csv`` and ``synth.csv`` (tidy sweep tables), ``real.png`` and
@@ -28,11 +28,12 @@ sys.path.insert(0, str(ROOT / "experiments"))
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
-from floorjax import gaussians as G, segment as S  # noqa: E402
-from floorjax.camera import RGBDFrame  # noqa: E402
 from floorjax.cli.cmd_segment import map_image  # noqa: E402
 from floorjax.cli.cmd_sweep import plot_sweep, table_csv  # noqa: E402
-from floorjax.floormap import FloorMapConfig  # noqa: E402
+from floorjax.colour import gaussians as G  # noqa: E402
+from floorjax.colour import segment as S
+from floorjax.colour.floormap import FloorMapConfig  # noqa: E402
+from floorjax.core.camera import RGBDFrame  # noqa: E402
 
 OUT = ROOT / "results" / "colour_spaces"
 SPACES = ("rgb", "hsv", "lab")
@@ -164,7 +165,7 @@ def main(argv=None) -> int:
         g = seg.gaussians
         use = np.asarray(G.usable(g, seg_cfg.min_mass_fraction))
         depth_range = float(jnp.nanmax(fr.depth))
-        from floorjax.floormap import pixels_to_plane
+        from floorjax.colour.floormap import pixels_to_plane
 
         xy, hit, _ = pixels_to_plane(fr.intrinsics, fp.floor)
         rng = jnp.linalg.norm(xy, axis=-1)

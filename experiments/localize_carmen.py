@@ -28,11 +28,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from floorjax import carmen
-from floorjax import particle_filter as pf
-from floorjax.particle_filter import PFConfig
-from floorjax.edges_types import EdgePoints
 from floorjax.io import read_carmen, write_tum_trajectory
+from floorjax.localize import carmen
+from floorjax.localize import particle_filter as pf
+from floorjax.localize.edges import EdgePoints
+from floorjax.localize.particle_filter import PFConfig
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "carmen"
 LOGS = ("intel", "csail", "aces", "orebro", "fhw")

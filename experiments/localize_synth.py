@@ -23,8 +23,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from floorjax import distance_field, floorcal, ground_edges, particle_filter as pf, rgbd_localize, synth
-from floorjax.pose import Pose2
+from floorjax import synth
+from floorjax.core.pose import Pose2
+from floorjax.localize import distance_field, floorcal, ground_edges
+from floorjax.localize import particle_filter as pf
+from floorjax.localize import rgbd as rgbd_localize
 
 
 def ate(est: np.ndarray, truth: np.ndarray) -> float:

@@ -2,7 +2,7 @@
 
 Ground truth: ``_floor_truth`` (helper D: plane fit on the depth, per-pixel floor mask). A grid cell's truth is
 "floor" when at least half of its *known* pixels (pixels with depth) are floor, using exactly the area weights of
-the PCAM pipeline (resize + bottom half + cell, :func:`floorjax.pcam.fused_weights`); cells with fewer than half
+the PCAM pipeline (resize + bottom half + cell, :func:`floorjax.pcam.detector.fused_weights`); cells with fewer than half
 of their pixels known (no depth: the Kinect's blind bottom rows of office1, windows) are not scored.
 
 Reported:
@@ -35,7 +35,7 @@ ROOT = Path(__file__).resolve().parents[1]
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
-from floorjax import pcam  # noqa: E402
+from floorjax.pcam import detector as pcam  # noqa: E402
 
 
 def cell_truth(mask, depth, cfg: pcam.PcamConfig):

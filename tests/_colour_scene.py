@@ -7,7 +7,7 @@ the sensor's range), so colour can reach farther than depth.
 
 import numpy as np
 
-from floorjax.camera import Intrinsics
+from floorjax.core.camera import Intrinsics
 
 FLOOR_RGB = (150, 120, 90)
 WALL_RGB = (215, 215, 225)

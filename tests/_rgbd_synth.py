@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from floorjax import synth
-from floorjax.pose import Pose2
+from floorjax.core.pose import Pose2
 
 W, H = 160, 120
 HEIGHT_M, PITCH_DEG = 0.55, 25.0

@@ -9,8 +9,6 @@ import jax
 import numpy as np
 import pytest
 
-
-
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("FLOORJAX_SHARED", ROOT.parent / "shared"))
 DATA = SHARED / "data"

@@ -6,9 +6,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-
-from floorjax import avoidance
 from helpers import assert_close
+
+from floorjax.pcam import avoidance
 
 CFG = avoidance.AvoidanceConfig()
 R, C = 10, 5

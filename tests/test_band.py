@@ -3,16 +3,17 @@ transcription, jit / vmap, degenerate input."""
 
 from __future__ import annotations
 
+import _rgbd_synth as S
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-
-import _rgbd_synth as S
-from floorjax import band, floorcal, synth
-from floorjax.camera import depth_to_points
-from floorjax.geometry import Plane, PointCloud
 from helpers import assert_close
+
+from floorjax import synth
+from floorjax.core.camera import depth_to_points
+from floorjax.core.geometry import Plane, PointCloud
+from floorjax.localize import band, floorcal
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""Calibration: geometry vs floorjax.synth.rig, gradients (jacfwd / jacrev / finite differences in x64), finite
+"""Calibration: geometry vs floorjax.core.mount, gradients (jacfwd / jacrev / finite differences in x64), finite
 gradients at degenerate points, recovery vs scipy.optimize.least_squares and vs analytic truth, vmap == loop over
 initial guesses, failures reported, and the CLI on a rendered sequence."""
 
@@ -11,13 +11,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import scipy.optimize
+from helpers import assert_close
 
 from floorjax import calibrate as C
 from floorjax.calibrate.sequence import calibrate_depth_sequence
-from floorjax.geometry import Plane
-from floorjax.occupancy import OccupancyMap
-from floorjax.synth import rig
-from helpers import assert_close
+from floorjax.core import mount as rig
+from floorjax.core.geometry import Plane
+from floorjax.core.occupancy import OccupancyMap
 
 DEG = np.pi / 180
 
@@ -266,7 +266,7 @@ def test_map_solve_recovers_yaw_and_offset(rng):
 
 def test_signed_distance_field_zero_on_surfaces():
     field = C.signed_distance_field(_small_map())
-    from floorjax.distance_field import lookup
+    from floorjax.localize.distance_field import lookup
 
     # inner face of the left wall is x = -0.9 (cells 0, 1 occupied), of the box x = 0.75
     d = lookup(field, jnp.array([[-0.9, 0.3], [0.75, 0.2], [-0.8, 0.3], [-0.95, 0.3]]))

@@ -4,12 +4,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-
-from floorjax import carmen
-from floorjax import particle_filter as pf
-from floorjax.distance_field import lookup
-from floorjax.pose import Pose2
 from helpers import assert_close
+
+from floorjax.core.pose import Pose2
+from floorjax.localize import carmen
+from floorjax.localize import particle_filter as pf
+from floorjax.localize.distance_field import lookup
 
 
 @pytest.fixture(scope="module")

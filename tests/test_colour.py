@@ -4,9 +4,9 @@ import cv2
 import jax
 import numpy as np
 import pytest
-
-from floorjax import colour
 from helpers import assert_close
+
+from floorjax.colour import spaces as colour
 
 
 @pytest.fixture(scope="module")

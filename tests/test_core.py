@@ -4,11 +4,27 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
-
-from floorjax import Intrinsics, OccupancyMap, Plane, PointCloud, Pose2, RGBDFrame, fit_plane_lstsq
-from floorjax.camera import back_project, depth_to_points, frame_from_numpy, in_image, pixel_grid, project
 from helpers import assert_close
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from floorjax import (
+    Intrinsics,
+    OccupancyMap,
+    Plane,
+    PointCloud,
+    Pose2,
+    RGBDFrame,
+    fit_plane_lstsq,
+)
+from floorjax.core.camera import (
+    back_project,
+    depth_to_points,
+    frame_from_numpy,
+    in_image,
+    pixel_grid,
+    project,
+)
 
 INTR = Intrinsics(525.0, 525.0, 320.0, 240.0, 64, 48)
 

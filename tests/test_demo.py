@@ -14,8 +14,8 @@ import re
 
 import pytest
 
-from floorjax import demo
 from floorjax.cli import cmd_demo
+from floorjax.demo import run as demo
 
 
 @pytest.fixture(scope="module")

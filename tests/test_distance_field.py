@@ -4,11 +4,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import assert_close
 from scipy import ndimage
 
-from floorjax.distance_field import DistanceField, distance_field, edge_cost, lookup, point_distances, transform_points
-from floorjax.occupancy import OccupancyMap
-from helpers import assert_close
+from floorjax.core.occupancy import OccupancyMap
+from floorjax.localize.distance_field import (
+    DistanceField,
+    distance_field,
+    edge_cost,
+    lookup,
+    point_distances,
+    transform_points,
+)
 
 RES = 0.1
 ORIGIN = (-1.3, 0.7, 0.0)

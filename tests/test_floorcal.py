@@ -5,16 +5,17 @@ from __future__ import annotations
 
 import math
 
+import _rgbd_synth as S
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 import scipy.optimize
-
-import _rgbd_synth as S
-from floorjax import floorcal, synth
-from floorjax.geometry import Plane
 from helpers import assert_close
+
+from floorjax import synth
+from floorjax.core.geometry import Plane
+from floorjax.localize import floorcal
 
 
 def _angle_deg(n1, n2):
@@ -163,7 +164,7 @@ def test_sample_depth_is_exact_on_a_plane():
     """Inverse-depth interpolation reproduces a plane's depth at sub-pixel positions (and skips NaN holes)."""
     intr = S.intrinsics()
     plane = synth.camera_extrinsics_to_floor_plane(0.5, 30.0, 5.0)
-    from floorjax.camera import pixel_grid
+    from floorjax.core.camera import pixel_grid
 
     r = floorcal.rays(pixel_grid(S.H, S.W), intr)
     z = -plane.offset / (r @ plane.normal)

@@ -4,11 +4,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import assert_close
 from scipy.spatial.distance import mahalanobis
 
-from floorjax import gaussians as G
-from floorjax.kmeans import KMeansConfig
-from helpers import assert_close
+from floorjax.colour import gaussians as G
+from floorjax.colour.kmeans import KMeansConfig
 
 N = 300
 

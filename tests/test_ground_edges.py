@@ -3,18 +3,21 @@ true-pose edges of a rendered room against the distance field, selection, jit / 
 
 from __future__ import annotations
 
+import _rgbd_synth as S
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 import scipy.ndimage as ndi
 import shapely
-
-import _rgbd_synth as S
-from floorjax import distance_field as dfm, floorcal, ground_edges as ge, synth
-from floorjax.camera import depth_to_points, project
-from floorjax.pose import Pose2
 from helpers import assert_close
+
+from floorjax import synth
+from floorjax.core.camera import depth_to_points, project
+from floorjax.core.pose import Pose2
+from floorjax.localize import distance_field as dfm
+from floorjax.localize import floorcal
+from floorjax.localize import ground_edges as ge
 
 
 def _open_cfg(**kw):

@@ -11,8 +11,8 @@ import numpy as np
 import pypcd4
 
 from floorjax.cli.main import main
+from floorjax.core.occupancy import OccupancyMap
 from floorjax.io import write_map, write_tum_trajectory
-from floorjax.occupancy import OccupancyMap
 
 
 def _info(capsys, path, *extra):
@@ -82,16 +82,41 @@ def test_info_written_files(capsys, tmp_path, rng):
     assert info["first_frame"]["depth_max_m"] == 1.0
 
 
-def test_info_synth_folder(capsys, tmp_path, monkeypatch):
-    import floorjax.synth as synth
+def _write_tiny_synth_folder(folder, n=3, h=4, w=5):
+    """A valid floorjax-synth folder written by hand (not by the writer under test): n frames of h x w."""
+    import cv2
 
-    (tmp_path / "meta.json").write_text(json.dumps({"kind": "floorjax-synth", "scene": "corridor", "frames": 3}))
-    monkeypatch.setattr(synth, "read_sequence", lambda folder: [None] * 3, raising=False)
-    _, info, _ = _info(capsys, tmp_path)
-    assert info["kind"] == "floorjax-synth" and info["num_frames"] == 3 and info["meta"]["scene"] == "corridor"
-    monkeypatch.delattr(synth, "read_sequence", raising=False)
-    _, info, _ = _info(capsys, tmp_path)
-    assert info["kind"] == "floorjax-synth" and "meta.json only" in info["loaded_with"]
+    from floorjax.core.occupancy import OccupancyMap
+    from floorjax.io import write_map
+
+    folder.mkdir(parents=True, exist_ok=True)
+    frames = []
+    for k in range(n):
+        names = {kind: f"{kind}/{k:06d}.png" for kind in ("rgb", "depth", "floor")}
+        for kind, img in (("rgb", np.full((h, w, 3), 40 * k, np.uint8)), ("depth", np.full((h, w), 1000 + k, np.uint16)),
+                          ("floor", np.full((h, w), 255, np.uint8))):
+            (folder / kind).mkdir(exist_ok=True)
+            cv2.imwrite(str(folder / names[kind]), img)
+        frames.append({**names, "timestamp": 0.1 * k, "pose_xyt": [0.1 * k, 0.0, 0.0], "odometry_xyt": [0.1 * k, 0, 0],
+                       "extrinsics": {"height_m": 0.5, "pitch_deg": 20, "roll_deg": 0, "yaw_deg": 0, "x_m": 0, "y_m": 0},
+                       "floor_plane": [0, -0.94, -0.34, 0.5], "camera_to_world": np.eye(4).tolist()})
+    write_map(folder / "map.yaml", OccupancyMap(np.zeros((6, 7), np.int8), 0.05, np.zeros(3)))
+    meta = {"kind": "floorjax-synth", "version": 1, "scene": "corridor", "depth_scale": 0.001,
+            "intrinsics": {"fx": 5.0, "fy": 5.0, "cx": 2.0, "cy": 1.5, "width": w, "height": h},
+            "camera_extrinsics": frames[0]["extrinsics"], "frames": frames, "files": {"map": "map.yaml"}}
+    (folder / "meta.json").write_text(json.dumps(meta))
+
+
+def test_info_synth_folder(capsys, tmp_path):
+    _write_tiny_synth_folder(tmp_path / "seq", n=3)
+    _, info, _ = _info(capsys, tmp_path / "seq")
+    assert info["kind"] == "floorjax-synth" and info["meta"]["scene"] == "corridor"
+    assert info["num_frames"] == 3 and (info["width"], info["height"]) == (5, 4)
+    assert info["first_frame"]["num_valid"] == 20 and info["first_frame"]["depth_max_m"] == 1.0
+    # a meta.json that claims a frame whose files are missing is an error naming the file, not a partial answer
+    (tmp_path / "seq" / "rgb" / "000002.png").unlink()
+    rc, _, err = _info(capsys, tmp_path / "seq")
+    assert rc == 2 and "000002.png" in err
 
 
 def test_info_errors(capsys, tmp_path, shared_data):

@@ -8,9 +8,8 @@ import cv2
 import numpy as np
 import pytest
 
+from floorjax.core.occupancy import OccupancyMap
 from floorjax.io import read_map, write_map
-from floorjax.occupancy import OccupancyMap
-
 
 # ---------------------------------------------------------------- ROS map_server maps
 
@@ -210,8 +209,13 @@ def test_tum_trajectory_bad_files(tmp_path):
 
 # ---------------------------------------------------------------- PCL tiff pairs
 
-from floorjax.camera import Intrinsics  # noqa: E402
-from floorjax.io import list_pcl_frames, load_pcl_frame, read_depth_factor_xml, read_intrinsics_xml  # noqa: E402
+from floorjax.core.camera import Intrinsics  # noqa: E402
+from floorjax.io import (  # noqa: E402
+    list_pcl_frames,
+    load_pcl_frame,
+    read_depth_factor_xml,
+    read_intrinsics_xml,
+)
 
 
 def test_pcl_intrinsics_xml(shared_data):
@@ -262,7 +266,13 @@ def test_pcl_tiff_bad_files(tmp_path, shared_data):
 
 import pypcd4  # noqa: E402
 
-from floorjax.io import estimate_intrinsics, load_pcd, load_pcd_cloud, load_pcd_frame, unpack_pcl_rgb  # noqa: E402
+from floorjax.io import (  # noqa: E402
+    estimate_intrinsics,
+    load_pcd,
+    load_pcd_cloud,
+    load_pcd_frame,
+    unpack_pcl_rgb,
+)
 
 ORGANIZED = ["five_people", "office1", "table_scene_mug_stereo_textured"]
 

@@ -4,10 +4,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import assert_close
 from sklearn.cluster import KMeans
 
-from floorjax import gaussians as G, kmeans as K
-from helpers import assert_close
+from floorjax.colour import gaussians as G
+from floorjax.colour import kmeans as K
 
 
 @pytest.fixture(scope="module")

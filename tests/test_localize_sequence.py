@@ -9,16 +9,16 @@ from __future__ import annotations
 import json
 import shutil
 
+import _rgbd_synth as S
 import jax
 import numpy as np
 import pytest
+from helpers import assert_close
 
-import _rgbd_synth as S
 from floorjax import synth
-from floorjax.cli._localize_sequence import floor_calibration, odometry_increments
 from floorjax.cli.main import main
 from floorjax.io import read_tum_trajectory
-from helpers import assert_close
+from floorjax.localize.sequence import floor_calibration, odometry_increments
 
 T = 8
 # the CARMEN path's JSON keys (floorjax/cli/cmd_localize.py docstring)

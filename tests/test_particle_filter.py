@@ -5,14 +5,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
-
-from floorjax import particle_filter as pf
-from floorjax.distance_field import distance_field
-from floorjax.edges_types import EdgePoints
-from floorjax.occupancy import OccupancyMap
-from floorjax.pose import Pose2
 from helpers import assert_close
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from floorjax.core.occupancy import OccupancyMap
+from floorjax.core.pose import Pose2
+from floorjax.localize import particle_filter as pf
+from floorjax.localize.distance_field import distance_field
+from floorjax.localize.edges import EdgePoints
 
 RES = 0.05
 
@@ -119,7 +120,7 @@ def test_chunked_cost_equals_unchunked(room, rng):
         assert_close(chunked[0], full[0], atol=1e-4)
         assert_close(chunked[1], full[1], atol=1e-4)
     # the cost is eq. 2: the L1 sum of distance-field values of the valid points
-    from floorjax.distance_field import edge_cost
+    from floorjax.localize.distance_field import edge_cost
     assert_close(full[1][:5], [edge_cost(room["field"], p, e.xy, e.valid) for p in poses[:5]], atol=1e-4)
 
 

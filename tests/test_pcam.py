@@ -10,9 +10,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-
-from floorjax import pcam
 from helpers import assert_close
+
+from floorjax.pcam import detector as pcam
 
 SMALL = dict(size=(40, 60), grid=(6, 4))  # small shapes: fast compiles
 

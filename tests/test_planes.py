@@ -11,9 +11,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from floorjax import planes as P
-from floorjax import ransac as R
-from floorjax.geometry import Plane, PointCloud
+from floorjax.core.geometry import Plane, PointCloud
+from floorjax.depth import planes as P
+from floorjax.depth import ransac as R
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
 
@@ -111,8 +111,8 @@ def test_priors_and_stopping():
 def real(shared_data):
     from _floor_truth import floor_truth, real_frames
 
-    from floorjax.camera import frame_from_numpy
     from floorjax.cli.cmd_planes import run_planes
+    from floorjax.core.camera import frame_from_numpy
 
     out = {}
     for name, rgb, depth, intr in real_frames(shared_data):

@@ -12,8 +12,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from floorjax import ransac as R
-from floorjax.geometry import Plane, PointCloud
+from floorjax.core.geometry import Plane, PointCloud
+from floorjax.depth import ransac as R
 
 N = 256  # one capacity for the synthetic clouds: one compilation per config
 CFG = R.RansacConfig(distance=0.02, num_hypotheses=200)

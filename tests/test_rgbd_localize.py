@@ -3,14 +3,18 @@ filter; the mount against the synthetic rig; vmap == loop."""
 
 from __future__ import annotations
 
+import _rgbd_synth as S
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-
-import _rgbd_synth as S
-from floorjax import distance_field as dfm, floorcal, particle_filter as pf, rgbd_localize as rl, synth
 from helpers import assert_close
+
+from floorjax import synth
+from floorjax.localize import distance_field as dfm
+from floorjax.localize import floorcal
+from floorjax.localize import particle_filter as pf
+from floorjax.localize import rgbd as rl
 
 T = 20
 

@@ -6,15 +6,22 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from _colour_scene import corridor
+from helpers import assert_close
 from sklearn.metrics import f1_score, jaccard_score, precision_score, recall_score
 
-from floorjax import metrics, segment as S
-from floorjax.camera import RGBDFrame, project
-from floorjax.floormap import FloorMapConfig, pixels_to_plane
-from floorjax.geometry import Plane
-from floorjax.roi import ROI_NO_FLOOR, ROI_NO_WALLS, ROI_OK, RoiConfig, region_of_interest
-from helpers import assert_close
-from _colour_scene import corridor
+from floorjax.colour import segment as S
+from floorjax.colour.floormap import FloorMapConfig, pixels_to_plane
+from floorjax.colour.roi import (
+    ROI_NO_FLOOR,
+    ROI_NO_WALLS,
+    ROI_OK,
+    RoiConfig,
+    region_of_interest,
+)
+from floorjax.core import metrics
+from floorjax.core.camera import RGBDFrame, project
+from floorjax.core.geometry import Plane
 
 CFG = S.SegmentConfig(space="lab", threshold=3.5, erode=1, stride=1, min_points=4.0,
                       map=FloorMapConfig(rows=200, cols=80, resolution=0.05, x_min=-2.0, y_min=0.0))
@@ -158,7 +165,7 @@ def test_jit_equals_eager(scene, getkey):
     # the loop-free stages op by op against their jitted versions (the full pipeline is jitted everywhere else)
     frame, floor, walls, _ = scene
     seg = SEG(getkey(), frame, floor, walls, CFG)
-    from floorjax import colour
+    from floorjax.colour import spaces as colour
 
     feats = colour.features(frame.rgb, CFG.space)
     a = jax.jit(S.label_frame)(feats, seg.gaussians, seg.roi.mask, CFG)
@@ -226,7 +233,7 @@ def test_sequence_learning(scene, getkey):
     frame, floor, walls, truth = scene
     frames = jax.tree_util.tree_map(lambda x: jnp.stack([x, x, x]), frame)
     floors = jax.tree_util.tree_map(lambda x: jnp.stack([x, x, x]), floor)
-    from floorjax.gaussians import ModelConfig
+    from floorjax.colour.gaussians import ModelConfig
 
     st, info = jax.jit(S.segment_sequence)(getkey(), frames, floors, walls, CFG, ModelConfig(capacity=6))
     assert info.labels.shape == (3,) + truth.shape
@@ -238,10 +245,10 @@ def test_sequence_learning(scene, getkey):
 
 
 def test_bounding_walls_and_floor_refinement(scene):
-    from floorjax.roi import bounding_walls
+    from floorjax.colour.roi import bounding_walls
 
     frame, floor, walls, truth = scene
-    from floorjax.camera import depth_to_points
+    from floorjax.core.camera import depth_to_points
 
     xyz = np.asarray(depth_to_points(frame.depth, frame.intrinsics)[0]).reshape(-1, 3)
     fl = jnp.asarray(truth.reshape(-1) & np.isfinite(np.asarray(frame.depth)).reshape(-1))

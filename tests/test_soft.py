@@ -1,5 +1,5 @@
-"""Soft decisions: limits of the hard rules (PCAM FM, Mahalanobis labels from floorjax.pcam / floorjax.gaussians),
-soft scores vs floorjax.metrics, x64 gradients vs finite differences, finite gradients at +inf values, and the
+"""Soft decisions: limits of the hard rules (PCAM FM, Mahalanobis labels from floorjax.pcam.detector / floorjax.colour.gaussians),
+soft scores vs floorjax.core.metrics, x64 gradients vs finite differences, finite gradients at +inf values, and the
 gradient-tuned threshold vs the best threshold of a hard sweep."""
 
 from __future__ import annotations
@@ -7,10 +7,12 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
-
-from floorjax import gaussians, metrics, pcam
-from floorjax.calibrate import soft
 from helpers import assert_close
+
+from floorjax.calibrate import soft
+from floorjax.colour import gaussians
+from floorjax.core import metrics
+from floorjax.pcam import detector as pcam
 
 
 def _two_class(rng, n=3000):

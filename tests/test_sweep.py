@@ -456,7 +456,7 @@ def _pcam_inputs(n=4, h=40, w=60, seed=3):
 
 
 def _cell_truth_numpy(mask, known, cfg):
-    from floorjax import pcam
+    from floorjax.pcam import detector as pcam
 
     my, mx, h0, h1 = pcam.fused_weights(mask.shape, cfg.size, cfg.grid)
     kf = my @ known[h0:h1].astype(np.float64) @ mx.T
@@ -465,7 +465,7 @@ def _cell_truth_numpy(mask, known, cfg):
 
 
 def test_pcam_stage_matches_pcam_functions():
-    from floorjax import pcam
+    from floorjax.pcam import detector as pcam
     from floorjax.sweep import stages
 
     frames = _pcam_inputs()
@@ -491,7 +491,7 @@ def test_pcam_stage_matches_pcam_functions():
 
 
 def test_pcam_stage_independent_frames_and_bad_grid():
-    from floorjax import pcam
+    from floorjax.pcam import detector as pcam
     from floorjax.sweep import stages
 
     frames = _pcam_inputs(n=3)
@@ -515,7 +515,7 @@ def test_pcam_stage_independent_frames_and_bad_grid():
 
 
 def test_colour_stage_matches_segment_sweep_frame():
-    from floorjax import segment as S
+    from floorjax.colour import segment as S
     from floorjax.sweep import stages
 
     rng = np.random.default_rng(5)
@@ -557,10 +557,10 @@ def test_colour_stage_matches_segment_sweep_frame():
 
 
 def test_localize_stage_matches_particle_filter_steps():
-    from floorjax import particle_filter as pf
-    from floorjax.distance_field import distance_field
-    from floorjax.edges_types import EdgePoints
-    from floorjax.occupancy import OccupancyMap
+    from floorjax.core.occupancy import OccupancyMap
+    from floorjax.localize import particle_filter as pf
+    from floorjax.localize.distance_field import distance_field
+    from floorjax.localize.edges import EdgePoints
     from floorjax.sweep import stages
 
     grid_map = np.zeros((30, 30), np.int8)
@@ -614,8 +614,9 @@ def test_tour_notebook_executes(tmp_path, monkeypatch):
 
 
 def test_cli_pcam_sweep_resume_and_bad_input(tmp_path, capsys):
-    import cv2
     import json
+
+    import cv2
 
     from floorjax.cli.main import main
 
@@ -640,7 +641,7 @@ def test_cli_pcam_sweep_resume_and_bad_input(tmp_path, capsys):
     table = sweep.Table.read_csv(out)
     assert table.columns == ("config", "frame", "threshold", "rule", "size", "grid", "metric", "value")
     # the same sweep from Python gives the same rows
-    from floorjax import pcam
+    from floorjax.pcam import detector as pcam
     from floorjax.sweep import stages
 
     frames = [stages.pcam_frame(cv2.cvtColor(cv2.imread(str(imgs / f"f{i}.png")), cv2.COLOR_BGR2RGB))

@@ -13,17 +13,34 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import assert_close
 
-from floorjax.camera import back_project, pixel_grid
-from floorjax.pose import Pose2
+from floorjax.core.camera import back_project, pixel_grid
+from floorjax.core.pose import Pose2
 from floorjax.synth import (
-    LABEL_CEILING, LABEL_FLOOR, LABEL_OBSTACLE, LABEL_WALL, CameraExtrinsics, OdometryNoise, RenderConfig,
-    build_scene, camera_extrinsics_to_floor_plane, camera_to_world, depth_sigma, floor_plane_to_camera_extrinsics,
-    kinect_intrinsics, make_scene, make_sequence, noisy_odometry, occupancy_map, read_sequence,
-    render_frame, rotation_to_quaternion, write_sequence,
+    LABEL_CEILING,
+    LABEL_FLOOR,
+    LABEL_OBSTACLE,
+    LABEL_WALL,
+    CameraExtrinsics,
+    OdometryNoise,
+    RenderConfig,
+    build_scene,
+    camera_extrinsics_to_floor_plane,
+    camera_to_world,
+    depth_sigma,
+    floor_plane_to_camera_extrinsics,
+    kinect_intrinsics,
+    make_scene,
+    make_sequence,
+    noisy_odometry,
+    occupancy_map,
+    read_sequence,
+    render_frame,
+    rotation_to_quaternion,
+    write_sequence,
 )
 from floorjax.synth.sequence import _path_poses_jit, _render_frames_jit
-from helpers import assert_close
 
 SMALL = kinect_intrinsics(80, 60)
 EXTR = CameraExtrinsics(0.6, 20.0, 1.5)
@@ -273,7 +290,8 @@ def test_box_and_cylinder_depth_match_analytic_geometry():
 
 def test_occupancy_map_is_exact(room):
     shapely = pytest.importorskip("shapely")
-    from shapely.geometry import Point, Polygon, box as sbox
+    from shapely.geometry import Point, Polygon
+    from shapely.geometry import box as sbox
 
     assert int(shapely.__version__.split('.')[0]) >= 2
 

@@ -7,8 +7,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from floorjax import voxel as V
-from floorjax.geometry import PointCloud
+from floorjax.core.geometry import PointCloud
+from floorjax.depth import voxel as V
 
 voxel_jit = jax.jit(V.voxel_down_sample)
 

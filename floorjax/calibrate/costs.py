@@ -7,7 +7,7 @@ Observes height, pitch and roll only.
 (b) **Map alignment**: for a sequence of ``t`` frames with known robot poses, camera-frame points that lie on
 mapped structure (ground edges, the feet and faces of walls and obstacles) are mapped through the extrinsics and
 the pose into the world, ``p_w = T_world_robot(pose) T_robot_cam(extr) p_cam``, and their ``(x, y)`` is looked up
-in the map's distance field (bilinear, :func:`floorjax.distance_field.lookup`, eq. 2 of paper 002): the residual
+in the map's distance field (bilinear, :func:`floorjax.localize.distance_field.lookup`, eq. 2 of paper 002): the residual
 is that distance (m), summed over frames. Observes yaw and the x/y offset (and, weakly, the others).
 
 Robust losses act through the residuals so that least squares minimises ``sum rho(r_i)``: the robust residual is
@@ -24,13 +24,17 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Bool, Float
 
-import numpy as np
-
-from ..distance_field import DistanceField, distance_field, lookup, transform_points
-from ..occupancy import FREE, OCCUPIED, OccupancyMap
-from .params import CalibParams, camera_to_robot, floor_plane
+from floorjax.calibrate.params import CalibParams, camera_to_robot, floor_plane
+from floorjax.core.occupancy import FREE, OCCUPIED, OccupancyMap
+from floorjax.localize.distance_field import (
+    DistanceField,
+    distance_field,
+    lookup,
+    transform_points,
+)
 
 LOSSES = ("linear", "huber", "cauchy", "support")
 SUPPORT_BELOW_WEIGHT = 3.0  #: "support" loss: weight of a point below the floor relative to one above it
@@ -123,7 +127,7 @@ def points_to_world(params: CalibParams, pose_xyt: Float[Array, "3"], points: Fl
 def signed_distance_field(omap: OccupancyMap, *, max_distance: float = 1.0) -> DistanceField:
     """Host side: a *signed* distance to the occupied cells' boundary (m), for the map-alignment cost.
 
-    Built from two :func:`floorjax.distance_field.distance_field` transforms (the map, and its complement):
+    Built from two :func:`floorjax.localize.distance_field.distance_field` transforms (the map, and its complement):
     a free cell centre holds ``D_occ - res/2`` (>= 0), an occupied one ``-(D_free - res/2)`` (<= 0), so the
     bilinear lookup is 0 on the boundary between free and occupied cells and the residual pulls a point onto the
     surface from either side (an unsigned field is flat inside obstacles and puts its zeros on occupied cell
@@ -150,7 +154,7 @@ def map_residuals(params: CalibParams, obs: MapObservations, field: DistanceFiel
     """Cost (b) as a residual vector ``(t * n,)``: robust distance-field values (m) of the mapped points.
 
     ``field`` is a :class:`DistanceField`: preferably :func:`signed_distance_field` (zero on the obstacle
-    surfaces); the unsigned :func:`floorjax.distance_field.distance_field` also works (zeros on occupied cell
+    surfaces); the unsigned :func:`floorjax.localize.distance_field.distance_field` also works (zeros on occupied cell
     centres). Points off the map cost ``field.max_distance`` (constant, zero gradient); invalid points 0.
     ``loss`` is static.
     """

@@ -1,6 +1,6 @@
 """Calibration parameters of a camera mounted on a robot, and the closed-form floor plane they imply.
 
-Conventions are those of :mod:`floorjax.synth.rig` (one definition of the mount geometry in the package): the
+Conventions are those of :mod:`floorjax.core.mount` (one definition of the mount geometry in the package): the
 camera centre sits at ``(x, y, height)`` in the robot frame (x forward, y left, z up, metres) and its rotation is
 ``R_robot_cam = Rz(yaw) @ Ry(pitch) @ R_BASE @ Rz(roll)``; ``pitch > 0`` looks down, ``yaw > 0`` turns left,
 ``roll > 0`` dips the image-right side towards the floor. :class:`CalibParams` holds the same six numbers as
@@ -21,8 +21,8 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from ..geometry import Plane
-from ..synth import rig
+from floorjax.core import mount as rig
+from floorjax.core.geometry import Plane
 
 FIELDS = ("height", "pitch", "roll", "yaw", "x", "y")
 #: names of the same fields in :class:`floorjax.synth.CameraExtrinsics` (degrees for the angles)
@@ -98,12 +98,12 @@ class CalibParams(eqx.Module):
 
 def _as_extrinsics(p: CalibParams) -> rig.CameraExtrinsics:
     """The same mount as a :class:`CameraExtrinsics` **without** its float32 converter (``tree_at`` replaces the
-    leaves), so :func:`floorjax.synth.rig.camera_to_robot` runs in the caller's dtype and stays differentiable."""
+    leaves), so :func:`floorjax.core.mount.camera_to_robot` runs in the caller's dtype and stays differentiable."""
     return eqx.tree_at(lambda e: tuple(getattr(e, k) for k in EXTRINSICS_FIELDS), rig.CameraExtrinsics(), p.degrees())
 
 
 def camera_to_robot(p: CalibParams) -> Float[Array, "*b 4 4"]:
-    """``T_robot_cam`` (camera-frame points -> robot frame), :func:`floorjax.synth.rig.camera_to_robot`."""
+    """``T_robot_cam`` (camera-frame points -> robot frame), :func:`floorjax.core.mount.camera_to_robot`."""
     return rig.camera_to_robot(_as_extrinsics(p))
 
 
@@ -111,7 +111,7 @@ def floor_plane(p: CalibParams) -> Plane:
     """The floor in the camera frame implied by the extrinsics: ``Plane(R_robot_cam^T e_z, height)``.
 
     Equals :func:`floorjax.synth.camera_extrinsics_to_floor_plane` (tested) but keeps the dtype; independent of
-    yaw, x and y. Returns a :class:`~floorjax.geometry.Plane` with normal ``(*b, 3)`` (unit, up) and offset ``(*b)``.
+    yaw, x and y. Returns a :class:`~floorjax.core.geometry.Plane` with normal ``(*b, 3)`` (unit, up) and offset ``(*b)``.
     """
     r = camera_to_robot(p)[..., :3, :3]
     return Plane(r[..., 2, :], jnp.broadcast_to(p.height, r.shape[:-2]))

@@ -23,11 +23,15 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float
 
-from ..camera import Intrinsics, depth_to_points
-from ..distance_field import DistanceField
-from .costs import MapObservations, point_plane_distances
-from .params import CalibParams
-from .solve import CalibResult, calibrate_map, calibrate_plane_annealed
+from floorjax.calibrate.costs import MapObservations, point_plane_distances
+from floorjax.calibrate.params import CalibParams
+from floorjax.calibrate.solve import (
+    CalibResult,
+    calibrate_map,
+    calibrate_plane_annealed,
+)
+from floorjax.core.camera import Intrinsics, depth_to_points
+from floorjax.localize.distance_field import DistanceField
 
 COSTS = ("plane", "map")
 
@@ -114,7 +118,7 @@ def grid_initial_guess(points: Float[Array, "n 3"], valid: Bool[Array, " n"], *,
 
     Default grid: heights 0.2..1.6 m every 5 cm, pitches -10..60 degrees every 2.5 degrees.
     """
-    from .costs import robust_loss
+    from floorjax.calibrate.costs import robust_loss
 
     hs = jnp.arange(0.2, 1.6001, 0.05) if heights is None else jnp.asarray(heights)
     ps = jnp.arange(-10.0, 60.001, 2.5) if pitches_deg is None else jnp.asarray(pitches_deg)

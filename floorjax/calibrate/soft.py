@@ -5,7 +5,7 @@ Hard rules (PCAM eq. 3 of paper 000: floor where ``t > p``; Mahalanobis labels o
 ``d < t``) have zero gradient in ``t`` almost everywhere. Their soft versions replace the step by a sigmoid,
 ``P(floor) = sigmoid((t - v) / tau)`` with a temperature ``tau`` (same unit as the values: PCAM percent,
 Mahalanobis units), and the confusion counts by their expectations (``tp = sum m y P``, ``fp = sum m (1-y) P``,
-``fn = sum m y (1-P)``), so the F-score ``2 tp / (2 tp + fp + fn)`` (:func:`floorjax.metrics.from_counts`)
+``fn = sum m y (1-P)``), so the F-score ``2 tp / (2 tp + fp + fn)`` (:func:`floorjax.core.metrics.from_counts`)
 becomes smooth in ``t`` (and ``tau``). As ``tau -> 0`` the soft scores tend to the hard ones.
 
 Values may be ``+inf`` (a pixel outside the ROI, never floor): they are replaced by a large finite value before
@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import optimistix as optx
 from jaxtyping import Array, Bool, Float, Int
 
-from .. import metrics
+from floorjax.core import metrics
 
 _BIG = 1e30
 
@@ -37,13 +37,13 @@ def soft_below(values: Float[Array, "*s"], threshold, tau) -> Float[Array, "*s"]
 
 def soft_pcam_floor(pcam: Float[Array, "*s"], threshold, tau) -> Float[Array, "*s"]:
     """Soft PCAM filtered matrix (eq. 3, paper 000): ``P(floor) = sigmoid((t - p) / tau)`` for PCAM values ``p``
-    (percent, e.g. :attr:`floorjax.pcam.Detection.pcam`; without the hard ``connect`` flood fill)."""
+    (percent, e.g. :attr:`floorjax.pcam.detector.Detection.pcam`; without the hard ``connect`` flood fill)."""
     return soft_below(pcam, threshold, tau)
 
 
 def soft_labels(distance: Float[Array, "*s"], threshold, tau) -> Float[Array, "*s"]:
     """Soft Mahalanobis labels (section 2.6, paper 001): ``P(floor) = sigmoid((t - d) / tau)`` for minimum
-    Mahalanobis distances ``d`` (e.g. :func:`floorjax.gaussians.min_mahalanobis`; ``+inf`` outside the ROI)."""
+    Mahalanobis distances ``d`` (e.g. :func:`floorjax.colour.gaussians.min_mahalanobis`; ``+inf`` outside the ROI)."""
     return soft_below(distance, threshold, tau)
 
 
@@ -64,7 +64,7 @@ def soft_f(values, truth, mask, threshold, tau) -> Float[Array, ""]:
 
 
 def hard_f(values, truth, mask, threshold) -> Float[Array, ""]:
-    """The hard F-score of ``values < threshold`` (:func:`floorjax.metrics.scores`)."""
+    """The hard F-score of ``values < threshold`` (:func:`floorjax.core.metrics.scores`)."""
     m = jnp.ones(jnp.shape(values), bool) if mask is None else jnp.asarray(mask)
     return metrics.scores(jnp.asarray(values) < threshold, jnp.asarray(truth), m).f
 
@@ -78,7 +78,7 @@ class SweepBest(NamedTuple):
 
 
 def hard_sweep(values, truth, mask, thresholds: Float[Array, " k"]) -> SweepBest:
-    """Hard F-score at every threshold (:func:`floorjax.metrics.scores_by_threshold`) and the best one."""
+    """Hard F-score at every threshold (:func:`floorjax.core.metrics.scores_by_threshold`) and the best one."""
     m = jnp.ones(jnp.shape(values), bool) if mask is None else jnp.asarray(mask)
     f = metrics.scores_by_threshold(values, thresholds, truth, m).f
     i = jnp.argmax(f)

@@ -21,8 +21,13 @@ import jax.numpy as jnp
 import optimistix as optx
 from jaxtyping import Array, Bool, Float, Int
 
-from .costs import MapObservations, half_sq, joint_residuals, plane_residuals
-from .params import FIELDS, PLANE_FIELDS, CalibParams
+from floorjax.calibrate.costs import (
+    MapObservations,
+    half_sq,
+    joint_residuals,
+    plane_residuals,
+)
+from floorjax.calibrate.params import FIELDS, PLANE_FIELDS, CalibParams
 
 SOLVERS = ("lm", "gn", "bfgs")
 
@@ -209,7 +214,7 @@ def calibrate_map(init: CalibParams, floor_points, floor_valid, obs: MapObservat
     Args:
       init: initial guess; floor_points ``(n, 3)`` / floor_valid ``(n,)``: camera-frame floor points of any frames
         (the floor is the same plane in every frame); obs: :class:`MapObservations`; field: the map's
-        :class:`~floorjax.distance_field.DistanceField`; free: static field names.
+        :class:`~floorjax.localize.distance_field.DistanceField`; free: static field names.
     """
     dt = floor_points.dtype
     args = _JointArgs(floor_points, floor_valid, obs, field, jnp.asarray(plane_scale, dt), jnp.asarray(map_scale, dt),

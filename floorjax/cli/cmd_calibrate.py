@@ -42,10 +42,13 @@ def run(args) -> int:
     import numpy as np
 
     from floorjax.calibrate import CalibParams, result_message, signed_distance_field
-    from floorjax.calibrate.sequence import calibrate_depth_sequence, depth_points, grid_initial_guess
-    from floorjax.synth import read_sequence
-
-    from ._common import emit_json, parse_floats
+    from floorjax.calibrate.sequence import (
+        calibrate_depth_sequence,
+        depth_points,
+        grid_initial_guess,
+    )
+    from floorjax.cli._common import emit_json, parse_floats
+    from floorjax.io.synth_folder import read_sequence
 
     if args.stride < 1:
         raise ValueError(f"--stride: expected >= 1, got {args.stride}")

@@ -17,8 +17,8 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
-    from ..demo import run_demo
-    from ._common import emit_json
+    from floorjax.cli._common import emit_json
+    from floorjax.demo.run import run_demo
 
     path, failed, summary = run_demo(args.out, args.data, seed=args.seed, quick=args.quick)
     if args.json:

@@ -161,19 +161,12 @@ def describe_tum_sequence(folder: Path) -> dict:
 
 
 def describe_synth(folder: Path, meta: dict) -> dict:
-    info = {"kind": "floorjax-synth", "meta": meta}
-    try:
-        from floorjax.synth import read_sequence  # written by the synthetic-data stage
-    except ImportError:
-        info["loaded_with"] = "meta.json only (floorjax.synth.read_sequence is not available)"
-        return info
+    from floorjax.io.synth_folder import read_sequence
+
     seq = read_sequence(folder)
-    info["loaded_with"] = "floorjax.synth.read_sequence"
-    try:
-        info["num_frames"] = len(seq)
-    except TypeError:
-        pass
-    return info
+    return {"kind": "floorjax-synth", "meta": meta, "num_frames": len(seq), "width": seq.intrinsics.width,
+            "height": seq.intrinsics.height, "intrinsics": _intr(seq.intrinsics),
+            "first_frame": _depth_stats(seq.depth[0]) if len(seq) else None}
 
 
 def describe_folder(folder: Path) -> dict:
@@ -251,7 +244,7 @@ def _print_text(info: dict, indent: str = "") -> None:
 
 
 def run(args) -> int:
-    from ._common import emit_json
+    from floorjax.cli._common import emit_json
 
     info = describe(args.path)
     if args.json:

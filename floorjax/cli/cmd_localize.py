@@ -1,7 +1,7 @@
 """``floorjax localize LOG_OR_FOLDER [--map MAP.yaml] [--particles N] [--init track|box|global] [--start K] [--updates N]
 [--weight robust|likelihood|inverse] [--seed S] [--trajectory OUT.txt] [--json]``.
 
-Runs the ground-edge particle filter on a CARMEN log with the protocol of :mod:`floorjax.carmen`: map built from
+Runs the ground-edge particle filter on a CARMEN log with the protocol of :mod:`floorjax.localize.carmen`: map built from
 the scans at their corrected poses (unless ``--map``), edge observations = laser end points within +-28.5 degrees
 and 0.6-3.5 m (at most 64), odometry = corrected relative motion plus seeded odometry-model noise (alphas 0.05,
 seed ``--seed``). ``--start K`` begins at scan K (track: Gaussian around the true pose, box: uniform 4 x 4 m and
@@ -11,7 +11,7 @@ JSON: ``{"ate_rmse_m", "max_error_m", "final_error_m", "final_heading_error_deg"
 "updates", "particles"}`` (converged = final position error < 0.3 m, heading error < 5 degrees and weighted RMS
 spread < 0.5 m).
 
-A folder written by ``floorjax synth`` runs the RGB-D pipeline instead (:mod:`floorjax.cli._localize_sequence`):
+A folder written by ``floorjax synth`` runs the RGB-D pipeline instead (:mod:`floorjax.localize.sequence`):
 floor calibration from frame 0 (its chessboard when there is one, else its recorded floor plane), ground edges
 of every depth frame, the filter against the folder's map with its recorded odometry; ``--start``/``--updates``
 count frames, ``--seed`` seeds the filter and the front end (the odometry noise is the folder's), ``--map`` does
@@ -45,7 +45,7 @@ def add_arguments(parser) -> None:
 
 def config_for(weight: str):
     """The filter configuration for each ``--weight`` (:meth:`PFConfig.for_weight`)."""
-    from floorjax import particle_filter as pf
+    from floorjax.localize import particle_filter as pf
 
     return pf.PFConfig.for_weight(weight)
 
@@ -53,9 +53,9 @@ def config_for(weight: str):
 def run(args) -> int:
     import jax
 
-    from floorjax import carmen
-    from floorjax import particle_filter as pf
     from floorjax.io import read_carmen, read_map
+    from floorjax.localize import carmen
+    from floorjax.localize import particle_filter as pf
 
     path = Path(args.log)
     if path.is_dir():
@@ -84,9 +84,8 @@ def run(args) -> int:
 
 def _run_folder(args, path: Path) -> int:
     """The folder branch: the RGB-D pipeline of :mod:`._localize_sequence`, then the same report."""
-    from floorjax import particle_filter as pf
-
-    from ._localize_sequence import localize_folder
+    from floorjax.localize import particle_filter as pf
+    from floorjax.localize.sequence import localize_folder
 
     if args.map:
         raise ValueError(f"--map: a sequence folder brings its own map (map.yaml); got --map {args.map} with {path}")
@@ -102,9 +101,9 @@ def _run_folder(args, path: Path) -> int:
 
 def _report(args, info, truth: np.ndarray, timestamps: np.ndarray, n: int, header: list[str]) -> int:
     """Errors against ``truth (n, 3)``, convergence, the JSON object or text lines, and ``--trajectory``."""
-    from floorjax import carmen
-    from floorjax import particle_filter as pf
     from floorjax.io import write_tum_trajectory
+    from floorjax.localize import carmen
+    from floorjax.localize import particle_filter as pf
 
     est = np.asarray(info.estimate, np.float64)
     err = carmen.trajectory_errors(est, truth)
@@ -122,7 +121,7 @@ def _report(args, info, truth: np.ndarray, timestamps: np.ndarray, n: int, heade
     if args.trajectory:
         write_tum_trajectory(args.trajectory, timestamps, est)
     if args.json:
-        from ._common import emit_json
+        from floorjax.cli._common import emit_json
 
         emit_json(out)
     else:

@@ -11,13 +11,12 @@ images found inside a directory (e.g. the depth tiffs next to the colour ones) a
 
 from __future__ import annotations
 
-import dataclasses
 import sys
 from pathlib import Path
 
 import numpy as np
 
-from ._common import atomic_write_image, emit_json, parse_size
+from floorjax.cli._common import atomic_write_image, emit_json, parse_size
 
 NAME = "pcam"
 HELP = "PCAM monocular floor detection with adaptive threshold and avoidance commands (paper 000)"
@@ -77,7 +76,7 @@ def _overlay(rgb, filtered, cfg):
     """The image (BGR for writing) with the bottom-half cells tinted: floor green, not floor red."""
     h, w = rgb.shape[:2]
     bgr = rgb[..., ::-1].astype(np.float32)
-    from floorjax.pcam import cell_edges
+    from floorjax.pcam.detector import cell_edges
 
     size_r, size_c = cfg.size
     top = size_r // 2
@@ -102,7 +101,8 @@ def run(args) -> int:
     import jax
     import jax.numpy as jnp
 
-    from floorjax import avoidance, pcam
+    from floorjax.pcam import avoidance
+    from floorjax.pcam import detector as pcam
 
     size = parse_size(args.size, "--size")
     grid = parse_size(args.grid, "--grid")

@@ -46,17 +46,16 @@ def add_arguments(p) -> None:
 
 def load_input(args):
     """``(PointCloud, source description)`` from the CLI arguments (host side; ValueError on bad input)."""
-    from floorjax.geometry import PointCloud
+    from floorjax.cli._common import load_rgbd_args
+    from floorjax.core.geometry import PointCloud
 
-    from ._inputs import load_input as load
-
-    data, source = load(args.input, args, allow_unorganized=True)
+    data, source = load_rgbd_args(args.input, args, allow_unorganized=True)
     return (data if isinstance(data, PointCloud) else data.to_cloud()), source
 
 
 def _prior(args):
     from floorjax.cli._common import parse_floats
-    from floorjax.planes import up_from_gravity, up_from_pitch
+    from floorjax.depth.planes import up_from_gravity, up_from_pitch
 
     if args.gravity is not None:
         g = np.asarray(parse_floats(args.gravity, 3, "--gravity"), np.float32)
@@ -74,11 +73,10 @@ def _prior(args):
 def _jitted():
     """Module-level jitted stages, so repeated calls (tests, several inputs) reuse compilations."""
     import jax
-    import jax.numpy as jnp
 
-    from floorjax import planes as P
-    from floorjax import ransac as R
-    from floorjax import voxel as V
+    from floorjax.depth import planes as P
+    from floorjax.depth import ransac as R
+    from floorjax.depth import voxel as V
 
     def refine_all(planes, cloud, rcfg):
         # each plane: 10 rounds of TLS on the full-resolution points within its threshold (a fixed point; the
@@ -95,7 +93,7 @@ def _jitted():
 def run_planes(cloud, *, voxel=0.03, distance=0.02, hypotheses=1000, max_planes=6, min_inliers=100, up=None,
                range_aware=True, seed=0, capacity=None):
     """The whole command as a function: returns ``(JSON-ready dict, extra)`` with extra ``floor_index``, ``up``,
-    ``up_source`` and the classified :class:`~floorjax.planes.FloorResult` as ``result``.
+    ``up_source`` and the classified :class:`~floorjax.depth.planes.FloorResult` as ``result``.
 
     ``capacity`` (static): the voxel cloud is cut to this many rows (default ``num_voxels`` rounded up to a
     multiple of 4096); a fixed value lets several inputs share one compilation.
@@ -103,9 +101,9 @@ def run_planes(cloud, *, voxel=0.03, distance=0.02, hypotheses=1000, max_planes=
     import jax
     import jax.numpy as jnp
 
-    from floorjax import planes as P
-    from floorjax import ransac as R
-    from floorjax import voxel as V
+    from floorjax.depth import planes as P
+    from floorjax.depth import ransac as R
+    from floorjax.depth import voxel as V
 
     for name, v, lo in (("--voxel", voxel, 0.0), ("--distance", distance, 1e-9)):
         if not (np.isfinite(v) and v >= lo):

@@ -5,14 +5,13 @@ INPUT is an organized RGB-D frame: an organized ``.pcd`` (x y z rgb/rgba), a PCL
 (``rgb.txt``, ``--frame``); or ``--rgb --depth --intrinsics``.
 
 Depth teaches the model, the plane and the ROI but never labels a pixel itself: the floor plane and the walls
-come from RANSAC (:mod:`floorjax.planes`), the floor pixels seen by depth teach the colour model, and the mask is
+come from RANSAC (:mod:`floorjax.depth.planes`), the floor pixels seen by depth teach the colour model, and the mask is
 the colour model's labels inside the ROI. The reported precision / recall / F / IoU compare that mask with the
-floor labelled by depth (points on the floor plane, :func:`floorjax.planes.floor_mask`) on the pixels that have
+floor labelled by depth (points on the floor plane, :func:`floorjax.depth.planes.floor_mask`) on the pixels that have
 depth: the paper's protocol, so they measure the colour model.
 """
 
 from __future__ import annotations
-
 
 import numpy as np
 
@@ -53,15 +52,15 @@ def add_arguments(p) -> None:
 
 def load_frame(input_path, args):
     """``(RGBDFrame, source)`` from INPUT or ``--rgb/--depth/--intrinsics`` (host side; ValueError on bad input)."""
-    from ._inputs import load_input
+    from floorjax.cli._common import load_rgbd_args
 
-    return load_input(input_path, args)
+    return load_rgbd_args(input_path, args)
 
 
 def make_config(args, space: str | None = None):
-    """The :class:`floorjax.segment.SegmentConfig` from the CLI options (validated)."""
-    from floorjax import segment as S
-    from floorjax.floormap import FloorMapConfig
+    """The :class:`floorjax.colour.segment.SegmentConfig` from the CLI options (validated)."""
+    from floorjax.colour import segment as S
+    from floorjax.colour.floormap import FloorMapConfig
 
     if args.k < 1:
         raise ValueError(f"--k: expected >= 1, got {args.k}")
@@ -89,7 +88,8 @@ def segment_one(frame, cfg, seed: int):
     """Planes, segmentation and depth-labelled reference of one frame (all jitted)."""
     import jax
 
-    from floorjax import planes as P, segment as S
+    from floorjax.colour import segment as S
+    from floorjax.depth import planes as P
 
     k_planes, k_seg = jax.random.split(jax.random.key(seed))
     fp = jax.jit(S.detect_planes)(k_planes, frame)
@@ -110,9 +110,9 @@ def map_image(fmap) -> np.ndarray:
 def run(args) -> int:
     import jax.numpy as jnp
 
-    from floorjax import segment as S
     from floorjax.cli._common import atomic_write_image, emit_json
-    from floorjax.floormap import floor_reach
+    from floorjax.colour import segment as S
+    from floorjax.colour.floormap import floor_reach
 
     frame, source = load_frame(args.input, args)
     cfg = make_config(args)

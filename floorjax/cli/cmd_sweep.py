@@ -1,7 +1,7 @@
 """``floorjax sweep INPUT... --spaces rgb,hsv,lab --out TABLE.csv``: thresholds x colour spaces (seed 001, 3.1).
 
 Every INPUT (as in ``floorjax segment``) is segmented by the colour model in every space at every threshold, in one
-jitted, vmapped computation per frame size (:func:`floorjax.segment.sweep`): the minimum Mahalanobis distance is
+jitted, vmapped computation per frame size (:func:`floorjax.colour.segment.sweep`): the minimum Mahalanobis distance is
 computed once per (pixel, space) and compared with all thresholds. The CSV has one row per (frame, space,
 threshold) with precision, recall, F and IoU against the depth-labelled floor on the pixels with depth (the
 paper's protocol; see ``floorjax segment``). The CSV is written atomically.
@@ -12,7 +12,7 @@ compared with 10 x the HSV Mahalanobis distance; the table reports the threshold
 
 With any sweep-engine option (``--stage pcam|colour|localize``, ``--grid KEY=V1,V2|KEY=LO:HI:N``,
 ``--memory-budget``, ``--resume``, ``--devices``, ``--figures``, ``--independent``) the sweep runs through
-:mod:`floorjax.sweep` instead (see :mod:`floorjax.sweep.cli`): a tidy table (config, frame, <grid keys>, metric,
+:mod:`floorjax.sweep` instead (see :mod:`floorjax.cli._sweep_engine`): a tidy table (config, frame, <grid keys>, metric,
 value) written incrementally and atomically, resumable after a kill, sharded over devices.
 """
 
@@ -24,32 +24,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .cmd_segment import add_input_arguments, load_frame, make_config
+from floorjax.cli._common import parse_grid, parse_spaces
+from floorjax.cli.cmd_segment import add_input_arguments, load_frame, make_config
 
 NAME = "sweep"
 HELP = "colour floor segmentation over thresholds x colour spaces: precision / recall / F table (and PR figure)"
-
-
-def parse_grid(text: str, name: str) -> tuple[float, float, int]:
-    """'LO:HI:N' -> (lo, hi, n)."""
-    try:
-        lo, hi, n = text.split(":")
-        out = float(lo), float(hi), int(n)
-    except ValueError:
-        raise ValueError(f"{name}: expected LO:HI:N like 2:5:10, got {text!r}") from None
-    if not (np.isfinite(out[0]) and np.isfinite(out[1]) and 0 < out[0] <= out[1] and out[2] >= 1):
-        raise ValueError(f"{name}: expected 0 < LO <= HI and N >= 1, got {text!r}")
-    return out
-
-
-def parse_spaces(text: str) -> tuple[str, ...]:
-    from floorjax.colour import SPACES
-
-    spaces = tuple(s.strip().lower() for s in text.split(",") if s.strip())
-    bad = [s for s in spaces if s not in SPACES]
-    if not spaces or bad or len(set(spaces)) != len(spaces):
-        raise ValueError(f"--spaces: expected distinct names from {','.join(SPACES)}, got {text!r}")
-    return spaces
 
 
 def add_arguments(p) -> None:
@@ -66,14 +45,14 @@ def add_arguments(p) -> None:
     add_input_arguments(p)
     p.add_argument("--json", action="store_true", help="print one JSON summary object on stdout")
     # the sweep engine (issue 8): --stage pcam|colour|localize, --grid KEY=..., --memory-budget, --resume, --devices
-    from floorjax.sweep.cli import add_engine_arguments
+    from floorjax.cli._sweep_engine import add_engine_arguments
 
     add_engine_arguments(p)
 
 
 def thresholds_for(spaces, rgb_lab, hsv) -> tuple[np.ndarray, np.ndarray]:
     """``(thresholds (s, t), distance_scale (s,))`` for the given grids."""
-    from floorjax import segment as S
+    from floorjax.colour import segment as S
 
     if rgb_lab[2] != hsv[2] and "hsv" in spaces and any(s != "hsv" for s in spaces):
         raise ValueError(f"--hsv-thresholds: expected as many steps as --thresholds ({rgb_lab[2]}), got {hsv[2]}")
@@ -87,7 +66,8 @@ def run_sweep(frames: list, names: list[str], spaces, thresholds, scale, cfg, se
     import jax
     import jax.numpy as jnp
 
-    from floorjax import planes as P, segment as S
+    from floorjax.colour import segment as S
+    from floorjax.depth import planes as P
 
     detect = jax.jit(S.detect_planes)
     build = jax.jit(S.sweep_inputs)
@@ -113,7 +93,7 @@ def run_sweep(frames: list, names: list[str], spaces, thresholds, scale, cfg, se
 
 
 def table_csv(rows: list[dict]) -> str:
-    from floorjax.segment import SWEEP_COLUMNS
+    from floorjax.colour.segment import SWEEP_COLUMNS
 
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=list(SWEEP_COLUMNS), lineterminator="\n")
@@ -160,9 +140,9 @@ def plot_sweep(rows: list[dict], path, title: str = "") -> None:
 
 
 def run(args) -> int:
-    from floorjax import segment as S
     from floorjax.cli._common import atomic_write_text, emit_json
-    from floorjax.sweep.cli import run_engine, wants_engine
+    from floorjax.cli._sweep_engine import run_engine, wants_engine
+    from floorjax.colour import segment as S
 
     if wants_engine(args):  # any engine option: tidy table, resumable, sharded (floorjax.sweep)
         return run_engine(args)

@@ -44,7 +44,7 @@ def _parse_wh(text: str) -> tuple[int, int]:
 
 
 def run(args) -> int:
-    from ._common import emit_json, parse_floats
+    from floorjax.cli._common import emit_json, parse_floats
 
     w, h = _parse_wh(args.size)
     if args.frames < 1:
@@ -62,7 +62,13 @@ def run(args) -> int:
     import jax
 
     from floorjax.synth import (
-        CameraExtrinsics, ExtrinsicsJitter, RenderConfig, kinect_intrinsics, make_scene, make_sequence, write_sequence,
+        CameraExtrinsics,
+        ExtrinsicsJitter,
+        RenderConfig,
+        kinect_intrinsics,
+        make_scene,
+        make_sequence,
+        write_sequence,
     )
 
     t0 = time.perf_counter()

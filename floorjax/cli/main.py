@@ -7,7 +7,7 @@ import importlib
 import pkgutil
 import sys
 
-from . import __name__ as _pkg
+from floorjax.cli import __name__ as _pkg
 
 
 def _commands():

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._files import bad_file, require_file
+from floorjax.io._files import bad_file, require_file
 
 
 def read_image_unchanged(path) -> np.ndarray:

@@ -13,7 +13,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ._files import bad_file, read_text
+from floorjax.io._files import bad_file, read_text
 
 _TAIL = 6  # x y theta odom_x odom_y odom_theta
 

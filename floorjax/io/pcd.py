@@ -12,9 +12,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..camera import Intrinsics, RGBDFrame, frame_from_numpy
-from ..geometry import PointCloud
-from ._files import bad_file, require_file
+from floorjax.core.camera import Intrinsics, RGBDFrame, frame_from_numpy
+from floorjax.core.geometry import PointCloud
+from floorjax.io._files import bad_file, require_file
 
 
 class PcdData(NamedTuple):

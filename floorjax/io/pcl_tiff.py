@@ -13,10 +13,9 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 from typing import NamedTuple
 
-
-from ..camera import Intrinsics, RGBDFrame, frame_from_numpy
-from ._files import bad_file, read_text
-from ._images import raw_depth_to_metres, read_depth16, read_rgb8
+from floorjax.core.camera import Intrinsics, RGBDFrame, frame_from_numpy
+from floorjax.io._files import bad_file, read_text
+from floorjax.io._images import raw_depth_to_metres, read_depth16, read_rgb8
 
 GRABBER_XML = "grabber_intrinsics.xml"
 DEFAULT_DEPTH_FACTOR = 0.001  # millimetres

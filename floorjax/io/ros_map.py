@@ -4,7 +4,7 @@ Reading follows ``map_server``'s ``image_loader.cpp`` (mode ``trinary``, the def
 value is the mean of the channels (``trinary`` averages every channel, ``scale`` leaves alpha out),
 ``p = (255 - mean) / 255`` (``p = mean / 255`` when ``negate`` is 1); ``p > occupied_thresh`` is occupied,
 ``p < free_thresh`` free, anything else unknown (``scale``'s intermediate probabilities are unknown here, since
-:class:`~floorjax.occupancy.OccupancyMap` is ternary). Image row 0 is the top of the map (largest y), so rows are
+:class:`~floorjax.core.occupancy.OccupancyMap` is ternary). Image row 0 is the top of the map (largest y), so rows are
 flipped: the grid's row 0 is the origin row. Writing follows ``map_saver``: occupied 0 (black), free 254, unknown
 205, ``negate 0``, ``occupied_thresh 0.65``, ``free_thresh 0.196``.
 """
@@ -17,8 +17,14 @@ from pathlib import Path
 
 import numpy as np
 
-from ..occupancy import FREE, OCCUPIED, UNKNOWN, OccupancyMap
-from ._files import atomic_write_bytes, atomic_write_text, bad_file, read_text, require_file
+from floorjax.core.occupancy import FREE, OCCUPIED, UNKNOWN, OccupancyMap
+from floorjax.io._files import (
+    atomic_write_bytes,
+    atomic_write_text,
+    bad_file,
+    read_text,
+    require_file,
+)
 
 REQUIRED_KEYS = ("image", "resolution", "origin", "negate", "occupied_thresh", "free_thresh")
 _SAVER_OCCUPIED, _SAVER_FREE, _SAVER_UNKNOWN = 0, 254, 205

@@ -20,10 +20,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..camera import Intrinsics, RGBDFrame, frame_from_numpy
-from ._files import bad_file, read_text
-from ._images import raw_depth_to_metres, read_depth16, read_rgb8
-from .tum_trajectory import read_tum_trajectory
+from floorjax.core.camera import Intrinsics, RGBDFrame, frame_from_numpy
+from floorjax.io._files import bad_file, read_text
+from floorjax.io._images import raw_depth_to_metres, read_depth16, read_rgb8
+from floorjax.io.tum_trajectory import read_tum_trajectory
 
 TUM_DEPTH_SCALE = 1.0 / 5000.0
 FREIBURG_DEFAULT = dict(fx=525.0, fy=525.0, cx=319.5, cy=239.5, width=640, height=480)

@@ -11,8 +11,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .._checks import check_array
-from ._files import atomic_write_text, bad_file, read_text
+from floorjax.core._checks import check_array
+from floorjax.io._files import atomic_write_text, bad_file, read_text
 
 
 class TumTrajectory(NamedTuple):

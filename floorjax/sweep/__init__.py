@@ -13,13 +13,22 @@ resume), :mod:`.table` (the table and its journal), :mod:`.plots` (summaries), :
 floorjax's stages: PCAM, colour segmentation, localization).
 """
 
-from .engine import Dataset as Dataset, Stage as Stage, SweepResult as SweepResult, run_sweep as run_sweep
-from .grid import Grid as Grid, config_fields as config_fields, linspace_values as linspace_values
-from .grid import make_grid as make_grid
-from .plots import best_configs as best_configs, f_vs_threshold as f_vs_threshold
-from .plots import frame_heatmap as frame_heatmap, metric_vs as metric_vs, pr_curves as pr_curves
-from .plots import save_figure as save_figure, summary_figures as summary_figures
-from .table import Table as Table
+from floorjax.sweep.engine import Dataset as Dataset
+from floorjax.sweep.engine import Stage as Stage
+from floorjax.sweep.engine import SweepResult as SweepResult
+from floorjax.sweep.engine import run_sweep as run_sweep
+from floorjax.sweep.grid import Grid as Grid
+from floorjax.sweep.grid import config_fields as config_fields
+from floorjax.sweep.grid import linspace_values as linspace_values
+from floorjax.sweep.grid import make_grid as make_grid
+from floorjax.sweep.plots import best_configs as best_configs
+from floorjax.sweep.plots import f_vs_threshold as f_vs_threshold
+from floorjax.sweep.plots import frame_heatmap as frame_heatmap
+from floorjax.sweep.plots import metric_vs as metric_vs
+from floorjax.sweep.plots import pr_curves as pr_curves
+from floorjax.sweep.plots import save_figure as save_figure
+from floorjax.sweep.plots import summary_figures as summary_figures
+from floorjax.sweep.table import Table as Table
 
 __all__ = [
     "Dataset", "Stage", "SweepResult", "run_sweep", "Grid", "config_fields", "linspace_values", "make_grid",

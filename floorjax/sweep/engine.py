@@ -46,8 +46,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from .grid import Grid, format_value, make_grid, with_static, with_traced
-from .table import Journal, Table
+from floorjax.sweep.grid import Grid, format_value, make_grid, with_static, with_traced
+from floorjax.sweep.table import Journal, Table
 
 log = logging.getLogger("floorjax.sweep")
 
@@ -176,7 +176,7 @@ class SweepResult:
         return self._table
 
     def best(self, metric: str, *, maximize: bool = True) -> dict:
-        from .plots import best_configs
+        from floorjax.sweep.plots import best_configs
 
         return best_configs(self.table, metric=metric, maximize=maximize)[metric]
 
@@ -762,7 +762,7 @@ def run_sweep(stage: Stage, dataset: Dataset, grid, *, out=None, resume: bool = 
     if parquet and out is not None:
         from pathlib import Path
 
-        from .table import write_parquet
+        from floorjax.sweep.table import write_parquet
 
         write_parquet(result.table, Path(out).with_suffix(".parquet"))
     secs = time.perf_counter() - t_start

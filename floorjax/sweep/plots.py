@@ -13,8 +13,8 @@ from typing import Sequence
 
 import numpy as np
 
-from ..cli._common import atomic_write_bytes
-from .table import Table
+from floorjax.io import atomic_write_bytes
+from floorjax.sweep.table import Table
 
 
 def _cols(table: Table):

@@ -2,7 +2,7 @@
 localization.
 
 Each ``*_stage()`` returns a :class:`~floorjax.sweep.engine.Stage`; grid keys are the stage config's fields
-(:class:`floorjax.pcam.PcamConfig`, :class:`floorjax.segment.SegmentConfig`). The config-independent part of each
+(:class:`floorjax.pcam.detector.PcamConfig`, :class:`floorjax.colour.segment.SegmentConfig`). The config-independent part of each
 stage (PCAM's cell means, the colour model's distance image) is the stage's ``prepare``: it runs once per frame
 and static group, and only the cheap decision runs per config. Swept leaves that the prepared part reads (for
 colour: the model-fitting knobs such as ``reg``) make the engine run it per config instead (``prepare_uses``).
@@ -11,7 +11,7 @@ Frame pytrees (what a :class:`~floorjax.sweep.engine.Dataset` loader returns, nu
 
 * PCAM (:func:`pcam_frame`): ``rgb (H, W, 3) uint8`` RGB order; ``floor (H, W) bool`` per-pixel floor truth and
   ``known (H, W) bool`` pixels with depth (all False without truth); ``has_truth () bool``.
-* colour (:func:`colour_frame`): the fields of :class:`floorjax.segment.SweepInputs` (rgb, train, roi, truth,
+* colour (:func:`colour_frame`): the fields of :class:`floorjax.colour.segment.SweepInputs` (rgb, train, roi, truth,
   known, obstacle).
 * localize (:func:`localize_frame`): one step of a trajectory: ``odom (3,)``, edge points ``xy (e, 2)`` /
   ``valid (e,)`` in the robot frame, ``truth (3,)`` pose.
@@ -24,9 +24,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import particle_filter as _pf
-from ..distance_field import DistanceField
-from .engine import Stage
+from floorjax.localize import particle_filter as _pf
+from floorjax.localize.distance_field import DistanceField
+from floorjax.sweep.engine import Stage
 
 # ------------------------------------------------------------------------------------------------------- PCAM
 
@@ -58,7 +58,7 @@ def pcam_frame(rgb, floor=None, depth=None) -> dict:
 
 
 def _pcam_prepare(frame, cfg):
-    from .. import pcam
+    from floorjax.pcam import detector as pcam
 
     means = pcam.colour_grid_means(frame["rgb"], cfg)
     h, w = frame["rgb"].shape[:2]
@@ -78,7 +78,7 @@ def _pcam_prepare(frame, cfg):
 
 
 def _pcam_metrics(filtered, t, feats, avoid_cfg):
-    from .. import avoidance
+    from floorjax.pcam import avoidance
 
     floor = filtered == 0
     truth, scored = feats["truth"], feats["scored"]
@@ -113,18 +113,19 @@ def pcam_stage(config=None, *, sequential: bool = True, avoidance_config=None) -
     """PCAM floor detection (paper 000) as a sweep stage.
 
     Args:
-        config: base :class:`floorjax.pcam.PcamConfig` (default ``PcamConfig()``, the improved method;
+        config: base :class:`floorjax.pcam.detector.PcamConfig` (default ``PcamConfig()``, the improved method;
             ``PcamConfig.paper()`` for the plain transcription). Grid keys: its fields, e.g. ``threshold``
             (initial), ``size`` (``(300, 535)``), ``grid`` (``(37, 5)``), ``rule``, ``chroma_weight``.
         sequential: frames are a sequence in dataset order and the adaptive threshold is carried from frame to
             frame (``rule`` matters); False detects every frame independently at ``threshold``.
-        avoidance_config: :class:`floorjax.avoidance.AvoidanceConfig` for the speed/steer metrics.
+        avoidance_config: :class:`floorjax.pcam.avoidance.AvoidanceConfig` for the speed/steer metrics.
 
     Metrics per frame: ``floor_fraction`` (fraction of floor cells), ``threshold`` (the ``t`` used),
     ``cell_accuracy``, ``precision``, ``recall``, ``f`` of the floor cells against the cell truth (NaN without
     truth), ``speed_mps``, ``steer_rad``.
     """
-    from .. import avoidance, pcam
+    from floorjax.pcam import avoidance
+    from floorjax.pcam import detector as pcam
 
     cfg = pcam.PcamConfig() if config is None else config
     avoid_cfg = avoidance.AvoidanceConfig() if avoidance_config is None else avoidance_config
@@ -166,8 +167,8 @@ COLOUR_FIT_LEAVES = ("reg", "min_points", "min_mass_fraction", "tol", "floor_tol
 
 
 def colour_frame(inputs) -> dict:
-    """A colour sweep frame from :class:`floorjax.segment.SweepInputs` (or a dict with its fields), as numpy."""
-    from ..segment import SweepInputs
+    """A colour sweep frame from :class:`floorjax.colour.segment.SweepInputs` (or a dict with its fields), as numpy."""
+    from floorjax.colour.segment import SweepInputs
 
     if isinstance(inputs, SweepInputs):
         inputs = inputs._asdict()
@@ -186,8 +187,8 @@ def colour_frame(inputs) -> dict:
 
 
 def _colour_prepare(frame, cfg, seed: int = 0):
-    from .. import colour
-    from .. import segment as S
+    from floorjax.colour import segment as S
+    from floorjax.colour import spaces as colour
 
     key = jax.random.key(seed)
     k_floor, k_obs = jax.random.split(key)
@@ -203,7 +204,7 @@ HSV_SCALE = 10.0  # paper 001, Fig. 11: HSV Mahalanobis values are multiplied by
 
 
 def _colour_evaluate(feats, cfg):
-    from .. import metrics
+    from floorjax.core import metrics
 
     scale = HSV_SCALE if cfg.space == "hsv" else 1.0  # the paper's threshold grids for every space
     pred = feats["dist"] * scale < cfg.threshold
@@ -216,7 +217,7 @@ def colour_stage(config=None) -> Stage:
     """Learned colour floor segmentation (paper 001) as a sweep stage.
 
     Args:
-        config: base :class:`floorjax.segment.SegmentConfig`. Grid keys: its fields, e.g. ``threshold`` (the
+        config: base :class:`floorjax.colour.segment.SegmentConfig`. Grid keys: its fields, e.g. ``threshold`` (the
             Mahalanobis threshold ``th``), ``space`` (``rgb | hsv | lab``), ``k``, ``use_roi``.
 
     HSV distances are multiplied by 10 before the comparison (the paper's convention: HSV thresholds 20..50,
@@ -225,8 +226,8 @@ def colour_stage(config=None) -> Stage:
     ``min_points``, ...) refits per config. Metrics: ``precision``, ``recall``, ``f``, ``iou`` against the depth-labelled floor on
     pixels with depth (the paper's protocol), ``floor_fraction`` of labelled pixels.
     """
-    from .. import colour
-    from .. import segment as S
+    from floorjax.colour import segment as S
+    from floorjax.colour import spaces as colour
 
     cfg = S.SegmentConfig() if config is None else config
 
@@ -246,8 +247,8 @@ LOCALIZE_METRICS = ("position_error", "heading_error", "spread", "ess_fraction",
 class LocalizeConfig(eqx.Module):
     """Sweep config of the particle filter (paper 002).
 
-    Fields: ``field`` (the map's :class:`floorjax.distance_field.DistanceField`, not meant to be swept), ``pf``
-    (:class:`floorjax.particle_filter.PFConfig`; grid keys ``pf.sigma``, ``pf.weight``, ``pf.predict_noise``
+    Fields: ``field`` (the map's :class:`floorjax.localize.distance_field.DistanceField`, not meant to be swept), ``pf``
+    (:class:`floorjax.localize.particle_filter.PFConfig`; grid keys ``pf.sigma``, ``pf.weight``, ``pf.predict_noise``
     (3 values), ...), ``num_particles`` (static), ``start`` ``(3,)`` and ``start_std`` ``(3,)`` of the Gaussian
     initial particles (metres, metres, radians), ``seed`` (static: step keys are ``fold_in(key(seed), step)``).
     """
@@ -278,16 +279,16 @@ def localize_frame(odom, xy, valid, truth=None) -> dict:
 
 
 def _loc_init(cfg):
-    from .. import particle_filter as pf
+    from floorjax.localize import particle_filter as pf
 
     st = pf.init_gaussian(jax.random.key(cfg.seed), cfg.num_particles, cfg.start, cfg.start_std)
     return {"pf": st, "t": jnp.int32(0)}
 
 
 def _loc_step(state, frame, cfg):
-    from .. import particle_filter as pf
-    from ..edges_types import EdgePoints
-    from ..pose import wrap_angle
+    from floorjax.core.pose import wrap_angle
+    from floorjax.localize import particle_filter as pf
+    from floorjax.localize.edges import EdgePoints
 
     key = jax.random.fold_in(jax.random.key(cfg.seed), state["t"])
     st, info = pf.step(key, state["pf"], frame["odom"], EdgePoints(frame["xy"], frame["valid"]), cfg.field, cfg.pf)
@@ -306,7 +307,7 @@ def localize_stage(config) -> Stage:
     (:func:`localize_frame`), in order; ``config`` from :func:`localize_config`. Metrics per step:
     ``position_error`` (m) and ``heading_error`` (rad) of the weighted-mean estimate against the truth,
     ``spread`` (m), ``ess_fraction``, ``best_cost``."""
-    from .. import particle_filter as pf
+    from floorjax.localize import particle_filter as pf
 
     def check(c, frame):
         pf.validate(c.pf)

@@ -27,7 +27,7 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-from ..cli._common import atomic_write_bytes, atomic_write_text
+from floorjax.io import atomic_write_bytes, atomic_write_text
 
 FIXED_LEFT = ("config", "frame")
 FIXED_RIGHT = ("metric", "value")
@@ -137,7 +137,7 @@ class Table:
 
 
 def _fmt_any(v) -> str:
-    from .grid import format_value
+    from floorjax.sweep.grid import format_value
 
     return format_value(v)
 

@@ -28,11 +28,16 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, UInt8
 
-from ..camera import Intrinsics, RGBDFrame, in_image, pixel_grid, project
-from ..geometry import Plane
-from ..pose import Pose2
-from .rig import CameraExtrinsics, camera_extrinsics_to_floor_plane, camera_to_world, invert_transform
-from .scene import CARPET, Chessboard, FloorTexture, Scene
+from floorjax.core.camera import Intrinsics, RGBDFrame, in_image, pixel_grid, project
+from floorjax.core.geometry import Plane
+from floorjax.core.mount import (
+    CameraExtrinsics,
+    camera_extrinsics_to_floor_plane,
+    camera_to_world,
+    invert_transform,
+)
+from floorjax.core.pose import Pose2
+from floorjax.synth.scene import CARPET, Chessboard, FloorTexture, Scene
 
 LABEL_NONE, LABEL_FLOOR, LABEL_WALL, LABEL_CEILING, LABEL_OBSTACLE = 0, 1, 2, 3, 4
 LABEL_NAMES = {0: "none", 1: "floor", 2: "wall", 3: "ceiling", 4: "obstacle"}

@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
-from ..occupancy import FREE, OCCUPIED, OccupancyMap
+from floorjax.core.occupancy import FREE, OCCUPIED, OccupancyMap
 
 MAX_BOXES = 10
 MAX_CYLINDERS = 8

@@ -20,11 +20,11 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from ..camera import Intrinsics
-from ..pose import Pose2, wrap_angle
-from .render import RenderConfig, SynthFrame, render_frame
-from .rig import CameraExtrinsics
-from .scene import Scene
+from floorjax.core.camera import Intrinsics
+from floorjax.core.mount import CameraExtrinsics
+from floorjax.core.pose import Pose2, wrap_angle
+from floorjax.synth.render import RenderConfig, SynthFrame, render_frame
+from floorjax.synth.scene import Scene
 
 _f32 = lambda v: jnp.asarray(v, jnp.float32)  # noqa: E731
 

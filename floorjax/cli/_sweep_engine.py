@@ -1,0 +1,245 @@
+"""The command line of the sweep engine behind ``floorjax sweep --stage pcam|colour [--grid KEY=...] [--resume] ...``.
+
+``floorjax/cli/cmd_sweep.py`` adds these arguments and hands over to :func:`run_engine` when any of them is
+given; the frames come from :mod:`floorjax.sweep.datasets`.
+
+Grid arguments (repeatable, Cartesian product in the order given): ``--grid KEY=V1,V2,..`` or ``--grid
+KEY=LO:HI:N`` (``N`` evenly spaced values, ends included). Keys are the stage config's field names
+(``floorjax.pcam.detector.PcamConfig`` for ``pcam``: ``threshold``, ``size`` as ``300x535``, ``grid`` as ``37x5``, ``rule``,
+``chroma_weight``, ...; ``floorjax.colour.segment.SegmentConfig`` for ``colour``: ``threshold``, ``space``, ``k``, ...). A
+vector leaf takes values written ``a/b/c``. Without ``--grid``, the colour stage sweeps ``--spaces`` x their
+``--thresholds`` / ``--hsv-thresholds`` grids and the PCAM stage the paper's thresholds 20, 30, 40, 50.
+"""
+
+from __future__ import annotations
+
+import re
+import sys
+
+import numpy as np
+
+ENGINE_FLAGS = ("stage", "grid", "resume", "memory_budget", "devices", "figures", "independent")
+
+
+def add_engine_arguments(p) -> None:
+    """The engine's options (added to ``floorjax sweep``)."""
+    p.add_argument("--stage", choices=("colour", "pcam", "localize"), default=None,
+                   help="stage to sweep with the sweep engine (tidy table: config, frame, <keys>, metric, value)")
+    p.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2|KEY=LO:HI:N",
+                   help="config field values to sweep (repeatable; Cartesian product)")
+    p.add_argument("--memory-budget", default=None, metavar="BYTES",
+                   help="memory per device for one chunk, e.g. 2G, 512M (default 2G)")
+    p.add_argument("--resume", action="store_true", help="continue a killed sweep into --out, skipping what is done")
+    p.add_argument("--devices", type=int, default=None, help="devices to shard configs over (default all)")
+    p.add_argument("--independent", action="store_true",
+                   help="pcam: detect every frame independently (no threshold carried from frame to frame)")
+    p.add_argument("--figures", default=None, metavar="DIR", help="write summary figures (PR, metric vs key, heat maps)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def wants_engine(args) -> bool:
+    return bool(args.stage or args.grid or args.resume or args.memory_budget or args.devices or args.figures
+                or args.independent)
+
+
+def parse_bytes(text: str) -> int:
+    """'2G' / '512M' / '1.5e9' -> bytes."""
+    m = re.fullmatch(r"\s*([0-9.eE+]+)\s*([kKmMgGtT]?)[iI]?[bB]?\s*", str(text))
+    if not m:
+        raise ValueError(f"--memory-budget: expected bytes like 2G, 512M or 2e9, got {text!r}")
+    try:
+        v = float(m.group(1))
+    except ValueError:
+        raise ValueError(f"--memory-budget: expected bytes like 2G, 512M or 2e9, got {text!r}") from None
+    mult = {"": 1, "k": 1024, "m": 1024**2, "g": 1024**3, "t": 1024**4}[m.group(2).lower()]
+    if not v > 0:
+        raise ValueError(f"--memory-budget: expected a positive size, got {text!r}")
+    return int(v * mult)
+
+
+def _numbers(text: str, key: str, cast=float) -> list:
+    lohin = text.split(":")
+    from floorjax.sweep.grid import linspace_values
+
+    if len(lohin) == 3:
+        try:
+            lo, hi, n = float(lohin[0]), float(lohin[1]), int(lohin[2])
+        except ValueError:
+            raise ValueError(f"--grid {key}: expected LO:HI:N like 20:50:4, got {text!r}") from None
+        if n < 1:
+            raise ValueError(f"--grid {key}: expected N >= 1 in LO:HI:N, got {text!r}")
+        vals = linspace_values(lo, hi, n)
+        if cast is int:
+            if any(v != round(v) for v in vals):
+                raise ValueError(f"--grid {key}: integer field, but {text!r} gives non-integers {vals}")
+            return [int(round(v)) for v in vals]
+        return vals
+    out = []
+    for t in text.split(","):
+        try:
+            v = float(t)
+        except ValueError:
+            raise ValueError(f"--grid {key}: expected numbers, got {t!r} in {text!r}") from None
+        if cast is int:
+            if v != round(v):
+                raise ValueError(f"--grid {key}: expected integers, got {t!r}")
+            v = int(round(v))
+        out.append(v)
+    return out
+
+
+def parse_grid_args(items, config, choices=None) -> dict:
+    """``["threshold=20:50:4", "rule=algorithm,text", "size=300x535"]`` -> ``{key: [values]}`` typed by the
+    config's fields. Raises ValueError naming the key (and listing the valid ones when unknown)."""
+    from floorjax.sweep.grid import config_fields
+
+    fields = config_fields(config, choices)
+    grid: dict = {}
+    for item in items:
+        if "=" not in item:
+            raise ValueError(f"--grid: expected KEY=V1,V2,.. or KEY=LO:HI:N, got {item!r}")
+        key, spec = (s.strip() for s in item.split("=", 1))
+        if key not in fields:
+            valid = ", ".join(fields)
+            raise ValueError(f"--grid: unknown key {key!r}; valid keys for {type(config).__name__}: {valid}")
+        if key in grid:
+            raise ValueError(f"--grid: key {key!r} given twice")
+        if not spec:
+            raise ValueError(f"--grid {key}: expected values after '='")
+        fi = fields[key]
+        if fi.kind == "traced":
+            if fi.shape:
+                vals = []
+                for t in spec.split(","):
+                    try:
+                        vals.append(np.asarray([float(x) for x in t.split("/")], np.float64).reshape(fi.shape))
+                    except ValueError:
+                        raise ValueError(f"--grid {key}: expected values of shape {fi.shape} written a/b/c, "
+                                         f"got {t!r}") from None
+            else:
+                vals = _numbers(spec, key, int if np.dtype(fi.dtype).kind in "iu" else float)
+        else:
+            d = fi.default
+            if isinstance(d, bool):
+                table = {"true": True, "1": True, "yes": True, "false": False, "0": False, "no": False}
+                try:
+                    vals = [table[t.strip().lower()] for t in spec.split(",")]
+                except KeyError as e:
+                    raise ValueError(f"--grid {key}: expected true/false, got {e.args[0]!r}") from None
+            elif isinstance(d, int):
+                vals = _numbers(spec, key, int)
+            elif isinstance(d, float):
+                vals = _numbers(spec, key, float)
+            elif isinstance(d, tuple):
+                vals = []
+                for t in spec.split(","):
+                    try:
+                        vals.append(tuple(int(x) for x in t.lower().split("x")))
+                    except ValueError:
+                        raise ValueError(f"--grid {key}: expected values like "
+                                         f"{'x'.join(str(v) for v in d)}, got {t!r}") from None
+            else:
+                vals = [t.strip() for t in spec.split(",")]
+        grid[key] = vals
+    return grid
+
+
+# --------------------------------------------------------------------------------------------------- running
+
+
+def run_engine(args) -> int:
+    """``floorjax sweep`` through the sweep engine; prints a summary (``--json``: one object)."""
+    import jax
+
+    from floorjax.cli._common import emit_json
+    from floorjax.sweep import best_configs, run_sweep, summary_figures
+    from floorjax.sweep.datasets import colour_dataset, pcam_dataset
+    from floorjax.sweep.stages import colour_stage, pcam_stage
+
+    stage_name = args.stage or "colour"
+    if stage_name == "localize":
+        raise ValueError("--stage localize: the CLI has no trajectory input yet; sweep the particle filter from "
+                         "Python with floorjax.sweep.stages.localize_stage (see floorjax localize for CARMEN logs)")
+    if args.devices is not None and not 1 <= args.devices <= len(jax.devices()):
+        raise ValueError(f"--devices: expected 1..{len(jax.devices())} (this process sees {len(jax.devices())}; "
+                         "on CPU set XLA_FLAGS=--xla_force_host_platform_device_count=N before starting)")
+    budget = parse_bytes(args.memory_budget) if args.memory_budget else 2 * 1024**3
+    if stage_name == "pcam":
+        from floorjax.pcam import detector as pcam
+
+        stage = pcam_stage(pcam.PcamConfig(), sequential=not args.independent)
+        grid = parse_grid_args(args.grid, stage.config, stage.choices) if args.grid else \
+            {"threshold": [20.0, 30.0, 40.0, 50.0]}
+        dataset = pcam_dataset(args.inputs, seed=args.seed, frame=args.frame)
+        main_metric, along_default = "cell_accuracy", "threshold"
+    else:
+        from floorjax.cli._common import parse_grid, parse_spaces
+        from floorjax.cli.cmd_segment import make_config
+
+        spaces = parse_spaces(args.spaces)
+        cfg = make_config(args, space=spaces[0])
+        stage = colour_stage(cfg)
+        if args.grid:
+            grid = parse_grid_args(args.grid, stage.config, stage.choices)
+        else:  # the colour CLI's own grids: every space with its threshold grid (explicit points)
+            from floorjax.sweep.grid import linspace_values
+
+            rl = parse_grid(args.thresholds, "--thresholds")
+            hs = parse_grid(args.hsv_thresholds, "--hsv-thresholds")
+            grid = [{"space": sp, "threshold": t} for sp in spaces
+                    for t in linspace_values(*(hs if sp == "hsv" else rl))]
+        dataset = colour_dataset(args.inputs, cfg, seed=args.seed, frame=args.frame)
+        main_metric, along_default = "f", "threshold"
+
+    import warnings
+
+    with warnings.catch_warnings():  # skipped frames are reported once, below
+        warnings.filterwarnings("ignore", message="sweep: skipping")
+        res = run_sweep(stage, dataset, grid, out=args.out, resume=args.resume, memory_budget=budget,
+                        devices=args.devices, progress=not args.no_progress)
+    for fid, reason in res.skipped_frames:
+        print(f"floorjax sweep: skipped {fid}: {reason}", file=sys.stderr)
+    table = res.table
+    best = best_configs(table)
+    figures = []
+    keys = table.config_keys
+    numeric = [k for k in keys if all(isinstance(v, (int, float)) for v in table.column(k))]
+    along = along_default if along_default in numeric else (numeric[0] if numeric else None)
+    by = tuple(k for k in keys if k != along and len(table.unique(k)) > 1)
+    if args.figures:
+        figures += [str(p) for p in summary_figures(table, args.figures, along=along, by=by)]
+    if args.plot:
+        figures.append(_plot(table, args.plot, main_metric if main_metric in best else
+                             next(iter(best), None), along, by))
+    stats = {k: res.stats[k] for k in ("seconds", "items_per_s", "chunks_computed", "chunks_skipped",
+                                       "configs_per_chunk", "frames_per_chunk", "devices")}
+    summary = {"out": args.out, "stage": stage_name, "rows": len(table), "configs": len(res.grid),
+               "frames": len(table.unique("frame")), "skipped_frames": [list(s) for s in res.skipped_frames],
+               "best": best, "figures": figures, "stats": stats}
+    if args.json:
+        emit_json(summary)
+    else:
+        print(f"wrote {len(table)} rows ({len(res.grid)} configs x {summary['frames']} frames) to {args.out}")
+        for m, b in best.items():
+            print(f"  best {m}: {b['mean']:.4g} at {b['values']}")
+        print(f"  {stats['items_per_s']:.0f} config x frame items/s on {stats['devices']} device(s)", file=sys.stderr)
+    return 1 if res.skipped_frames else 0
+
+
+def _plot(table, path, metric, along, by) -> str:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from floorjax.sweep.plots import metric_vs, pr_curves, save_figure
+
+    has_pr = {"precision", "recall"} <= set(table.unique("metric"))
+    fig, axes = plt.subplots(1, 2 if has_pr else 1, figsize=(10 if has_pr else 5, 4))
+    axes = np.atleast_1d(axes)
+    if along is not None and metric is not None:
+        metric_vs(table, metric=metric, along=along, by=by, ax=axes[-1])
+    if has_pr and along is not None:
+        pr_curves(table, along=along, by=by, ax=axes[0])
+    save_figure(fig, path)
+    return str(path)

@@ -1,0 +1,528 @@
+"""Learned colour floor segmentation end to end (seed 001), per frame, over sequences, and as sweeps.
+
+Pipeline of one frame (:func:`segment_frame`), with the paper's protocol: depth teaches the model, the plane and
+the ROI but never labels a pixel itself.
+
+1. Floor pixels from depth (section 2.3): points within ``floor_tolerance`` of the floor plane are projected
+   into the image with eq. 2 (:func:`floor_pixels`).
+2. Colour model (section 2.4): k-means (k-means++ from a key) on the floor pixels' colour features in
+   ``cfg.space`` (every ``stride``-th pixel; k-means on ``fit_samples`` of them), clusters -> Gaussians with masses.
+3. ROI (section 2.5, :mod:`floorjax.colour.roi`): below the floor's horizon and between the wall planes that bound
+   the depth floor (:func:`floorjax.colour.roi.bounding_walls`).
+4. Labelling (section 2.6): floor where the minimum Mahalanobis distance is below ``threshold``, inside the ROI.
+5. Map (section 2.7, :mod:`floorjax.colour.floormap`).
+
+Sweeps (:func:`sweep_frame`, :func:`sweep`): the minimum Mahalanobis distance is computed once per (pixel, space)
+and compared with every threshold, for a batch of frames in one vmapped, jitted computation; :func:`sweep_table`
+turns the result into tidy rows ``(frame, space, threshold, precision, recall, f, iou)``.
+
+Status bits (``status`` fields, int32): :data:`NO_FLOOR` the floor plane is missing/invalid; :data:`FEW_POINTS`
+fewer floor pixels than ``k * min_points``; :data:`NO_MODEL` no usable Gaussian (labels are all False);
+:data:`ROI_FALLBACK` the ROI fell back to the lower image. Labels are never NaN and always defined.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple, Sequence
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Bool, Float, Int, Key
+
+from floorjax.colour import gaussians as G
+from floorjax.colour import spaces as colour
+from floorjax.colour.floormap import FloorMap, FloorMapConfig, floor_map
+from floorjax.colour.kmeans import KMeansConfig
+from floorjax.colour.roi import (
+    ROI_NO_FLOOR,
+    Roi,
+    RoiConfig,
+    bounding_walls,
+    region_of_interest,
+)
+from floorjax.core import metrics
+from floorjax.core.camera import Intrinsics, RGBDFrame, depth_to_points, project
+from floorjax.core.geometry import Plane, PointCloud, fit_plane_lstsq
+
+OK = 0
+NO_FLOOR = 1
+FEW_POINTS = 2
+NO_MODEL = 4
+ROI_FALLBACK = 8
+
+
+class SegmentConfig(eqx.Module):
+    """Configuration of :func:`segment_frame`.
+
+    Static (changing them recompiles): ``space``; ``k`` floor clusters; ``max_iter`` k-means iterations;
+    ``stride`` (the model is taught by every stride-th pixel); ``fit_samples`` (k-means runs on this many
+    training pixels drawn uniformly from those, the Gaussians then take every training pixel; 0 = all); ``erode`` (pixels: floor pixels this close to something
+    standing off the floor do not teach the model: contact zones of feet, boxes and wall skirting lie within the
+    floor tolerance but have the object's colour); ``use_roi``; ``obstacle_k`` (clusters of an obstacle colour
+    model taught by the depth pixels standing ``obstacle_height`` off the floor inside the ROI, 0 = off: a pixel
+    is floor only when the floor model explains its colour better); ``compare`` (``"likelihood"``: Gaussian
+    log-likelihood d^2 + log det(cov), or ``"mahalanobis"``: the smaller distance); the map size in ``map``.
+
+    Array leaves (sweepable): ``threshold`` (Mahalanobis units), ``reg`` (covariance regulariser, feature units
+    squared), ``floor_tolerance`` (metres) and ``noise_coeff`` (metres^-1: the tolerance grows by
+    ``noise_coeff * z^2``), ``min_points`` per Gaussian, ``min_mass_fraction`` (Gaussians lighter than this
+    fraction of the model do not label: the paper's bright-patch failure), ``tol`` (k-means),
+    ``obstacle_height`` (metres).
+    """
+
+    space: str = eqx.field(static=True, default="lab")
+    k: int = eqx.field(static=True, default=3)
+    max_iter: int = eqx.field(static=True, default=30)
+    stride: int = eqx.field(static=True, default=2)
+    fit_samples: int = eqx.field(static=True, default=4096)
+    erode: int = eqx.field(static=True, default=6)
+    use_roi: bool = eqx.field(static=True, default=True)
+    obstacle_k: int = eqx.field(static=True, default=3)
+    compare: str = eqx.field(static=True, default="likelihood")
+    threshold: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=3.5)
+    reg: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=1.0)
+    floor_tolerance: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=0.015)
+    min_points: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=8.0)
+    min_mass_fraction: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=0.1)
+    tol: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=1e-4)
+    obstacle_height: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=0.05)
+    noise_coeff: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=0.0043)
+    roi: RoiConfig = RoiConfig()
+    map: FloorMapConfig = FloorMapConfig()
+
+    def kmeans_config(self) -> KMeansConfig:
+        return KMeansConfig(k=self.k, max_iter=self.max_iter, tol=self.tol)
+
+
+def validate(cfg: SegmentConfig) -> SegmentConfig:
+    """Boundary value checks of a concrete config (ValueError naming the field)."""
+    colour._check_space(cfg.space)
+    if cfg.compare not in ("mahalanobis", "likelihood"):
+        raise ValueError(f"compare: expected 'mahalanobis' or 'likelihood', got {cfg.compare!r}")
+    if cfg.obstacle_k < 0:
+        raise ValueError(f"obstacle_k: expected >= 0, got {cfg.obstacle_k}")
+    if cfg.k < 1:
+        raise ValueError(f"k: expected >= 1, got {cfg.k}")
+    if cfg.fit_samples < 0:
+        raise ValueError(f"fit_samples: expected >= 0, got {cfg.fit_samples}")
+    if cfg.stride < 1:
+        raise ValueError(f"stride: expected >= 1, got {cfg.stride}")
+    from floorjax.core._checks import check_range
+
+    check_range("threshold", cfg.threshold, 0.0, lo_open=True)
+    check_range("reg", cfg.reg, 0.0, lo_open=True)
+    check_range("floor_tolerance", cfg.floor_tolerance, 0.0, lo_open=True)
+    return cfg
+
+
+class Walls(NamedTuple):
+    """Wall planes for the ROI: planes ``normal (m, 3)``, ``offset (m,)`` and ``valid (m,)``; m may be 0."""
+
+    planes: Plane
+    valid: Bool[Array, " m"]
+
+    @classmethod
+    def none(cls) -> "Walls":
+        return cls(Plane(jnp.zeros((0, 3), jnp.float32), jnp.zeros((0,), jnp.float32)), jnp.zeros((0,), bool))
+
+    @classmethod
+    def from_coefficients(cls, abcd, valid=None) -> "Walls":
+        abcd = jnp.asarray(abcd, jnp.float32).reshape(-1, 4)
+        v = jnp.ones((abcd.shape[0],), bool) if valid is None else jnp.asarray(valid, bool)
+        return cls(Plane.from_coefficients(abcd), v)
+
+
+# ----------------------------------------------------------------------------------------------- planes
+class FramePlanes(NamedTuple):
+    """floor plane (camera frame); floor_ok ``()`` bool; walls :class:`Walls` (the vertical planes found)."""
+
+    floor: Plane
+    floor_ok: Bool[Array, ""]
+    walls: Walls
+
+
+def refine_floor(depth: Float[Array, "h w"], intr: Intrinsics, floor: Plane, *, rounds: int = 3,
+                 distance=0.03, noise_coeff=0.0043) -> Plane:
+    """Total-least-squares refinement of a floor plane on every depth pixel within ``distance + noise_coeff z^2``
+    (``rounds`` static). RANSAC on a subsampled cloud can sit a few centimetres off a small floor; the training
+    pixels need it on the floor. An invalid plane stays invalid; the normal keeps its orientation."""
+    xyz, valid = depth_to_points(depth, intr)
+    pts = xyz.reshape(-1, 3)
+    v = valid.reshape(-1)
+    z2 = pts[:, 2] ** 2
+    pl = floor
+    for _ in range(rounds):
+        w = (v & (jnp.abs(pts @ pl.normal + pl.offset) <= distance + noise_coeff * z2)).astype(jnp.float32)
+        new = fit_plane_lstsq(pts, w)
+        s = jnp.where(new.normal @ pl.normal < 0, -1.0, 1.0)
+        ok = new.is_valid() & pl.is_valid()
+        pl = Plane(jnp.where(ok, new.normal * s, pl.normal), jnp.where(ok, new.offset * s, pl.offset))
+    return pl
+
+
+def detect_planes(key: Key, frame: RGBDFrame, *, stride: int = 4, max_planes: int = 10, min_inliers: int = 150,
+                  refine: bool = True) -> FramePlanes:
+    """Floor and wall planes of a frame with :mod:`floorjax.depth.planes` (RANSAC + classification) on every
+    ``stride``-th pixel's point (static), the floor refined on all pixels (:func:`refine_floor`)."""
+    from floorjax.depth import planes as P
+
+    xyz, valid = depth_to_points(frame.depth, frame.intrinsics)
+    cloud = PointCloud(xyz[::stride, ::stride].reshape(-1, 3), valid[::stride, ::stride].reshape(-1))
+    res = P.find_floor(key, cloud, P.SegmentConfig(max_planes=max_planes, min_inliers=min_inliers), P.ClassifyConfig())
+    floor = res.classes.floor
+    ok = res.classes.floor_index >= 0
+    if refine:
+        floor = refine_floor(frame.depth, frame.intrinsics, floor)
+    walls = Walls(res.planes.planes, res.planes.valid & (res.classes.labels == P.WALL))
+    return FramePlanes(floor, ok & floor.is_valid(), walls)
+
+
+# ------------------------------------------------------------------------------------------- training pixels
+def floor_pixels(depth: Float[Array, "h w"], intr: Intrinsics, floor: Plane, tolerance,
+                 noise_coeff=0.0) -> Bool[Array, "h w"]:
+    """Pixels whose depth point lies on the floor plane (section 2.3): within ``tolerance + noise_coeff * z^2``
+    metres (the Kinect's depth noise grows with z^2; 0.0043 = 3 sigma of Khoshelham & Elberink's 1.425e-3 z^2).
+
+    The floor points are projected back into the image with eq. 2 (:func:`floorjax.core.camera.project`) and
+    scattered into a mask, as the paper does for a point cloud; NaN depth never counts. An invalid plane gives
+    an empty mask."""
+    h, w = depth.shape
+    xyz, valid = depth_to_points(depth, intr)
+    tol = tolerance + noise_coeff * xyz[..., 2] ** 2
+    on = valid & (jnp.abs(xyz @ floor.normal + floor.offset) <= tol) & floor.is_valid()
+    uv, front = project(xyz.reshape(-1, 3), intr)
+    iu = jnp.clip(jnp.floor(uv[:, 0] + 0.5).astype(jnp.int32), 0, w - 1)
+    iv = jnp.clip(jnp.floor(uv[:, 1] + 0.5).astype(jnp.int32), 0, h - 1)
+    keep = on.reshape(-1) & front
+    idx = jnp.where(keep, iv * w + iu, 0)
+    mask = jnp.zeros((h * w,), bool).at[idx].max(keep)
+    return mask.reshape(h, w)
+
+
+def dilate_mask(mask: Bool[Array, "h w"], radius: int) -> Bool[Array, "h w"]:
+    """Binary dilation with a ``(2 radius + 1)^2`` square (static radius)."""
+    if radius <= 0:
+        return mask
+    win = 2 * radius + 1
+    m = jax.lax.reduce_window(mask.astype(jnp.int32), 0, jax.lax.max, (win, win), (1, 1),
+                              ((radius, radius), (radius, radius)))
+    return m.astype(bool)
+
+
+def above_floor(depth, intr: Intrinsics, floor: Plane, height) -> Bool[Array, "h w"]:
+    """Pixels with depth whose point is more than ``height`` metres off the floor plane (either side)."""
+    xyz, valid = depth_to_points(depth, intr)
+    return valid & (jnp.abs(xyz @ floor.normal + floor.offset) > height) & floor.is_valid()
+
+
+def training_pixels(depth, intr: Intrinsics, floor: Plane, cfg: "SegmentConfig", floor_ok) -> Bool[Array, "h w"]:
+    """Depth floor pixels that teach the colour model: :func:`floor_pixels` minus a ``cfg.erode``-pixel band
+    around anything standing ``cfg.obstacle_height`` off the floor (feet, box and wall bottoms lie within the
+    floor tolerance but have their object's colour). Holes without depth do not erode the mask."""
+    on = floor_pixels(depth, intr, floor, cfg.floor_tolerance, cfg.noise_coeff) & floor_ok
+    return on & ~dilate_mask(above_floor(depth, intr, floor, cfg.obstacle_height), cfg.erode)
+
+
+def obstacle_pixels(depth, intr: Intrinsics, floor: Plane, roi_mask, cfg: "SegmentConfig") -> Bool[Array, "h w"]:
+    """Pixels inside the ROI whose depth point is more than ``cfg.obstacle_height`` from the floor plane: they
+    teach the obstacle colour model. Never used as labels themselves."""
+    return above_floor(depth, intr, floor, cfg.obstacle_height) & roi_mask
+
+
+def _subsample(x: Float[Array, "h w d"], m: Bool[Array, "h w"], stride: int):
+    xs = x[::stride, ::stride].reshape(-1, x.shape[-1])
+    ms = m[::stride, ::stride].reshape(-1)
+    return xs, ms.astype(jnp.float32)
+
+
+def fit_model(key: Key, feats: Float[Array, "h w 3"], train: Bool[Array, "h w"], cfg: SegmentConfig) -> G.FitResult:
+    """The frame's Gaussian colour model from the training (floor) pixels' features (every ``stride`` pixel):
+    k-means on ``cfg.fit_samples`` of them drawn with ``key`` (:func:`floorjax.colour.gaussians.fit_sampled`), the
+    Gaussians' means, covariances and masses from all of them."""
+    pts, wts = _subsample(feats, train, cfg.stride)
+    return G.fit_sampled(key, pts, wts, cfg.kmeans_config(), samples=cfg.fit_samples, reg=cfg.reg,
+                         min_points=cfg.min_points)
+
+
+# ------------------------------------------------------------------------------------------------ one frame
+class Segmentation(NamedTuple):
+    """Result of :func:`segment_frame`.
+
+    labels ``(h, w)`` bool (the colour model's floor, inside the ROI); distance ``(h, w)`` minimum Mahalanobis
+    distance (``+inf`` outside the ROI or without a model); train ``(h, w)`` the depth floor pixels that taught
+    the model; roi :class:`floorjax.colour.roi.Roi`; gaussians the model used; num_train ``()`` training pixels
+    (full resolution); status ``()`` int32 bit set (module docstring); map :class:`FloorMap`.
+    """
+
+    labels: Bool[Array, "h w"]
+    distance: Float[Array, "h w"]
+    train: Bool[Array, "h w"]
+    roi: Roi
+    gaussians: G.Gaussians
+    num_train: Int[Array, ""]
+    status: Int[Array, ""]
+    map: FloorMap
+
+
+def _status(floor_ok, num_train, model_ok, roi: Roi, cfg: SegmentConfig):
+    s = jnp.where(floor_ok, 0, NO_FLOOR)
+    s = s | jnp.where(num_train >= cfg.k * cfg.min_points, 0, FEW_POINTS)
+    s = s | jnp.where(model_ok, 0, NO_MODEL)
+    s = s | jnp.where(roi.status == ROI_NO_FLOOR, ROI_FALLBACK, 0)
+    return s.astype(jnp.int32)
+
+
+def _roi(intr, floor, walls: Walls, cfg: SegmentConfig, floor_ok, depth=None, train=None):
+    if cfg.use_roi:
+        wv = walls.valid
+        if depth is not None and train is not None:
+            xyz, _ = depth_to_points(depth, intr)
+            wv = bounding_walls(walls.planes, wv, xyz.reshape(-1, 3), train.reshape(-1), margin=cfg.roi.wall_margin)
+        return region_of_interest(intr, floor, walls.planes, wv, cfg.roi, floor_ok=floor_ok)
+    h, w = intr.height, intr.width
+    return Roi(jnp.ones((h, w), bool), jnp.int32(0), jnp.int32(0))
+
+
+def _scores(feats, g: G.Gaussians, cfg: "SegmentConfig"):
+    """(min Mahalanobis distance, min comparison score) over the usable Gaussians of ``g``."""
+    use = G.usable(g, cfg.min_mass_fraction)
+    gg = g._replace(valid=use)
+    m2 = G.mahalanobis_sq(feats, gg)  # (..., k), +inf for unusable
+    best = jnp.min(m2, axis=-1)
+    dist = jnp.where(jnp.isfinite(best), jnp.sqrt(jnp.where(jnp.isfinite(best), best, 0.0)), jnp.inf)
+    if cfg.compare == "likelihood":  # -2 log N(x) up to a constant: d^2 + log det(cov)
+        L, _ = G.cholesky(gg)
+        logdet = 2.0 * jnp.sum(jnp.log(jnp.diagonal(L, axis1=-2, axis2=-1)), axis=-1)
+        score = jnp.min(m2 + logdet, axis=-1)
+    else:
+        score = best
+    return dist, score
+
+
+def floor_distance(feats: Float[Array, "h w 3"], model: G.Gaussians, roi_mask: Bool[Array, "h w"],
+                   cfg: "SegmentConfig", obstacles: G.Gaussians | None = None) -> Float[Array, "h w"]:
+    """The labelling distance: the minimum Mahalanobis distance to the floor model (eq. 5) inside the ROI,
+    ``+inf`` outside it and, with an obstacle model, ``+inf`` where an obstacle Gaussian explains the colour
+    better (``cfg.compare``: smaller Mahalanobis distance, or larger Gaussian likelihood). Thresholds do not
+    change it: compare it with every threshold of a sweep."""
+    d_f, s_f = _scores(feats, model, cfg)
+    if obstacles is not None:
+        _, s_o = _scores(feats, obstacles, dataclasses.replace(cfg, min_mass_fraction=0.0))
+        d_f = jnp.where(s_f <= s_o, d_f, jnp.inf)
+    return jnp.where(roi_mask, d_f, jnp.inf)
+
+
+def label_frame(feats: Float[Array, "h w 3"], model: G.Gaussians, roi_mask: Bool[Array, "h w"], cfg: SegmentConfig,
+                obstacles: G.Gaussians | None = None):
+    """``(labels, distance)``: :func:`floor_distance` and ``distance < threshold`` (never NaN)."""
+    dist = floor_distance(feats, model, roi_mask, cfg, obstacles)
+    return dist < cfg.threshold, dist
+
+
+def fit_obstacles(key: Key, feats, obstacle_mask, cfg: SegmentConfig) -> G.Gaussians | None:
+    """The obstacle colour model (``cfg.obstacle_k`` Gaussians) or None when disabled."""
+    if cfg.obstacle_k <= 0:
+        return None
+    ocfg = dataclasses.replace(cfg, k=cfg.obstacle_k)
+    return fit_model(key, feats, obstacle_mask, ocfg).gaussians
+
+
+def segment_frame(key: Key, frame: RGBDFrame, floor: Plane, walls: Walls, cfg: SegmentConfig, *,
+                  floor_ok: Bool[Array, ""] | None = None, model: G.Gaussians | None = None) -> Segmentation:
+    """Segment the floor of one RGB-D frame with a colour model taught by depth.
+
+    Args:
+      key: PRNG key (k-means++ seeding).
+      frame: the RGB-D frame (rgb uint8, depth metres NaN = none).
+      floor: the floor plane (e.g. from :mod:`floorjax.depth.planes`); walls: :class:`Walls` for the ROI.
+      cfg: :class:`SegmentConfig`.
+      floor_ok: optional flag from the plane detector (default: the plane's validity).
+      model: optional learned mixture to label with instead of this frame's own (see :func:`segment_sequence`).
+
+    Returns:
+      :class:`Segmentation`; never NaN labels (no floor -> no training pixels -> NO_MODEL, all False).
+    """
+    fok = floor.is_valid() if floor_ok is None else (jnp.asarray(floor_ok) & floor.is_valid())
+    train = training_pixels(frame.depth, frame.intrinsics, floor, cfg, fok)
+    feats = colour.features(frame.rgb, cfg.space)
+    k_floor, k_obs = jax.random.split(key)
+    fit = fit_model(k_floor, feats, train, cfg)
+    g = fit.gaussians if model is None else model
+    roi = _roi(frame.intrinsics, floor, walls, cfg, fok, frame.depth, train)
+    obs = fit_obstacles(k_obs, feats, obstacle_pixels(frame.depth, frame.intrinsics, floor, roi.mask, cfg), cfg)
+    labels, dist = label_frame(feats, g, roi.mask, cfg, obs)
+    model_ok = jnp.any(G.usable(g, cfg.min_mass_fraction))
+    num_train = jnp.sum(train).astype(jnp.int32)
+    fmap = floor_map(labels, roi.mask, frame.intrinsics, floor, cfg.map)
+    return Segmentation(labels, dist, train, roi, g, num_train, _status(fok, num_train, model_ok, roi, cfg), fmap)
+
+
+def evaluate(labels: Bool[Array, "h w"], truth: Bool[Array, "h w"], depth: Float[Array, "h w"]) -> metrics.Scores:
+    """Scores against the depth-labelled floor on the pixels that have depth (the paper's protocol)."""
+    known = jnp.isfinite(depth) & (depth > 0)
+    return metrics.scores(labels, truth, known)
+
+
+# ---------------------------------------------------------------------------------------- model over frames
+class SequenceInfo(NamedTuple):
+    """Per frame (leading axis t): the segmentation's labels, status, training pixels and the model update info."""
+
+    labels: Bool[Array, "t h w"]
+    status: Int[Array, " t"]
+    num_train: Int[Array, " t"]
+    update: G.ModelInfo
+
+
+def segment_sequence(key: Key, frames: RGBDFrame, floors: Plane, walls: Walls, cfg: SegmentConfig,
+                     model_cfg: G.ModelConfig, *, floor_ok: Bool[Array, " t"] | None = None
+                     ) -> tuple[G.ModelState, SequenceInfo]:
+    """Learn the floor model over a sequence (``lax.scan``) and label every frame with the learned model.
+
+    Each step fits the frame's Gaussians, folds them into the learned mixture (:func:`floorjax.colour.gaussians.
+    model_step`: merge by mass when close, replace the lightest otherwise, masses decay) and labels the frame
+    with the updated mixture. ``frames``/``floors`` carry a leading time axis; ``walls`` is shared (or batched
+    with the same leading axis when its ``valid`` is 2-D).
+    """
+    t = frames.depth.shape[0]
+    keys = jax.random.split(key, t)
+    fok = jnp.ones((t,), bool) if floor_ok is None else jnp.asarray(floor_ok, bool)
+    batched_walls = walls.valid.ndim == 2
+    state0 = G.model_init(model_cfg, 3)
+
+    def step(state, xs):
+        k, fr, fl, ok, wl = xs
+        w = wl if batched_walls else walls
+        train = training_pixels(fr.depth, fr.intrinsics, fl, cfg, ok & fl.is_valid())
+        feats = colour.features(fr.rgb, cfg.space)
+        k_floor, k_obs = jax.random.split(k)
+        fit = fit_model(k_floor, feats, train, cfg)
+        state, upd = G.model_step(state, fit.gaussians, model_cfg)
+        roi = _roi(fr.intrinsics, fl, w, cfg, ok, fr.depth, train)
+        obs = fit_obstacles(k_obs, feats, obstacle_pixels(fr.depth, fr.intrinsics, fl, roi.mask, cfg), cfg)
+        labels, _ = label_frame(feats, state.gaussians, roi.mask, cfg, obs)
+        model_ok = jnp.any(G.usable(state.gaussians, cfg.min_mass_fraction))
+        n = jnp.sum(train).astype(jnp.int32)
+        return state, SequenceInfo(labels, _status(ok & fl.is_valid(), n, model_ok, roi, cfg), n, upd)
+
+    wxs = walls if batched_walls else jnp.zeros((t,))
+    return jax.lax.scan(step, state0, (keys, frames, floors, fok, wxs))
+
+
+# -------------------------------------------------------------------------------------------------- sweeps
+PAPER_THRESHOLDS = {"rgb": (2.0, 5.0, 10), "lab": (2.0, 5.0, 10), "hsv": (20.0, 50.0, 10)}
+
+
+HSV_PAPER_SCALE = 10.0  # seed 001, Fig. 11 caption: "Mahalanobis values of HSV are multiplied by 10"
+
+
+def paper_distance_scale(spaces: Sequence[str] = colour.SPACES) -> np.ndarray:
+    """Per-space distance multipliers that make the paper's threshold grids comparable: 10 for HSV, 1 otherwise."""
+    return np.asarray([HSV_PAPER_SCALE if s == "hsv" else 1.0 for s in spaces], np.float32)
+
+
+def paper_thresholds(spaces: Sequence[str] = colour.SPACES, *, rgb_lab=(2.0, 5.0, 10), hsv=(20.0, 50.0, 10)) -> np.ndarray:
+    """The paper's threshold grids (section 3.1) as an ``(s, t)`` array: th 2..5 (10 steps) for RGB and LAB,
+    20..50 for HSV (compared with 10 x the HSV distance, :func:`paper_distance_scale`); both grids must have the
+    same number of steps."""
+    if rgb_lab[2] != hsv[2]:
+        raise ValueError(f"thresholds: expected the same number of steps for every space, got {rgb_lab[2]} and {hsv[2]}")
+    rows = []
+    for s in spaces:
+        lo, hi, n = hsv if s == "hsv" else rgb_lab
+        rows.append(np.linspace(lo, hi, int(n), dtype=np.float32))
+    return np.stack(rows)
+
+
+class SweepInputs(NamedTuple):
+    """One frame's inputs to a sweep (stack frames on a leading axis): rgb ``(h, w, 3)`` uint8; train
+    ``(h, w)`` depth floor pixels that teach the model; roi ``(h, w)``; truth ``(h, w)`` depth-labelled floor;
+    known ``(h, w)`` pixels with depth (evaluated); obstacle ``(h, w)`` depth pixels above the floor that teach
+    the obstacle model (unused when ``obstacle_k`` is 0)."""
+
+    rgb: Array
+    train: Bool[Array, "h w"]
+    roi: Bool[Array, "h w"]
+    truth: Bool[Array, "h w"]
+    known: Bool[Array, "h w"]
+    obstacle: Bool[Array, "h w"]
+
+
+def sweep_frame(key: Key, inp: SweepInputs, thresholds: Float[Array, "s t"], cfg: SegmentConfig,
+                spaces: tuple[str, ...] = colour.SPACES, distance_scale: Float[Array, " s"] | None = None
+                ) -> metrics.Scores:
+    """Scores of one frame for every (space, threshold): fields ``(s, t)``.
+
+    One model per space (the same key, so the same seeding positions), one minimum-distance image per space,
+    compared with all thresholds at once. ``spaces`` is static. ``distance_scale`` multiplies each space's
+    distances before the comparison (the paper plots HSV distances x 10, so its HSV grid 20..50 is 2..5 in
+    Mahalanobis units: see :func:`paper_distance_scale`)."""
+    scale = jnp.ones((len(spaces),), jnp.float32) if distance_scale is None else jnp.asarray(distance_scale, jnp.float32)
+    out = []
+    k_floor, k_obs = jax.random.split(key)
+    for i, sp in enumerate(spaces):
+        c = dataclasses.replace(cfg, space=sp)
+        feats = colour.features(inp.rgb, sp)
+        fit = fit_model(k_floor, feats, inp.train, c)
+        obs = fit_obstacles(k_obs, feats, inp.obstacle, c)
+        dist = floor_distance(feats, fit.gaussians, inp.roi, c, obs) * scale[i]
+        out.append(metrics.scores_by_threshold(dist, thresholds[i], inp.truth, inp.known))
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *out)
+
+
+def sweep(key: Key, inputs: SweepInputs, thresholds: Float[Array, "s t"], cfg: SegmentConfig,
+          spaces: tuple[str, ...] = colour.SPACES, distance_scale: Float[Array, " s"] | None = None) -> metrics.Scores:
+    """:func:`sweep_frame` vmapped over a frame batch (leading axis b): fields ``(b, s, t)``. Jit it with
+    ``spaces`` static: ``jax.jit(sweep, static_argnames="spaces")``; it compiles once per shape."""
+    keys = jax.random.split(key, inputs.rgb.shape[0])
+    return jax.vmap(lambda k, i: sweep_frame(k, i, thresholds, cfg, spaces, distance_scale))(keys, inputs)
+
+
+def sweep_inputs(frame: RGBDFrame, floor: Plane, walls: Walls, truth, cfg: SegmentConfig, *, floor_ok=None) -> SweepInputs:
+    """Build a frame's :class:`SweepInputs` (training pixels and ROI from depth/planes, as :func:`segment_frame`)."""
+    fok = floor.is_valid() if floor_ok is None else (jnp.asarray(floor_ok) & floor.is_valid())
+    train = training_pixels(frame.depth, frame.intrinsics, floor, cfg, fok)
+    roi = _roi(frame.intrinsics, floor, walls, cfg, fok, frame.depth, train)
+    known = jnp.isfinite(frame.depth) & (frame.depth > 0)
+    obstacle = obstacle_pixels(frame.depth, frame.intrinsics, floor, roi.mask, cfg) & fok
+    return SweepInputs(frame.rgb, train, roi.mask, jnp.asarray(truth, bool), known, obstacle)
+
+
+SWEEP_COLUMNS = ("frame", "space", "threshold", "precision", "recall", "f", "iou", "tp", "fp", "fn")
+
+
+def sweep_table(scores: metrics.Scores, thresholds, frame_names: Sequence[str],
+                spaces: Sequence[str] = colour.SPACES) -> list[dict]:
+    """Tidy rows, one per (frame, space, threshold), with the columns :data:`SWEEP_COLUMNS` (host side)."""
+    s = jax.tree_util.tree_map(np.asarray, scores)
+    th = np.asarray(thresholds)
+    rows = []
+    for b, name in enumerate(frame_names):
+        for i, sp in enumerate(spaces):
+            for j in range(th.shape[1]):
+                rows.append({
+                    "frame": name, "space": sp, "threshold": float(th[i, j]),
+                    "precision": float(s.precision[b, i, j]), "recall": float(s.recall[b, i, j]),
+                    "f": float(s.f[b, i, j]), "iou": float(s.iou[b, i, j]),
+                    "tp": int(s.tp[b, i, j]), "fp": int(s.fp[b, i, j]), "fn": int(s.fn[b, i, j]),
+                })
+    return rows
+
+
+def best_by_space(rows: list[dict]) -> dict:
+    """Per space: the threshold with the best mean F over frames, with its mean precision, recall, F."""
+    out = {}
+    for sp in dict.fromkeys(r["space"] for r in rows):
+        by_th: dict[float, list[dict]] = {}
+        for r in rows:
+            if r["space"] == sp:
+                by_th.setdefault(r["threshold"], []).append(r)
+        best = max(by_th, key=lambda t: np.mean([r["f"] for r in by_th[t]]))
+        rs = by_th[best]
+        out[sp] = {"threshold": best, "f": float(np.mean([r["f"] for r in rs])),
+                   "precision": float(np.mean([r["precision"] for r in rs])),
+                   "recall": float(np.mean([r["recall"] for r in rs])),
+                   "per_frame_f": {r["frame"]: r["f"] for r in rs}}
+    return out

@@ -1,0 +1,312 @@
+"""Multi-plane segmentation, floor / ceiling / wall classification, gravity from the plane set, floor masks.
+
+Seed 001 section 2.2: the planes of the (voxelized) cloud are extracted one after the other by RANSAC, each
+plane's inliers removed before the next (``lax.scan``), then classified. The paper assumes a level camera (floor
+normal ~ -y); here the camera may pitch or roll (the PCL tiff frames look down ~45 degrees), so "up" is either
+given (a gravity vector or a pitch) or estimated from the planes themselves:
+
+  the floor is a large plane (>= ``min_floor_fraction`` of the points) whose camera-facing normal is within
+  ``max_tilt_deg`` of the image's up (-y: the camera is upright, not upside down), that *supports* the scene
+  (almost no points more than ``below_margin`` beneath it: a far wall or a table fails when the camera looks
+  down at it; walls behind which nothing is visible fail the tilt test), and among those the lowest, i.e. the
+  largest camera height ``d``. Up is then the floor's normal.
+
+With up known, a plane is horizontal when its normal is within ``horizontal_tol_deg`` of up: below the camera
+(normal towards the camera points up) it is floor (only the chosen one; other horizontal surfaces below the
+camera, e.g. tables, are "other"), above it a ceiling when large; vertical (within ``vertical_tol_deg`` of
+perpendicular) planes are walls; everything else is "other".
+
+Camera frame (x right, y down, z forward, metres). Every plane's unit normal points towards the camera (d >= 0).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Bool, Float, Int
+
+from floorjax.core._checks import check_array, check_range
+from floorjax.core.camera import Intrinsics, depth_to_points
+from floorjax.core.geometry import Plane, PointCloud
+from floorjax.depth.ransac import OK as RANSAC_OK
+from floorjax.depth.ransac import RansacConfig, fit_plane, usable_points
+from floorjax.depth.ransac import validate as validate_ransac
+
+FLOOR, CEILING, WALL, OTHER, NONE = 0, 1, 2, 3, -1
+LABEL_NAMES = {FLOOR: "floor", CEILING: "ceiling", WALL: "wall", OTHER: "other", NONE: "none"}
+
+# Classification.status
+UP_FROM_FLOOR, UP_FROM_PRIOR, UP_DEFAULT = 0, 1, 2  # how "up" was obtained
+IMAGE_UP = (0.0, -1.0, 0.0)
+
+
+def _f32(v):
+    return jnp.asarray(v, jnp.float32)
+
+
+class SegmentConfig(eqx.Module):
+    """Multi-plane segmentation settings.
+
+    Fields:
+      ransac: :class:`~floorjax.depth.ransac.RansacConfig` used for every plane.
+      max_planes: planes extracted at most (static: the scan length).
+      min_inliers: a plane needs at least this many inliers (int32 array leaf); extraction stops at the first
+        plane below it.
+    """
+
+    ransac: RansacConfig = RansacConfig()
+    max_planes: int = eqx.field(static=True, default=6)
+    min_inliers: Int[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.int32), default=100)
+
+
+class ClassifyConfig(eqx.Module):
+    """Classification settings (angles in degrees, distances in metres, all array leaves)."""
+
+    horizontal_tol_deg: Float[Array, ""] = eqx.field(converter=_f32, default=15.0)
+    vertical_tol_deg: Float[Array, ""] = eqx.field(converter=_f32, default=15.0)
+    max_tilt_deg: Float[Array, ""] = eqx.field(converter=_f32, default=60.0)
+    min_floor_fraction: Float[Array, ""] = eqx.field(converter=_f32, default=0.02)
+    below_margin: Float[Array, ""] = eqx.field(converter=_f32, default=0.05)
+    max_below_fraction: Float[Array, ""] = eqx.field(converter=_f32, default=0.01)
+
+
+def validate(seg: SegmentConfig | None = None, cls: ClassifyConfig | None = None):
+    """Boundary checks for the configs (ValueError naming the field)."""
+    if seg is not None:
+        validate_ransac(seg.ransac)
+        if not isinstance(seg.max_planes, int) or seg.max_planes < 1:
+            raise ValueError(f"max_planes: expected a positive int, got {seg.max_planes!r}")
+        check_range("min_inliers", seg.min_inliers, 3, None)
+    if cls is not None:
+        for name in ("horizontal_tol_deg", "vertical_tol_deg", "max_tilt_deg"):
+            check_range(name, getattr(cls, name), 0.0, 90.0)
+        check_range("min_floor_fraction", cls.min_floor_fraction, 0.0, 1.0)
+        check_range("below_margin", cls.below_margin, 0.0, None)
+        check_range("max_below_fraction", cls.max_below_fraction, 0.0, 1.0)
+
+
+class PlaneSet(NamedTuple):
+    """Planes of one cloud, largest first.
+
+    Fields:
+      planes: :class:`Plane` with ``normal (m, 3)``, ``offset (m,)`` (normals towards the camera); zeros where
+        ``valid`` is False.
+      num_inliers: ``(m,)`` int32. rms: ``(m,)`` float32 inlier RMS distance (metres).
+      valid: ``(m,)`` bool, planes found (they come first).
+      labels: ``(n,)`` int32 index of each point's plane, -1 for none.
+      num_points: int32 usable points of the cloud.
+    """
+
+    planes: Plane
+    num_inliers: Int[Array, " m"]
+    rms: Float[Array, " m"]
+    valid: Bool[Array, " m"]
+    labels: Int[Array, " n"]
+    num_points: Int[Array, ""]
+
+
+def segment_planes(key, cloud: PointCloud, cfg: SegmentConfig, *, mask: Bool[Array, " n"] | None = None) -> PlaneSet:
+    """Extract up to ``cfg.max_planes`` planes, removing each plane's inliers before the next (``lax.scan``).
+
+    Args:
+      key: PRNG key (split into one key per plane).
+      cloud: ``(n,)``-capacity cloud (metres, camera frame).
+      cfg: :class:`SegmentConfig`.
+      mask: optional ``(n,)`` restriction of the points considered.
+
+    Returns:
+      :class:`PlaneSet` sorted by inlier count (largest first), labels renumbered accordingly.
+    """
+    usable = usable_points(cloud, mask)
+    m = cfg.max_planes
+    keys = jax.random.split(key, m)
+
+    def step(carry, k):
+        remaining, done = carry
+        fit = fit_plane(k, cloud, cfg.ransac, mask=remaining)
+        accept = (~done) & (fit.status == RANSAC_OK) & (fit.num_inliers >= cfg.min_inliers)
+        taken = fit.inliers & accept
+        out = (fit.plane.normal, fit.plane.offset, jnp.where(accept, fit.num_inliers, 0), fit.rms, accept, taken)
+        return (remaining & ~taken, done | ~accept), out
+
+    _, (normals, offsets, counts, rms, accepted, taken) = jax.lax.scan(step, (usable, jnp.zeros((), bool)), keys)
+    order = jnp.argsort(-jnp.where(accepted, counts, -1), stable=True).astype(jnp.int32)  # largest first
+    rank = jnp.zeros((m,), jnp.int32).at[order].set(jnp.arange(m, dtype=jnp.int32))
+    any_taken = jnp.any(taken, axis=0)
+    first = jnp.argmax(taken, axis=0).astype(jnp.int32)  # extraction index of the plane that took the point
+    labels = jnp.where(any_taken, rank[first], -1)
+    valid = accepted[order]
+    planes = Plane(jnp.where(valid[:, None], normals[order], 0.0), jnp.where(valid, offsets[order], 0.0))
+    return PlaneSet(planes, counts[order].astype(jnp.int32), jnp.where(valid, rms[order], 0.0), valid, labels,
+                    jnp.sum(usable.astype(jnp.int32)))
+
+
+# ---------------------------------------------------------------------------------------------- gravity priors
+def up_from_gravity(gravity) -> Float[Array, "3"]:
+    """Unit "up" (camera frame) from a gravity direction (pointing down, any length)."""
+    g = jnp.asarray(gravity, jnp.float32)
+    norm = jnp.linalg.norm(g)
+    ok = norm > 0
+    return jnp.where(ok, -g / jnp.where(ok, norm, 1.0), jnp.asarray(IMAGE_UP, jnp.float32))
+
+
+def up_from_pitch(pitch_deg) -> Float[Array, "3"]:
+    """Unit "up" for a camera pitched down by ``pitch_deg`` degrees (no roll): ``(0, -cos p, -sin p)``."""
+    p = jnp.deg2rad(jnp.asarray(pitch_deg, jnp.float32))
+    return jnp.stack([jnp.zeros_like(p), -jnp.cos(p), -jnp.sin(p)])
+
+
+class Classification(NamedTuple):
+    """Result of :func:`classify_planes`.
+
+    Fields:
+      labels: ``(m,)`` int32 FLOOR / CEILING / WALL / OTHER, NONE (-1) for invalid planes.
+      up: ``(3,)`` unit up direction used (camera frame).
+      floor_index: int32 index of the floor plane in the set, -1 when there is none.
+      floor: the floor :class:`Plane` (zeros when none).
+      up_source: int32 UP_FROM_FLOOR (estimated), UP_FROM_PRIOR (given) or UP_DEFAULT (no floor found and no prior:
+        the image's up, -y, the paper's level-camera assumption).
+      below_fraction: ``(m,)`` float32 share of the points more than ``below_margin`` under each plane.
+    """
+
+    labels: Int[Array, " m"]
+    up: Float[Array, "3"]
+    floor_index: Int[Array, ""]
+    floor: Plane
+    up_source: Int[Array, ""]
+    below_fraction: Float[Array, " m"]
+
+
+def _below_fraction(planes: Plane, cloud: PointCloud, usable, margin):
+    xyz = jnp.where(usable[:, None], cloud.xyz.astype(jnp.float32), 0.0)
+
+    def one(n, d):
+        s = xyz[:, 0] * n[0] + xyz[:, 1] * n[1] + xyz[:, 2] * n[2] + d
+        return jnp.sum((usable & (s < -margin)).astype(jnp.int32))
+
+    below = jax.vmap(one)(planes.normal, planes.offset)
+    return below.astype(jnp.float32) / jnp.maximum(jnp.sum(usable.astype(jnp.int32)), 1).astype(jnp.float32)
+
+
+def classify_planes(cloud: PointCloud, ps: PlaneSet, cfg: ClassifyConfig, *, up=None,
+                    mask: Bool[Array, " n"] | None = None) -> Classification:
+    """Label the planes floor / ceiling / wall / other and pick the floor (module docstring).
+
+    Args:
+      cloud: the cloud the planes were found in (used for the "nothing below the floor" test).
+      ps: :class:`PlaneSet` from :func:`segment_planes`.
+      cfg: :class:`ClassifyConfig`.
+      up: optional ``(3,)`` up direction prior (camera frame; see :func:`up_from_gravity`, :func:`up_from_pitch`).
+        Without it up is estimated from the planes.
+      mask: the mask used for segmentation, if any.
+    """
+    usable = usable_points(cloud, mask)
+    n, d = ps.planes.normal, ps.planes.offset
+    below = _below_fraction(ps.planes, cloud, usable, cfg.below_margin)
+    big = ps.valid & (ps.num_inliers.astype(jnp.float32) >= cfg.min_floor_fraction * ps.num_points.astype(jnp.float32))
+    supports = below <= cfg.max_below_fraction
+    cos_h = jnp.cos(jnp.deg2rad(cfg.horizontal_tol_deg))
+    image_up = jnp.asarray(IMAGE_UP, jnp.float32)
+    if up is None:
+        cand = big & supports & (n @ image_up >= jnp.cos(jnp.deg2rad(cfg.max_tilt_deg)))
+        has = jnp.any(cand)
+        fi = jnp.argmax(jnp.where(cand, d, -jnp.inf)).astype(jnp.int32)
+        up_vec = jnp.where(has, n[fi], image_up)
+        up_source = jnp.where(has, UP_FROM_FLOOR, UP_DEFAULT).astype(jnp.int32)
+        # re-check the chosen floor against the resulting up (it is horizontal by construction)
+    else:
+        up_vec = jnp.asarray(up, jnp.float32)
+        up_vec = up_vec / jnp.maximum(jnp.linalg.norm(up_vec), 1e-12)
+        cand = big & supports & (n @ up_vec >= cos_h)
+        has = jnp.any(cand)
+        fi = jnp.argmax(jnp.where(cand, d, -jnp.inf)).astype(jnp.int32)
+        up_source = jnp.asarray(UP_FROM_PRIOR, jnp.int32)
+    floor_index = jnp.where(has, fi, -1).astype(jnp.int32)
+    c = n @ up_vec
+    horizontal = jnp.abs(c) >= cos_h
+    vertical = jnp.abs(c) <= jnp.sin(jnp.deg2rad(cfg.vertical_tol_deg))
+    idx = jnp.arange(n.shape[0])
+    labels = jnp.full(n.shape[:1], OTHER, jnp.int32)
+    labels = jnp.where(vertical, WALL, labels)
+    labels = jnp.where(horizontal & (c < 0) & big, CEILING, labels)
+    labels = jnp.where(idx == floor_index, FLOOR, labels)
+    labels = jnp.where(ps.valid, labels, NONE)
+    floor = Plane(jnp.where(has, n[jnp.maximum(fi, 0)], 0.0), jnp.where(has, d[jnp.maximum(fi, 0)], 0.0))
+    return Classification(labels, up_vec, floor_index, floor, up_source, below)
+
+
+class FloorResult(NamedTuple):
+    """Result of :func:`find_floor`: the segmented planes and their classification."""
+
+    planes: PlaneSet
+    classes: Classification
+
+
+def find_floor(key, cloud: PointCloud, seg: SegmentConfig, cls: ClassifyConfig, *, up=None,
+               mask: Bool[Array, " n"] | None = None) -> FloorResult:
+    """Segment the planes of ``cloud`` and classify them; ``result.classes.floor`` is the floor plane.
+
+    The floor exists when ``result.classes.floor_index >= 0``. Pure; wrap in ``jax.jit``.
+    """
+    ps = segment_planes(key, cloud, seg, mask=mask)
+    return FloorResult(ps, classify_planes(cloud, ps, cls, up=up, mask=mask))
+
+
+# -------------------------------------------------------------------------------------------------- floor mask
+def floor_mask(depth: Float[Array, "h w"], intr: Intrinsics, plane: Plane, *, distance=0.02,
+               noise_coeff=4.3e-3) -> Bool[Array, "h w"]:
+    """Pixels of a depth image whose 3-D point lies on ``plane``.
+
+    A pixel is floor when ``|n . p + d| <= distance + noise_coeff * z^2 * |n . (x/z, y/z, 1)|``: the second term is
+    3 sigma of the Kinect depth noise (sigma_z = 1.425e-3 z^2, Khoshelham & Elberink 2012) projected on the plane
+    normal, so far floor is not lost to noise. Pixels without depth and an invalid plane give False.
+
+    Args:
+      depth: ``(h, w)`` metres, NaN / <= 0 = no reading. intr: the camera. plane: camera-frame plane.
+      distance: base tolerance (metres). noise_coeff: metres^-1 (0 = a constant band).
+    """
+    xyz, valid = depth_to_points(depth, intr)
+    z = jnp.where(valid, depth, 0.0)
+    dist = jnp.abs(xyz @ plane.normal + plane.offset)
+    safe_z = jnp.where(valid, z, 1.0)
+    ray_dot = jnp.abs(xyz @ plane.normal) / safe_z
+    tol = jnp.asarray(distance, jnp.float32) + jnp.asarray(noise_coeff, jnp.float32) * z * z * ray_dot
+    return valid & plane.is_valid() & (dist <= tol)
+
+
+def plane_angle_offset(a: Plane, b: Plane, point=None):
+    """``(angle_deg, offset_m)`` between two planes, orientation ignored; offset = difference of their signed
+    distances to ``point`` (default the camera origin) after orienting ``a`` like ``b``."""
+    s = jnp.where(jnp.sum(a.normal * b.normal, axis=-1) < 0, -1.0, 1.0)
+    ang = jnp.rad2deg(a.angle_to(b))
+    p = jnp.zeros((3,), jnp.float32) if point is None else jnp.asarray(point, jnp.float32)
+    off = jnp.abs(s * a.signed_distance(p) - b.signed_distance(p))
+    return ang, off
+
+
+def check_cloud(cloud, name: str = "cloud"):
+    """Boundary check of a cloud argument (ValueError naming it)."""
+    if not isinstance(cloud, PointCloud):
+        raise ValueError(f"{name}: expected a PointCloud, got {type(cloud).__name__}")
+    check_array(f"{name}.xyz", cloud.xyz, ndim=2, dtype_kind="f")
+    return cloud
+
+
+def describe(ps: PlaneSet, cl: Classification) -> list[dict]:
+    """Host-side summary (paper 001's Table 1): ``[{"label", "coefficients" [a, b, c, d], "inliers"}]`` of the
+    valid planes, largest first."""
+    out = []
+    coeffs = np.asarray(ps.planes.coefficients())
+    for i in range(coeffs.shape[0]):
+        if not bool(ps.valid[i]):
+            continue
+        out.append({
+            "label": LABEL_NAMES[int(cl.labels[i])],
+            "coefficients": [float(v) for v in coeffs[i]],
+            "inliers": int(ps.num_inliers[i]),
+        })
+    return out

@@ -1,0 +1,134 @@
+"""Distance field of an occupancy map and its bilinear lookup (the ``D(.)`` of eq. 2 in paper 002).
+
+Built once on the host: ``cv2.distanceTransform`` (L2, exact mask) of the non-occupied cells gives, for every
+cell centre, the Euclidean distance (metres) to the centre of the nearest occupied cell; occupied cells are 0 and
+unknown cells count as not occupied. Values are capped at ``max_distance``.
+
+Lookup (traced, differentiable in the query point, hence in the pose): world point ``(x, y)`` -> continuous cell
+coordinates ``u = (x - ox) / res - 0.5``, ``v = (y - oy) / res - 0.5`` (integers at cell centres, matching
+:class:`~floorjax.core.occupancy.OccupancyMap`), then bilinear interpolation of the four surrounding cell centres.
+Inside the map extent but beyond the outermost centres the edge value is used (``scipy.ndimage.map_coordinates``
+``order=1, mode="nearest"``); points outside the map extent (and non-finite points) cost ``max_distance``.
+"""
+
+from __future__ import annotations
+
+import cv2
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Bool, Float
+
+from floorjax.core._checks import check_array, check_range
+from floorjax.core.occupancy import OCCUPIED, OccupancyMap
+
+_PATCH_DIMS = jax.lax.GatherDimensionNumbers(offset_dims=(1, 2), collapsed_slice_dims=(), start_index_map=(0, 1))
+
+
+class DistanceField(eqx.Module):
+    """Distance (metres) from each cell centre to the nearest occupied cell centre.
+
+    Fields:
+      distance: ``(h, w)`` float32 metres, ``distance[iy, ix]``, row 0 at the origin, capped at ``max_distance``.
+      resolution: metres per cell (scalar leaf).
+      origin: ``(2,)`` world ``(x, y)`` of the corner of cell ``(0, 0)`` (metres).
+      max_distance: the cap, also the cost of a point off the map (metres, scalar leaf).
+      has_occupied: scalar bool; False when the map had no occupied cell (then ``distance == max_distance``).
+    """
+
+    distance: Float[Array, "h w"]
+    resolution: Float[Array, ""]
+    origin: Float[Array, "2"]
+    max_distance: Float[Array, ""]
+    has_occupied: Bool[Array, ""]
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return tuple(self.distance.shape)
+
+
+def distance_field(omap: OccupancyMap, *, max_distance: float | None = None) -> DistanceField:
+    """Host-side: the :class:`DistanceField` of an occupancy map (``cv2.distanceTransform``, run once).
+
+    Args:
+      omap: the map (``grid`` 1 occupied / 0 free / -1 unknown), at least 2x2 cells.
+      max_distance: cap in metres; default the largest distance in the map (the map diagonal when the map has
+        no occupied cell). Off-map points cost this value.
+
+    Returns:
+      :class:`DistanceField` (same grid, resolution and origin as ``omap``).
+    """
+    grid = np.asarray(omap.grid)
+    check_array("omap.grid", grid, ndim=2)
+    h, w = grid.shape
+    if h < 2 or w < 2:
+        raise ValueError(f"omap.grid: expected at least 2x2 cells, got {grid.shape}")
+    res = float(omap.resolution)
+    check_range("omap.resolution", res, 0.0, lo_open=True)
+    if abs(float(np.asarray(omap.origin)[2])) > 1e-9:
+        raise ValueError(f"omap.origin: expected theta 0 (map_server maps are axis aligned), got {float(omap.origin[2])}")
+    occ = grid == OCCUPIED
+    has_occ = bool(occ.any())
+    if has_occ:
+        d = cv2.distanceTransform((~occ).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE).astype(np.float32)
+        d *= np.float32(res)
+        default_cap = float(d.max())
+    else:
+        default_cap = float(np.hypot(h, w) * res)
+        d = np.full((h, w), default_cap, np.float32)
+    cap = default_cap if max_distance is None else float(max_distance)
+    check_range("max_distance", cap, 0.0, lo_open=True)
+    d = np.minimum(d, np.float32(cap))
+    return DistanceField(
+        distance=jnp.asarray(d),
+        resolution=jnp.asarray(res, jnp.float32),
+        origin=jnp.asarray(np.asarray(omap.origin)[:2], jnp.float32),
+        max_distance=jnp.asarray(cap, jnp.float32),
+        has_occupied=jnp.asarray(has_occ),
+    )
+
+
+def lookup(field: DistanceField, xy: Float[Array, "*n 2"]) -> Float[Array, "*n"]:
+    """Bilinear distance (metres) at world points ``xy (*n, 2)``; off-map or non-finite points -> ``max_distance``.
+
+    Differentiable in ``xy`` (piecewise bilinear; gradient 0 off the map). One ``(2, 2)`` patch gather per point.
+    """
+    h, w = field.distance.shape
+    batch = xy.shape[:-1]
+    u = (xy[..., 0] - field.origin[0]) / field.resolution - 0.5
+    v = (xy[..., 1] - field.origin[1]) / field.resolution - 0.5
+    inside = (u >= -0.5) & (u <= w - 0.5) & (v >= -0.5) & (v <= h - 0.5)  # False for NaN too
+    u = jnp.where(inside, u, 0.0)  # safe value before the floor/cast
+    v = jnp.where(inside, v, 0.0)
+    iu = jnp.clip(jnp.floor(u), 0, w - 2)
+    iv = jnp.clip(jnp.floor(v), 0, h - 2)
+    fu = jnp.clip(u - iu, 0.0, 1.0)
+    fv = jnp.clip(v - iv, 0.0, 1.0)
+    idx = jnp.stack([iv.astype(jnp.int32), iu.astype(jnp.int32)], axis=-1).reshape(-1, 2)
+    patch = jax.lax.gather(field.distance, idx, _PATCH_DIMS, slice_sizes=(2, 2), mode="promise_in_bounds")
+    patch = patch.reshape(*batch, 2, 2)
+    top = patch[..., 0, 0] * (1 - fu) + patch[..., 0, 1] * fu  # row iv
+    bot = patch[..., 1, 0] * (1 - fu) + patch[..., 1, 1] * fu  # row iv + 1
+    val = top * (1 - fv) + bot * fv
+    return jnp.where(inside, val, field.max_distance)
+
+
+def transform_points(poses: Float[Array, "*p 3"], xy: Float[Array, "e 2"]) -> Float[Array, "*p e 2"]:
+    """Robot-frame points ``xy (e, 2)`` seen from every pose ``(*p, 3)`` -> world ``(*p, e, 2)``."""
+    c = jnp.cos(poses[..., 2:3])
+    s = jnp.sin(poses[..., 2:3])
+    px, py = xy[:, 0], xy[:, 1]
+    return jnp.stack([c * px - s * py + poses[..., 0:1], s * px + c * py + poses[..., 1:2]], axis=-1)
+
+
+def point_distances(field: DistanceField, poses: Float[Array, "*p 3"], xy: Float[Array, "e 2"]) -> Float[Array, "*p e"]:
+    """``D(P_i^{pose})`` for every pose and point (metres): the per-point terms of eq. 2 (paper 002)."""
+    return lookup(field, transform_points(poses, xy))
+
+
+def edge_cost(field: DistanceField, pose: Float[Array, "3"], xy: Float[Array, "e 2"], valid: Bool[Array, " e"]) -> Float[Array, ""]:
+    """Eq. 2 of paper 002 for one pose: ``C = sum_i valid_i * D(R(theta) p_i + t)`` (metres, L1 sum).
+
+    Differentiable in ``pose``; an empty edge set costs 0."""
+    return jnp.sum(jnp.where(valid, point_distances(field, pose, xy), 0.0))

@@ -1,0 +1,650 @@
+"""PCAM monocular floor detection over frame stacks (paper 000: "Real-Time Obstacle Avoidance Based on Floor
+Detection for Mobile Robots").
+
+Pipeline for one frame (all of it linear up to the cell means, so it is fused into two small matrices):
+
+1. grayscale ``Y = 0.299 R + 0.587 G + 0.114 B`` (OpenCV's ``COLOR_BGR2GRAY`` / ``RGB2GRAY`` weights);
+2. area resize to ``cfg.size`` (default 300 x 535, the paper's), with the weights of ``cv2.resize(...,
+   interpolation=cv2.INTER_AREA)`` (fractional pixel weights when the scale is not an integer; OpenCV's
+   2-tap "area" interpolation when either axis is upscaled);
+3. keep the bottom half of the resized rows (rows ``size[0] // 2`` .. ``size[0] - 1``);
+4. cut it into ``cfg.grid`` cells (default 37 rows x 5 columns); cell ``i`` covers resized rows
+   ``[floor(i * n / R), floor((i + 1) * n / R))`` of the ``n`` kept rows (the same for columns), so sizes that do
+   not divide evenly give cells whose sizes differ by one pixel and every pixel belongs to exactly one cell;
+5. per-cell arithmetic mean (eq. 1);
+6. PCAM ``p = |A - s(A)| / s(A) * 100`` against the sample segment ``s`` (eq. 2), filtered matrix
+   ``FM = 0 (floor) where t > p else 1`` (eq. 3, the paper's convention: 0 = floor, 1 = not floor);
+7. the threshold ``t`` is carried from frame to frame (``init / step / run``, ``lax.scan``).
+
+Conventions: frames are ``(H, W, 3)`` or stacks ``(T, H, W, 3)`` in **RGB** order (floorjax's convention; OpenCV
+files are BGR and must be converted by the caller, as ``floorjax pcam`` does), ``uint8`` or float on the same
+0..255 scale. Cell means are float32 grey levels (0..255). Steps 1-5 are computed in float32 *without* the two
+intermediate uint8 roundings OpenCV does (after ``cvtColor`` and after ``resize``); the cell means differ from an
+OpenCV pipeline by a fraction of a grey level (tested to < 0.5).
+
+Choices where the paper is vague (each is tested):
+
+* **Black sample cell** (``s(A) = 0``): the denominator is ``max(s(A), cfg.min_sample)`` (default 1 grey level),
+  so a black floor still matches black cells and nothing divides by zero; ``Info.status`` has ``DARK_SAMPLE``.
+* **All-floor / all-obstacle frames**: ``var(FM) = 0``; both adaptive rules treat this as "low spread" and raise
+  ``t`` (the paper's direction), and ``t`` is clipped to ``[cfg.t_min, cfg.t_max]``. The sample cell itself is
+  always floor (``p = 0 < t``), so a frame whose sample cell is an obstacle cannot be recognised by the method;
+  ``status`` flags ``ALL_FLOOR`` and ``NO_FLOOR_BUT_SAMPLE`` for the caller.
+* **Contradictory rule text**: Algorithm 1 multiplies ``t`` by 1.1 when ``var(FM) <= v``; the text says "if the
+  standard deviation of FM is low, t is increased by one unit, otherwise decreased by one unit" (and a later
+  sentence says the reverse). ``rule="algorithm"`` is Algorithm 1, ``rule="text"`` the first sentence
+  (``std(FM) <= sqrt(v)``: ``t + step``, else ``t - step``), ``rule="fixed"`` keeps ``t``.
+
+Options beyond the paper (off in :meth:`PcamConfig.paper`, the plain transcription):
+
+* ``chroma_weight``: a cell's PCAM becomes ``max(p_gray, chroma_weight * p_chroma)`` where ``p_chroma`` is the
+  PCAM of the cell's mean chromaticity ``(R, G) / (R + G + B)`` (larger of the two); 0 = the paper.
+* ``sample``: a block of cells ``(row0, row1, col0, col1)`` (half-open, negative rows count from the bottom)
+  whose per-channel median (``sample_reduce="median"``) or mean is the sample value; default the paper's single
+  bottom-middle cell.
+* ``connect``: floor cells must be 4-connected to the sample block through floor cells (removes walls seen
+  above obstacles, which look like the floor in grey level); with ``local_threshold`` a cell is entered only from
+  a neighbour it matches within that PCAM (region growing), which follows lighting gradients along the floor.
+
+Everything here is a pure function of one frame (or one sequence); stacks use :func:`detect_stack` (a ``vmap``),
+independent sequences ``jax.vmap(run, in_axes=(0, 0, None))``; nothing is jitted inside.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Bool, Float, Int
+
+from floorjax.core._checks import check_array, check_finite, check_range
+
+GRAY_WEIGHTS = (0.299, 0.587, 0.114)  # R, G, B (OpenCV's RGB2GRAY / BGR2GRAY coefficients)
+
+# status bits of Info.status
+OK = 0
+DARK_SAMPLE = 1  #: the sample mean was below ``min_sample``; the denominator was clamped
+ALL_FLOOR = 2  #: every cell is floor
+NO_FLOOR_BUT_SAMPLE = 4  #: only the sample block is floor
+CLIPPED = 8  #: the threshold update hit ``t_min`` or ``t_max``
+
+RULES = ("fixed", "algorithm", "text")
+
+
+def _leaf(v):
+    return jnp.asarray(v, jnp.float32)
+
+
+class PcamConfig(eqx.Module):
+    """PCAM configuration.
+
+    The defaults are the improved method (grey + 6 x chroma PCAM, region growing from the sample cell with a 20 %
+    neighbour threshold, cells below half the threshold always join, initial ``t = 60``, Algorithm 1's update):
+    the best of a grid search on the five real RGB-D frames (``experiments/pcam_accuracy.py`` reports its mean
+    cell accuracy, leave-one-out and the neighbourhood of the choice). :meth:`paper` gives the plain transcription
+    (81 % at its best fixed ``t = 50``).
+
+    Static fields set shapes or Python branches (changing them recompiles); numeric knobs
+    are float32 array leaves (sweepable with ``vmap``).
+
+    Fields:
+      size: ``(rows, cols)`` of the area-resized image (static), the paper's 300 x 535.
+      grid: ``(rows, cols)`` cells over the bottom half (static), the paper's 37 x 5.
+      sample: ``(row0, row1, col0, col1)`` cell block of the sample segment (static, half-open, negative rows from
+        the bottom) or ``None`` for the paper's bottom row, middle column.
+      sample_reduce: ``"mean"`` or ``"median"`` over the sample block's cells (static).
+      rule: threshold update ``"fixed" | "algorithm" | "text"`` (static).
+      connect: keep only floor cells 4-connected to the sample block (static).
+      threshold: initial threshold ``t`` (percent); 40 in :meth:`paper` (the paper's value), 60 in the default
+        configuration, where ``p`` also holds the weighted chroma term (chosen on the real frames, see below).
+      ref_variance: ``v`` of Algorithm 1 (variance of the 0/1 FM; the text rule compares ``std`` with ``sqrt(v)``).
+      growth: Algorithm 1's factor (``t <- t * (1 + growth)``), 0.1.
+      step_size: the text rule's unit (percent points), 1.
+      t_min, t_max: clip range of ``t`` after every update.
+      min_sample: floor of the PCAM denominator (grey levels), see the module docstring.
+      chroma_weight: weight of the chromaticity PCAM (0 = the paper's grey-only method).
+      local_threshold: with ``connect``, the largest PCAM (percent) between a cell and the neighbour it is reached
+        from (region growing); 1e9 means plain connectivity.
+      core_fraction: with ``connect``, cells whose PCAM is below ``core_fraction * t`` join from any floor
+        neighbour whatever the local change (a textured floor never cuts the growth); 0 = off.
+    """
+
+    size: tuple[int, int] = eqx.field(static=True, default=(300, 535))
+    grid: tuple[int, int] = eqx.field(static=True, default=(37, 5))
+    sample: tuple[int, int, int, int] | None = eqx.field(static=True, default=None)
+    sample_reduce: str = eqx.field(static=True, default="mean")
+    rule: str = eqx.field(static=True, default="algorithm")
+    connect: bool = eqx.field(static=True, default=True)
+    threshold: Float[Array, ""] = eqx.field(converter=_leaf, default=60.0)
+    ref_variance: Float[Array, ""] = eqx.field(converter=_leaf, default=0.05)
+    growth: Float[Array, ""] = eqx.field(converter=_leaf, default=0.1)
+    step_size: Float[Array, ""] = eqx.field(converter=_leaf, default=1.0)
+    t_min: Float[Array, ""] = eqx.field(converter=_leaf, default=5.0)
+    t_max: Float[Array, ""] = eqx.field(converter=_leaf, default=150.0)
+    min_sample: Float[Array, ""] = eqx.field(converter=_leaf, default=1.0)
+    chroma_weight: Float[Array, ""] = eqx.field(converter=_leaf, default=6.0)
+    local_threshold: Float[Array, ""] = eqx.field(converter=_leaf, default=20.0)
+    core_fraction: Float[Array, ""] = eqx.field(converter=_leaf, default=0.5)
+
+    @classmethod
+    def paper(cls, **kw) -> "PcamConfig":
+        """The plain transcription of paper 000: grey only, single bottom-middle sample cell, no connectivity,
+        Algorithm 1's update. Keyword arguments override fields."""
+        base = dict(sample=None, sample_reduce="mean", connect=False, chroma_weight=0.0, rule="algorithm",
+                    threshold=40.0, local_threshold=1e9, core_fraction=0.0)
+        base.update(kw)
+        return cls(**base)
+
+    def sample_block(self) -> tuple[int, int, int, int]:
+        """The sample block as non-negative half-open cell ranges ``(row0, row1, col0, col1)``."""
+        rows, cols = self.grid
+        if self.sample is None:
+            return rows - 1, rows, cols // 2, cols // 2 + 1
+        r0, r1, c0, c1 = self.sample
+        r0 = r0 + rows if r0 < 0 else r0
+        r1 = r1 + rows if r1 <= 0 else r1
+        return r0, r1, c0, c1
+
+
+def validate(cfg: PcamConfig) -> PcamConfig:
+    """Boundary checks of a configuration (static fields always; leaves when concrete). Returns ``cfg``."""
+    for name, pair in (("size", cfg.size), ("grid", cfg.grid)):
+        if len(pair) != 2 or any((not isinstance(v, (int, np.integer))) or v <= 0 for v in pair):
+            raise ValueError(f"cfg.{name}: expected two positive ints (rows, cols), got {pair!r}")
+    kept = cfg.size[0] - cfg.size[0] // 2
+    if cfg.grid[0] > kept or cfg.grid[1] > cfg.size[1]:
+        raise ValueError(
+            f"cfg.grid: expected at most {kept} x {cfg.size[1]} cells (bottom half of a {cfg.size[0]} x "
+            f"{cfg.size[1]} image), got {cfg.grid[0]} x {cfg.grid[1]}"
+        )
+    r0, r1, c0, c1 = cfg.sample_block()
+    if not (0 <= r0 < r1 <= cfg.grid[0] and 0 <= c0 < c1 <= cfg.grid[1]):
+        raise ValueError(f"cfg.sample: expected a non-empty cell block inside the {cfg.grid} grid, got {cfg.sample!r}")
+    if cfg.rule not in RULES:
+        raise ValueError(f"cfg.rule: expected one of {RULES}, got {cfg.rule!r}")
+    if cfg.sample_reduce not in ("mean", "median"):
+        raise ValueError(f"cfg.sample_reduce: expected 'mean' or 'median', got {cfg.sample_reduce!r}")
+    check_range("cfg.threshold", cfg.threshold, 0.0, lo_open=True)
+    check_range("cfg.t_min", cfg.t_min, 0.0, lo_open=True)
+    check_range("cfg.t_max", cfg.t_max, 0.0, lo_open=True)
+    check_range("cfg.min_sample", cfg.min_sample, 0.0, lo_open=True)
+    check_range("cfg.chroma_weight", cfg.chroma_weight, 0.0)
+    check_range("cfg.ref_variance", cfg.ref_variance, 0.0)
+    return cfg
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# resize + grid weights (numpy, built once per (input shape, config) at trace time)
+
+
+def area_resize_weights(n_in: int, n_out: int) -> np.ndarray:
+    """``(n_out, n_in)`` weights of OpenCV's INTER_AREA along one axis when downscaling (``n_in >= n_out``).
+
+    Output pixel ``d`` averages the input interval ``[d * s, (d + 1) * s)`` with ``s = n_in / n_out``; input pixel
+    ``i`` covers ``[i, i + 1)`` and gets the length of the overlap divided by ``s`` (fractional at both ends when
+    ``s`` is not an integer). Rows sum to 1.
+    """
+    s = n_in / n_out
+    lo = np.arange(n_out, dtype=np.float64)[:, None] * s
+    hi = lo + s
+    i = np.arange(n_in, dtype=np.float64)[None, :]
+    overlap = np.clip(np.minimum(hi, i + 1) - np.maximum(lo, i), 0.0, None)
+    return overlap / s
+
+
+def area_upscale_weights(n_in: int, n_out: int) -> np.ndarray:
+    """``(n_out, n_in)`` weights OpenCV's INTER_AREA uses along one axis when *either* axis is upscaled: a 2-tap
+    interpolation (``sx = floor(d * s)``, ``f = (d + 1) - (sx + 1) / s`` taken modulo 1, 0 when negative)."""
+    scale = n_in / n_out
+    inv = n_out / n_in
+    w = np.zeros((n_out, n_in))
+    for d in range(n_out):
+        sx = int(np.floor(d * scale))
+        fx = (d + 1) - (sx + 1) * inv
+        fx = 0.0 if fx <= 0 else fx - np.floor(fx)
+        if sx >= n_in - 1:
+            w[d, n_in - 1] = 1.0
+        else:
+            w[d, sx] += 1.0 - fx
+            w[d, sx + 1] += fx
+    return w
+
+
+def resize_weights(in_hw: tuple[int, int], out_hw: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """Row and column weight matrices ``(Wy (h_out, h_in), Wx (w_out, w_in))`` with
+    ``cv2.resize(img, (w_out, h_out), interpolation=INTER_AREA) ~= Wy @ img @ Wx.T``."""
+    (hi, wi), (ho, wo) = in_hw, out_hw
+    if hi >= ho and wi >= wo:
+        return area_resize_weights(hi, ho), area_resize_weights(wi, wo)
+    return area_upscale_weights(hi, ho), area_upscale_weights(wi, wo)
+
+
+def cell_edges(n: int, cells: int) -> np.ndarray:
+    """``cells + 1`` integer boundaries ``floor(i * n / cells)`` (cell ``i`` is ``[e[i], e[i+1])``)."""
+    return (np.arange(cells + 1) * n) // cells
+
+
+def cell_average_matrix(n: int, cells: int) -> np.ndarray:
+    """``(cells, n)`` matrix averaging each cell's pixels (rows sum to 1)."""
+    e = cell_edges(n, cells)
+    m = np.zeros((cells, n))
+    for i in range(cells):
+        m[i, e[i] : e[i + 1]] = 1.0 / (e[i + 1] - e[i])
+    return m
+
+
+@functools.lru_cache(maxsize=64)
+def fused_weights(in_hw: tuple[int, int], size: tuple[int, int], grid: tuple[int, int]):
+    """Per-axis maps from input pixels straight to cells: resize, keep bottom half, cell average.
+
+    Returns ``(My (R, h1 - h0), Mx (C, W), h0, h1)`` (float64 numpy): cell means of an ``(H, W)`` channel are
+    ``My @ x[h0:h1] @ Mx.T``; input rows outside ``[h0, h1)`` do not contribute (they only feed the top half).
+    """
+    wy, wx = resize_weights(in_hw, size)
+    top = size[0] // 2
+    my = cell_average_matrix(size[0] - top, grid[0]) @ wy[top:]
+    mx = cell_average_matrix(size[1], grid[1]) @ wx
+    nz = np.nonzero(np.abs(my).sum(0) > 0)[0]
+    h0, h1 = int(nz[0]), int(nz[-1]) + 1
+    return my[:, h0:h1], mx, h0, h1
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# grid means
+
+
+def _check_frames(frames, cfg: PcamConfig, name: str = "frames"):
+    check_array(name, frames, ndim=(3, 4))
+    if frames.shape[-1] != 3:
+        raise ValueError(f"{name}: expected 3 colour channels (RGB) in the last axis, got shape {tuple(frames.shape)}")
+    kind = np.dtype(frames.dtype).kind
+    if not (str(frames.dtype) == "uint8" or kind == "f"):
+        raise ValueError(f"{name}: expected dtype uint8 (or float on the 0..255 scale), got {frames.dtype}")
+    if frames.ndim == 4 and frames.shape[0] == 0:
+        raise ValueError(f"{name}: expected a non-empty stack, got shape {tuple(frames.shape)}")
+    if frames.shape[-3] == 0 or frames.shape[-2] == 0:
+        raise ValueError(f"{name}: expected a non-empty image, got shape {tuple(frames.shape)}")
+    if kind == "f":
+        check_finite(name, frames)
+    validate(cfg)
+    h, w = frames.shape[-3], frames.shape[-2]
+    if h - h // 2 < cfg.grid[0] or w < cfg.grid[1]:
+        raise ValueError(
+            f"{name}: expected an image whose bottom half has at least {cfg.grid[0]} x {cfg.grid[1]} pixels (one per "
+            f"cell of cfg.grid), got {h} x {w}"
+        )
+    return frames
+
+
+def colour_grid_means(frames, cfg: PcamConfig, *, order: str = "rgb") -> Float[Array, "*t R C 3"]:
+    """Per-cell mean R, G, B (0..255 float32) of the bottom half of the area-resized frame(s).
+
+    Args:
+      frames: ``(H, W, 3)`` or ``(T, H, W, 3)``, uint8 or float (0..255), RGB order.
+      cfg: uses ``size`` and ``grid`` (static).
+      order: ``"rgb"`` (floorjax's convention) or ``"bgr"`` for frames straight from OpenCV; the channel swap is
+        folded into the output (no copy of the frames). The result is RGB means either way.
+
+    Returns:
+      ``(R, C, 3)`` or ``(T, R, C, 3)`` float32. One fused linear map per axis (resize weights composed with the
+      cell averaging): the row map as weighted adds of input rows (it is banded), the column map as one matmul,
+      over the whole stack.
+    """
+    _check_frames(frames, cfg)
+    if order not in ("rgb", "bgr"):
+        raise ValueError(f"order: expected 'rgb' or 'bgr', got {order!r}")
+    out = _colour_grid_means(frames, cfg.size, cfg.grid)
+    return out[..., ::-1] if order == "bgr" else out
+
+
+@functools.lru_cache(maxsize=64)
+def _row_bands(in_hw: tuple[int, int], size: tuple[int, int], grid: tuple[int, int]):
+    """Per cell row: ``((input_row, weight), ...)`` with the non-zero weights of the fused row map."""
+    my, _, h0, _ = fused_weights(in_hw, size, grid)
+    return tuple(tuple((h0 + int(h), float(my[r, h])) for h in np.nonzero(my[r])[0]) for r in range(my.shape[0]))
+
+
+def _colour_grid_means(frames, size, grid):
+    frames = jnp.asarray(frames)
+    h, w = frames.shape[-3], frames.shape[-2]
+    _, mx, _, _ = fused_weights((h, w), tuple(size), tuple(grid))
+    rows, cols = grid
+    lead = frames.shape[:-3]
+    flat = frames.reshape(*lead, h, w * 3)
+    # rows: each cell row is a weighted sum of a few input rows (the fused map is banded); written as explicit
+    # adds of whole rows, XLA fuses the uint8 -> float32 conversion into one pass over the bottom half
+    # (a dense (R x H) matmul is several times slower on CPU for these skinny shapes)
+    parts = []
+    for band in _row_bands((h, w), tuple(size), tuple(grid)):
+        acc = None
+        for row, wt in band:
+            term = flat[..., row, :].astype(jnp.float32) * np.float32(wt)
+            acc = term if acc is None else acc + term
+        parts.append(acc)
+    z = jnp.stack(parts, axis=-2)  # (*lead, R, W*3)
+    # columns: one small GEMM; kron with the 3x3 identity keeps the channels apart
+    kx = np.kron(mx.T, np.eye(3))  # (W*3, C*3)
+    n_pad = -(-kx.shape[1] // 16) * 16  # zero columns up to a multiple of 16: ~2x faster XLA:CPU GEMM (15 -> 16)
+    kx = jnp.asarray(np.pad(kx, ((0, 0), (0, n_pad - kx.shape[1]))), jnp.float32)
+    y = jnp.matmul(z, kx, precision=jax.lax.Precision.HIGHEST)[..., : cols * 3]
+    return y.reshape(*lead, rows, cols, 3)
+
+
+def to_gray(rgb_means: Float[Array, "... 3"]) -> Float[Array, "..."]:
+    """Grey level of RGB values (OpenCV weights); exact for cell means since the whole map is linear."""
+    wts = jnp.asarray(GRAY_WEIGHTS, jnp.float32)
+    return jnp.sum(rgb_means * wts, axis=-1)
+
+
+def grid_means(frames, cfg: PcamConfig) -> Float[Array, "*t R C"]:
+    """Per-cell mean grey level (eq. 1) of the bottom half of the area-resized frame(s): ``(R, C)`` or
+    ``(T, R, C)`` float32 in 0..255. See :func:`colour_grid_means` for the arguments."""
+    return to_gray(colour_grid_means(frames, cfg))
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# PCAM and filtered matrix (one frame's cell means)
+
+
+class Detection(NamedTuple):
+    """Result of PCAM on one frame (shapes for the default 37 x 5 grid).
+
+    Fields:
+      means: ``(R, C)`` grey cell means (0..255).
+      sample_mean: ``()`` grey sample value ``s(A)``.
+      pcam: ``(R, C)`` percentage change (eq. 2; with ``chroma_weight > 0`` the combined value).
+      filtered: ``(R, C)`` int8 FM, 0 = floor, 1 = not floor (eq. 3, after ``connect`` when enabled).
+      status: ``()`` int32 bit set (``OK``, ``DARK_SAMPLE``, ``ALL_FLOOR``, ``NO_FLOOR_BUT_SAMPLE``).
+    """
+
+    means: Float[Array, "R C"]
+    sample_mean: Float[Array, ""]
+    pcam: Float[Array, "R C"]
+    filtered: Int[Array, "R C"]
+    status: Int[Array, ""]
+
+
+def _sample_value(x: Float[Array, "R C K"], cfg: PcamConfig) -> Float[Array, " K"]:
+    r0, r1, c0, c1 = cfg.sample_block()
+    block = x[r0:r1, c0:c1].reshape(-1, x.shape[-1])
+    if cfg.sample_reduce == "median":
+        return jnp.median(block, axis=0)
+    return jnp.mean(block, axis=0)
+
+
+def _relative_change(a, s, floor):
+    den = jnp.maximum(s, floor)  # safe value (never 0) before the division
+    return jnp.abs(a - s) / den * 100.0
+
+
+def _shift(x, dr: int, dc: int, fill):
+    """``out[i, j] = x[i + dr, j + dc]`` (``fill`` outside the grid); works on ``(R, C, ...)`` arrays."""
+    rows, cols = x.shape[:2]
+    pad = [(max(-dr, 0), max(dr, 0)), (max(-dc, 0), max(dc, 0))] + [(0, 0)] * (x.ndim - 2)
+    xp = jnp.pad(x, pad, constant_values=fill)
+    r0, c0 = max(dr, 0), max(dc, 0)
+    return xp[r0 : r0 + rows, c0 : c0 + cols]
+
+
+_NEIGHBOURS = ((1, 0), (-1, 0), (0, 1), (0, -1))
+
+
+def _local_change(gray, chroma, dr, dc, cfg: PcamConfig):
+    """PCAM of each cell against its neighbour at ``(+dr, +dc)`` (the neighbour's value is the reference)."""
+    g_n = _shift(gray, dr, dc, 1.0)
+    c_n = _shift(chroma, dr, dc, 1.0 / 3.0)
+    p = _relative_change(gray, g_n, cfg.min_sample)
+    pc = jnp.max(_relative_change(chroma, c_n, 1e-3), axis=-1)
+    return jnp.where(cfg.chroma_weight > 0, jnp.maximum(p, cfg.chroma_weight * pc), p)
+
+
+def connect_to_sample(floor: Bool[Array, "R C"], cfg: PcamConfig, gray=None, chroma=None, core=None) -> Bool[Array, "R C"]:
+    """Floor cells 4-connected to the sample block through floor cells (flood fill in a ``lax.while_loop``).
+
+    The fill starts from the sample block's floor cells and spreads only into floor cells; with a finite
+    ``cfg.local_threshold`` (and ``gray`` ``(R, C)`` / ``chroma`` ``(R, C, 2)`` given) a cell is only entered from
+    a neighbour whose value it matches within ``local_threshold`` percent (region growing: follows slow lighting
+    gradients along the floor, stops at the jump to an obstacle)."""
+    r0, r1, c0, c1 = cfg.sample_block()
+    block = jnp.zeros(floor.shape, bool).at[r0:r1, c0:c1].set(True)
+    seed = block & floor
+    if gray is not None:
+        links = [_local_change(gray, chroma, dr, dc, cfg) < cfg.local_threshold for dr, dc in _NEIGHBOURS]
+        if core is not None:  # "core" cells (close to the sample) enter from any floor neighbour
+            links = [ok | core for ok in links]
+    else:
+        links = [jnp.ones(floor.shape, bool)] * 4
+
+    def grow(m):
+        nbr = jnp.zeros_like(m)
+        for (dr, dc), ok in zip(_NEIGHBOURS, links):
+            nbr = nbr | (_shift(m, dr, dc, False) & ok)
+        return m | (floor & nbr)
+
+    def cond(c):
+        m, prev, i = c
+        return jnp.any(m != prev) & (i < floor.size)
+
+    def body(c):
+        m, _, i = c
+        return grow(m), m, i + 1
+
+    m, _, _ = jax.lax.while_loop(cond, body, (grow(seed), seed, jnp.int32(0)))
+    return m
+
+
+def detect_means(colour_means: Float[Array, "R C 3"], threshold, cfg: PcamConfig) -> Detection:
+    """PCAM (eq. 2) and FM (eq. 3) from one frame's colour cell means and a threshold (percent)."""
+    gray = to_gray(colour_means)
+    s_gray = _sample_value(gray[..., None], cfg)[0]
+    p = _relative_change(gray, s_gray, cfg.min_sample)
+    # chromaticity of the cell means; (R+G+B) clamped before dividing (a black cell has chroma 1/3, 1/3)
+    tot = jnp.sum(colour_means, axis=-1, keepdims=True)
+    safe = jnp.maximum(tot, 1e-3)
+    chroma = jnp.where(tot > 1e-3, colour_means[..., :2] / safe, 1.0 / 3.0)
+    s_chroma = _sample_value(chroma, cfg)
+    p_chroma = jnp.max(_relative_change(chroma, s_chroma, 1e-3), axis=-1)
+    p = jnp.where(cfg.chroma_weight > 0, jnp.maximum(p, cfg.chroma_weight * p_chroma), p)
+    floor = jnp.asarray(threshold, jnp.float32) > p
+    if cfg.connect:
+        core = jnp.asarray(threshold, jnp.float32) * cfg.core_fraction > p
+        floor = connect_to_sample(floor, cfg, gray, chroma, core)
+    filtered = (~floor).astype(jnp.int8)
+    r0, r1, c0, c1 = cfg.sample_block()
+    block = jnp.zeros(floor.shape, bool).at[r0:r1, c0:c1].set(True)
+    status = (
+        jnp.where(s_gray < cfg.min_sample, DARK_SAMPLE, 0)
+        | jnp.where(jnp.all(floor), ALL_FLOOR, 0)
+        | jnp.where(~jnp.any(floor & ~block), NO_FLOOR_BUT_SAMPLE, 0)
+    ).astype(jnp.int32)
+    return Detection(gray, s_gray, p, filtered, status)
+
+
+def detect(image, threshold, cfg: PcamConfig) -> Detection:
+    """PCAM floor detection of one RGB frame ``(H, W, 3)`` at threshold ``t`` (percent, scalar).
+
+    Pure; wrap in ``jax.jit`` (``cfg`` static fields recompile, leaves do not)."""
+    check_array("image", image, ndim=3)
+    return detect_means(colour_grid_means(image, cfg), threshold, cfg)
+
+
+def detect_stack(frames, threshold, cfg: PcamConfig) -> Detection:
+    """:func:`detect` over a stack ``(T, H, W, 3)`` at one fixed threshold: the means are computed for the whole
+    stack in one fused map, then ``vmap(detect_means)``. Returns a :class:`Detection` with a leading ``T`` axis."""
+    check_array("frames", frames, ndim=4)
+    cm = colour_grid_means(frames, cfg)
+    return jax.vmap(detect_means, in_axes=(0, None, None))(cm, threshold, cfg)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# adaptive threshold: init / step / run
+
+
+class ThresholdState(NamedTuple):
+    """What the next frame needs: the current threshold ``t`` (percent, float32 scalar)."""
+
+    threshold: Float[Array, ""]
+
+
+class Info(NamedTuple):
+    """Per-frame output of :func:`step` (stacked by :func:`run`).
+
+    Fields: ``threshold`` (the ``t`` used for this frame), ``next_threshold`` (after the update), ``filtered``
+    ``(R, C)`` int8 FM, ``means`` ``(R, C)``, ``pcam`` ``(R, C)``, ``sample_mean`` ``()``, ``fm_variance`` ``()``
+    (variance of the 0/1 FM), ``status`` ``()`` int32 bits (``Detection`` bits plus ``CLIPPED``)."""
+
+    threshold: Float[Array, ""]
+    next_threshold: Float[Array, ""]
+    filtered: Int[Array, "R C"]
+    means: Float[Array, "R C"]
+    pcam: Float[Array, "R C"]
+    sample_mean: Float[Array, ""]
+    fm_variance: Float[Array, ""]
+    status: Int[Array, ""]
+
+
+def init(cfg: PcamConfig, threshold=None) -> ThresholdState:
+    """Initial state: ``threshold`` (default ``cfg.threshold``, the paper's 40)."""
+    t = cfg.threshold if threshold is None else threshold
+    return ThresholdState(jnp.asarray(t, jnp.float32))
+
+
+def update_threshold(t, filtered, cfg: PcamConfig):
+    """The threshold update after one frame; returns ``(new_t, fm_variance, clipped)``."""
+    fm = filtered.astype(jnp.float32)
+    var = jnp.var(fm)
+    if cfg.rule == "algorithm":  # Algorithm 1: t <- t + 0.1 t when var(FM) <= v
+        new = jnp.where(var <= cfg.ref_variance, t * (1.0 + cfg.growth), t)
+    elif cfg.rule == "text":  # text: low std -> t + 1, otherwise t - 1
+        std = jnp.sqrt(var)
+        new = jnp.where(std <= jnp.sqrt(cfg.ref_variance), t + cfg.step_size, t - cfg.step_size)
+    else:
+        new = t
+    clipped = jnp.clip(new, cfg.t_min, cfg.t_max)
+    return clipped, var, clipped != new
+
+
+def step_means(state: ThresholdState, colour_means: Float[Array, "R C 3"], cfg: PcamConfig):
+    """:func:`step` from precomputed colour cell means."""
+    det = detect_means(colour_means, state.threshold, cfg)
+    new_t, var, clipped = update_threshold(state.threshold, det.filtered, cfg)
+    status = det.status | jnp.where(clipped, CLIPPED, 0).astype(jnp.int32)
+    info = Info(state.threshold, new_t, det.filtered, det.means, det.pcam, det.sample_mean, var, status)
+    return ThresholdState(new_t), info
+
+
+def step(state: ThresholdState, image, cfg: PcamConfig) -> tuple[ThresholdState, Info]:
+    """One frame ``(H, W, 3)``: detect with the current threshold, then update it (Algorithm 1 order)."""
+    check_array("image", image, ndim=3)
+    return step_means(state, colour_grid_means(image, cfg), cfg)
+
+
+def run_means(state: ThresholdState, colour_means: Float[Array, "T R C 3"], cfg: PcamConfig):
+    """:func:`run` from precomputed colour cell means ``(T, R, C, 3)`` (``lax.scan``)."""
+    return jax.lax.scan(lambda s, m: step_means(s, m, cfg), state, colour_means)
+
+
+def run(state: ThresholdState, frames, cfg: PcamConfig) -> tuple[ThresholdState, Info]:
+    """A sequence ``(T, H, W, 3)``: the cell means of all frames in one fused map, then the threshold carried
+    through a ``lax.scan``. Returns the final state and the stacked :class:`Info` (leading ``T``). For long
+    sequences call it on chunks, passing the returned state on (the result is identical)."""
+    check_array("frames", frames, ndim=4)
+    return run_means(state, colour_grid_means(frames, cfg), cfg)
+
+
+def run_chunked(state: ThresholdState, frames, cfg: PcamConfig, *, chunk: int = 64, order: str = "rgb"):
+    """:func:`run` with bounded memory: an outer ``lax.scan`` over chunks of ``chunk`` frames computes each chunk's
+    cell means (the float32 intermediates exist for one chunk at a time) and carries the threshold through the
+    inner scan. ``T`` need not divide by ``chunk`` (the remainder is one more, shorter chunk). Same result as
+    :func:`run`. ``chunk`` is static; ``order="bgr"`` takes OpenCV frames without copying them."""
+    check_array("frames", frames, ndim=4)
+    _check_frames(frames, cfg)
+    if chunk <= 0:
+        raise ValueError(f"chunk: expected a positive number of frames, got {chunk}")
+    t = frames.shape[0]
+    n_full = t // chunk
+    frames = jnp.asarray(frames)
+
+    def means(x):
+        out = _colour_grid_means(x, cfg.size, cfg.grid)
+        return out[..., ::-1] if order == "bgr" else out
+
+    infos = []
+    if n_full:
+        body_frames = frames[: n_full * chunk].reshape(n_full, chunk, *frames.shape[1:])
+
+        def outer(s, x):
+            return run_means(s, means(x), cfg)
+
+        state, info = jax.lax.scan(outer, state, body_frames)
+        infos.append(jax.tree_util.tree_map(lambda a: a.reshape(n_full * chunk, *a.shape[2:]), info))
+    if t % chunk:
+        state, info = run_means(state, means(frames[n_full * chunk :]), cfg)
+        infos.append(info)
+    info = infos[0] if len(infos) == 1 else jax.tree_util.tree_map(lambda *a: jnp.concatenate(a), *infos)
+    return state, info
+
+
+def sweep_thresholds(frames, thresholds, cfg: PcamConfig) -> Info:
+    """Run the sequence once per initial threshold (e.g. 20, 30, 40, 50 as in Fig. 6) in one vmapped call.
+
+    Args:
+      frames: ``(T, H, W, 3)`` RGB (a single frame: pass ``frames[None]``).
+      thresholds: ``(K,)`` initial thresholds (percent).
+      cfg: static fields are shared by the sweep (a grid sweep is one call per grid: the grid sets shapes).
+
+    Returns:
+      :class:`Info` with leading axes ``(K, T)``.
+    """
+    check_array("frames", frames, ndim=4)
+    thresholds = check_array("thresholds", jnp.asarray(thresholds, jnp.float32), ndim=1)
+    check_range("thresholds", thresholds, 0.0, lo_open=True)
+    cm = colour_grid_means(frames, cfg)
+    return jax.vmap(lambda t: run_means(ThresholdState(t), cm, cfg)[1])(thresholds)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# the paper's baselines (Fig. 3 b, c): cells compared by their pixel variance / standard deviation
+
+
+def cell_moments(image, cfg: PcamConfig) -> tuple[Float[Array, "R C"], Float[Array, "R C"]]:
+    """Per-cell mean and (population) variance of the grey pixels of the resized bottom half of one frame."""
+    _check_frames(image, cfg, "image")
+    check_array("image", image, ndim=3)
+    x = jnp.asarray(image).astype(jnp.float32)
+    h, w = x.shape[:2]
+    wy, wx = resize_weights((h, w), cfg.size)
+    top = cfg.size[0] // 2
+    gray = to_gray(x)
+    hp = jax.lax.Precision.HIGHEST
+    resized = jnp.matmul(jnp.matmul(jnp.asarray(wy[top:], jnp.float32), gray, precision=hp),
+                         jnp.asarray(wx.T, jnp.float32), precision=hp)
+    cy = jnp.asarray(cell_average_matrix(resized.shape[0], cfg.grid[0]), jnp.float32)
+    cx = jnp.asarray(cell_average_matrix(resized.shape[1], cfg.grid[1]), jnp.float32)
+    mean = cy @ resized @ cx.T
+    mean_sq = cy @ (resized * resized) @ cx.T
+    return mean, jnp.maximum(mean_sq - mean * mean, 0.0)
+
+
+def baseline_filter(image, threshold, cfg: PcamConfig, *, statistic: str = "variance") -> Int[Array, "R C"]:
+    """The paper's comparison methods (Fig. 3 b, c): the eq. 2-3 rule applied to each cell's pixel variance
+    (``statistic="variance"``) or standard deviation (``"std"``) instead of its mean. The paper does not spell the
+    rule out; this is the same relative-change test with the sample cell's statistic (denominator clamped to
+    ``1e-3``). Returns the ``(R, C)`` int8 FM (0 floor, 1 not floor)."""
+    if statistic not in ("variance", "std"):
+        raise ValueError(f"statistic: expected 'variance' or 'std', got {statistic!r}")
+    _, var = cell_moments(image, cfg)
+    stat = var if statistic == "variance" else jnp.sqrt(var)
+    s = _sample_value(stat[..., None], cfg)[0]
+    p = _relative_change(stat, s, 1e-3)
+    return (~(jnp.asarray(threshold, jnp.float32) > p)).astype(jnp.int8)
+
+
+def with_threshold(cfg: PcamConfig, t) -> PcamConfig:
+    """``cfg`` with a different initial threshold leaf (for sweeps: ``vmap(lambda t: f(with_threshold(cfg, t)))``)."""
+    return dataclasses.replace(cfg, threshold=t)

@@ -1,0 +1,94 @@
+"""Datasets for the sweep stages from files (host side): frames are loaded lazily, one per index.
+
+* :func:`pcam_dataset`: plain images (no truth) and RGB-D inputs (``.pcd``, PCL ``*_rgb.tiff``), whose floor
+  truth comes from depth (planes -> floor plane -> on-floor pixels);
+* :func:`colour_dataset`: RGB-D inputs (anything :func:`floorjax.io.load_rgbd` reads) -> planes from depth ->
+  :class:`floorjax.colour.segment.SweepInputs`.
+
+Each frame ``i`` gets its own key, ``fold_in(key(seed), i)``, so frames never share random numbers.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from floorjax.colour import segment as S
+from floorjax.depth import planes as P
+from floorjax.io import load_rgbd
+from floorjax.sweep.engine import Dataset
+from floorjax.sweep.stages import colour_frame, pcam_frame
+
+IMAGE_EXT = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm")
+
+_detect_planes = jax.jit(S.detect_planes)
+_sweep_inputs = jax.jit(S.sweep_inputs)
+
+
+def expand_images(inputs) -> list[Path]:
+    """Files as given; a folder becomes its images (sorted; ``*_depth*`` files left out)."""
+    out = []
+    for s in inputs:
+        p = Path(s)
+        if p.is_dir():
+            imgs = sorted(q for q in p.iterdir() if q.suffix.lower() in IMAGE_EXT and "_depth" not in q.stem)
+            if not imgs:
+                raise ValueError(f"{p}: no images ({', '.join(IMAGE_EXT)}) in this folder")
+            out.extend(imgs)
+        else:
+            out.append(p)
+    return out
+
+
+def frame_ids(paths) -> list[str]:
+    """File stems (folder names for folders), made unique with ``#i`` when two coincide."""
+    names = [Path(p).stem if Path(p).is_file() or Path(p).suffix else Path(p).name for p in paths]
+    if len(set(names)) != len(names):
+        names = [f"{n}#{i}" for i, n in enumerate(names)]
+    return names
+
+
+def depth_truth(frame, key):
+    """``(FramePlanes, truth (h, w) bool numpy)``: the floor plane by RANSAC and the pixels on it."""
+    fp = _detect_planes(key, frame)
+    truth = P.floor_mask(frame.depth, frame.intrinsics, fp.floor) & fp.floor_ok
+    return fp, jax.device_get(truth)
+
+
+def pcam_dataset(inputs, *, seed: int = 0, frame: int = 0) -> Dataset:
+    """PCAM frames from image files / folders and RGB-D inputs (truth from depth for the latter)."""
+    import cv2
+
+
+    paths = expand_images(inputs)
+    key = jax.random.key(seed)
+
+    def load(i):
+        p = paths[i]
+        if not p.exists():
+            raise FileNotFoundError(f"{p}: no such file")
+        is_rgbd = p.suffix.lower() == ".pcd" or p.name.endswith("_rgb.tiff") or p.name.endswith("_rgb.tif")
+        if is_rgbd:
+            fr, _ = load_rgbd(p, frame=frame)
+            _, truth = depth_truth(fr, jax.random.fold_in(key, i))
+            return pcam_frame(np.asarray(fr.rgb), np.asarray(truth), np.asarray(fr.depth))
+        bgr = cv2.imread(str(p), cv2.IMREAD_COLOR)
+        if bgr is None:
+            raise ValueError(f"{p}: OpenCV cannot read this image")
+        return pcam_frame(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
+
+    return Dataset(frame_ids(paths), load)
+
+
+def colour_dataset(inputs, cfg, *, seed: int = 0, frame: int = 0) -> Dataset:
+    """Colour frames: each input's planes from depth, its depth floor as truth, :func:`segment.sweep_inputs`."""
+    key = jax.random.key(seed)
+
+    def load(i):
+        fr, _ = load_rgbd(inputs[i], frame=frame)
+        fp, truth = depth_truth(fr, jax.random.fold_in(key, 2 * i))
+        return colour_frame(jax.device_get(_sweep_inputs(fr, fp.floor, fp.walls, truth, cfg, floor_ok=fp.floor_ok)))
+
+    return Dataset(frame_ids(inputs), load)
