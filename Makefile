@@ -20,7 +20,7 @@ $(STAMP): pyproject.toml | $(PY)
 install: $(STAMP)
 
 demo: $(STAMP)
-	$(PY) -m floorjax.cli.main demo --out $(OUT) $(if $(DATA),--data $(DATA))
+	$(PY) -m floorjax.cli demo --out $(OUT) $(if $(DATA),--data $(DATA))
 
 test: $(STAMP)
 	$(PY) -m pytest -q

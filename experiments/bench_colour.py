@@ -5,13 +5,14 @@ thresholds, precision / recall / F against a reference floor on the pixels with 
 
 * ``label``: the Gaussians given (fitted once, shared by both sides); per frame and space the colour conversion,
   the minimum Mahalanobis distance over the mixture and the 10 threshold comparisons with their counts.
-  floorjax: one jitted, vmapped :func:`floorjax.colour.segment.sweep`-style computation over the frame batch (distance
-  computed once per (pixel, space), all thresholds compared at once). Peer: a per-frame loop with
+  floorjax: one jitted, vmapped computation over the frame batch (distance computed once per (pixel, space), all
+  thresholds compared at once). Peer: a per-frame loop with
   ``cv2.cvtColor`` (float32), a Cholesky factor and a triangular solve per Gaussian (numpy/scipy) and a loop
   over thresholds.
 * ``fit+label``: the whole sweep including k-means on the floor pixels (every 2nd pixel) -> Gaussians.
-  floorjax: :func:`floorjax.colour.segment.sweep` (k-means++ and Lloyd in JAX); peer: the same loop with scikit-learn's
-  ``KMeans(n_clusters=3, n_init=1, max_iter=30)``.
+  floorjax: the sweep engine (:func:`floorjax.sweep.run_sweep` with :func:`floorjax.sweep.stages.colour_stage` over
+  the paper's grids, k-means++ and Lloyd in JAX; timed warm, compiled chunks reused); peer: the same loop with
+  scikit-learn's ``KMeans(n_clusters=3, n_init=1, max_iter=30)``.
 * the paper's whole experiment: 45 frames x 10 thresholds x 3 spaces with floorjax, time and peak memory.
 
 Frames: the five real frames of ../shared/data/pcl (repeated to the batch size) with their floor truth as the
@@ -35,10 +36,12 @@ from _bench import Row, parser, peak_rss_mb, report, timeit  # noqa: E402
 from scipy.linalg import solve_triangular  # noqa: E402
 from sklearn.cluster import KMeans  # noqa: E402
 
-from floorjax.colour import gaussians as G
-from floorjax.colour import segment as S
-from floorjax.colour import spaces as colour
+from floorjax import sweep  # noqa: E402
+from floorjax.colour import gaussians as G  # noqa: E402
+from floorjax.colour import segment as S  # noqa: E402
+from floorjax.colour import spaces as colour  # noqa: E402
 from floorjax.core import metrics  # noqa: E402
+from floorjax.sweep import stages  # noqa: E402
 
 SPACES = ("rgb", "hsv", "lab")
 CV_CODES = {"hsv": cv2.COLOR_RGB2HSV, "lab": cv2.COLOR_RGB2Lab}
@@ -134,7 +137,9 @@ def main() -> int:
         _, mask = floor_truth(name, rgb, depth, intr)
         real.append((rgb, mask, mask, np.isfinite(depth)))
     frames = [real[i % len(real)] for i in range(args.frames)]
-    thresholds = S.paper_thresholds(SPACES) / S.paper_distance_scale(SPACES)[:, None]  # 2..5 in every space
+    # the paper's grids in Mahalanobis units (HSV's 20..50 / 10): 2..5 in every space
+    thresholds = np.stack([np.linspace(*S.PAPER_THRESHOLDS[sp][:2], S.PAPER_THRESHOLDS[sp][2]) / S.distance_scale(sp)
+                           for sp in SPACES]).astype(np.float32)
     cfg = S.SegmentConfig(obstacle_k=0, min_mass_fraction=0.0, erode=0, use_roi=False, compare="mahalanobis")
 
     # shared models for the labelling benchmark (fitted by floorjax once)
@@ -167,21 +172,31 @@ def main() -> int:
     rows = [Row(f"label {args.frames}x640x480, 3 spaces x 10 th", t_fj, "numpy/cv2 loop", t_np,
                 {"max |F_floorjax - F_peer|": round(agree, 6)})]
 
-    # fit + label: the whole sweep
-    inputs = S.SweepInputs(rgb_b, truth_b, jnp.ones_like(truth_b), truth_b, known_b, jnp.zeros_like(truth_b))
-    sweep = jax.jit(S.sweep, static_argnames="spaces")
-    t_fj2 = timeit(sweep, jax.random.key(0), inputs, th, cfg, repeat=3)
+    # fit + label: the whole sweep, through the sweep engine (tidy table in memory)
+    grid = stages.colour_grid(SPACES)
+    stage = stages.colour_stage(cfg)
+
+    def engine_sweep(batch, key):
+        ds = sweep.Dataset.from_arrays(batch)
+        return sweep.run_sweep(stage, ds, grid, progress=False, key=key).stats["items_computed"]
+
+    def frames_of(rgb, train, truth, known):
+        n, h, w = truth.shape
+        return {"rgb": np.asarray(rgb), "train": np.asarray(train), "roi": np.ones((n, h, w), bool),
+                "truth": np.asarray(truth), "known": np.asarray(known), "obstacle": np.zeros((n, h, w), bool)}
+
+    batch = frames_of(rgb_b, truth_b, truth_b, known_b)
+    t_fj2 = timeit(engine_sweep, batch, jax.random.key(0), repeat=3)
     t_np2 = timeit(lambda: peer_fit_label(frames, thresholds), repeat=1, warmup=0)
     rows.append(Row(f"fit+label {args.frames}x640x480, 3 spaces x 10 th", t_fj2, "sklearn KMeans + numpy loop", t_np2))
 
     # the paper's whole experiment size with floorjax (time and peak memory of this process)
     n = args.paper_frames
     big = [real[i % len(real)] for i in range(n)]
-    inputs_b = S.SweepInputs(jnp.asarray(np.stack([f[0] for f in big])), jnp.asarray(np.stack([f[1] for f in big])),
-                             jnp.ones((n, 480, 640), bool), jnp.asarray(np.stack([f[2] for f in big])),
-                             jnp.asarray(np.stack([f[3] for f in big])), jnp.zeros((n, 480, 640), bool))
+    batch_b = frames_of(np.stack([f[0] for f in big]), np.stack([f[1] for f in big]), np.stack([f[2] for f in big]),
+                        np.stack([f[3] for f in big]))
     rss0 = peak_rss_mb()
-    t_paper = timeit(sweep, jax.random.key(1), inputs_b, th, cfg, repeat=1)
+    t_paper = timeit(engine_sweep, batch_b, jax.random.key(1), repeat=1)
     rows.append(Row(f"paper experiment {n} frames x 10 th x 3 spaces (fit+label)", t_paper, "-", None,
                     {"peak_rss_mb_before": round(rss0), "peak_rss_mb_after": round(peak_rss_mb())}))
     report(rows, as_json=args.json, extra={"frames_per_second_fit_label": round(args.frames / t_fj2, 2)})

@@ -2,10 +2,15 @@
 
 Protocol (the paper's): depth teaches the colour model, the floor plane and the ROI but never labels a pixel;
 precision / recall / F are computed against the floor labelled by depth, on the pixels that have depth. Planes
-come from floorjax's RANSAC (:func:`floorjax.colour.segment.detect_planes`); the reference floor of the real frames is
+come from floorjax's RANSAC (:func:`floorjax.depth.planes.detect_planes`); the reference floor of the real frames is
 ``experiments/_floor_truth.py`` (an independent numpy fit), of the synthetic frames the renderer's exact floor mask.
 
-Writes ``results/colour_spaces/``: ``real.csv`` and ``synth.csv`` (tidy sweep tables), ``real.png`` and
+Sweeps run through the sweep engine (:func:`floorjax.sweep.run_sweep` with
+:func:`floorjax.sweep.stages.colour_stage`; frame ``i`` fits its model from ``fold_in(key, i)``). HSV thresholds are
+in the paper's x10 units everywhere (:data:`floorjax.colour.segment.HSV_DISTANCE_SCALE`): the "wide" grid, th 2..9
+in Mahalanobis units in every space, is 20..90 for HSV.
+
+Writes ``results/colour_spaces/``: ``real.csv`` and ``synth.csv`` (the engine's tidy tables), ``real.png`` and
 ``synth.png`` (Figs. 10-11 style: PR curves, F vs th), ``maps/<frame>.png`` (top-down floor maps),
 ``overlays/<frame>.png`` and ``summary.json`` (best F per space, the baseline, an ablation of what earns the F,
 the failures and the sequence model). Usage: ``python experiments/colour_spaces.py [--data DIR] [--quick]``.
@@ -28,12 +33,14 @@ sys.path.insert(0, str(ROOT / "experiments"))
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
+from floorjax import sweep  # noqa: E402
 from floorjax.cli.cmd_segment import map_image  # noqa: E402
-from floorjax.cli.cmd_sweep import plot_sweep, table_csv  # noqa: E402
 from floorjax.colour import gaussians as G  # noqa: E402
 from floorjax.colour import segment as S
 from floorjax.colour.floormap import FloorMapConfig  # noqa: E402
 from floorjax.core.camera import RGBDFrame  # noqa: E402
+from floorjax.depth import planes as P  # noqa: E402
+from floorjax.sweep import stages  # noqa: E402
 
 OUT = ROOT / "results" / "colour_spaces"
 SPACES = ("rgb", "hsv", "lab")
@@ -43,17 +50,22 @@ def stack(xs):
     return jax.tree_util.tree_map(lambda *a: jnp.stack(a), *xs)
 
 
-def best_summary(rows):
-    b = S.best_by_space(rows)
+def best_summary(table):
+    b = sweep.best_along(table)
     return {sp: {"threshold": v["threshold"], "f": round(v["f"], 4), "precision": round(v["precision"], 4),
                  "recall": round(v["recall"], 4), "per_frame_f": {k: round(f, 4) for k, f in v["per_frame_f"].items()}}
             for sp, v in b.items()}
 
 
-def run_grid(inputs, names, cfg, thresholds, scale, key):
-    sweep = jax.jit(S.sweep, static_argnames="spaces")
-    sc = sweep(key, stack(inputs), jnp.asarray(thresholds), cfg, SPACES, jnp.asarray(scale))
-    return S.sweep_table(sc, thresholds, names, SPACES)
+def run_grid(inputs, names, cfg, points, key):
+    """The engine's tidy table of the colour stage over ``points`` (frames: :class:`SweepInputs`)."""
+    frames = [stages.colour_frame(jax.device_get(i)) for i in inputs]
+    ds = sweep.Dataset(names, lambda i: frames[i])
+    return sweep.run_sweep(stages.colour_stage(cfg), ds, points, progress=False, key=key).table
+
+
+def save_plot(table, path, title):
+    sweep.save_figure(sweep.colour_figure(table, title), path)
 
 
 def load_real(data_dir):
@@ -95,7 +107,7 @@ def main(argv=None) -> int:
     # ------------------------------------------------------------------ real frames
     real = load_real(args.data)
     names = [n for n, _, _ in real]
-    detect = jax.jit(S.detect_planes)
+    detect = jax.jit(P.detect_planes)
     planes = [detect(jax.random.fold_in(key, i), fr) for i, (_, fr, _) in enumerate(real)]
 
     summary["planes"] = {}
@@ -106,15 +118,16 @@ def main(argv=None) -> int:
     build = jax.jit(S.sweep_inputs)
     inputs = [build(fr, fp.floor, fp.walls, truth, cfg, floor_ok=fp.floor_ok)
               for (_, fr, truth), fp in zip(real, planes)]
-    paper_th, paper_scale = S.paper_thresholds(SPACES), S.paper_distance_scale(SPACES)
-    wide_th = np.stack([np.linspace(2, 9, 15)] * 3).astype(np.float32)
-    wide_scale = np.ones(3, np.float32)
-    rows_paper = run_grid(inputs, names, cfg, paper_th, paper_scale, key)
-    rows_wide = run_grid(inputs, names, cfg, wide_th, wide_scale, key)
-    (OUT / "real.csv").write_text(table_csv(rows_paper))
-    (OUT / "real_wide.csv").write_text(table_csv(rows_wide))
-    plot_sweep(rows_paper, OUT / "real.png", "real frames (PCL tiff x3, five_people, office1), paper's grids")
-    plot_sweep(rows_wide, OUT / "real_wide.png", "real frames, th 2..9 in every space")
+    paper_grid = stages.colour_grid(SPACES)  # segment.PAPER_THRESHOLDS
+    wide_grid = stages.colour_grid(SPACES, thresholds={sp: (2.0 * S.distance_scale(sp), 9.0 * S.distance_scale(sp), 15)
+                                                       for sp in SPACES})  # th 2..9 in Mahalanobis units
+    k_sweep = jax.random.fold_in(key, 3000)  # the sweep key (frame i: fold_in(k_sweep, i))
+    rows_paper = run_grid(inputs, names, cfg, paper_grid, k_sweep)
+    rows_wide = run_grid(inputs, names, cfg, wide_grid, k_sweep)
+    (OUT / "real.csv").write_text(rows_paper.to_csv_text())
+    (OUT / "real_wide.csv").write_text(rows_wide.to_csv_text())
+    save_plot(rows_paper, OUT / "real.png", "real frames (PCL tiff x3, five_people, office1), paper's grids")
+    save_plot(rows_wide, OUT / "real_wide.png", "real frames, th 2..9 in every space (HSV 20..90, x10)")
     summary["real_paper_grid"] = best_summary(rows_paper)
     summary["real_wide_grid"] = best_summary(rows_wide)
     print("real, paper grids:", json.dumps({k: (v["threshold"], v["f"]) for k, v in summary["real_paper_grid"].items()}))
@@ -123,7 +136,7 @@ def main(argv=None) -> int:
     # baseline of the issue: k = 3 on the whole image, taught on the true floor pixels, plain Mahalanobis
     base_cfg = dataclasses.replace(cfg, use_roi=False, obstacle_k=0, min_mass_fraction=0.0, compare="mahalanobis")
     base_inputs = [i._replace(train=truth, roi=jnp.ones_like(truth)) for i, (_, _, truth) in zip(inputs, real)]
-    rows_base = run_grid(base_inputs, names, base_cfg, wide_th, wide_scale, key)
+    rows_base = run_grid(base_inputs, names, base_cfg, wide_grid, k_sweep)
     summary["baseline_whole_image_true_floor"] = best_summary(rows_base)
     print("baseline:         ", json.dumps({k: (v["threshold"], v["f"]) for k, v in summary["baseline_whole_image_true_floor"].items()}))
 
@@ -138,9 +151,9 @@ def main(argv=None) -> int:
             ("+ obstacle model (floorjax default)", cfg, "walls", False),
         ]
         for label, c, walls, _ in steps:
-            ins = [build(fr, fp.floor, fp.walls if walls == "walls" else S.Walls.none(), truth, c, floor_ok=fp.floor_ok)
+            ins = [build(fr, fp.floor, fp.walls if walls == "walls" else P.Walls.none(), truth, c, floor_ok=fp.floor_ok)
                    for (_, fr, truth), fp in zip(real, planes)]
-            b = best_summary(run_grid(ins, names, c, wide_th, wide_scale, key))
+            b = best_summary(run_grid(ins, names, c, wide_grid, k_sweep))
             ablation[label] = {sp: (v["threshold"], v["f"]) for sp, v in b.items()}
             print(f"ablation {label:<45}", json.dumps(ablation[label]))
         summary["ablation_best_f_per_space"] = ablation
@@ -148,7 +161,7 @@ def main(argv=None) -> int:
     # per-frame segmentation at the best LAB threshold: overlays, maps, failure analysis
     best = summary["real_wide_grid"]["lab"]["threshold"]
     seg_cfg = dataclasses.replace(cfg, space="lab", threshold=best,
-                                  map=FloorMapConfig(rows=400, cols=320, resolution=0.05, x_min=-8.0, y_min=0.0))
+                                  map=FloorMapConfig(rows=320, cols=400, resolution=0.05, x_min=0.0, y_min=-8.0))
     seg_fn = jax.jit(S.segment_frame)
     nomass = dataclasses.replace(seg_cfg, min_mass_fraction=0.0)
     noobs = dataclasses.replace(seg_cfg, obstacle_k=0)
@@ -196,7 +209,7 @@ def main(argv=None) -> int:
     tiff = [(n, fr, t, fp) for (n, fr, t), fp in zip(real, planes) if n.startswith("tiff_")]
     frames = stack([fr for _, fr, _, _ in tiff])
     floors = stack([fp.floor for *_, fp in tiff])
-    walls = S.Walls(stack([fp.walls.planes for *_, fp in tiff]), jnp.stack([fp.walls.valid for *_, fp in tiff]))
+    walls = P.Walls(stack([fp.walls.planes for *_, fp in tiff]), jnp.stack([fp.walls.valid for *_, fp in tiff]))
     st, info = jax.jit(S.segment_sequence)(jax.random.fold_in(key, 7), frames, floors, walls, seg_cfg,
                                            G.ModelConfig(capacity=8), floor_ok=jnp.stack([fp.floor_ok for *_, fp in tiff]))
     summary["sequence_tiff"] = {
@@ -231,9 +244,9 @@ def main(argv=None) -> int:
                   beyond.append((float(jnp.sum(seg.labels & far)) / max(float(jnp.sum(far)), 1.0),
                                  float(jnp.sum(seg.labels & ~f.floor_mask & ~jnp.isfinite(fr.depth)))
                                  / max(float(jnp.sum(seg.labels & ~jnp.isfinite(fr.depth))), 1.0)))
-          rows_syn = run_grid(syn_inputs, syn_names, cfg, wide_th, wide_scale, key)
-          (OUT / "synth.csv").write_text(table_csv(rows_syn))
-          plot_sweep(rows_syn, OUT / "synth.png", "synthetic corridors with people, bins and boxes")
+          rows_syn = run_grid(syn_inputs, syn_names, cfg, wide_grid, k_sweep)
+          (OUT / "synth.csv").write_text(rows_syn.to_csv_text())
+          save_plot(rows_syn, OUT / "synth.png", "synthetic corridors with people, bins and boxes")
           summary["synth_corridors"] = best_summary(rows_syn)
           summary["synth_beyond_depth_range_lab_best"] = {
               "recall_of_floor_beyond_depth": round(float(np.mean([b[0] for b in beyond])), 4),

@@ -97,7 +97,7 @@ def main(argv=None):
     results = {}
     for name in args.logs:
         log = read_carmen(DATA / f"{name}-corrected.log.gz")
-        seq = carmen.prepare(log, odom_seed=args.odom_seed)
+        seq = carmen.prepare(log, odom_key=jax.random.key(args.odom_seed))
         T = log.num_scans
         edges_n = np.asarray(seq.edges.num_valid)
         res = {"scans": T, "few_edges_fraction": float(np.mean(edges_n < 5))}

@@ -24,6 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from floorjax import synth
+from floorjax.core.odometry import noisy_odometry
 from floorjax.core.pose import Pose2
 from floorjax.localize import distance_field, floorcal, ground_edges
 from floorjax.localize import particle_filter as pf
@@ -51,7 +52,7 @@ def main(argv=None) -> int:
     intr = synth.kinect_intrinsics(w, h)
     scene = synth.make_scene("room", a.scene_seed, chessboard=True)
     omap = synth.occupancy_map(scene, 0.05)
-    field = distance_field.distance_field(omap, max_distance=1.0)
+    field = distance_field.DistanceField.from_map(omap, max_distance=1.0)
     poses = np.asarray(synth.path_poses(scene, a.frames, step_m=a.step).xyt)
     nominal = synth.CameraExtrinsics(0.55, 25.0, 0.0)
     render = jax.jit(synth.render_frame)
@@ -96,7 +97,8 @@ def main(argv=None) -> int:
     valid = np.asarray(fe.edges.valid)
     edge_cost = float(d_true[valid].mean())
 
-    odoms = np.asarray(synth.noisy_odometry(jax.random.key(8), Pose2(jnp.asarray(poses)), synth.OdometryNoise()).increments.xyt)
+    odoms = noisy_odometry(jax.random.key(8), Pose2(jnp.asarray(poses)), synth.ODOMETRY_ALPHAS).increments.xyt
+    odoms = np.asarray(odoms)
     pcfg = pf.PFConfig()
     run = jax.jit(lambda k, s: pf.run(k, s, jnp.asarray(odoms), fe.edges, field, pcfg))
     # tracking: particles around the true start

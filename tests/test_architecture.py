@@ -145,3 +145,38 @@ def test_cycle_finder_finds_a_cycle():
 def test_no_import_cycles(graph):
     cycles = _cycles(graph)
     assert not cycles, f"import cycles: {cycles}"
+
+
+def _top_level_names(path: Path) -> set[str]:
+    tree = ast.parse(path.read_text(), str(path))
+    return {n.name for n in tree.body if isinstance(n, (ast.FunctionDef, ast.ClassDef))}
+
+
+def test_functions_do_not_share_names_with_modules():
+    """``floorjax.x.y.y`` or a function named like a subpackage (``segment.sweep`` beside ``floorjax.sweep``)
+    reads as one thing and is another."""
+    mods = _modules()
+    subpackages = {m.split(".")[1] for m in mods if m.count(".") >= 1}
+    bad = sorted((m, name) for m, p in mods.items() for name in _top_level_names(p)
+                 if name == m.rpartition(".")[2] or name in subpackages)
+    assert not bad, f"functions/classes named like a floorjax module: {bad}"
+
+
+#: which subpackages each may import (the README's layout section draws the same arrows)
+ALLOWED = {
+    "core": set(),
+    "io": {"core"},
+    "depth": {"core"},
+    "pcam": {"core"},
+    "colour": {"core", "depth"},
+    "localize": {"core", "depth", "io"},
+    "calibrate": {"core", "localize"},
+    "synth": {"core", "io"},
+    "sweep": {"core", "io", "depth", "pcam", "colour", "localize"},
+}
+
+
+def test_subpackages_depend_only_as_drawn(graph):
+    bad = sorted((m, t) for m, ts in graph.items() if _subpackage(m) in ALLOWED for t in ts
+                 if _subpackage(t) not in ALLOWED[_subpackage(m)] | {_subpackage(m)} and t != "floorjax")
+    assert not bad, f"imports against the layout's arrows: {bad}"

@@ -13,13 +13,14 @@ from helpers import assert_close
 from floorjax import synth
 from floorjax.core.camera import depth_to_points
 from floorjax.core.geometry import Plane, PointCloud
-from floorjax.localize import band, floorcal
+from floorjax.core.mount import ground_frame
+from floorjax.localize import band
 
 
 @pytest.fixture(scope="module")
 def calib():
     """The calibrated (nominal) floor: the rig at rest."""
-    return floorcal.ground_frame(synth.camera_extrinsics_to_floor_plane(S.HEIGHT_M, S.PITCH_DEG, 0.0))
+    return ground_frame(synth.camera_extrinsics_to_floor_plane(S.HEIGHT_M, S.PITCH_DEG, 0.0))
 
 
 def _cloud(f):
@@ -98,5 +99,5 @@ def test_empty_and_invalid_input(calib):
     rng = np.random.default_rng(0)
     wall = np.c_[rng.uniform(-1, 1, n), rng.uniform(-0.5, 0.5, n), np.full(n, 2.0)].astype(np.float32)
     res = fn(jax.random.key(0), PointCloud(jnp.asarray(wall), jnp.ones(n, bool)),
-             floorcal.ground_frame(Plane(jnp.array([0.0, -1.0, 0.0]), jnp.array(0.5))), band.BandConfig(k=1.0, t0_m=3.0))
+             ground_frame(Plane(jnp.array([0.0, -1.0, 0.0]), jnp.array(0.5))), band.BandConfig(k=1.0, t0_m=3.0))
     assert int(res.status) == band.STATUS_NO_HYPOTHESIS

@@ -302,7 +302,7 @@ def synth_folder(tmp_path_factory):
 
 
 def test_cli_plane_recovers_unseen_calibration(synth_folder, capsys):
-    from floorjax.cli.main import main
+    from floorjax.cli import main
 
     folder, (h, p, r) = synth_folder
     rc = main(["calibrate", str(folder), "--init", f"{h + 0.05},{p - 5},{r + 5}", "--json", "--stride", "1"])
@@ -315,7 +315,7 @@ def test_cli_plane_recovers_unseen_calibration(synth_folder, capsys):
 
 
 def test_cli_bad_folder(tmp_path, capsys):
-    from floorjax.cli.main import main
+    from floorjax.cli import main
 
     assert main(["calibrate", str(tmp_path / "missing")]) == 2
     assert "calibrate" in capsys.readouterr().err

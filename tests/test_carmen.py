@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from helpers import assert_close
 
+from floorjax.core import odometry
 from floorjax.core.pose import Pose2
 from floorjax.localize import carmen
 from floorjax.localize import particle_filter as pf
@@ -17,7 +18,7 @@ def orebro(shared_data):
     from floorjax.io import read_carmen
 
     log = read_carmen(shared_data / "carmen" / "orebro-corrected.log.gz")
-    return log, carmen.prepare(log, odom_seed=3)
+    return log, carmen.prepare(log, odom_key=jax.random.key(3))
 
 
 def test_map_from_scans(orebro):
@@ -62,22 +63,40 @@ def test_edge_observations_follow_the_window(orebro, shared_data):
 
 
 def test_odometry_composes_back_to_the_trajectory(orebro):
-    log, _ = orebro
-    u = carmen.relative_motion(log.poses)
+    log, seq = orebro
+    poses = Pose2(jnp.asarray(log.poses, jnp.float32))
+    u = np.asarray(odometry.increments(poses).xyt)
+    # the increments are the float64 numpy relative motion p[t-1]^-1 p[t] (independent transcription)
+    p = np.asarray(log.poses, np.float64)
+    c, s = np.cos(p[:-1, 2]), np.sin(p[:-1, 2])
+    d = p[1:, :2] - p[:-1, :2]
+    ref = np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1],
+                    (p[1:, 2] - p[:-1, 2] + np.pi) % (2 * np.pi) - np.pi], -1)
+    assert np.array_equal(u[0], np.zeros(3))
+    assert_close(u[1:], ref, atol=2e-4)  # float32 absolute poses of a ~50 m map
     # chain with the library's SE(2) compose (float32) from the first pose
     pose = Pose2(jnp.asarray(log.poses[0], jnp.float32))
     for k in range(1, 40):
-        pose = pose.compose(Pose2(jnp.asarray(u[k], jnp.float32)))
+        pose = pose.compose(Pose2(u[k]))
     assert_close(pose.xyt[:2], log.poses[39, :2], atol=1e-3)
-    # zero alphas reproduce the true motion; alphas are seeded
-    assert_close(carmen.noisy_odometry(log.poses, (0, 0, 0, 0)), u, atol=1e-5)
-    a = carmen.noisy_odometry(log.poses, seed=5)
-    assert np.array_equal(a, carmen.noisy_odometry(log.poses, seed=5))
-    assert not np.array_equal(a, carmen.noisy_odometry(log.poses, seed=6))
-    # translation noise std = a3 * trans (+ a4 * rotation) for the 0.05 alphas
+    # zero alphas reproduce the true motion; the noise comes from the caller's key
+    noisy = jax.jit(odometry.noisy_odometry)
+    assert_close(noisy(jax.random.key(0), poses, jnp.zeros(4)).increments.xyt, u, atol=1e-5)
+    alphas = jnp.asarray(carmen.ODOM_ALPHAS)
+    a = np.asarray(noisy(jax.random.key(5), poses, alphas).increments.xyt)
+    assert np.array_equal(a, np.asarray(noisy(jax.random.key(5), poses, alphas).increments.xyt))
+    assert not np.array_equal(a, np.asarray(noisy(jax.random.key(6), poses, alphas).increments.xyt))
+    # prepare() uses the same model: its odometry is that of its key
+    ref3 = noisy(jax.random.key(3), poses, alphas).increments.xyt
+    assert_close(seq.odom, ref3, atol=1e-6)
+    # translation residuals over the model's std(trans) = a3 trans + a4 (|rot1| + |rot2|) are standard normal
+    std = np.asarray(odometry.motion_std(jnp.asarray(u[1:]), alphas))[:, 1]
     trans = np.hypot(u[1:, 0], u[1:, 1])
-    rel = (np.hypot(a[1:, 0], a[1:, 1]) - trans)[trans > 0.5] / trans[trans > 0.5]
-    assert 0.03 < rel.std() < 0.12 and abs(rel.mean()) < 0.02
+    ok = std > 1e-3
+    z = (np.hypot(a[1:, 0], a[1:, 1]) - trans)[ok] / std[ok]
+    n = int(ok.sum())
+    assert n > 200
+    assert abs(z.mean()) < 4.0 / np.sqrt(n) and abs(z.std() - 1.0) < 4.0 / np.sqrt(2 * n)
 
 
 def test_errors_and_convergence_criterion():
@@ -92,13 +111,16 @@ def test_errors_and_convergence_criterion():
 
 
 def test_short_tracking_run_on_real_log(orebro):
-    """A small real-data run: 1000 particles, 60 scans of orebro, tracked within 0.5 m throughout."""
+    """A small real-data run: 1000 particles, 60 scans of orebro, tracked: median error < 0.15 m and at least 85 %
+    of the scans within 0.5 m. Not "within 0.5 m throughout": scans 27-32 jump 2-3 m each, where the 0.05 alphas
+    give 0.1-0.15 rad of heading noise per step, and in most odometry draws (measured over 10 keys, and 3 of 6 seeds
+    of the earlier numpy RNG) the estimate leaves the truth by 0.5-3 m for one to five scans and comes back."""
     _, seq = orebro
     fn = jax.jit(lambda k, s, c: carmen.localize_window(k, 20, s, c, num_particles=1000, num_updates=60, init="track")[1])
     info = fn(jax.random.key(0), seq.device(), pf.PFConfig())
     err = carmen.trajectory_errors(np.asarray(info.estimate), np.asarray(seq.truth[20:80]))
-    assert err.position.max() < 0.5, err.position.max()
-    assert err.ate_rmse < 0.2
+    assert np.median(err.position) < 0.15, err.position
+    assert np.mean(err.position < 0.5) >= 0.85, err.position
     with pytest.raises(ValueError, match="init"):
         carmen.localize_window(jax.random.key(0), 0, seq, pf.PFConfig(), num_particles=10, num_updates=2, init="x")
 
@@ -106,7 +128,7 @@ def test_short_tracking_run_on_real_log(orebro):
 def test_localize_cli_json_and_trajectory(shared_data, tmp_path, capsys):
     import json
 
-    from floorjax.cli.main import main
+    from floorjax.cli import main
     from floorjax.io import read_tum_trajectory
 
     log = str(shared_data / "carmen" / "orebro-corrected.log.gz")

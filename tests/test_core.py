@@ -23,6 +23,7 @@ from floorjax.core.camera import (
     frame_from_numpy,
     in_image,
     pixel_grid,
+    pixel_rays,
     project,
 )
 
@@ -37,6 +38,19 @@ def test_project_back_project_round_trip_exact_on_synthetic_depth(rng):
     assert_close(uv, pixel_grid(48, 64), atol=2e-4, rtol=0)
     # back-projection of the projected pixels returns the points
     assert_close(back_project(uv, xyz[..., 2], INTR), xyz, atol=1e-5, rtol=0)
+
+
+def test_pixel_rays_are_the_inverse_camera_matrix(rng):
+    """Rays are K^-1 (u, v, 1) (numpy inverse as the reference), batched over any leading shape."""
+    intr = Intrinsics(500.0, 480.0, 31.5, 22.0, 64, 48)
+    uv = rng.uniform([-5, -5], [70, 50], size=(4, 6, 2)).astype(np.float32)
+    Kinv = np.linalg.inv(np.asarray(intr.matrix(), np.float64))
+    ref = np.einsum("ij,...j->...i", Kinv, np.concatenate([uv, np.ones((4, 6, 1), np.float32)], -1))
+    r = pixel_rays(jnp.asarray(uv), intr)
+    assert r.shape == (4, 6, 3)
+    assert_close(r, ref, atol=1e-6, rtol=1e-5)
+    grid = pixel_rays(pixel_grid(48, 64), intr)
+    assert grid.shape == (48, 64, 3) and float(grid[0, 0, 0]) == pytest.approx(-31.5 / 500.0)
 
 
 def test_projection_matches_opencv_projectpoints(rng):
@@ -168,3 +182,68 @@ def test_occupancy_from_points_and_cell_mapping():
     assert all(int(m.grid[iy, ix]) == 1 for ix, iy in cells)
     assert int((m.grid == 1).sum()) == 2
     assert_close(m.cell_to_world(cells[0]), xy[0] + 0.05, atol=0.051)
+
+
+# ------------------------------------------------------------------------------ odometry model, chunked map
+def _np_sample_motion(u, alphas, e):
+    """numpy float64 transcription of the odometry motion model (Probabilistic Robotics, sec. 5.4, alphas as
+    standard deviations) for given standard-normal draws ``e (..., 3)``."""
+    a1, a2, a3, a4 = alphas
+    wrap = lambda t: (t + np.pi) % (2 * np.pi) - np.pi  # noqa: E731
+    trans = np.hypot(u[..., 0], u[..., 1])
+    rot1 = np.where(trans > 1e-4, np.arctan2(u[..., 1], u[..., 0]), 0.0)
+    rot2 = wrap(u[..., 2] - rot1)
+    r1 = rot1 + (a1 * np.abs(rot1) + a2 * trans) * e[..., 0]
+    tr = trans + (a3 * trans + a4 * (np.abs(rot1) + np.abs(rot2))) * e[..., 1]
+    r2 = rot2 + (a1 * np.abs(rot2) + a2 * trans) * e[..., 2]
+    return np.stack([tr * np.cos(r1), tr * np.sin(r1), wrap(r1 + r2)], -1)
+
+
+def test_odometry_model_matches_numpy_and_batches(rng):
+    from floorjax.core import odometry
+
+    u = np.c_[rng.uniform(-0.5, 0.5, 9), rng.uniform(-0.5, 0.5, 9), rng.uniform(-1, 1, 9)]
+    u[3] = [0.0, 0.0, 0.4]  # pure rotation: rot1 = 0
+    alphas = (0.1, 0.05, 0.2, 0.03)
+    key = jax.random.key(4)
+    got = jax.jit(odometry.sample_motion, static_argnums=3)(key, jnp.asarray(u, jnp.float32), jnp.asarray(alphas), (5,))
+    e = np.asarray(jax.random.normal(key, (5, 9, 3), jnp.float32), np.float64)  # the draws the model consumes
+    ref = _np_sample_motion(u[None], alphas, e)
+    d = np.asarray(got) - ref
+    d[..., 2] = (d[..., 2] + np.pi) % (2 * np.pi) - np.pi
+    assert got.shape == (5, 9, 3) and np.abs(d).max() < 1e-5
+    # vmap over keys == one call per key
+    keys = jax.random.split(key, 3)
+    u0, al = jnp.asarray(u[0], jnp.float32), jnp.asarray(alphas)
+    vm = jax.vmap(lambda k: odometry.sample_motion(k, u0, al))(keys)
+    for i in range(3):
+        assert_close(vm[i], odometry.sample_motion(keys[i], u0, al), atol=1e-6)
+    # increments / dead reckoning invert each other; increments are Pose2.between of consecutive poses
+    poses = Pose2(jnp.asarray(np.c_[np.cumsum(u[:, :2], 0), np.cumsum(u[:, 2])], jnp.float32))
+    inc = odometry.increments(poses)
+    assert_close(inc.xyt[0], [0.0, 0.0, 0.0], atol=0)
+    assert_close(inc.xyt[4], Pose2(poses.xyt[3]).between(Pose2(poses.xyt[4])).xyt, atol=1e-6)
+    back = odometry.dead_reckon(Pose2(poses.xyt[0]), inc)
+    dd = np.array(back.xyt - poses.xyt)
+    dd[:, 2] = (dd[:, 2] + np.pi) % (2 * np.pi) - np.pi
+    assert np.abs(dd).max() < 1e-5
+
+
+def test_chunked_map_equals_vmap_on_a_ragged_size(rng):
+    from floorjax.core.chunks import chunked_map
+
+    xs = jnp.asarray(rng.normal(size=(23, 4)), jnp.float32)
+    w = jnp.asarray(rng.normal(size=(4, 3)), jnp.float32)
+    fn = jax.vmap(lambda x: (jnp.tanh(x @ w), jnp.sum(x)))  # a pytree output
+    want = fn(xs)
+    got = jax.jit(lambda x: chunked_map(fn, x, 5))(xs)  # 23 = 4 x 5 + 3: the last chunk is padded
+    assert got[0].shape == (23, 3) and got[1].shape == (23,)
+    assert_close(got[0], want[0], atol=1e-6)
+    assert_close(got[1], want[1], atol=1e-6)
+    assert_close(chunked_map(fn, xs, 64)[0], want[0], atol=0)  # one chunk: fn itself
+    # under vmap (a batch of item sets)
+    xb = jnp.stack([xs, 2 * xs])
+    vb = jax.vmap(lambda x: chunked_map(fn, x, 7)[0])(xb)
+    assert_close(vb[1], fn(2 * xs)[0], atol=1e-6)
+    with pytest.raises(ValueError, match="chunk"):
+        chunked_map(fn, xs, 0)

@@ -8,13 +8,12 @@ from helpers import assert_close
 from scipy import ndimage
 
 from floorjax.core.occupancy import OccupancyMap
+from floorjax.core.pose import Pose2
 from floorjax.localize.distance_field import (
     DistanceField,
-    distance_field,
     edge_cost,
     lookup,
     point_distances,
-    transform_points,
 )
 
 RES = 0.1
@@ -31,7 +30,7 @@ def _random_map(rng, h=23, w=31, p=0.04):
 @pytest.fixture(scope="module")
 def field_and_map():
     omap = _random_map(np.random.default_rng(3))
-    return distance_field(omap), omap
+    return DistanceField.from_map(omap), omap
 
 
 def test_distance_transform_matches_scipy_edt(field_and_map):
@@ -74,7 +73,7 @@ def test_off_map_and_nonfinite_points_cost_max_distance(field_and_map):
 
 def test_map_without_occupied_cells():
     omap = OccupancyMap(jnp.zeros((6, 8), jnp.int8), 0.5, (0.0, 0.0, 0.0))
-    f = distance_field(omap)
+    f = DistanceField.from_map(omap)
     assert not bool(f.has_occupied)
     assert np.all(np.asarray(f.distance) == float(f.max_distance))
     assert float(f.max_distance) == pytest.approx(np.hypot(6, 8) * 0.5)
@@ -83,18 +82,18 @@ def test_map_without_occupied_cells():
 
 def test_max_distance_cap(field_and_map):
     _, omap = field_and_map
-    f = distance_field(omap, max_distance=0.25)
+    f = DistanceField.from_map(omap, max_distance=0.25)
     assert float(np.asarray(f.distance).max()) <= 0.25 + 1e-7
     assert float(lookup(f, jnp.array([1e3, 0.0]))) == pytest.approx(0.25)
 
 
 def test_bad_input():
     with pytest.raises(ValueError, match="2x2"):
-        distance_field(OccupancyMap(jnp.ones((1, 5), jnp.int8), 0.1, (0, 0, 0)))
+        DistanceField.from_map(OccupancyMap(jnp.ones((1, 5), jnp.int8), 0.1, (0, 0, 0)))
     with pytest.raises(ValueError, match="theta"):
-        distance_field(OccupancyMap(jnp.ones((4, 5), jnp.int8), 0.1, (0, 0, 0.3)))
+        DistanceField.from_map(OccupancyMap(jnp.ones((4, 5), jnp.int8), 0.1, (0, 0, 0.3)))
     with pytest.raises(ValueError, match="max_distance"):
-        distance_field(OccupancyMap(jnp.ones((4, 5), jnp.int8), 0.1, (0, 0, 0)), max_distance=-1.0)
+        DistanceField.from_map(OccupancyMap(jnp.ones((4, 5), jnp.int8), 0.1, (0, 0, 0)), max_distance=-1.0)
 
 
 def test_cost_gradient_matches_finite_differences(field_and_map, rng):
@@ -130,8 +129,8 @@ def test_jit_eager_and_vmap_loop(field_and_map, rng):
     assert_close(jax.jit(point_distances)(field, poses, xy), eager, atol=1e-6)
     loop = np.stack([np.asarray(point_distances(field, poses[i], xy)) for i in range(7)])
     assert_close(jax.vmap(point_distances, (None, 0, None))(field, poses, xy), loop, atol=1e-6)
-    # transform_points agrees with a numpy rotation + translation
+    # the world points (Pose2.apply_many) agree with a numpy rotation + translation
     c, s = np.cos(np.asarray(poses[:, 2])), np.sin(np.asarray(poses[:, 2]))
     ref = np.stack([c[:, None] * xy[:, 0] - s[:, None] * xy[:, 1] + poses[:, :1],
                     s[:, None] * xy[:, 0] + c[:, None] * xy[:, 1] + poses[:, 1:2]], -1)
-    assert_close(transform_points(poses, xy), ref, atol=1e-5)
+    assert_close(Pose2(poses).apply_many(xy), ref, atol=1e-5)

@@ -15,6 +15,7 @@ from helpers import assert_close
 
 from floorjax import synth
 from floorjax.core.geometry import Plane
+from floorjax.core.mount import ground_frame
 from floorjax.localize import floorcal
 
 
@@ -164,14 +165,14 @@ def test_sample_depth_is_exact_on_a_plane():
     """Inverse-depth interpolation reproduces a plane's depth at sub-pixel positions (and skips NaN holes)."""
     intr = S.intrinsics()
     plane = synth.camera_extrinsics_to_floor_plane(0.5, 30.0, 5.0)
-    from floorjax.core.camera import pixel_grid
+    from floorjax.core.camera import pixel_grid, pixel_rays
 
-    r = floorcal.rays(pixel_grid(S.H, S.W), intr)
+    r = pixel_rays(pixel_grid(S.H, S.W), intr)
     z = -plane.offset / (r @ plane.normal)
     z = jnp.where(z > 0, z, jnp.nan).at[100, 50].set(jnp.nan)
     uv = jnp.array([[40.3, 90.7], [50.5, 99.5], [10.0, 119.0]])
     zs, ok = floorcal.sample_depth(z, uv)
-    expect = -plane.offset / (floorcal.rays(uv, intr) @ plane.normal)
+    expect = -plane.offset / (pixel_rays(uv, intr) @ plane.normal)
     assert bool(jnp.all(ok))
     assert_close(zs[jnp.array([0, 2])], expect[jnp.array([0, 2])], rtol=1e-5)
     # next to a hole the valid neighbours' weights are renormalised: no longer exact, but close and finite
@@ -213,7 +214,7 @@ def test_ground_frame_equals_rig_robot_frame(pitch, roll):
     camera height: ``cam_to_ground(p) = T_robot_cam p - (0, 0, h)``... the origin is the camera's foot."""
     ex = synth.CameraExtrinsics(0.5, pitch, roll)
     plane = synth.camera_extrinsics_to_floor_plane(ex.height_m, ex.pitch_deg, ex.roll_deg)
-    fr = jax.jit(floorcal.ground_frame)(plane)
+    fr = jax.jit(ground_frame)(plane)
     t = np.asarray(synth.camera_to_robot(ex))
     pts = np.random.default_rng(0).normal(size=(20, 3)).astype(np.float32)
     robot = pts @ t[:3, :3].T + t[:3, 3]
@@ -225,18 +226,18 @@ def test_ground_frame_equals_rig_robot_frame(pitch, roll):
     m = np.asarray(fr.matrix()) @ np.asarray(fr.inverse_matrix())
     assert_close(m, np.eye(4), atol=1e-6)
     # a flipped plane gives the same frame
-    flipped = floorcal.ground_frame(Plane(-plane.normal, -plane.offset))
+    flipped = ground_frame(Plane(-plane.normal, -plane.offset))
     assert_close(flipped.rotation, fr.rotation, atol=1e-6)
 
 
 def test_ground_frame_vmap_and_degenerate():
     planes = synth.camera_extrinsics_to_floor_plane(jnp.array([0.4, 0.6]), jnp.array([10.0, 89.999]), jnp.array([0.0, 3.0]))
-    frs = jax.vmap(floorcal.ground_frame)(planes)
+    frs = jax.vmap(ground_frame)(planes)
     for i in range(2):
-        one = floorcal.ground_frame(Plane(planes.normal[i], planes.offset[i]))
+        one = ground_frame(Plane(planes.normal[i], planes.offset[i]))
         assert_close(frs.rotation[i], one.rotation, atol=1e-6)
     # looking straight down: x falls back to image-up, still orthonormal
-    down = floorcal.ground_frame(Plane(jnp.array([0.0, 0.0, -1.0]), jnp.array(0.5)))
+    down = ground_frame(Plane(jnp.array([0.0, 0.0, -1.0]), jnp.array(0.5)))
     assert_close(down.rotation @ down.rotation.T, np.eye(3), atol=1e-6)
-    bad = floorcal.ground_frame(Plane(jnp.zeros(3), jnp.zeros(())))
+    bad = ground_frame(Plane(jnp.zeros(3), jnp.zeros(())))
     assert not bool(bad.ok) and np.all(np.isfinite(np.asarray(bad.rotation)))

@@ -52,6 +52,12 @@ def test_mahalanobis_matches_scipy(data, rng):
     md = G.min_mahalanobis(jnp.asarray(q), g)
     assert_close(md.distance, ref.min(1), rtol=1e-4, atol=1e-3)
     assert np.array_equal(np.asarray(md.index), ref.argmin(1))
+    # the most likely Gaussian's -2 log N(x) up to the constant d log(2 pi), against scipy's logpdf
+    from scipy.stats import multivariate_normal
+
+    lp = np.array([[multivariate_normal(np.asarray(g.mean[i], np.float64), np.asarray(g.cov[i], np.float64)).logpdf(p)
+                    for i in range(3)] for p in q])
+    assert_close(md.neg_log_likelihood, (-2.0 * lp - 3 * np.log(2 * np.pi)).min(1), rtol=1e-4, atol=1e-2)
     # properties: >= 0 and 0 at a mean
     at_mean = np.asarray(G.min_mahalanobis(g.mean, g).distance)
     assert np.all(at_mean < 1e-3) and np.all(got >= 0)

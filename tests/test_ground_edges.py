@@ -14,9 +14,9 @@ from helpers import assert_close
 
 from floorjax import synth
 from floorjax.core.camera import depth_to_points, project
+from floorjax.core.mount import ground_frame
 from floorjax.core.pose import Pose2
 from floorjax.localize import distance_field as dfm
-from floorjax.localize import floorcal
 from floorjax.localize import ground_edges as ge
 
 
@@ -29,7 +29,7 @@ def _open_cfg(**kw):
 
 @pytest.fixture(scope="module")
 def nominal_frame():
-    return floorcal.ground_frame(synth.camera_extrinsics_to_floor_plane(S.HEIGHT_M, S.PITCH_DEG, 0.0))
+    return ground_frame(synth.camera_extrinsics_to_floor_plane(S.HEIGHT_M, S.PITCH_DEG, 0.0))
 
 
 def test_boundary_matches_shapely_concave_hull(nominal_frame):
@@ -43,7 +43,7 @@ def test_boundary_matches_shapely_concave_hull(nominal_frame):
     cfg = _open_cfg(splat="points")
     # eager: a jitted lambda closing over the frame here made the next test's jit of ground_edges fail with
     # "Execution supplied 14 arguments but compiled program expected 26" (jax 0.10 CPU; not reduced further)
-    out = ge.ground_edges(jnp.asarray(xyz), jnp.ones(len(xyz), bool), nominal_frame, S.intrinsics(), cfg)
+    out = ge.extract_ground_edges(jnp.asarray(xyz), jnp.ones(len(xyz), bool), nominal_frame, S.intrinsics(), cfg)
     assert not bool(out.overflow)
     xy = np.asarray(out.edges.xy)[np.asarray(out.edges.valid)]
     hull = shapely.concave_hull(shapely.MultiPoint(pts), ratio=0.03)  # smaller ratios dig into sampling gaps
@@ -95,7 +95,7 @@ def test_select_is_an_even_subsample():
 @pytest.mark.parametrize("pitch,roll", [(25.0, 0.0), (30.0, 4.0)])
 def test_fov_lines_are_the_image_borders_on_the_ground(pitch, roll):
     plane = synth.camera_extrinsics_to_floor_plane(0.5, pitch, roll)
-    fr = floorcal.ground_frame(plane)
+    fr = ground_frame(plane)
     intr = synth.kinect_intrinsics(160, 120)
     cfg = ge.EdgeConfig(border_px=0.0, min_depth_m=0.5, max_depth_m=4.0)
     lines = np.asarray(ge.fov_ground_lines(fr, intr, cfg), np.float64)
@@ -123,14 +123,15 @@ def test_fov_lines_are_the_image_borders_on_the_ground(pitch, roll):
 
 @pytest.fixture(scope="module")
 def field():
-    return dfm.distance_field(S.omap(), max_distance=1.0)
+    return dfm.DistanceField.from_map(S.omap(), max_distance=1.0)
 
 
 def _truth_edges(depth, floor_mask, plane, cfg, mount):
     intr = S.intrinsics()
     xyz, valid = depth_to_points(depth, intr)
-    fr = floorcal.ground_frame(plane)
-    return ge.ground_edges(fr.cam_to_ground(xyz), valid & floor_mask, fr, intr, cfg, depth=depth, mount=mount), fr
+    fr = ground_frame(plane)
+    out = ge.extract_ground_edges(fr.cam_to_ground(xyz), valid & floor_mask, fr, intr, cfg, depth=depth, mount=mount)
+    return out, fr
 
 
 _truth_edges_jit = jax.jit(_truth_edges)
@@ -178,12 +179,12 @@ def test_mount_jit_vmap():
 
 def test_empty_floor_and_bad_input(nominal_frame):
     cfg = ge.EdgeConfig(capacity=16, grid_x=8, grid_y=8)
-    out = jax.jit(lambda p, m: ge.ground_edges(p, m, nominal_frame, S.intrinsics(), cfg))(
+    out = jax.jit(lambda p, m: ge.extract_ground_edges(p, m, nominal_frame, S.intrinsics(), cfg))(
         jnp.zeros((12, 16, 3)), jnp.zeros((12, 16), bool))
     assert int(out.edges.num_valid) == 0 and np.all(np.asarray(out.edges.xy) == 0)
     with pytest.raises(ValueError, match="points_g"):
-        ge.ground_edges(jnp.zeros((12, 2)), jnp.zeros(12, bool), nominal_frame, S.intrinsics(), cfg)
+        ge.extract_ground_edges(jnp.zeros((12, 2)), jnp.zeros(12, bool), nominal_frame, S.intrinsics(), cfg)
     with pytest.raises(ValueError, match="mask"):
-        ge.ground_edges(jnp.zeros((12, 3)), jnp.zeros(11, bool), nominal_frame, S.intrinsics(), cfg)
+        ge.extract_ground_edges(jnp.zeros((12, 3)), jnp.zeros(11, bool), nominal_frame, S.intrinsics(), cfg)
     with pytest.raises(ValueError, match="splat"):
         ge.validate(ge.EdgeConfig(splat="hull"))

@@ -10,7 +10,7 @@ import sys
 import numpy as np
 import pypcd4
 
-from floorjax.cli.main import main
+from floorjax.cli import main
 from floorjax.core.occupancy import OccupancyMap
 from floorjax.io import write_map, write_tum_trajectory
 
@@ -24,7 +24,7 @@ def _info(capsys, path, *extra):
 def test_info_five_people_in_a_subprocess(shared_data):
     # the check, run as a separate process like the console script
     path = shared_data / "pcl" / "five_people.pcd"
-    res = subprocess.run([sys.executable, "-m", "floorjax.cli.main", "info", str(path), "--json"], capture_output=True, text=True, timeout=120)
+    res = subprocess.run([sys.executable, "-m", "floorjax.cli", "info", str(path), "--json"], capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stderr
     lines = res.stdout.strip().splitlines()
     assert len(lines) == 1  # one JSON object on stdout

@@ -20,7 +20,7 @@ def blobs():
 
 CFG = K.KMeansConfig(k=3, max_iter=100, tol=1e-4)
 N = 150  # every test uses this capacity, so each jitted function compiles once
-KMEANS = jax.jit(K.kmeans)
+KMEANS = jax.jit(K.cluster)
 LLOYD = jax.jit(K.lloyd)
 PLUSPLUS = jax.jit(K.kmeans_plusplus, static_argnums=3)
 
@@ -69,11 +69,11 @@ def test_jit_eager_and_vmap_loop(blobs, getkey):
     keys = jax.random.split(getkey(), 3)
     x = jnp.asarray(blobs)
     w = jnp.ones(N)
-    eager = K.kmeans(keys[0], x, w, CFG)  # op by op (the loops compile on their own)
+    eager = K.cluster(keys[0], x, w, CFG)  # op by op (the loops compile on their own)
     jitted = KMEANS(keys[0], x, w, CFG)
     assert_close(jitted.centers, eager.centers, rtol=1e-5, atol=1e-5)
     assert int(jitted.n_iter) == int(eager.n_iter)
-    vm = jax.jit(jax.vmap(lambda k: K.kmeans(k, x, w, CFG)))(keys)
+    vm = jax.jit(jax.vmap(lambda k: K.cluster(k, x, w, CFG)))(keys)
     for i in range(3):
         one = KMEANS(keys[i], x, w, CFG)
         assert_close(vm.centers[i], one.centers, rtol=1e-5, atol=1e-5)
@@ -96,9 +96,9 @@ def test_degenerate_inputs_are_defined(getkey):
 
 def test_bad_input(getkey):
     with pytest.raises(ValueError, match="points"):
-        K.kmeans(getkey(), jnp.zeros((5,)), jnp.ones(5), CFG)
+        K.cluster(getkey(), jnp.zeros((5,)), jnp.ones(5), CFG)
     with pytest.raises(ValueError, match="weights"):
-        K.kmeans(getkey(), jnp.zeros((5, 3)), jnp.ones(4), CFG)
+        K.cluster(getkey(), jnp.zeros((5, 3)), jnp.ones(4), CFG)
 
 
 # ---------------------------------------------------------------------------------- sampled fit (segment's)

@@ -16,9 +16,11 @@ import pytest
 from helpers import assert_close
 
 from floorjax import synth
-from floorjax.cli.main import main
+from floorjax.cli import main
+from floorjax.core.odometry import increments
+from floorjax.core.pose import Pose2
 from floorjax.io import read_tum_trajectory
-from floorjax.localize.sequence import floor_calibration, odometry_increments
+from floorjax.localize.sequence import floor_calibration
 
 T = 8
 # the CARMEN path's JSON keys (floorjax/cli/cmd_localize.py docstring)
@@ -46,7 +48,7 @@ def test_folder_tracks_with_the_chessboard_calibration(folder, tmp_path, capsys)
     out, seq = folder
     back = synth.read_sequence(out)
     # odometry increments recomputed from the folder's dead-reckoned poses equal the generator's increments
-    assert_close(odometry_increments(back.odometry), seq.odometry.increments.xyt, atol=2e-5)
+    assert_close(increments(Pose2(back.odometry)).xyt, seq.odometry.increments.xyt, atol=2e-5)
     # the floor comes from the chessboard of frame 0 and agrees with the recorded plane
     calib, source = floor_calibration(back)
     assert source.startswith("chessboard"), source

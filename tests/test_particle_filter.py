@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from floorjax.core.occupancy import OccupancyMap
 from floorjax.core.pose import Pose2
 from floorjax.localize import particle_filter as pf
-from floorjax.localize.distance_field import distance_field
+from floorjax.localize.distance_field import DistanceField
 from floorjax.localize.edges import EdgePoints
 
 RES = 0.05
@@ -50,7 +50,7 @@ def _raycast(grid, pose, capacity=64, half_fov=np.deg2rad(28.5), rmin=0.6, rmax=
 @pytest.fixture(scope="module")
 def room():
     omap = _room()
-    field = distance_field(omap)
+    field = DistanceField.from_map(omap)
     # a trajectory through the room: 20 poses, 0.25 m and a few degrees per step
     t = np.arange(20)
     truth = np.stack([1.5 + 0.25 * t, 2.6 + 0.3 * np.sin(t / 4), 0.1 * np.cos(t / 5) - 0.05], -1)
@@ -115,8 +115,8 @@ def test_chunked_cost_equals_unchunked(room, rng):
                         jnp.float32)
     e = EdgePoints(room["edges"].xy[3], room["edges"].valid[3])
     for weight in pf.WEIGHTS:
-        full = pf.log_likelihood(room["field"], poses, e, pf.PFConfig(weight=weight, chunk_size=4096))
-        chunked = jax.jit(lambda p: pf.log_likelihood(room["field"], p, e, pf.PFConfig(weight=weight, chunk_size=300)))(poses)
+        full = pf.log_likelihood(room["field"], poses, e, pf.PFConfig(weight=weight, chunk=4096))
+        chunked = jax.jit(lambda p: pf.log_likelihood(room["field"], p, e, pf.PFConfig(weight=weight, chunk=300)))(poses)
         assert_close(chunked[0], full[0], atol=1e-4)
         assert_close(chunked[1], full[1], atol=1e-4)
     # the cost is eq. 2: the L1 sum of distance-field values of the valid points

@@ -287,7 +287,7 @@ def test_bad_config_raises():
 def test_cli_json_overlay_and_bad_file(tmp_path, rng, capsys):
     import json
 
-    from floorjax.cli.main import main
+    from floorjax.cli import main
 
     good = rng.integers(90, 110, (48, 64, 3), dtype=np.uint8)
     right = good.copy()

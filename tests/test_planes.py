@@ -68,7 +68,7 @@ def test_synthetic_room_floor_and_labels(rng, pitch, roll):
     cloud = PointCloud.from_numpy(xyz)
     res = find_floor_jit(jax.random.key(1), cloud, SEG, CLS)
     cl, ps = res.classes, res.planes
-    assert int(cl.up_source) == P.UP_FROM_FLOOR and int(cl.floor_index) >= 0
+    assert int(cl.up_source) == P.UP_FROM_FLOOR and int(cl.floor_index) >= 0 and int(cl.status) == P.OK
     ang, off = _err(cl.floor, truth)
     assert ang < 0.5 and off < 0.01
     labels = [P.LABEL_NAMES[int(v)] for v, ok in zip(cl.labels, ps.valid) if ok]
@@ -95,7 +95,8 @@ def test_priors_and_stopping():
     empty = PointCloud(jnp.zeros((CAP, 3)), jnp.zeros((CAP,), bool))
     res = find_floor_jit(jax.random.key(0), empty, SEG, CLS)
     assert not np.asarray(res.planes.valid).any() and int(res.classes.floor_index) == -1
-    assert int(res.classes.up_source) == P.UP_DEFAULT
+    assert int(res.classes.up_source) == P.UP_FROM_IMAGE
+    assert P.STATUS.names(res.classes.status) == ("NO_FLOOR", "UP_ASSUMED")
     assert all(np.isfinite(np.asarray(x)).all() for x in jax.tree_util.tree_leaves(res))
     assert (np.asarray(res.planes.labels) == -1).all()
     with pytest.raises(ValueError, match="max_planes"):
@@ -104,6 +105,10 @@ def test_priors_and_stopping():
         P.validate(P.SegmentConfig(min_inliers=1))
     with pytest.raises(ValueError, match="horizontal_tol_deg"):
         P.validate(cls=P.ClassifyConfig(horizontal_tol_deg=120.0))
+    with pytest.raises(ValueError, match="voxel"):
+        P.detect_cloud_planes(jax.random.key(0), empty, voxel=-1.0)
+    with pytest.raises(ValueError, match="cloud"):
+        P.detect_cloud_planes(jax.random.key(0), np.zeros((10, 3)))
 
 
 # ------------------------------------------------------------------------------------------------ real frames
@@ -111,15 +116,15 @@ def test_priors_and_stopping():
 def real(shared_data):
     from _floor_truth import floor_truth, real_frames
 
-    from floorjax.cli.cmd_planes import run_planes
     from floorjax.core.camera import frame_from_numpy
 
     out = {}
     for name, rgb, depth, intr in real_frames(shared_data):
         coeffs, mask = floor_truth(name, rgb, depth, intr)
         cloud = frame_from_numpy(rgb, depth, intr).to_cloud()
-        res, extra = run_planes(cloud, capacity=40960)  # the CLI's defaults; one compilation for all frames
-        out[name] = dict(rgb=rgb, depth=depth, intr=intr, truth=coeffs, mask=mask, res=res, extra=extra)
+        # the CLI's defaults; one capacity: one compilation for all frames
+        res = P.detect_cloud_planes(jax.random.key(0), cloud, capacity=40960)
+        out[name] = dict(rgb=rgb, depth=depth, intr=intr, truth=coeffs, mask=mask, res=res)
     return out
 
 
@@ -132,9 +137,10 @@ def test_real_floor_matches_careful_fit(real, name):
     from _floor_truth import plane_error
 
     r = real[name]
-    extra = r["extra"]
-    assert extra["floor_index"] >= 0 and extra["up_source"] == P.UP_FROM_FLOOR  # found without a prior
-    floor = extra["result"].classes.floor
+    res = r["res"]
+    assert int(res.result.classes.floor_index) >= 0 and res.up_source == P.UP_FROM_FLOOR  # found without a prior
+    assert res.status == P.OK and res.num_voxels < res.num_points
+    floor = res.result.classes.floor
     c = np.asarray(floor.coefficients())
     xyz = np.asarray(P.depth_to_points(jnp.asarray(r["depth"]), r["intr"])[0])[r["mask"]]
     ang, off_origin = plane_error(c, r["truth"])
@@ -143,14 +149,14 @@ def test_real_floor_matches_careful_fit(real, name):
     # at the camera: office1's floor is only seen 3-5 m away, where the truth itself moves 2-4 cm (see
     # experiments/_floor_truth.py); everywhere else the 1.5 cm target holds at the origin too
     assert off_origin < (0.03 if name == "office1" else 0.015)
-    labels = [p["label"] for p in r["res"]["planes"]]
+    labels = [p["label"] for p in P.describe(*res.result)]
     assert labels.count("floor") == 1
 
 
 def test_five_people_floor_vs_pcl_ground_plane(real):
     from _floor_truth import plane_error
 
-    c = np.asarray(real["five_people"]["extra"]["result"].classes.floor.coefficients())
+    c = np.asarray(real["five_people"]["res"].result.classes.floor.coefficients())
     ang, off = plane_error(c, PCL_FIVE_PEOPLE)
     assert ang < 2.0 and off < 0.03
 
@@ -160,7 +166,7 @@ def test_floor_mask_agrees_with_truth(real):
 
     for name in ("five_people", "frame_20121214T142255.814212"):
         r = real[name]
-        floor = r["extra"]["result"].classes.floor
+        floor = r["res"].result.classes.floor
         mask = jax.jit(P.floor_mask)(jnp.asarray(r["depth"]), r["intr"], floor)
         s = score_mask(np.asarray(mask), r["mask"], r["depth"])
         assert s["iou"] > 0.85, (name, s)
@@ -170,7 +176,7 @@ def test_floor_mask_agrees_with_truth(real):
 
 
 def test_cli_json_on_sac_plane_test(shared_data, capsys):
-    from floorjax.cli.main import main
+    from floorjax.cli import main
 
     rc = main(["planes", str(shared_data / "pcl" / "sac_plane_test.pcd"), "--voxel", "0", "--max-planes", "1",
                "--distance", "0.03", "--json"])
@@ -185,7 +191,7 @@ def test_cli_json_on_sac_plane_test(shared_data, capsys):
 
 
 def test_cli_bad_input(tmp_path, capsys):
-    from floorjax.cli.main import main
+    from floorjax.cli import main
 
     assert main(["planes", str(tmp_path / "missing.pcd")]) == 2
     assert main(["planes"]) == 2

@@ -203,7 +203,8 @@ def test_bad_input_gives_status_not_nan(getkey):
         if xyz is inf_rows:  # rows marked valid but holding inf coordinates are ignored too
             cloud = PointCloud(jnp.asarray(xyz), jnp.ones((N,), bool))
         fit = fit_jit(getkey(), cloud, CFG)
-        assert int(fit.status) == status, R.STATUS_MESSAGES[int(fit.status)]
+        assert int(fit.status) == status, R.STATUS.describe(fit.status)
+        assert R.STATUS.names(fit.status) == R.STATUS.names(status)
         assert finite(fit) and not bool(fit.plane.is_valid()) and int(fit.num_inliers) == 0
     cloud = PointCloud.from_numpy(np.zeros((N, 3), np.float32))
     with pytest.raises(ValueError, match="num_hypotheses"):
@@ -214,3 +215,46 @@ def test_bad_input_gives_status_not_nan(getkey):
         R.fit_plane_checked(getkey(), cloud, R.RansacConfig(select="best"))
     with pytest.raises(ValueError, match="mask"):
         R.fit_plane_checked(getkey(), cloud, CFG, mask=jnp.ones((N + 1,), bool))
+
+
+# ------------------------------------------------------------------------------- noise model and refinement
+def test_plane_tolerance_is_the_projected_kinect_sigma(rng):
+    """``base + s sigma_z(z) |n . r|`` with sigma_z = 1.425e-3 z^2 and r = p / z (numpy, the docstring's form)."""
+    from floorjax.depth import noise
+
+    xyz = rng.uniform([-2, -1, 0.5], [2, 1, 6], size=(40, 3)).astype(np.float32)
+    n = np.array([0.1, -0.95, 0.2]) / np.linalg.norm([0.1, -0.95, 0.2])
+    ref = 0.02 + 3.0 * 1.425e-3 * xyz[:, 2] ** 2 * np.abs((xyz / xyz[:, 2:]) @ n)
+    np.testing.assert_allclose(np.asarray(noise.plane_tolerance(jnp.asarray(xyz), jnp.asarray(n), 0.02, 3.0)), ref,
+                               rtol=1e-5)
+    np.testing.assert_allclose(np.asarray(noise.depth_sigma(jnp.asarray([1.0, 4.0]))), [1.425e-3, 16 * 1.425e-3],
+                               rtol=1e-6)
+    pl = Plane(jnp.asarray(n, jnp.float32), jnp.asarray(1.0, jnp.float32))
+    valid = np.arange(40) % 4 != 0
+    on = noise.on_plane(jnp.asarray(xyz), jnp.asarray(valid), pl, 0.02, 3.0)
+    np.testing.assert_array_equal(np.asarray(on), valid & (np.abs(xyz @ n + 1.0) <= ref))
+    bad = noise.on_plane(jnp.asarray(xyz), jnp.asarray(valid), Plane(jnp.zeros(3), jnp.zeros(())), 10.0, 3.0)
+    assert not bool(jnp.any(bad))  # an invalid plane holds no point
+
+
+def test_refine_plane_is_tls_on_the_points_within_the_threshold(rng):
+    """Each round is numpy TLS (SVD) on the points within the threshold of the previous plane; a plane 1 degree
+    and 2 cm off is pulled back onto the points; an invalid plane stays invalid."""
+    xyz, nrm, off = plane_cloud(rng, noise=0.002)
+    cloud = PointCloud.from_numpy(xyz)
+    a = np.radians(1.0)
+    n0 = np.array([0.0, np.sin(a), 0.0]) + nrm
+    n0 /= np.linalg.norm(n0)
+    start = Plane(jnp.asarray(n0, jnp.float32), jnp.asarray(off + 0.02, jnp.float32))
+    cfg = R.RansacConfig(distance=0.03)
+    ref_n, ref_d = n0, off + 0.02
+    for _ in range(2):
+        inl = np.abs(xyz @ ref_n + ref_d) <= 0.03
+        ref_n, ref_d = numpy_tls(xyz[inl].astype(np.float64))
+    out = jax.jit(lambda p, c: R.refine_plane(p, c, cfg, iterations=2))(start, cloud)
+    np.testing.assert_allclose(np.abs(np.asarray(out.normal) @ ref_n), 1.0, atol=1e-6)
+    assert abs(float(out.offset) - ref_d) < 1e-4
+    assert np.degrees(np.arccos(min(1.0, abs(float(np.asarray(out.normal) @ nrm))))) < 0.2
+    assert abs(float(out.offset) - off) < 3e-3
+    inv = R.refine_plane(Plane(jnp.zeros(3), jnp.zeros(())), cloud, cfg)
+    assert not bool(inv.is_valid())

@@ -11,6 +11,8 @@ import pytest
 from helpers import assert_close
 
 from floorjax import synth
+from floorjax.core.mount import ground_frame
+from floorjax.core.odometry import noisy_odometry
 from floorjax.localize import distance_field as dfm
 from floorjax.localize import floorcal
 from floorjax.localize import particle_filter as pf
@@ -24,7 +26,7 @@ def test_mount_matches_the_rig():
     yaw and an x/y offset on the robot."""
     ex = synth.CameraExtrinsics(0.6, 20.0, 3.0, yaw_deg=12.0, x_m=0.2, y_m=-0.05)
     plane = synth.camera_extrinsics_to_floor_plane(ex.height_m, ex.pitch_deg, ex.roll_deg)
-    fr = floorcal.ground_frame(plane)
+    fr = ground_frame(plane)
     pts = jnp.asarray(np.random.default_rng(0).normal(size=(30, 3)), jnp.float32)
     g = fr.cam_to_ground(pts)
     robot = synth.transform_points(synth.camera_to_robot(ex), pts)
@@ -42,7 +44,7 @@ def sequence():
     pitch, roll = np.asarray(jit.pitch_deg), np.asarray(jit.roll_deg)
     frames = [S.frame(tuple(float(v) for v in np.asarray(poses.xyt[i])), float(pitch[i]), float(roll[i]), seed=i)
               for i in range(T)]
-    odom = synth.noisy_odometry(jax.random.key(6), poses, synth.OdometryNoise())
+    odom = noisy_odometry(jax.random.key(6), poses, synth.ODOMETRY_ALPHAS)
     board = S.frame(S.start_pose())
     cal = floorcal.calibrate_floor(np.asarray(board.rgb), np.asarray(board.depth), S.intrinsics(),
                                    sc.chessboard.pattern_size, method="depth")
@@ -50,7 +52,7 @@ def sequence():
     omap = S.omap()
     return dict(poses=np.asarray(poses.xyt), depths=jnp.stack([f.depth for f in frames]),
                 floor=np.stack([np.asarray(f.floor_mask) for f in frames]), odoms=odom.increments.xyt,
-                calib=cal.frame, field=dfm.distance_field(omap, max_distance=1.0))
+                calib=cal.frame, field=dfm.DistanceField.from_map(omap, max_distance=1.0))
 
 
 @pytest.fixture(scope="module")

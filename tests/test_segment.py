@@ -22,9 +22,10 @@ from floorjax.colour.roi import (
 from floorjax.core import metrics
 from floorjax.core.camera import RGBDFrame, project
 from floorjax.core.geometry import Plane
+from floorjax.depth import planes as P
 
 CFG = S.SegmentConfig(space="lab", threshold=3.5, erode=1, stride=1, min_points=4.0,
-                      map=FloorMapConfig(rows=200, cols=80, resolution=0.05, x_min=-2.0, y_min=0.0))
+                      map=FloorMapConfig(rows=80, cols=200, resolution=0.05, x_min=0.0, y_min=-2.0))
 PAPER = dataclasses.replace(CFG, obstacle_k=0)  # the paper's method: no obstacle colour model
 SEG = jax.jit(S.segment_frame)
 
@@ -33,7 +34,7 @@ SEG = jax.jit(S.segment_frame)
 def scene():
     rgb, depth, intr, coeffs, walls, floor = corridor()
     frame = RGBDFrame(jnp.asarray(rgb), jnp.asarray(depth), intr)
-    return frame, Plane.from_coefficients(coeffs), S.Walls.from_coefficients(walls), floor
+    return frame, Plane.from_coefficients(coeffs), P.Walls.from_coefficients(walls), floor
 
 
 # ------------------------------------------------------------------------------------------------- metrics
@@ -74,7 +75,8 @@ def test_floor_map_is_eqs_6_to_8_for_a_level_camera(scene):
     Z = float(intr.fy) * Y / np.where(below, v - float(intr.cy), 1.0)  # eq. 7
     X = (u - float(intr.cx)) * Z / float(intr.fx)  # eq. 8
     assert np.array_equal(np.asarray(hit), below)
-    assert_close(np.asarray(xy)[below], np.stack([X, Z], -1)[below], rtol=1e-5, atol=1e-4)
+    # ground frame: x forward = Z, y left = -X
+    assert_close(np.asarray(xy)[below], np.stack([Z, -X], -1)[below], rtol=1e-5, atol=1e-4)
     assert_close(np.asarray(pts)[below][:, 1], np.ones(below.sum()), rtol=1e-5)
 
 
@@ -98,6 +100,49 @@ def test_floor_map_general_plane_round_trip(scene):
                  np.linalg.norm(p[i] - p[j]), rtol=1e-4)
 
 
+def test_floor_map_occupancy_is_in_the_localizers_ground_frame():
+    """A floor patch at a known robot-frame position (x forward, y left; camera mounted at the robot's origin, so
+    the ground frame is the robot frame the particle filter reads) lands on the same cells of the floor map's
+    occupancy grid; the robot-frame truth comes from the mount's 4x4 transform in numpy, not from the map code."""
+    from floorjax.colour.floormap import floor_map
+    from floorjax.core.camera import Intrinsics
+    from floorjax.core.mount import (
+        CameraExtrinsics,
+        camera_extrinsics_to_floor_plane,
+        camera_to_robot,
+        ground_frame,
+    )
+
+    intr = Intrinsics(110.0, 110.0, 59.5, 44.5, 120, 90)
+    ex = CameraExtrinsics(height_m=0.6, pitch_deg=25.0, roll_deg=4.0)
+    plane = camera_extrinsics_to_floor_plane(ex.height_m, ex.pitch_deg, ex.roll_deg)
+    # numpy truth: every pixel's ray through T_robot_cam to the floor z = 0 of the robot frame
+    t = np.asarray(camera_to_robot(ex), np.float64)
+    v, u = np.mgrid[0:90, 0:120].astype(np.float64)
+    ray_c = np.stack([(u - 59.5) / 110.0, (v - 44.5) / 110.0, np.ones_like(u)], -1)
+    ray_r = ray_c @ t[:3, :3].T
+    lam = np.where(ray_r[..., 2] < -1e-9, -t[2, 3] / np.where(ray_r[..., 2] < -1e-9, ray_r[..., 2], -1.0), np.nan)
+    hit_r = t[:3, 3] + lam[..., None] * ray_r
+    patch = (hit_r[..., 0] > 2.0) & (hit_r[..., 0] < 2.4) & (hit_r[..., 1] > 0.3) & (hit_r[..., 1] < 0.7)
+    assert patch.sum() > 30
+    cfg = FloorMapConfig(rows=40, cols=60, resolution=0.05, x_min=0.0, y_min=-1.0)
+    fm = floor_map(jnp.asarray(patch), jnp.ones((90, 120), bool), intr, plane, cfg)
+    omap = fm.occupancy()
+    grid = np.asarray(omap.grid)
+    ix, iy = np.floor(np.asarray(omap.world_to_cell(jnp.array([[2.2, 0.5], [2.2, -0.5]])))).astype(int).T
+    assert grid[iy[0], ix[0]] == 0  # the patch (left of the robot) is free in the map ...
+    assert grid[iy[1], ix[1]] == 1  # ... and its mirror image (right) is seen, not floor
+    free = np.argwhere(grid == 0)[:, ::-1]  # (ix, iy)
+    centres = np.asarray(omap.cell_to_world(free))
+    assert np.all((centres[:, 0] > 2.0 - 0.05) & (centres[:, 0] < 2.4 + 0.05))
+    assert np.all((centres[:, 1] > 0.3 - 0.05) & (centres[:, 1] < 0.7 + 0.05))
+    # the localizer's ground frame of the same plane maps the patch's camera-frame points to the robot frame
+    pts_c = lam[patch][:, None] * ray_c[patch]
+    g = np.asarray(ground_frame(plane).cam_to_ground(jnp.asarray(pts_c, jnp.float32)))
+    assert_close(g[:, :2], hit_r[patch][:, :2], atol=1e-4)
+    assert_close(g[:, 2], 0.0, atol=1e-4)
+
+
 def test_roi_between_walls_below_horizon(scene):
     frame, floor, walls, truth = scene
     intr = frame.intrinsics
@@ -111,7 +156,7 @@ def test_roi_between_walls_below_horizon(scene):
     wall_only = walls_px & (np.asarray(frame.rgb)[..., 2] > 200)
     assert m[wall_only].mean() < 0.1
     # no walls: below the horizon; no floor: the lower image
-    r2 = region_of_interest(intr, floor, S.Walls.none().planes, S.Walls.none().valid, RoiConfig(max_range=1e6))
+    r2 = region_of_interest(intr, floor, P.Walls.none().planes, P.Walls.none().valid, RoiConfig(max_range=1e6))
     assert int(r2.status) == ROI_NO_WALLS and np.array_equal(np.asarray(r2.mask), v > float(intr.cy))
     bad = Plane(jnp.zeros(3), jnp.zeros(()))
     r3 = region_of_interest(intr, bad, walls.planes, walls.valid, RoiConfig(lower_fraction=0.5))
@@ -144,7 +189,7 @@ def test_floor_coloured_obstacle_is_the_papers_failure(getkey):
     # either (measured: it then halves the box's floor labels but also loses ~30 % of the floor's recall)
     rgb, depth, intr, coeffs, walls, floor = corridor(floor_box=True)
     frame = RGBDFrame(jnp.asarray(rgb), jnp.asarray(depth), intr)
-    seg = SEG(getkey(), frame, Plane.from_coefficients(coeffs), S.Walls.from_coefficients(walls), PAPER)
+    seg = SEG(getkey(), frame, Plane.from_coefficients(coeffs), P.Walls.from_coefficients(walls), PAPER)
     box = (np.abs(np.asarray(rgb, float) - [150, 120, 90]).max(-1) < 40) & ~floor & np.isfinite(depth)
     assert box.sum() > 50 and np.asarray(seg.labels)[box].mean() > 0.9
     sc = S.evaluate(seg.labels, jnp.asarray(floor), frame.depth)
@@ -202,31 +247,34 @@ def test_degenerate_frames_flags_and_no_nan(scene, getkey):
     assert int(seg.status) == S.OK and np.asarray(seg.labels)[np.asarray(seg.roi.mask)].all()
 
 
-def test_sweep_matches_frames_and_vmap_matches_loop(scene, getkey):
+def test_engine_colour_sweep_matches_segment_frame(scene, getkey):
+    from floorjax import sweep
+    from floorjax.sweep import stages
+
     frame, floor, walls, truth = scene
     rgb2, depth2, intr2, c2, w2, truth2 = corridor(seed=1)
     frame2 = RGBDFrame(jnp.asarray(rgb2), jnp.asarray(depth2), intr2)
     ins = [S.sweep_inputs(frame, floor, walls, truth, CFG),
            S.sweep_inputs(frame2, Plane.from_coefficients(c2), S.Walls.from_coefficients(w2), truth2, CFG)]
-    batch = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *ins)
-    th = jnp.asarray(S.paper_thresholds())
+    ds = sweep.Dataset(["a", "b"], lambda i: stages.colour_frame(jax.device_get(ins[i])))
+    points = stages.colour_grid(("hsv", "lab"), steps=4)  # the paper's grids (HSV x10), 4 thresholds each
     key = getkey()
-    sweep = jax.jit(S.sweep, static_argnames="spaces")
-    sc = sweep(key, batch, th, CFG)
-    assert sc.f.shape == (2, 3, 10)
-    keys = jax.random.split(key, 2)
-    one_frame = jax.jit(S.sweep_frame, static_argnames="spaces")
-    for b in range(2):
-        one = one_frame(keys[b], ins[b], th, CFG)
-        assert_close(sc.f[b], one.f, rtol=1e-5, atol=1e-6)
-    # a sweep entry == segmenting with that space and threshold (threshold is a leaf: no recompilation)
-    seg = SEG(keys[0], frame, floor, walls, dataclasses.replace(CFG, threshold=th[2, 4]))
-    direct = S.evaluate(seg.labels, jnp.asarray(truth), frame.depth)
-    assert_close(sc.f[0, 2, 4], direct.f, rtol=1e-5)
-    rows = S.sweep_table(sc, th, ["a", "b"])
-    assert len(rows) == 60 and set(rows[0]) == set(S.SWEEP_COLUMNS)
-    best = S.best_by_space(rows)
-    assert set(best) == {"rgb", "hsv", "lab"} and all(0.0 <= b["f"] <= 1.0 for b in best.values())
+    res = sweep.run_sweep(stages.colour_stage(CFG), ds, points, vmap_block=(4, 2), progress=False, key=key)
+    assert len(res.table) == 2 * 8 * 5
+    # a sweep entry == segmenting that frame (with its key, fold_in(key, position)) at that space and threshold
+    for ci in (1, 6):
+        p = points[ci]
+        th = p["threshold"] / S.distance_scale(p["space"])
+        for b, (fr, fl, wl, tr) in enumerate([(frame, floor, walls, truth),
+                                               (frame2, Plane.from_coefficients(c2), S.Walls.from_coefficients(w2),
+                                                truth2)]):
+            seg = SEG(jax.random.fold_in(key, b), fr, fl, wl, dataclasses.replace(CFG, space=p["space"], threshold=th))
+            direct = S.evaluate(seg.labels, jnp.asarray(tr), fr.depth)
+            got = {r[-2]: r[-1] for r in res.table.where(config=ci, frame="ab"[b]).rows}
+            assert_close(got["f"], direct.f, rtol=1e-5, atol=1e-6)
+            assert_close(got["precision"], direct.precision, rtol=1e-5, atol=1e-6)
+    best = sweep.best_along(res.table)
+    assert set(best) == {"hsv", "lab"} and all(0.0 <= b["f"] <= 1.0 for b in best.values())
 
 
 def test_sequence_learning(scene, getkey):
@@ -257,12 +305,24 @@ def test_bounding_walls_and_floor_refinement(scene):
                   jnp.concatenate([walls.planes.offset, jnp.array([2.0])]))
     keep = bounding_walls(extra, jnp.ones(3, bool), jnp.asarray(xyz), fl)
     assert np.array_equal(np.asarray(keep), [True, True, False])
-    # a floor plane tilted by 1 degree and 2 cm off is pulled back onto the depth floor
+    # a floor plane tilted by 1 degree and 2 cm off is pulled back onto the depth floor by the frame refinement
+    # of detect_planes (ransac.refine_plane on every pixel, 3 rounds)
+    from floorjax.depth import ransac as R
+
     a = np.radians(1.0)
     off = Plane(jnp.asarray([0.0, -np.cos(a), -np.sin(a)], jnp.float32), jnp.asarray(1.02, jnp.float32))
-    ref = S.refine_floor(frame.depth, frame.intrinsics, off, distance=0.03, noise_coeff=0.0)
+    cloud = frame.to_cloud()
+    ref = R.refine_plane(off, cloud, R.RansacConfig(distance=0.03), iterations=3)
     assert np.degrees(float(ref.angle_to(floor))) < 0.1
     assert abs(float(ref.offset) - 1.0) < 5e-3
+    # detect_planes finds the corridor's floor and both side walls (x = -1.5, x = +1.5) among its vertical planes
+    fp = jax.jit(P.detect_planes, static_argnames=("stride", "max_planes"))(jax.random.key(0), frame, stride=1,
+                                                                            min_inliers=50)
+    assert bool(fp.floor_ok) and int(fp.status) == P.OK
+    found = np.asarray(fp.walls.planes.coefficients())[np.asarray(fp.walls.valid)]
+    for side in (-1.0, 1.0):  # camera-facing normal -side x, d = 1.5
+        assert np.any((found[:, 0] * -side > 0.9998) & (np.abs(found[:, 3] - 1.5) < 0.01)), (side, found)
+    assert np.degrees(float(fp.floor.angle_to(floor))) < 0.1 and abs(abs(float(fp.floor.offset)) - 1.0) < 5e-3
 
 
 @pytest.mark.slow
@@ -272,7 +332,7 @@ def test_cli_segment_and_sweep(tmp_path, scene, capsys):
 
     import cv2
 
-    from floorjax.cli.main import main
+    from floorjax.cli import main
 
     rgb, depth, intr, *_ = corridor(h=96, w=128, max_depth=6.0)
     cv2.imwrite(str(tmp_path / "c.png"), rgb[..., ::-1])
@@ -306,14 +366,28 @@ def test_cli_segment_and_sweep(tmp_path, scene, capsys):
     assert main(["sweep", str(tmp_path / "a_rgb.tiff"), str(tmp_path / "b_depth.tiff"), "--spaces", "hsv,lab",
                  "--out", str(table), "--json"]) == 0
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    # the CSV is the engine's tidy table: one row per frame x (space, threshold) x metric
     rows = list(csv.DictReader(table.open()))
-    assert len(rows) == 2 * 2 * 10 == summary["rows"]
+    assert list(rows[0]) == ["config", "frame", "space", "threshold", "metric", "value"]
+    assert len(rows) == 2 * 2 * 10 * 5 == summary["rows"]
     assert {r_["space"] for r_ in rows} == {"hsv", "lab"} and {r_["frame"] for r_ in rows} == {"a_rgb", "b_depth"}
+    assert summary["frames"] == ["a_rgb", "b_depth"] and summary["spaces"] == ["hsv", "lab"]
     hsv_th = sorted({float(r_["threshold"]) for r_ in rows if r_["space"] == "hsv"})
-    assert hsv_th[0] == 20.0 and hsv_th[-1] == 50.0
-    assert all(0.0 <= float(r_["f"]) <= 1.0 for r_ in rows)
-    assert max(float(r_["f"]) for r_ in rows if r_["space"] == "lab") > 0.9
-    from floorjax.cli.cmd_sweep import parse_grid, parse_spaces
+    assert hsv_th[0] == 20.0 and hsv_th[-1] == 50.0 and summary["thresholds"]["hsv"] == hsv_th
+    f_rows = [r_ for r_ in rows if r_["metric"] == "f"]
+    assert all(0.0 <= float(r_["value"]) <= 1.0 for r_ in f_rows)
+    assert max(float(r_["value"]) for r_ in f_rows if r_["space"] == "lab") > 0.9
+    # best per space: the threshold with the best mean F over the two frames, recomputed from the CSV
+    for sp in ("hsv", "lab"):
+        mean_f = {}
+        for r_ in f_rows:
+            if r_["space"] == sp:
+                mean_f.setdefault(float(r_["threshold"]), []).append(float(r_["value"]))
+        th_best = max(mean_f, key=lambda t: np.mean(mean_f[t]))
+        b = summary["best"][sp]
+        assert b["threshold"] == th_best and abs(b["f"] - np.mean(mean_f[th_best])) < 1e-6
+        assert {"precision", "recall", "per_frame_f"} <= set(b)
+    from floorjax.cli._common import parse_grid, parse_spaces
 
     with pytest.raises(ValueError, match="--spaces"):
         parse_spaces("rgb,xyz")

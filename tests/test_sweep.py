@@ -172,10 +172,11 @@ def _killing(frames, after):
 @pytest.mark.parametrize("stage_fn, grid", [
     (threshold_stage, GRID),
     (adapt_stage, {"threshold": [0.2, 0.5], "rate": [1.05, 1.2, 1.5], "target": [0.4, 0.6]}),
-], ids=["stateless", "sequential"])
+    (lambda: noise_stage(), {"scale": [1.0, 2.0, 3.0]}),
+], ids=["stateless", "sequential", "keyed"])
 def test_kill_and_resume_gives_the_uninterrupted_table(tmp_path, stage_fn, grid):
     frames = tiny_frames(n=12)
-    kw = dict(configs_per_chunk=4, frames_per_chunk=4, vmap_block=(2, 2), progress=False)
+    kw = dict(configs_per_chunk=4, frames_per_chunk=4, vmap_block=(2, 2), progress=False, key=jax.random.key(3))
     full = sweep.run_sweep(stage_fn(), frames, grid, out=tmp_path / "full.csv", **kw)
     out = tmp_path / "killed.csv"
     with pytest.raises(_Kill):
@@ -183,6 +184,9 @@ def test_kill_and_resume_gives_the_uninterrupted_table(tmp_path, stage_fn, grid)
         sweep.run_sweep(stage_fn(), _killing(frames, after=9), grid, out=out, **kw)
     parts = list((tmp_path / ".killed.csv.parts").glob("part-*.csv"))
     assert parts, "chunks finished before the kill must be journalled"
+    if "scale" in grid:  # keyed: resuming with another key would mix two sweeps' random numbers
+        with pytest.raises(ValueError, match="same settings"):
+            sweep.run_sweep(stage_fn(), frames, grid, out=out, resume=True, **{**kw, "key": jax.random.key(99)})
     res = sweep.run_sweep(stage_fn(), frames, grid, out=out, resume=True, **kw)
     assert out.read_bytes() == (tmp_path / "full.csv").read_bytes()
     if stage_fn is threshold_stage:
@@ -514,14 +518,49 @@ def test_pcam_stage_independent_frames_and_bad_grid():
         sweep.run_sweep(stages.pcam_stage(base), ds, {"grid": [(50, 3)]}, progress=False)
 
 
-def test_colour_stage_matches_segment_sweep_frame():
+def test_pcam_stage_avoidance_config_is_data_not_a_stale_closure():
+    """Two avoidance configs, each created, swept and freed in turn (so the second may reuse the first's id): each
+    run's speed and steering follow its own config, and the second run reuses the compiled chunk."""
+    import gc
+
+    from floorjax.pcam import avoidance
+    from floorjax.pcam import detector as pcam
+    from floorjax.sweep import stages
+
+    frames = _pcam_inputs(n=2)
+    ds = sweep.Dataset(["f0", "f1"], lambda i: frames[i])
+    base = pcam.PcamConfig.paper(size=(20, 30), grid=(5, 3))
+    grid = {"threshold": [10.0, 25.0]}
+    detect = jax.jit(lambda t: pcam.detect_stack(np.stack([f["rgb"] for f in frames]), t, base).filtered)
+    command = jax.jit(avoidance.command)
+    got = {}
+    for max_speed, fov in ((0.25, 1.0), (0.7, 1.4)):
+        res = sweep.run_sweep(stages.pcam_stage(base, sequential=False,
+                                                avoidance_config=avoidance.AvoidanceConfig(max_speed=max_speed,
+                                                                                           fov_rad=fov)),
+                              ds, grid, vmap_block=(2, 2), progress=False)
+        gc.collect()
+        ref_cfg = avoidance.AvoidanceConfig(max_speed=max_speed, fov_rad=fov)
+        for ci, t in enumerate(grid["threshold"]):
+            fms = detect(t)
+            for f in range(2):
+                cmd = command(fms[f], ref_cfg)
+                rows = {r[-2]: r[-1] for r in res.table.where(config=ci, frame=f"f{f}").rows}
+                np.testing.assert_allclose(rows["speed_mps"], float(cmd.speed_mps), rtol=1e-6, atol=1e-7)
+                np.testing.assert_allclose(rows["steer_rad"], float(cmd.steer_rad), rtol=1e-6, atol=1e-7)
+        got[max_speed] = (res.table.where(metric="speed_mps").column("value"), res.stats["traces"])
+    assert got[0.25][0] != got[0.7][0], "the second config's metrics must differ from the first's"
+    assert max(got[0.7][0]) > 0.25
+    assert got[0.7][1] == 0, "a new avoidance config of the same structure reuses the compiled chunk"
+
+
+def _colour_frames(n=3, h=24, w=32, seed=5):
     from floorjax.colour import segment as S
     from floorjax.sweep import stages
 
-    rng = np.random.default_rng(5)
-    h, w = 24, 32
+    rng = np.random.default_rng(seed)
     frames = []
-    for i in range(3):
+    for i in range(n):
         rgb = rng.integers(0, 255, (h, w, 3)).astype(np.uint8)
         rgb[h // 2:] = (rng.normal(0, 6, (h - h // 2, w, 3)) + [90, 110, 70 + 10 * i]).clip(0, 255).astype(np.uint8)
         truth = np.zeros((h, w), bool)
@@ -529,43 +568,147 @@ def test_colour_stage_matches_segment_sweep_frame():
         inp = S.SweepInputs(rgb, truth & (rng.random((h, w)) < 0.7), np.ones((h, w), bool), truth,
                             rng.random((h, w)) < 0.9, np.zeros((h, w), bool))
         frames.append(stages.colour_frame(inp))
+    return frames
+
+
+_colour_distance = jax.jit(lambda key, rgb, train, cfg: _colour_distance_impl(key, rgb, train, cfg))
+
+
+def _colour_distance_impl(key, rgb, train, cfg):
+    from floorjax.colour import segment as S
+    from floorjax.colour import spaces as colour
+
+    k_floor, _ = jax.random.split(key)
+    feats = colour.features(rgb, cfg.space)
+    fit = S.fit_model(k_floor, feats, train, cfg)
+    return S.floor_distance(feats, fit.gaussians, jnp.ones(train.shape, bool), cfg)
+
+
+def test_colour_stage_matches_direct_segmentation_and_sklearn():
+    from sklearn.metrics import f1_score, jaccard_score, precision_score, recall_score
+
+    from floorjax.colour import segment as S
+    from floorjax.sweep import stages
+
+    frames = _colour_frames()
     ds = sweep.Dataset(["a", "b", "c"], lambda i: frames[i])
-    cfg = S.SegmentConfig(k=2, stride=1, use_roi=False, space="lab")
-    ths = [1.5, 3.0, 6.0]
-    # one space keeps the test fast (each space compiles its own k-means); spaces are static groups like any other
-    res = sweep.run_sweep(stages.colour_stage(cfg), ds, {"space": ["lab"], "threshold": ths},
-                          vmap_block=(3, 2), progress=False)
-    ref_fn = jax.jit(S.sweep_frame, static_argnames="spaces")
-    for si, sp in enumerate(["lab"]):
+    cfg = S.SegmentConfig(k=2, stride=1, use_roi=False, obstacle_k=0, space="lab")
+    key = jax.random.key(11)
+    # hsv and lab: HSV distances are compared x10 (the paper's grids), LAB as they are
+    points = [{"space": "hsv", "threshold": 30.0}, {"space": "lab", "threshold": 1.5},
+              {"space": "lab", "threshold": 6.0}]
+    with pytest.raises(ValueError, match="key"):  # a random stage needs the caller's key
+        sweep.run_sweep(stages.colour_stage(cfg), ds, points, progress=False)
+    res = sweep.run_sweep(stages.colour_stage(cfg), ds, points, vmap_block=(3, 2), progress=False, key=key)
+    for ci, p in enumerate(points):
+        c = sweep.grid.with_static(cfg, {"space": p["space"]})
         for f in range(3):
-            inp = S.SweepInputs(*(jnp.asarray(frames[f][k]) for k in S.SweepInputs._fields))
-            ref = ref_fn(jax.random.key(0), inp, jnp.asarray([ths], jnp.float32), cfg, spaces=(sp,))
-            for ti, t in enumerate(ths):
-                got = res.table.where(config=si * 3 + ti, frame="abc"[f])
-                vals = {r[-2]: r[-1] for r in got.rows}
-                for m in ("precision", "recall", "f", "iou"):
-                    np.testing.assert_allclose(vals[m], float(getattr(ref, m)[0, ti]), rtol=1e-5, atol=1e-6)
-    # sweeping a fitting knob refits per config (prepare folded in), still matching the direct computation
+            # frame f's own key: fold_in(key, position in the dataset)
+            dist = np.asarray(_colour_distance(jax.random.fold_in(key, f), frames[f]["rgb"], frames[f]["train"], c))
+            pred = (dist < p["threshold"] / (10.0 if p["space"] == "hsv" else 1.0))
+            known, truth = frames[f]["known"], frames[f]["truth"]
+            y, yp = truth[known], pred[known]
+            vals = {r[-2]: r[-1] for r in res.table.where(config=ci, frame="abc"[f]).rows}
+            np.testing.assert_allclose(vals["precision"], precision_score(y, yp, zero_division=0), atol=1e-6)
+            np.testing.assert_allclose(vals["recall"], recall_score(y, yp, zero_division=0), atol=1e-6)
+            np.testing.assert_allclose(vals["f"], f1_score(y, yp, zero_division=0), atol=1e-6)
+            np.testing.assert_allclose(vals["iou"], jaccard_score(y, yp, zero_division=0), atol=1e-6)
+    # sweeping a fitting knob refits per config (prepare folded in), with the same per-frame keys
     res2 = sweep.run_sweep(stages.colour_stage(cfg), ds, {"reg": [0.5, 4.0], "threshold": [3.0]},
-                           vmap_block=(2, 2), progress=False)
+                           vmap_block=(2, 2), progress=False, key=key)
     for ci, reg in enumerate([0.5, 4.0]):
         c = sweep.grid.with_traced(cfg, {"reg": reg})
-        inp = S.SweepInputs(*(jnp.asarray(frames[0][k]) for k in S.SweepInputs._fields))
-        ref = ref_fn(jax.random.key(0), inp, jnp.asarray([[3.0]], jnp.float32), c, spaces=(cfg.space,))
-        got = res2.table.where(config=ci, frame="a", metric="f").column("value")[0]
-        np.testing.assert_allclose(got, float(ref.f[0, 0]), rtol=1e-5, atol=1e-6)
+        dist = np.asarray(_colour_distance(jax.random.fold_in(key, 1), frames[1]["rgb"], frames[1]["train"], c))
+        known, truth = frames[1]["known"], frames[1]["truth"]
+        got = res2.table.where(config=ci, frame="b", metric="f").column("value")[0]
+        np.testing.assert_allclose(got, f1_score(truth[known], (dist < 3.0)[known], zero_division=0), atol=1e-6)
+
+
+def test_colour_grid_is_the_papers():
+    from floorjax.colour import segment as S
+    from floorjax.sweep import stages
+
+    pts = stages.colour_grid()
+    by = {sp: [p["threshold"] for p in pts if p["space"] == sp] for sp in ("rgb", "hsv", "lab")}
+    np.testing.assert_allclose(by["rgb"], np.linspace(2.0, 5.0, 10))
+    np.testing.assert_allclose(by["lab"], np.linspace(2.0, 5.0, 10))
+    np.testing.assert_allclose(by["hsv"], np.linspace(20.0, 50.0, 10))
+    assert S.distance_scale("hsv") == 10.0 and S.distance_scale("lab") == 1.0
+    assert [p["threshold"] for p in stages.colour_grid(("hsv",), steps=4)] == [20.0, 30.0, 40.0, 50.0]
+    with pytest.raises(ValueError, match="spaces"):
+        stages.colour_grid(("xyz",))
+
+
+# a random toy stage: prepare draws from the frame's key
+class NoiseConfig(eqx.Module):
+    scale: jax.Array = eqx.field(converter=jnp.asarray, default=1.0)
+
+
+def noise_prepare(frame, cfg, key):
+    return {"u": jax.random.uniform(key), "img": frame["img"]}
+
+
+def noise_evaluate(feats, cfg):
+    return {"u": feats["u"] * cfg.scale, "first": feats["img"][0, 0] * cfg.scale}
+
+
+def noise_stage():
+    return sweep.Stage("noise", NoiseConfig(), evaluate=noise_evaluate, prepare=noise_prepare, keyed=True)
+
+
+def test_keyed_stage_gets_one_key_per_frame_from_the_caller():
+    frames = tiny_frames(n=7)
+    frames["img"][3] = frames["img"][2]  # two equal frames still draw different numbers
+    key = jax.random.key(4)
+    grid = {"scale": [1.0, 2.0]}
+    a = sweep.run_sweep(noise_stage(), frames, grid, frames_per_chunk=2, vmap_block=(1, 2), progress=False, key=key)
+    b = sweep.run_sweep(noise_stage(), frames, grid, frames_per_chunk=8, vmap_block=(1, 2), progress=False, key=key)
+    assert a.table.rows == b.table.rows, "keys must not depend on the chunking"
+    u = [a.table.where(config=0, frame=f"{f:06d}", metric="u").column("value")[0] for f in range(7)]
+    ref = [float(jax.random.uniform(jax.random.fold_in(key, f))) for f in range(7)]
+    np.testing.assert_allclose(u, ref, rtol=1e-6)
+    assert len(set(u)) == 7
+    other = sweep.run_sweep(noise_stage(), frames, grid, vmap_block=(1, 2), progress=False, key=jax.random.key(5))
+    assert other.table.where(metric="u").rows != a.table.where(metric="u").rows
+    with pytest.raises(ValueError, match="key"):
+        sweep.run_sweep(noise_stage(), frames, grid, progress=False)
+    with pytest.raises(ValueError, match="prepare"):
+        sweep.Stage("bad", NoiseConfig(), evaluate=noise_evaluate, keyed=True)
+
+
+def test_best_along_picks_the_best_mean_per_group():
+    # hand-made tidy table: space a's single best value (0.95 at th 2) is not its best mean (th 3: 0.8)
+    rows = []
+    vals = {("a", 1.0): [0.1, 0.2], ("a", 2.0): [0.95, 0.3], ("a", 3.0): [0.8, 0.8],
+            ("b", 10.0): [0.5, float("nan")], ("b", 20.0): [0.4, 0.45]}
+    ci = 0
+    for (sp, th), fs in vals.items():
+        for fi, f in enumerate(fs):
+            for m, v in (("f", f), ("precision", f / 2), ("recall", 1 - f if np.isfinite(f) else f)):
+                rows.append((ci, f"fr{fi}", sp, th, m, v))
+        ci += 1
+    table = sweep.Table(("config", "frame", "space", "threshold", "metric", "value"), rows)
+    best = sweep.best_along(table)
+    assert list(best) == ["a", "b"]
+    assert best["a"]["threshold"] == 3.0 and best["a"]["f"] == pytest.approx(0.8)
+    assert best["a"]["precision"] == pytest.approx(0.4) and best["a"]["recall"] == pytest.approx(0.2)
+    assert best["a"]["per_frame_f"] == {"fr0": pytest.approx(0.8), "fr1": pytest.approx(0.8)}
+    # NaN values are ignored: b at 10 has mean 0.5 over its one finite frame, above 0.425 at 20
+    assert best["b"]["threshold"] == 10.0 and best["b"]["f"] == pytest.approx(0.5)
+    with pytest.raises(ValueError, match="metric"):
+        sweep.best_along(table, metric="accuracy")
 
 
 def test_localize_stage_matches_particle_filter_steps():
     from floorjax.core.occupancy import OccupancyMap
     from floorjax.localize import particle_filter as pf
-    from floorjax.localize.distance_field import distance_field
+    from floorjax.localize.distance_field import DistanceField
     from floorjax.localize.edges import EdgePoints
     from floorjax.sweep import stages
 
     grid_map = np.zeros((30, 30), np.int8)
     grid_map[0, :] = grid_map[-1, :] = grid_map[:, 0] = grid_map[:, -1] = 1
-    field = distance_field(OccupancyMap(jnp.asarray(grid_map), 0.1, (0.0, 0.0, 0.0)))
+    field = DistanceField.from_map(OccupancyMap(jnp.asarray(grid_map), 0.1, (0.0, 0.0, 0.0)))
     rng = np.random.default_rng(2)
     steps = []
     pose = np.array([1.5, 1.5, 0.0], np.float32)
@@ -618,7 +761,7 @@ def test_cli_pcam_sweep_resume_and_bad_input(tmp_path, capsys):
 
     import cv2
 
-    from floorjax.cli.main import main
+    from floorjax.cli import main
 
     rng = np.random.default_rng(0)
     imgs = tmp_path / "imgs"

@@ -16,6 +16,7 @@ import pytest
 from helpers import assert_close
 
 from floorjax.core.camera import back_project, pixel_grid
+from floorjax.core.odometry import noisy_odometry
 from floorjax.core.pose import Pose2
 from floorjax.synth import (
     LABEL_CEILING,
@@ -23,7 +24,6 @@ from floorjax.synth import (
     LABEL_OBSTACLE,
     LABEL_WALL,
     CameraExtrinsics,
-    OdometryNoise,
     RenderConfig,
     build_scene,
     camera_extrinsics_to_floor_plane,
@@ -33,7 +33,6 @@ from floorjax.synth import (
     kinect_intrinsics,
     make_scene,
     make_sequence,
-    noisy_odometry,
     occupancy_map,
     read_sequence,
     render_frame,
@@ -388,15 +387,15 @@ def test_odometry_model():
     poses = _path_poses_jit(scene, 60, step_m=0.1)
     step = np.linalg.norm(np.diff(np.asarray(poses.xyt)[:, :2], axis=0), axis=1)
     assert np.all(step <= 0.1 + 1e-4) and np.median(step) > 0.099
-    run = jax.jit(jax.vmap(lambda k, nz: noisy_odometry(k, poses, nz), in_axes=(0, None)))
+    run = jax.jit(jax.vmap(lambda k, a: noisy_odometry(k, poses, a), in_axes=(0, None)))
     keys = jax.random.split(jax.random.key(3), 400)
-    od = run(keys, OdometryNoise(0.0, 0.0, 0.0, 0.0))
+    od = run(keys, jnp.zeros(4))
     err = np.asarray(od.poses.xyt[0]) - np.asarray(poses.xyt)
     err[:, 2] = (err[:, 2] + np.pi) % (2 * np.pi) - np.pi
     assert np.abs(err).max() < 1e-4
     assert_close(od.increments.xyt[0, 0], [0.0, 0.0, 0.0], atol=0)
     # with noise: the translation error of each increment has std trans_trans * trans (rotation noise off)
-    noise = OdometryNoise(0.0, 0.0, 0.1, 0.0)
+    noise = jnp.array([0.0, 0.0, 0.1, 0.0])  # alphas (a1, a2, a3, a4): a3 = trans_trans
     inc_all = run(keys, noise).increments.xyt
     inc = np.asarray(inc_all)
     trans = np.linalg.norm(inc[:, 1:, :2], axis=-1)
@@ -427,7 +426,7 @@ def test_render_frames_equals_loop(room):
 
 
 def test_cli_writes_a_folder_that_reads_back(tmp_path, room, capsys):
-    from floorjax.cli.main import main
+    from floorjax.cli import main
     from floorjax.io import load_tum_sequence, read_map, read_tum_trajectory
 
     out = tmp_path / "seq"

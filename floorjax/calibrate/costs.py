@@ -29,12 +29,8 @@ from jaxtyping import Array, Bool, Float
 
 from floorjax.calibrate.params import CalibParams, camera_to_robot, floor_plane
 from floorjax.core.occupancy import FREE, OCCUPIED, OccupancyMap
-from floorjax.localize.distance_field import (
-    DistanceField,
-    distance_field,
-    lookup,
-    transform_points,
-)
+from floorjax.core.pose import Pose2
+from floorjax.localize.distance_field import DistanceField, lookup
 
 LOSSES = ("linear", "huber", "cauchy", "support")
 SUPPORT_BELOW_WEIGHT = 3.0  #: "support" loss: weight of a point below the floor relative to one above it
@@ -120,14 +116,15 @@ def points_to_world(params: CalibParams, pose_xyt: Float[Array, "3"], points: Fl
     """Camera-frame points of one frame -> world ``(n, 3)`` through the extrinsics and the robot pose."""
     t_rc = camera_to_robot(params)
     p_r = points.astype(t_rc.dtype) @ t_rc[:3, :3].T + t_rc[:3, 3]  # robot frame
-    xy = transform_points(pose_xyt.astype(t_rc.dtype), p_r[:, :2])  # the particle filter's planar transform
+    xy = Pose2(pose_xyt.astype(t_rc.dtype)).apply_many(p_r[:, :2])  # the particle filter's planar transform
     return jnp.concatenate([xy, p_r[:, 2:]], axis=-1)
 
 
 def signed_distance_field(omap: OccupancyMap, *, max_distance: float = 1.0) -> DistanceField:
     """Host side: a *signed* distance to the occupied cells' boundary (m), for the map-alignment cost.
 
-    Built from two :func:`floorjax.localize.distance_field.distance_field` transforms (the map, and its complement):
+    Built from two :meth:`~floorjax.localize.distance_field.DistanceField.from_map` transforms (the map, and its
+    complement):
     a free cell centre holds ``D_occ - res/2`` (>= 0), an occupied one ``-(D_free - res/2)`` (<= 0), so the
     bilinear lookup is 0 on the boundary between free and occupied cells and the residual pulls a point onto the
     surface from either side (an unsigned field is flat inside obstacles and puts its zeros on occupied cell
@@ -138,9 +135,9 @@ def signed_distance_field(omap: OccupancyMap, *, max_distance: float = 1.0) -> D
     grid = np.asarray(omap.grid)
     occ = grid == OCCUPIED
     res = float(omap.resolution)
-    out = distance_field(omap, max_distance=max_distance + res)
+    out = DistanceField.from_map(omap, max_distance=max_distance + res)
     inv = OccupancyMap(np.where(occ, FREE, OCCUPIED).astype(np.int8), omap.resolution, omap.origin)
-    inside = distance_field(inv, max_distance=max_distance + res)
+    inside = DistanceField.from_map(inv, max_distance=max_distance + res)
     d_out = np.asarray(out.distance) - 0.5 * res
     d_in = np.asarray(inside.distance) - 0.5 * res
     sdf = np.where(occ, -d_in, d_out) if occ.any() and (~occ).any() else np.full(grid.shape, max_distance)
@@ -154,7 +151,8 @@ def map_residuals(params: CalibParams, obs: MapObservations, field: DistanceFiel
     """Cost (b) as a residual vector ``(t * n,)``: robust distance-field values (m) of the mapped points.
 
     ``field`` is a :class:`DistanceField`: preferably :func:`signed_distance_field` (zero on the obstacle
-    surfaces); the unsigned :func:`floorjax.localize.distance_field.distance_field` also works (zeros on occupied cell
+    surfaces); the unsigned
+    :meth:`~floorjax.localize.distance_field.DistanceField.from_map` also works (zeros on occupied cell
     centres). Points off the map cost ``field.max_distance`` (constant, zero gradient); invalid points 0.
     ``loss`` is static.
     """

@@ -8,7 +8,8 @@ KEY=LO:HI:N`` (``N`` evenly spaced values, ends included). Keys are the stage co
 (``floorjax.pcam.detector.PcamConfig`` for ``pcam``: ``threshold``, ``size`` as ``300x535``, ``grid`` as ``37x5``, ``rule``,
 ``chroma_weight``, ...; ``floorjax.colour.segment.SegmentConfig`` for ``colour``: ``threshold``, ``space``, ``k``, ...). A
 vector leaf takes values written ``a/b/c``. Without ``--grid``, the colour stage sweeps ``--spaces`` x their
-``--thresholds`` / ``--hsv-thresholds`` grids and the PCAM stage the paper's thresholds 20, 30, 40, 50.
+``--thresholds`` / ``--hsv-thresholds`` grids (default the paper's, :data:`floorjax.colour.segment.PAPER_THRESHOLDS`)
+and the PCAM stage the paper's thresholds 20, 30, 40, 50.
 """
 
 from __future__ import annotations
@@ -147,58 +148,94 @@ def parse_grid_args(items, config, choices=None) -> dict:
 # --------------------------------------------------------------------------------------------------- running
 
 
+def threshold_grids(args) -> dict:
+    """``{space: (lo, hi, n)}`` from ``--thresholds`` (RGB, LAB) and ``--hsv-thresholds``; the paper's grids
+    (:data:`floorjax.colour.segment.PAPER_THRESHOLDS`) where not given."""
+    from floorjax.cli._common import parse_grid
+    from floorjax.colour.segment import PAPER_THRESHOLDS
+
+    out = dict(PAPER_THRESHOLDS)
+    if args.thresholds is not None:
+        rl = parse_grid(args.thresholds, "--thresholds")
+        out.update(rgb=rl, lab=rl)
+    if args.hsv_thresholds is not None:
+        out["hsv"] = parse_grid(args.hsv_thresholds, "--hsv-thresholds")
+    return out
+
+
+def colour_setup(args):
+    """``(stage, grid, dataset, key, spaces)`` of a colour sweep from the CLI options: the colour stage with the
+    ``floorjax segment`` options, ``--grid`` or else every ``--spaces`` space with its threshold grid, the
+    inputs' frames (planes from ``fold_in(key(seed), 2 i)``) and the sweep key ``fold_in(key(seed), 1)``."""
+    import jax
+
+    from floorjax.cli._common import parse_spaces
+    from floorjax.cli.cmd_segment import make_config
+    from floorjax.sweep.datasets import colour_dataset
+    from floorjax.sweep.stages import colour_grid, colour_stage
+
+    spaces = parse_spaces(args.spaces)
+    cfg = make_config(args, space=spaces[0])
+    stage = colour_stage(cfg)
+    if getattr(args, "grid", None):
+        grid = parse_grid_args(args.grid, stage.config, stage.choices)
+    else:
+        grid = colour_grid(spaces, thresholds=threshold_grids(args))
+    root = jax.random.key(args.seed)
+    dataset = colour_dataset(args.inputs, cfg, key=root, frame=args.frame)
+    return stage, grid, dataset, jax.random.fold_in(root, 1), spaces
+
+
+def sweep_with_args(args, stage, dataset, grid, key=None):
+    """:func:`floorjax.sweep.run_sweep` with the engine options of ``args``; skipped frames are printed on
+    stderr (once each)."""
+    import warnings
+
+    import jax
+
+    from floorjax.sweep import run_sweep
+
+    devices = getattr(args, "devices", None)
+    if devices is not None and not 1 <= devices <= len(jax.devices()):
+        raise ValueError(f"--devices: expected 1..{len(jax.devices())} (this process sees {len(jax.devices())}; "
+                         "on CPU set XLA_FLAGS=--xla_force_host_platform_device_count=N before starting)")
+    budget = parse_bytes(args.memory_budget) if getattr(args, "memory_budget", None) else 2 * 1024**3
+    with warnings.catch_warnings():  # skipped frames are reported once, below
+        warnings.filterwarnings("ignore", message="sweep: skipping")
+        res = run_sweep(stage, dataset, grid, out=args.out, resume=getattr(args, "resume", False),
+                        memory_budget=budget, devices=devices, progress=not args.no_progress, key=key)
+    for fid, reason in res.skipped_frames:
+        print(f"floorjax sweep: skipped {fid}: {reason}", file=sys.stderr)
+    return res
+
+
 def run_engine(args) -> int:
     """``floorjax sweep`` through the sweep engine; prints a summary (``--json``: one object)."""
     import jax
 
     from floorjax.cli._common import emit_json
-    from floorjax.sweep import best_configs, run_sweep, summary_figures
-    from floorjax.sweep.datasets import colour_dataset, pcam_dataset
-    from floorjax.sweep.stages import colour_stage, pcam_stage
+    from floorjax.sweep import best_configs, summary_figures
+    from floorjax.sweep.datasets import pcam_dataset
+    from floorjax.sweep.stages import pcam_stage
 
     stage_name = args.stage or "colour"
     if stage_name == "localize":
         raise ValueError("--stage localize: the CLI has no trajectory input yet; sweep the particle filter from "
                          "Python with floorjax.sweep.stages.localize_stage (see floorjax localize for CARMEN logs)")
-    if args.devices is not None and not 1 <= args.devices <= len(jax.devices()):
-        raise ValueError(f"--devices: expected 1..{len(jax.devices())} (this process sees {len(jax.devices())}; "
-                         "on CPU set XLA_FLAGS=--xla_force_host_platform_device_count=N before starting)")
-    budget = parse_bytes(args.memory_budget) if args.memory_budget else 2 * 1024**3
     if stage_name == "pcam":
         from floorjax.pcam import detector as pcam
 
         stage = pcam_stage(pcam.PcamConfig(), sequential=not args.independent)
         grid = parse_grid_args(args.grid, stage.config, stage.choices) if args.grid else \
             {"threshold": [20.0, 30.0, 40.0, 50.0]}
-        dataset = pcam_dataset(args.inputs, seed=args.seed, frame=args.frame)
+        dataset = pcam_dataset(args.inputs, key=jax.random.key(args.seed), frame=args.frame)
+        key = None
         main_metric, along_default = "cell_accuracy", "threshold"
     else:
-        from floorjax.cli._common import parse_grid, parse_spaces
-        from floorjax.cli.cmd_segment import make_config
-
-        spaces = parse_spaces(args.spaces)
-        cfg = make_config(args, space=spaces[0])
-        stage = colour_stage(cfg)
-        if args.grid:
-            grid = parse_grid_args(args.grid, stage.config, stage.choices)
-        else:  # the colour CLI's own grids: every space with its threshold grid (explicit points)
-            from floorjax.sweep.grid import linspace_values
-
-            rl = parse_grid(args.thresholds, "--thresholds")
-            hs = parse_grid(args.hsv_thresholds, "--hsv-thresholds")
-            grid = [{"space": sp, "threshold": t} for sp in spaces
-                    for t in linspace_values(*(hs if sp == "hsv" else rl))]
-        dataset = colour_dataset(args.inputs, cfg, seed=args.seed, frame=args.frame)
+        stage, grid, dataset, key, _ = colour_setup(args)
         main_metric, along_default = "f", "threshold"
 
-    import warnings
-
-    with warnings.catch_warnings():  # skipped frames are reported once, below
-        warnings.filterwarnings("ignore", message="sweep: skipping")
-        res = run_sweep(stage, dataset, grid, out=args.out, resume=args.resume, memory_budget=budget,
-                        devices=args.devices, progress=not args.no_progress)
-    for fid, reason in res.skipped_frames:
-        print(f"floorjax sweep: skipped {fid}: {reason}", file=sys.stderr)
+    res = sweep_with_args(args, stage, dataset, grid, key)
     table = res.table
     best = best_configs(table)
     figures = []

@@ -70,12 +70,13 @@ def run(args) -> int:
     if not 1 <= n <= T - args.start:
         raise ValueError(f"--updates: expected 1..{T - args.start} (log has {T} scans, start {args.start}), got {n}")
     omap = read_map(args.map) if args.map else None
-    seq = carmen.prepare(log, omap=omap, odom_seed=args.seed)
+    k_filter, k_odom = jax.random.split(jax.random.key(args.seed))
+    seq = carmen.prepare(log, omap=omap, odom_key=k_odom)
     cfg = pf.validate(config_for(args.weight))
 
     fn = jax.jit(lambda key, start, s, c: carmen.localize_window(key, start, s, c, num_particles=args.particles,
                                                                  num_updates=n, init=args.init))
-    _, info = fn(jax.random.key(args.seed), args.start, seq.device(), cfg)
+    _, info = fn(k_filter, args.start, seq.device(), cfg)
     truth = np.asarray(log.poses[args.start:args.start + n], np.float64)
     header = (f"{path.name}: {n} updates from scan {args.start}, {args.particles} particles, init {args.init}, "
               f"weight {args.weight}")
@@ -83,14 +84,16 @@ def run(args) -> int:
 
 
 def _run_folder(args, path: Path) -> int:
-    """The folder branch: the RGB-D pipeline of :mod:`._localize_sequence`, then the same report."""
+    """The folder branch: the RGB-D pipeline of :mod:`floorjax.localize.sequence`, then the same report."""
+    import jax
+
     from floorjax.localize import particle_filter as pf
     from floorjax.localize.sequence import localize_folder
 
     if args.map:
         raise ValueError(f"--map: a sequence folder brings its own map (map.yaml); got --map {args.map} with {path}")
-    r = localize_folder(path, particles=args.particles, init=args.init, start=args.start, updates=args.updates,
-                        pf_cfg=pf.validate(config_for(args.weight)), seed=args.seed)
+    r = localize_folder(path, key=jax.random.key(args.seed), particles=args.particles, init=args.init,
+                        start=args.start, updates=args.updates, pf_cfg=pf.validate(config_for(args.weight)))
     n = r.num_updates
     lines = [f"{path.name}: {n} frames from frame {args.start}, {args.particles} particles, init {args.init}, "
              f"weight {args.weight}",

@@ -8,13 +8,12 @@ Pipeline (seed 001 sections 2.1-2.2): voxel grid (``--voxel`` metres, 0 = off, O
 ``--max-planes`` planes by RANSAC with ``--hypotheses`` samples and threshold ``--distance`` (range-aware for
 depth-sensor noise unless ``--fixed-threshold``), classification relative to ``--gravity``/``--pitch`` or to the
 gravity estimated from the planes; with a voxel grid each plane is then refined by least squares on its
-full-resolution points. ``--json`` prints ``{"points": n_valid, "voxels": n, "planes": [{"label",
-"coefficients": [a, b, c, d], "inliers"}]}``, unit normals towards the camera (d >= 0), largest first.
+full-resolution points: :func:`floorjax.depth.planes.detect_cloud_planes`. ``--json`` prints ``{"points":
+n_valid, "voxels": n, "planes": [{"label", "coefficients": [a, b, c, d], "inliers"}]}``, unit normals towards the
+camera (d >= 0), largest first.
 """
 
 from __future__ import annotations
-
-import functools
 
 import numpy as np
 
@@ -69,100 +68,39 @@ def _prior(args):
     return None
 
 
-@functools.lru_cache(maxsize=None)
-def _jitted():
-    """Module-level jitted stages, so repeated calls (tests, several inputs) reuse compilations."""
-    import jax
-
-    from floorjax.depth import planes as P
-    from floorjax.depth import ransac as R
-    from floorjax.depth import voxel as V
-
-    def refine_all(planes, cloud, rcfg):
-        # each plane: 10 rounds of TLS on the full-resolution points within its threshold (a fixed point; the
-        # voxel centroids weight the far, noisy floor more than the pixels do)
-        def one(n, d):
-            out = R.refine_plane(P.Plane(n, d), cloud, rcfg, iterations=10)
-            return out.normal, out.offset
-
-        return jax.vmap(one)(planes.normal, planes.offset)
-
-    return jax.jit(V.voxel_down_sample), jax.jit(P.find_floor), jax.jit(refine_all)
-
-
-def run_planes(cloud, *, voxel=0.03, distance=0.02, hypotheses=1000, max_planes=6, min_inliers=100, up=None,
-               range_aware=True, seed=0, capacity=None):
-    """The whole command as a function: returns ``(JSON-ready dict, extra)`` with extra ``floor_index``, ``up``,
-    ``up_source`` and the classified :class:`~floorjax.depth.planes.FloorResult` as ``result``.
-
-    ``capacity`` (static): the voxel cloud is cut to this many rows (default ``num_voxels`` rounded up to a
-    multiple of 4096); a fixed value lets several inputs share one compilation.
-    """
-    import jax
-    import jax.numpy as jnp
-
-    from floorjax.depth import planes as P
-    from floorjax.depth import ransac as R
-    from floorjax.depth import voxel as V
-
-    for name, v, lo in (("--voxel", voxel, 0.0), ("--distance", distance, 1e-9)):
+def _check_args(args) -> None:
+    for name, v, lo in (("--voxel", args.voxel, 0.0), ("--distance", args.distance, 1e-9)):
         if not (np.isfinite(v) and v >= lo):
             raise ValueError(f"{name}: expected a finite number >= {lo}, got {v}")
-    for name, v in (("--hypotheses", hypotheses), ("--max-planes", max_planes)):
+    for name, v in (("--hypotheses", args.hypotheses), ("--max-planes", args.max_planes)):
         if v < 1:
             raise ValueError(f"{name}: expected a positive integer, got {v}")
-    if min_inliers < 3:
-        raise ValueError(f"--min-inliers: expected an integer >= 3, got {min_inliers}")
-    rcfg = R.RansacConfig(distance=distance, num_hypotheses=hypotheses, range_aware=range_aware)
-    seg = P.SegmentConfig(rcfg, max_planes=max_planes, min_inliers=min_inliers)
-    cls = P.ClassifyConfig()
-    n_valid = int(np.asarray(R.usable_points(cloud)).sum())
-    work = cloud
-    grid = None
-    vox_fn, floor_fn, refine_fn = _jitted()
-    if voxel > 0:
-        grid = vox_fn(cloud, V.VoxelConfig(voxel))
-        n_vox = int(grid.num_voxels)
-        cap = capacity if capacity is not None else V.round_capacity(n_vox)
-        if n_vox > cap:
-            raise ValueError(f"capacity: {n_vox} voxels do not fit in {cap}")
-        work = V.shrink(grid.cloud, min(cap, grid.cloud.capacity))
-    else:
-        n_vox = n_valid
-    res = floor_fn(jax.random.key(seed), work, seg, cls, up=up)
-    ps, cl = res
-    planes = ps.planes
-    if grid is not None:  # refine each plane on its full-resolution points
-        nn, dd = refine_fn(planes, cloud, rcfg)
-        valid = ps.valid
-        planes = P.Plane(jnp.where(valid[:, None], nn, planes.normal), jnp.where(valid, dd, planes.offset))
-        ps = ps._replace(planes=planes)
-        fi = jnp.maximum(cl.floor_index, 0)
-        has = cl.floor_index >= 0
-        cl = cl._replace(floor=P.Plane(jnp.where(has, planes.normal[fi], 0.0), jnp.where(has, planes.offset[fi], 0.0)))
-    out = {"points": n_valid, "voxels": n_vox, "planes": P.describe(ps, cl)}
-    return out, {"floor_index": int(cl.floor_index), "up": [float(v) for v in np.asarray(cl.up)],
-                 "up_source": int(cl.up_source), "result": P.FloorResult(ps, cl)}
+    if args.min_inliers < 3:
+        raise ValueError(f"--min-inliers: expected an integer >= 3, got {args.min_inliers}")
 
 
 def run(args) -> int:
+    import jax
+
     from floorjax.cli._common import emit_json
+    from floorjax.depth import planes as P
 
     cloud, source = load_input(args)
     up = _prior(args)
-    out, extra = run_planes(cloud, voxel=args.voxel, distance=args.distance, hypotheses=args.hypotheses,
-                            max_planes=args.max_planes, min_inliers=args.min_inliers, up=up,
-                            range_aware=not args.fixed_threshold, seed=args.seed)
+    _check_args(args)
+    seg = P.cloud_segment_config(distance=args.distance, num_hypotheses=args.hypotheses, max_planes=args.max_planes,
+                                 min_inliers=args.min_inliers, range_aware=not args.fixed_threshold)
+    res = P.detect_cloud_planes(jax.random.key(args.seed), cloud, seg, voxel=args.voxel, up=up)
+    out = {"points": res.num_points, "voxels": res.num_voxels, "planes": P.describe(*res.result)}
     if args.json:
         emit_json(out)
         return 0
-    src = {0: "estimated from the floor", 1: "given", 2: "image up (no floor found)"}[extra["up_source"]]
     print(f"{source}: {out['points']} valid points, {out['voxels']} voxels; up = "
-          f"({', '.join(f'{v:+.3f}' for v in extra['up'])}) {src}")
+          f"({', '.join(f'{v:+.3f}' for v in res.up)}) {P.UP_SOURCE_NAMES[res.up_source]}")
     print(f"{'label':8s} {'a':>8s} {'b':>8s} {'c':>8s} {'d':>8s} {'inliers':>8s}")
     for pl in out["planes"]:
         a, b, c, d = pl["coefficients"]
         print(f"{pl['label']:8s} {a:8.4f} {b:8.4f} {c:8.4f} {d:8.4f} {pl['inliers']:8d}")
-    if extra["floor_index"] < 0:
+    if int(res.result.classes.floor_index) < 0:
         print("no floor found")
     return 0

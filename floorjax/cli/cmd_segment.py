@@ -77,9 +77,9 @@ def make_config(args, space: str | None = None):
         space=sp, k=args.k, obstacle_k=args.obstacle_k, min_mass_fraction=args.min_mass,
         use_roi=not getattr(args, "no_roi", False),
         threshold=DEFAULT_THRESHOLDS[sp] if th is None else th,
-        # 20 m forward, 16 m across, whatever the resolution
-        map=FloorMapConfig(rows=int(round(20.0 / res)), cols=int(round(16.0 / res)), resolution=res,
-                           x_min=-8.0, y_min=0.0),
+        # 20 m forward, 16 m across, whatever the resolution (ground frame: x forward, y left)
+        map=FloorMapConfig(rows=int(round(16.0 / res)), cols=int(round(20.0 / res)), resolution=res,
+                           x_min=0.0, y_min=-8.0),
     )
     return S.validate(cfg)
 
@@ -92,19 +92,20 @@ def segment_one(frame, cfg, seed: int):
     from floorjax.depth import planes as P
 
     k_planes, k_seg = jax.random.split(jax.random.key(seed))
-    fp = jax.jit(S.detect_planes)(k_planes, frame)
+    fp = jax.jit(P.detect_planes)(k_planes, frame)
     seg = jax.jit(S.segment_frame)(k_seg, frame, fp.floor, fp.walls, cfg, floor_ok=fp.floor_ok)
     truth = P.floor_mask(frame.depth, frame.intrinsics, fp.floor) & fp.floor_ok
     return fp, seg, truth
 
 
 def map_image(fmap) -> np.ndarray:
-    """Top-down map as an 8-bit image, forward up: floor 255, seen-but-not-floor 0, unknown 128."""
+    """Top-down map as an 8-bit image, forward up and left on the left: floor 255, seen-but-not-floor 0, unknown
+    128 (the grid is ``[iy, ix]`` in the ground frame, x forward, y left)."""
     occ = np.asarray(fmap.occupancy().grid)
     img = np.full(occ.shape, 128, np.uint8)
     img[occ == 0] = 255
     img[occ == 1] = 0
-    return img[::-1]
+    return img.T[::-1, ::-1]
 
 
 def run(args) -> int:

@@ -5,11 +5,12 @@ plane (:func:`floorjax.colour.roi.intersect_plane`); with the paper's plane ``b 
 (``Y = -d/b``, ``Z = fy Y / (v - cy)``, ``X = (u - cx) Z / fx``). Colour labels reach beyond the depth sensor's
 range, so the map does too.
 
-Map frame (metres), on the plane: origin at the camera's foot (the camera centre projected onto the plane);
-``y`` forward = the camera's z axis projected onto the plane; ``x`` right = the camera's x axis made orthogonal to
-both. For the paper's level camera, map (x, y) = camera (X, Z). Grid cell ``[iy, ix]`` covers
-``x_min + [ix, ix + 1) * resolution`` by ``y_min + [iy, iy + 1) * resolution`` (row 0 nearest the camera), the
-convention of :class:`floorjax.core.occupancy.OccupancyMap`.
+Map frame: the ground frame of the floor plane (:class:`floorjax.core.mount.GroundFrame`, the one top-down frame
+of floorjax, the frame the localizer reads): metres, origin at the camera's foot (the camera centre projected onto
+the plane), ``x`` forward = the camera's z axis projected onto the plane, ``y`` left. For the paper's level camera,
+map (x, y) = camera (Z, -X). Grid cell ``[iy, ix]`` covers ``x_min + [ix, ix + 1) * resolution`` (forward) by
+``y_min + [iy, iy + 1) * resolution`` (left), the convention of :class:`floorjax.core.occupancy.OccupancyMap`, so
+:meth:`FloorMap.occupancy` is an occupancy map in the ground frame.
 """
 
 from __future__ import annotations
@@ -21,26 +22,29 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
 
-from floorjax.colour.roi import intersect_plane, pixel_rays
-from floorjax.core.camera import Intrinsics
+from floorjax.colour.roi import intersect_plane
+from floorjax.core.camera import Intrinsics, pixel_grid, pixel_rays
 from floorjax.core.geometry import Plane
+from floorjax.core.mount import ground_frame
 from floorjax.core.occupancy import FREE, OCCUPIED, UNKNOWN, OccupancyMap
 
 
 class FloorMapConfig(eqx.Module):
-    """Grid ``rows x cols`` cells (static), ``resolution`` m/cell, lower-left corner ``(x_min, y_min)`` metres."""
+    """Grid of ``rows`` (along ``y``, left) x ``cols`` (along ``x``, forward) cells (static), ``resolution``
+    m/cell, corner ``(x_min, y_min)`` metres in the ground frame (default: 0-20 m forward, +-7.5 m sideways)."""
 
-    rows: int = eqx.field(static=True, default=400)
-    cols: int = eqx.field(static=True, default=300)
+    rows: int = eqx.field(static=True, default=300)
+    cols: int = eqx.field(static=True, default=400)
     resolution: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=0.05)
-    x_min: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=-7.5)
-    y_min: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=0.0)
+    x_min: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=0.0)
+    y_min: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=-7.5)
 
 
 class FloorMap(NamedTuple):
-    """floor ``(rows, cols)`` float32: floor-labelled pixels per cell; seen ``(rows, cols)``: pixels of the
-    considered region (e.g. the ROI) whose rays hit the cell; resolution ``()``; corner ``(2,)`` (x_min, y_min);
-    max_floor_range ``()`` metres: the farthest floor point mapped (0 if none)."""
+    """floor ``(rows, cols)`` float32: floor-labelled pixels per cell (``[iy, ix]``, ground frame); seen
+    ``(rows, cols)``: pixels of the considered region (e.g. the ROI) whose rays hit the cell; resolution ``()``;
+    corner ``(2,)`` (x_min, y_min) metres; max_floor_range ``()`` metres: the farthest floor point mapped (0 if
+    none)."""
 
     floor: Float[Array, "r c"]
     seen: Float[Array, "r c"]
@@ -50,7 +54,8 @@ class FloorMap(NamedTuple):
 
     def occupancy(self, min_fraction: float = 0.5) -> OccupancyMap:
         """Host side: free where at least ``min_fraction`` of the seen pixels are floor, occupied where seen but
-        not floor, unknown where nothing was seen."""
+        not floor, unknown where nothing was seen; an :class:`OccupancyMap` whose world frame is the ground frame
+        (x forward, y left, origin at the camera's foot; :mod:`floorjax.core.mount`)."""
         floor = np.asarray(self.floor)
         seen = np.asarray(self.seen)
         grid = np.full(floor.shape, UNKNOWN, np.int8)
@@ -60,28 +65,12 @@ class FloorMap(NamedTuple):
         return OccupancyMap(jnp.asarray(grid), float(self.resolution), np.array([corner[0], corner[1], 0.0]))
 
 
-def plane_frame(floor: Plane) -> tuple[Float[Array, "3"], Float[Array, "3"], Float[Array, "3"]]:
-    """``(origin, x_axis, y_axis)`` of the map frame on the plane (see the module docstring)."""
-    n = floor.normal
-    origin = -floor.offset * n
-    ez = jnp.array([0.0, 0.0, 1.0], jnp.float32)
-    ex = jnp.array([1.0, 0.0, 0.0], jnp.float32)
-    f = ez - (ez @ n) * n
-    fn = jnp.linalg.norm(f)
-    f = jnp.where(fn > 1e-6, f / jnp.where(fn > 1e-6, fn, 1.0), ex)  # camera looking straight down: x forward
-    r = ex - (ex @ n) * n - (ex @ f) * f
-    rn = jnp.linalg.norm(r)
-    r = jnp.where(rn > 1e-6, r / jnp.where(rn > 1e-6, rn, 1.0), jnp.cross(f, n))
-    return origin, r, f
-
-
 def pixels_to_plane(intr: Intrinsics, floor: Plane) -> tuple[Float[Array, "h w 2"], Bool[Array, "h w"], Float[Array, "h w 3"]]:
-    """Map-frame ``(x, y)`` metres of every pixel's ray hit with the floor, the hit mask, and the camera-frame
-    3-D points (zero where missed)."""
-    hit = intersect_plane(pixel_rays(intr), floor)
-    origin, ax, ay = plane_frame(floor)
-    rel = hit.points - origin
-    xy = jnp.stack([rel @ ax, rel @ ay], axis=-1)
+    """Ground-frame ``(x forward, y left)`` metres of every pixel's ray hit with the floor
+    (:func:`floorjax.core.mount.ground_frame` of ``floor``), the hit mask, and the camera-frame 3-D points (zero
+    where missed)."""
+    hit = intersect_plane(pixel_rays(pixel_grid(intr.height, intr.width), intr), floor)
+    xy = ground_frame(floor).cam_to_ground(hit.points)[..., :2]
     return jnp.where(hit.hit[..., None], xy, 0.0), hit.hit, hit.points
 
 

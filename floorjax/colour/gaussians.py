@@ -23,7 +23,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int, Key
 
-from floorjax.colour.kmeans import KMeansConfig, KMeansResult, kmeans
+from floorjax.colour.kmeans import KMeansConfig, KMeansResult, cluster
 from floorjax.core._checks import check_array
 
 
@@ -106,7 +106,7 @@ class FitResult(NamedTuple):
 def fit(key: Key, points: Float[Array, "n d"], weights: Float[Array, " n"], cfg: KMeansConfig, *,
         reg: float | Float[Array, ""] = 1.0, min_points: float | Float[Array, ""] = 4.0) -> FitResult:
     """k-means (k-means++ from ``key``) then :func:`from_clusters`: the floor colour model of one frame."""
-    km = kmeans(key, points, weights, cfg)
+    km = cluster(key, points, weights, cfg)
     g = from_clusters(points, weights, km.labels, cfg.k, reg=reg, min_points=min_points)
     return FitResult(g, km, km.ok & jnp.any(g.valid))
 
@@ -136,7 +136,7 @@ def fit_sampled(key: Key, points: Float[Array, "n d"], weights: Float[Array, " n
     w = jnp.maximum(jnp.asarray(weights, jnp.float32), 0.0)
     k_sample, k_seed = jax.random.split(key)
     idx, ok = sample_points(k_sample, w, samples)
-    km = kmeans(k_seed, x[idx], jnp.where(ok, w[idx], 0.0), cfg)
+    km = cluster(k_seed, x[idx], jnp.where(ok, w[idx], 0.0), cfg)
     labels = jnp.argmin(jnp.sum((x[:, None, :] - km.centers[None]) ** 2, axis=-1), axis=1).astype(jnp.int32)
     g = from_clusters(x, w, labels, cfg.k, reg=reg, min_points=min_points)
     return FitResult(g, km, km.ok & jnp.any(g.valid))
@@ -186,11 +186,16 @@ def mahalanobis_sq(x: Float[Array, "*p d"], g: Gaussians) -> Float[Array, "*p k"
 
 
 class MinDistance(NamedTuple):
-    """distance ``(...)`` minimum Mahalanobis distance over usable Gaussians (``+inf`` if none); index ``(...)``
-    int32 argmin (0 where none)."""
+    """Result of :func:`min_mahalanobis`, per point:
+
+    distance ``(...)`` minimum Mahalanobis distance over the usable Gaussians (``+inf`` if none); index ``(...)``
+    int32 its argmin (0 where none); neg_log_likelihood ``(...)`` the minimum over the usable Gaussians of
+    ``d^2 + log det(cov)``, i.e. ``-2 log N(x)`` up to a constant (``+inf`` if none): the score of the most likely
+    Gaussian, used to compare two mixtures. Under ``jit`` the fields a caller does not use are not computed."""
 
     distance: Float[Array, "*p"]
     index: Int[Array, "*p"]
+    neg_log_likelihood: Float[Array, "*p"]
 
 
 def usable(g: Gaussians, min_mass_fraction: float | Float[Array, ""] = 0.0) -> Bool[Array, " k"]:
@@ -203,16 +208,28 @@ def usable(g: Gaussians, min_mass_fraction: float | Float[Array, ""] = 0.0) -> B
     return g.valid & (m >= jnp.asarray(min_mass_fraction, jnp.float32) * tot)
 
 
+def log_det(g: Gaussians) -> Float[Array, " k"]:
+    """``log det(cov)`` of every slot from its Cholesky factor (0 for slots whose factor failed)."""
+    L, _ = cholesky(g)
+    return 2.0 * jnp.sum(jnp.log(jnp.diagonal(L, axis1=-2, axis2=-1)), axis=-1)
+
+
 def min_mahalanobis(x: Float[Array, "*p d"], g: Gaussians, *, min_mass_fraction=0.0) -> MinDistance:
-    """Minimum over the mixture of the Mahalanobis distance (eq. 5); thresholds do not change it, so compute it
-    once and compare it with every threshold of a sweep."""
+    """Minimum over the usable Gaussians (:func:`usable` with ``min_mass_fraction``) of the Mahalanobis distance
+    (eq. 5), and the most likely Gaussian's ``d^2 + log det(cov)`` (:class:`MinDistance`). Thresholds do not
+    change it, so compute it once and compare it with every threshold of a sweep.
+
+    Args:
+      x: ``(..., d)`` features (e.g. an ``(h, w, 3)`` image); g: a mixture of ``k``.
+    """
     use = usable(g, min_mass_fraction)
     g = g._replace(valid=use)
-    m2 = mahalanobis_sq(x, g)
+    m2 = mahalanobis_sq(x, g)  # (..., k), +inf for unusable slots
     idx = jnp.argmin(m2, axis=-1).astype(jnp.int32)
     best = jnp.min(m2, axis=-1)
     dist = jnp.where(jnp.isfinite(best), jnp.sqrt(jnp.where(jnp.isfinite(best), best, 0.0)), jnp.inf)
-    return MinDistance(dist, idx)
+    nll = jnp.min(m2 + log_det(g), axis=-1)
+    return MinDistance(dist, idx, nll)
 
 
 def label(x: Float[Array, "*p d"], g: Gaussians, threshold, *, min_mass_fraction=0.0) -> Bool[Array, "*p"]:

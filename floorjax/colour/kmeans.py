@@ -126,7 +126,7 @@ def lloyd(points: Float[Array, "n d"], weights: Float[Array, " n"], init: Float[
     return KMeansResult(centers, labels, counts, inertia, n_iter, shift <= tol, sw, ok)
 
 
-def kmeans(key: Key, points: Float[Array, "n d"], weights: Float[Array, " n"], cfg: KMeansConfig) -> KMeansResult:
+def cluster(key: Key, points: Float[Array, "n d"], weights: Float[Array, " n"], cfg: KMeansConfig) -> KMeansResult:
     """k-means++ seeding from ``key`` then :func:`lloyd`.
 
     Args:

@@ -11,7 +11,8 @@ the ROI when its viewing ray
 
 Without a usable floor plane the ROI falls back to the lower part of the image (rows ``v >= lower_fraction *
 h``), as the paper's camera with its z axis parallel to the floor sees the floor there. ``status`` says which
-case applied. Camera frame: x right, y down, z forward, metres.
+case applied (bit flags of :data:`STATUS`: ``ROI_NO_WALLS`` floor plane but no wall, ``ROI_NO_FLOOR`` the
+fallback; ``ROI_OK`` 0 a floor plane and at least one wall). Camera frame: x right, y down, z forward, metres.
 """
 
 from __future__ import annotations
@@ -22,12 +23,14 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
-from floorjax.core.camera import Intrinsics, pixel_grid
+from floorjax.core.camera import Intrinsics, pixel_grid, pixel_rays
 from floorjax.core.geometry import Plane
+from floorjax.core.status import OK as ROI_OK
+from floorjax.core.status import StatusFlags
 
-ROI_OK = 0  # floor plane and at least one wall
-ROI_NO_WALLS = 1  # floor plane only: below the horizon
-ROI_NO_FLOOR = 2  # fallback: lower image
+STATUS = StatusFlags("roi", NO_WALLS="no wall plane: the ROI is everything below the floor's horizon",
+                     NO_FLOOR="no usable floor plane: the ROI fell back to the lower image")
+ROI_NO_WALLS, ROI_NO_FLOOR = STATUS.NO_WALLS, STATUS.NO_FLOOR
 
 
 class RoiConfig(eqx.Module):
@@ -40,17 +43,12 @@ class RoiConfig(eqx.Module):
 
 
 class Roi(NamedTuple):
-    """mask ``(h, w)`` bool; status ``()`` int32 (ROI_OK / ROI_NO_WALLS / ROI_NO_FLOOR); num_walls ``()`` used."""
+    """mask ``(h, w)`` bool; status ``()`` int32 bit flags of :data:`STATUS` (``ROI_OK`` 0, ``ROI_NO_WALLS``,
+    ``ROI_NO_FLOOR``; the fallback sets only ``ROI_NO_FLOOR``); num_walls ``()`` walls used."""
 
     mask: Bool[Array, "h w"]
     status: Int[Array, ""]
     num_walls: Int[Array, ""]
-
-
-def pixel_rays(intr: Intrinsics) -> Float[Array, "h w 3"]:
-    """Viewing rays ``((u - cx)/fx, (v - cy)/fy, 1)`` of every pixel centre (z = 1)."""
-    uv = pixel_grid(intr.height, intr.width)
-    return jnp.stack([(uv[..., 0] - intr.cx) / intr.fx, (uv[..., 1] - intr.cy) / intr.fy, jnp.ones_like(uv[..., 0])], -1)
 
 
 class RayHit(NamedTuple):
@@ -91,7 +89,7 @@ def region_of_interest(intr: Intrinsics, floor: Plane, walls: Plane, walls_valid
     """
     h, w = intr.height, intr.width
     fok = floor.is_valid() if floor_ok is None else (jnp.asarray(floor_ok) & floor.is_valid())
-    hit = intersect_plane(pixel_rays(intr), floor)
+    hit = intersect_plane(pixel_rays(pixel_grid(h, w), intr), floor)
     rng = jnp.linalg.norm(hit.points, axis=-1)
     below = hit.hit & (rng <= cfg.max_range)
     m = walls.offset.shape[0]

@@ -3,8 +3,9 @@
 Pipeline of one frame (:func:`segment_frame`), with the paper's protocol: depth teaches the model, the plane and
 the ROI but never labels a pixel itself.
 
-1. Floor pixels from depth (section 2.3): points within ``floor_tolerance`` of the floor plane are projected
-   into the image with eq. 2 (:func:`floor_pixels`).
+1. Floor pixels from depth (section 2.3): points on the floor plane (:func:`floorjax.depth.noise.on_plane`:
+   within ``floor_tolerance`` plus ``noise_sigmas`` sigma of the depth noise) are projected into the image with
+   eq. 2 (:func:`floor_pixels`). The floor plane and walls come from :func:`floorjax.depth.planes.detect_planes`.
 2. Colour model (section 2.4): k-means (k-means++ from a key) on the floor pixels' colour features in
    ``cfg.space`` (every ``stride``-th pixel; k-means on ``fit_samples`` of them), clusters -> Gaussians with masses.
 3. ROI (section 2.5, :mod:`floorjax.colour.roi`): below the floor's horizon and between the wall planes that bound
@@ -12,24 +13,24 @@ the ROI but never labels a pixel itself.
 4. Labelling (section 2.6): floor where the minimum Mahalanobis distance is below ``threshold``, inside the ROI.
 5. Map (section 2.7, :mod:`floorjax.colour.floormap`).
 
-Sweeps (:func:`sweep_frame`, :func:`sweep`): the minimum Mahalanobis distance is computed once per (pixel, space)
-and compared with every threshold, for a batch of frames in one vmapped, jitted computation; :func:`sweep_table`
-turns the result into tidy rows ``(frame, space, threshold, precision, recall, f, iou)``.
+Sweeps run through :mod:`floorjax.sweep` (``floorjax.sweep.stages.colour_stage``): this module gives them a frame's
+:class:`SweepInputs` (:func:`sweep_inputs`) and the paper's threshold grids (:data:`PAPER_THRESHOLDS`,
+:func:`distance_scale`); :func:`floor_distance` is computed once per (frame, space) and compared with every threshold.
 
-Status bits (``status`` fields, int32): :data:`NO_FLOOR` the floor plane is missing/invalid; :data:`FEW_POINTS`
-fewer floor pixels than ``k * min_points``; :data:`NO_MODEL` no usable Gaussian (labels are all False);
-:data:`ROI_FALLBACK` the ROI fell back to the lower image. Labels are never NaN and always defined.
+Status (``status`` fields, int32 bit flags of :data:`STATUS`): :data:`NO_FLOOR` the floor plane is
+missing/invalid; :data:`FEW_POINTS` fewer floor pixels than ``k * min_points``; :data:`NO_MODEL` no usable
+Gaussian (labels are all False); :data:`ROI_FALLBACK` the ROI fell back to the lower image. Labels are never NaN
+and always defined.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import NamedTuple, Sequence
+from typing import NamedTuple
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import numpy as np
 from jaxtyping import Array, Bool, Float, Int, Key
 
 from floorjax.colour import gaussians as G
@@ -38,6 +39,7 @@ from floorjax.colour.floormap import FloorMap, FloorMapConfig, floor_map
 from floorjax.colour.kmeans import KMeansConfig
 from floorjax.colour.roi import (
     ROI_NO_FLOOR,
+    ROI_OK,
     Roi,
     RoiConfig,
     bounding_walls,
@@ -45,13 +47,16 @@ from floorjax.colour.roi import (
 )
 from floorjax.core import metrics
 from floorjax.core.camera import Intrinsics, RGBDFrame, depth_to_points, project
-from floorjax.core.geometry import Plane, PointCloud, fit_plane_lstsq
+from floorjax.core.geometry import Plane
+from floorjax.core.status import OK, StatusFlags
+from floorjax.depth import noise
+from floorjax.depth.planes import Walls
 
-OK = 0
-NO_FLOOR = 1
-FEW_POINTS = 2
-NO_MODEL = 4
-ROI_FALLBACK = 8
+STATUS = StatusFlags("segment", NO_FLOOR="the floor plane is missing or invalid",
+                     FEW_POINTS="fewer floor pixels than k * min_points",
+                     NO_MODEL="no usable Gaussian: nothing is labelled floor",
+                     ROI_FALLBACK="no floor plane for the ROI: the lower image is used")
+NO_FLOOR, FEW_POINTS, NO_MODEL, ROI_FALLBACK = STATUS.NO_FLOOR, STATUS.FEW_POINTS, STATUS.NO_MODEL, STATUS.ROI_FALLBACK
 
 
 class SegmentConfig(eqx.Module):
@@ -67,8 +72,8 @@ class SegmentConfig(eqx.Module):
     log-likelihood d^2 + log det(cov), or ``"mahalanobis"``: the smaller distance); the map size in ``map``.
 
     Array leaves (sweepable): ``threshold`` (Mahalanobis units), ``reg`` (covariance regulariser, feature units
-    squared), ``floor_tolerance`` (metres) and ``noise_coeff`` (metres^-1: the tolerance grows by
-    ``noise_coeff * z^2``), ``min_points`` per Gaussian, ``min_mass_fraction`` (Gaussians lighter than this
+    squared), ``floor_tolerance`` (metres) and ``noise_sigmas`` (sigmas of the Kinect depth noise added to it,
+    :func:`floorjax.depth.noise.plane_tolerance`), ``min_points`` per Gaussian, ``min_mass_fraction`` (Gaussians lighter than this
     fraction of the model do not label: the paper's bright-patch failure), ``tol`` (k-means),
     ``obstacle_height`` (metres).
     """
@@ -89,7 +94,7 @@ class SegmentConfig(eqx.Module):
     min_mass_fraction: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=0.1)
     tol: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=1e-4)
     obstacle_height: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=0.05)
-    noise_coeff: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=0.0043)
+    noise_sigmas: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=3.0)
     roi: RoiConfig = RoiConfig()
     map: FloorMapConfig = FloorMapConfig()
 
@@ -115,84 +120,22 @@ def validate(cfg: SegmentConfig) -> SegmentConfig:
     check_range("threshold", cfg.threshold, 0.0, lo_open=True)
     check_range("reg", cfg.reg, 0.0, lo_open=True)
     check_range("floor_tolerance", cfg.floor_tolerance, 0.0, lo_open=True)
+    check_range("noise_sigmas", cfg.noise_sigmas, 0.0)
     return cfg
-
-
-class Walls(NamedTuple):
-    """Wall planes for the ROI: planes ``normal (m, 3)``, ``offset (m,)`` and ``valid (m,)``; m may be 0."""
-
-    planes: Plane
-    valid: Bool[Array, " m"]
-
-    @classmethod
-    def none(cls) -> "Walls":
-        return cls(Plane(jnp.zeros((0, 3), jnp.float32), jnp.zeros((0,), jnp.float32)), jnp.zeros((0,), bool))
-
-    @classmethod
-    def from_coefficients(cls, abcd, valid=None) -> "Walls":
-        abcd = jnp.asarray(abcd, jnp.float32).reshape(-1, 4)
-        v = jnp.ones((abcd.shape[0],), bool) if valid is None else jnp.asarray(valid, bool)
-        return cls(Plane.from_coefficients(abcd), v)
-
-
-# ----------------------------------------------------------------------------------------------- planes
-class FramePlanes(NamedTuple):
-    """floor plane (camera frame); floor_ok ``()`` bool; walls :class:`Walls` (the vertical planes found)."""
-
-    floor: Plane
-    floor_ok: Bool[Array, ""]
-    walls: Walls
-
-
-def refine_floor(depth: Float[Array, "h w"], intr: Intrinsics, floor: Plane, *, rounds: int = 3,
-                 distance=0.03, noise_coeff=0.0043) -> Plane:
-    """Total-least-squares refinement of a floor plane on every depth pixel within ``distance + noise_coeff z^2``
-    (``rounds`` static). RANSAC on a subsampled cloud can sit a few centimetres off a small floor; the training
-    pixels need it on the floor. An invalid plane stays invalid; the normal keeps its orientation."""
-    xyz, valid = depth_to_points(depth, intr)
-    pts = xyz.reshape(-1, 3)
-    v = valid.reshape(-1)
-    z2 = pts[:, 2] ** 2
-    pl = floor
-    for _ in range(rounds):
-        w = (v & (jnp.abs(pts @ pl.normal + pl.offset) <= distance + noise_coeff * z2)).astype(jnp.float32)
-        new = fit_plane_lstsq(pts, w)
-        s = jnp.where(new.normal @ pl.normal < 0, -1.0, 1.0)
-        ok = new.is_valid() & pl.is_valid()
-        pl = Plane(jnp.where(ok, new.normal * s, pl.normal), jnp.where(ok, new.offset * s, pl.offset))
-    return pl
-
-
-def detect_planes(key: Key, frame: RGBDFrame, *, stride: int = 4, max_planes: int = 10, min_inliers: int = 150,
-                  refine: bool = True) -> FramePlanes:
-    """Floor and wall planes of a frame with :mod:`floorjax.depth.planes` (RANSAC + classification) on every
-    ``stride``-th pixel's point (static), the floor refined on all pixels (:func:`refine_floor`)."""
-    from floorjax.depth import planes as P
-
-    xyz, valid = depth_to_points(frame.depth, frame.intrinsics)
-    cloud = PointCloud(xyz[::stride, ::stride].reshape(-1, 3), valid[::stride, ::stride].reshape(-1))
-    res = P.find_floor(key, cloud, P.SegmentConfig(max_planes=max_planes, min_inliers=min_inliers), P.ClassifyConfig())
-    floor = res.classes.floor
-    ok = res.classes.floor_index >= 0
-    if refine:
-        floor = refine_floor(frame.depth, frame.intrinsics, floor)
-    walls = Walls(res.planes.planes, res.planes.valid & (res.classes.labels == P.WALL))
-    return FramePlanes(floor, ok & floor.is_valid(), walls)
 
 
 # ------------------------------------------------------------------------------------------- training pixels
 def floor_pixels(depth: Float[Array, "h w"], intr: Intrinsics, floor: Plane, tolerance,
-                 noise_coeff=0.0) -> Bool[Array, "h w"]:
-    """Pixels whose depth point lies on the floor plane (section 2.3): within ``tolerance + noise_coeff * z^2``
-    metres (the Kinect's depth noise grows with z^2; 0.0043 = 3 sigma of Khoshelham & Elberink's 1.425e-3 z^2).
+                 num_sigmas=3.0) -> Bool[Array, "h w"]:
+    """Pixels whose depth point lies on the floor plane (section 2.3): :func:`floorjax.depth.noise.on_plane`,
+    within ``tolerance`` metres plus ``num_sigmas`` sigma of the Kinect depth noise projected on the normal.
 
     The floor points are projected back into the image with eq. 2 (:func:`floorjax.core.camera.project`) and
     scattered into a mask, as the paper does for a point cloud; NaN depth never counts. An invalid plane gives
     an empty mask."""
     h, w = depth.shape
     xyz, valid = depth_to_points(depth, intr)
-    tol = tolerance + noise_coeff * xyz[..., 2] ** 2
-    on = valid & (jnp.abs(xyz @ floor.normal + floor.offset) <= tol) & floor.is_valid()
+    on = noise.on_plane(xyz, valid, floor, tolerance, num_sigmas)
     uv, front = project(xyz.reshape(-1, 3), intr)
     iu = jnp.clip(jnp.floor(uv[:, 0] + 0.5).astype(jnp.int32), 0, w - 1)
     iv = jnp.clip(jnp.floor(uv[:, 1] + 0.5).astype(jnp.int32), 0, h - 1)
@@ -222,7 +165,7 @@ def training_pixels(depth, intr: Intrinsics, floor: Plane, cfg: "SegmentConfig",
     """Depth floor pixels that teach the colour model: :func:`floor_pixels` minus a ``cfg.erode``-pixel band
     around anything standing ``cfg.obstacle_height`` off the floor (feet, box and wall bottoms lie within the
     floor tolerance but have their object's colour). Holes without depth do not erode the mask."""
-    on = floor_pixels(depth, intr, floor, cfg.floor_tolerance, cfg.noise_coeff) & floor_ok
+    on = floor_pixels(depth, intr, floor, cfg.floor_tolerance, cfg.noise_sigmas) & floor_ok
     return on & ~dilate_mask(above_floor(depth, intr, floor, cfg.obstacle_height), cfg.erode)
 
 
@@ -268,10 +211,10 @@ class Segmentation(NamedTuple):
 
 
 def _status(floor_ok, num_train, model_ok, roi: Roi, cfg: SegmentConfig):
-    s = jnp.where(floor_ok, 0, NO_FLOOR)
-    s = s | jnp.where(num_train >= cfg.k * cfg.min_points, 0, FEW_POINTS)
-    s = s | jnp.where(model_ok, 0, NO_MODEL)
-    s = s | jnp.where(roi.status == ROI_NO_FLOOR, ROI_FALLBACK, 0)
+    s = jnp.where(floor_ok, OK, NO_FLOOR)
+    s = s | jnp.where(num_train >= cfg.k * cfg.min_points, OK, FEW_POINTS)
+    s = s | jnp.where(model_ok, OK, NO_MODEL)
+    s = s | jnp.where((roi.status & ROI_NO_FLOOR) != 0, ROI_FALLBACK, OK)
     return s.astype(jnp.int32)
 
 
@@ -283,23 +226,7 @@ def _roi(intr, floor, walls: Walls, cfg: SegmentConfig, floor_ok, depth=None, tr
             wv = bounding_walls(walls.planes, wv, xyz.reshape(-1, 3), train.reshape(-1), margin=cfg.roi.wall_margin)
         return region_of_interest(intr, floor, walls.planes, wv, cfg.roi, floor_ok=floor_ok)
     h, w = intr.height, intr.width
-    return Roi(jnp.ones((h, w), bool), jnp.int32(0), jnp.int32(0))
-
-
-def _scores(feats, g: G.Gaussians, cfg: "SegmentConfig"):
-    """(min Mahalanobis distance, min comparison score) over the usable Gaussians of ``g``."""
-    use = G.usable(g, cfg.min_mass_fraction)
-    gg = g._replace(valid=use)
-    m2 = G.mahalanobis_sq(feats, gg)  # (..., k), +inf for unusable
-    best = jnp.min(m2, axis=-1)
-    dist = jnp.where(jnp.isfinite(best), jnp.sqrt(jnp.where(jnp.isfinite(best), best, 0.0)), jnp.inf)
-    if cfg.compare == "likelihood":  # -2 log N(x) up to a constant: d^2 + log det(cov)
-        L, _ = G.cholesky(gg)
-        logdet = 2.0 * jnp.sum(jnp.log(jnp.diagonal(L, axis1=-2, axis2=-1)), axis=-1)
-        score = jnp.min(m2 + logdet, axis=-1)
-    else:
-        score = best
-    return dist, score
+    return Roi(jnp.ones((h, w), bool), jnp.int32(ROI_OK), jnp.int32(0))
 
 
 def floor_distance(feats: Float[Array, "h w 3"], model: G.Gaussians, roi_mask: Bool[Array, "h w"],
@@ -308,10 +235,12 @@ def floor_distance(feats: Float[Array, "h w 3"], model: G.Gaussians, roi_mask: B
     ``+inf`` outside it and, with an obstacle model, ``+inf`` where an obstacle Gaussian explains the colour
     better (``cfg.compare``: smaller Mahalanobis distance, or larger Gaussian likelihood). Thresholds do not
     change it: compare it with every threshold of a sweep."""
-    d_f, s_f = _scores(feats, model, cfg)
+    f = G.min_mahalanobis(feats, model, min_mass_fraction=cfg.min_mass_fraction)
+    d_f = f.distance
     if obstacles is not None:
-        _, s_o = _scores(feats, obstacles, dataclasses.replace(cfg, min_mass_fraction=0.0))
-        d_f = jnp.where(s_f <= s_o, d_f, jnp.inf)
+        o = G.min_mahalanobis(feats, obstacles)
+        better = (f.neg_log_likelihood <= o.neg_log_likelihood) if cfg.compare == "likelihood" else (d_f <= o.distance)
+        d_f = jnp.where(better, d_f, jnp.inf)
     return jnp.where(roi_mask, d_f, jnp.inf)
 
 
@@ -413,27 +342,22 @@ def segment_sequence(key: Key, frames: RGBDFrame, floors: Plane, walls: Walls, c
 
 # -------------------------------------------------------------------------------------------------- sweeps
 PAPER_THRESHOLDS = {"rgb": (2.0, 5.0, 10), "lab": (2.0, 5.0, 10), "hsv": (20.0, 50.0, 10)}
+"""The paper's threshold grids (seed 001, section 3.1) as ``(lo, hi, steps)`` per space (``steps`` evenly spaced
+thresholds, both ends included): th 2..5 for RGB and LAB, 20..50 for HSV, whose thresholds are compared with
+:data:`HSV_DISTANCE_SCALE` x the Mahalanobis distance (:func:`distance_scale`). The one definition: the CLI's
+defaults, the colour sweep stage and the experiments read it."""
+
+HSV_DISTANCE_SCALE = 10.0
+"""seed 001, Fig. 11 caption: "Mahalanobis values of HSV are multiplied by 10" (so its HSV grid 20..50 is 2..5 in
+Mahalanobis units)."""
 
 
-HSV_PAPER_SCALE = 10.0  # seed 001, Fig. 11 caption: "Mahalanobis values of HSV are multiplied by 10"
-
-
-def paper_distance_scale(spaces: Sequence[str] = colour.SPACES) -> np.ndarray:
-    """Per-space distance multipliers that make the paper's threshold grids comparable: 10 for HSV, 1 otherwise."""
-    return np.asarray([HSV_PAPER_SCALE if s == "hsv" else 1.0 for s in spaces], np.float32)
-
-
-def paper_thresholds(spaces: Sequence[str] = colour.SPACES, *, rgb_lab=(2.0, 5.0, 10), hsv=(20.0, 50.0, 10)) -> np.ndarray:
-    """The paper's threshold grids (section 3.1) as an ``(s, t)`` array: th 2..5 (10 steps) for RGB and LAB,
-    20..50 for HSV (compared with 10 x the HSV distance, :func:`paper_distance_scale`); both grids must have the
-    same number of steps."""
-    if rgb_lab[2] != hsv[2]:
-        raise ValueError(f"thresholds: expected the same number of steps for every space, got {rgb_lab[2]} and {hsv[2]}")
-    rows = []
-    for s in spaces:
-        lo, hi, n = hsv if s == "hsv" else rgb_lab
-        rows.append(np.linspace(lo, hi, int(n), dtype=np.float32))
-    return np.stack(rows)
+def distance_scale(space: str) -> float:
+    """The multiplier of ``space``'s Mahalanobis distances before they are compared with the paper's thresholds
+    (:data:`PAPER_THRESHOLDS`): :data:`HSV_DISTANCE_SCALE` for HSV, 1 otherwise."""
+    if space not in colour.SPACES:
+        raise ValueError(f"space: expected one of {colour.SPACES}, got {space!r}")
+    return HSV_DISTANCE_SCALE if space == "hsv" else 1.0
 
 
 class SweepInputs(NamedTuple):
@@ -450,36 +374,6 @@ class SweepInputs(NamedTuple):
     obstacle: Bool[Array, "h w"]
 
 
-def sweep_frame(key: Key, inp: SweepInputs, thresholds: Float[Array, "s t"], cfg: SegmentConfig,
-                spaces: tuple[str, ...] = colour.SPACES, distance_scale: Float[Array, " s"] | None = None
-                ) -> metrics.Scores:
-    """Scores of one frame for every (space, threshold): fields ``(s, t)``.
-
-    One model per space (the same key, so the same seeding positions), one minimum-distance image per space,
-    compared with all thresholds at once. ``spaces`` is static. ``distance_scale`` multiplies each space's
-    distances before the comparison (the paper plots HSV distances x 10, so its HSV grid 20..50 is 2..5 in
-    Mahalanobis units: see :func:`paper_distance_scale`)."""
-    scale = jnp.ones((len(spaces),), jnp.float32) if distance_scale is None else jnp.asarray(distance_scale, jnp.float32)
-    out = []
-    k_floor, k_obs = jax.random.split(key)
-    for i, sp in enumerate(spaces):
-        c = dataclasses.replace(cfg, space=sp)
-        feats = colour.features(inp.rgb, sp)
-        fit = fit_model(k_floor, feats, inp.train, c)
-        obs = fit_obstacles(k_obs, feats, inp.obstacle, c)
-        dist = floor_distance(feats, fit.gaussians, inp.roi, c, obs) * scale[i]
-        out.append(metrics.scores_by_threshold(dist, thresholds[i], inp.truth, inp.known))
-    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *out)
-
-
-def sweep(key: Key, inputs: SweepInputs, thresholds: Float[Array, "s t"], cfg: SegmentConfig,
-          spaces: tuple[str, ...] = colour.SPACES, distance_scale: Float[Array, " s"] | None = None) -> metrics.Scores:
-    """:func:`sweep_frame` vmapped over a frame batch (leading axis b): fields ``(b, s, t)``. Jit it with
-    ``spaces`` static: ``jax.jit(sweep, static_argnames="spaces")``; it compiles once per shape."""
-    keys = jax.random.split(key, inputs.rgb.shape[0])
-    return jax.vmap(lambda k, i: sweep_frame(k, i, thresholds, cfg, spaces, distance_scale))(keys, inputs)
-
-
 def sweep_inputs(frame: RGBDFrame, floor: Plane, walls: Walls, truth, cfg: SegmentConfig, *, floor_ok=None) -> SweepInputs:
     """Build a frame's :class:`SweepInputs` (training pixels and ROI from depth/planes, as :func:`segment_frame`)."""
     fok = floor.is_valid() if floor_ok is None else (jnp.asarray(floor_ok) & floor.is_valid())
@@ -488,41 +382,3 @@ def sweep_inputs(frame: RGBDFrame, floor: Plane, walls: Walls, truth, cfg: Segme
     known = jnp.isfinite(frame.depth) & (frame.depth > 0)
     obstacle = obstacle_pixels(frame.depth, frame.intrinsics, floor, roi.mask, cfg) & fok
     return SweepInputs(frame.rgb, train, roi.mask, jnp.asarray(truth, bool), known, obstacle)
-
-
-SWEEP_COLUMNS = ("frame", "space", "threshold", "precision", "recall", "f", "iou", "tp", "fp", "fn")
-
-
-def sweep_table(scores: metrics.Scores, thresholds, frame_names: Sequence[str],
-                spaces: Sequence[str] = colour.SPACES) -> list[dict]:
-    """Tidy rows, one per (frame, space, threshold), with the columns :data:`SWEEP_COLUMNS` (host side)."""
-    s = jax.tree_util.tree_map(np.asarray, scores)
-    th = np.asarray(thresholds)
-    rows = []
-    for b, name in enumerate(frame_names):
-        for i, sp in enumerate(spaces):
-            for j in range(th.shape[1]):
-                rows.append({
-                    "frame": name, "space": sp, "threshold": float(th[i, j]),
-                    "precision": float(s.precision[b, i, j]), "recall": float(s.recall[b, i, j]),
-                    "f": float(s.f[b, i, j]), "iou": float(s.iou[b, i, j]),
-                    "tp": int(s.tp[b, i, j]), "fp": int(s.fp[b, i, j]), "fn": int(s.fn[b, i, j]),
-                })
-    return rows
-
-
-def best_by_space(rows: list[dict]) -> dict:
-    """Per space: the threshold with the best mean F over frames, with its mean precision, recall, F."""
-    out = {}
-    for sp in dict.fromkeys(r["space"] for r in rows):
-        by_th: dict[float, list[dict]] = {}
-        for r in rows:
-            if r["space"] == sp:
-                by_th.setdefault(r["threshold"], []).append(r)
-        best = max(by_th, key=lambda t: np.mean([r["f"] for r in by_th[t]]))
-        rs = by_th[best]
-        out[sp] = {"threshold": best, "f": float(np.mean([r["f"] for r in rs])),
-                   "precision": float(np.mean([r["precision"] for r in rs])),
-                   "recall": float(np.mean([r["recall"] for r in rs])),
-                   "per_frame_f": {r["frame"]: r["f"] for r in rs}}
-    return out

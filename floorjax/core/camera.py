@@ -79,11 +79,27 @@ def in_image(uv: Float[Array, "*b 2"], intr: Intrinsics) -> Bool[Array, "*b"]:
     return (u > -0.5) & (u < intr.width - 0.5) & (v > -0.5) & (v < intr.height - 0.5)
 
 
+def pixel_rays(uv: Float[Array, "*b 2"], intr: Intrinsics) -> Float[Array, "*b 3"]:
+    """Viewing rays of pixel coordinates: ``((u - cx) / fx, (v - cy) / fy, 1)``, camera frame, scaled to z = 1.
+
+    The one owner of rays from pixels: the point seen at pixel ``uv`` with z-depth ``z`` (metres) is
+    ``z * pixel_rays(uv, intr)`` (:func:`back_project`); the rays of a whole image are
+    ``pixel_rays(pixel_grid(intr.height, intr.width), intr)`` ``(h, w, 3)``.
+
+    Args:
+      uv: ``(..., 2)`` pixel coordinates (column, row; pixel centres at integers).
+      intr: intrinsics.
+
+    Returns:
+      ``(..., 3)`` float32 directions (not unit length: z = 1).
+    """
+    uv = jnp.asarray(uv, jnp.float32)
+    return jnp.stack([(uv[..., 0] - intr.cx) / intr.fx, (uv[..., 1] - intr.cy) / intr.fy, jnp.ones_like(uv[..., 0])], -1)
+
+
 def back_project(uv: Float[Array, "*b 2"], depth: Float[Array, "*b"], intr: Intrinsics) -> Float[Array, "*b 3"]:
-    """Inverse of :func:`project`: pixel ``(u, v)`` with z-depth (metres) -> camera-frame point."""
-    x = (uv[..., 0] - intr.cx) / intr.fx * depth
-    y = (uv[..., 1] - intr.cy) / intr.fy * depth
-    return jnp.stack([x, y, depth], axis=-1)
+    """Inverse of :func:`project`: pixel ``(u, v)`` with z-depth (metres) -> camera-frame point ``z * ray(uv)``."""
+    return pixel_rays(uv, intr) * jnp.asarray(depth)[..., None]
 
 
 def pixel_grid(height: int, width: int) -> Float[Array, "h w 2"]:

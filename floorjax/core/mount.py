@@ -1,4 +1,4 @@
-"""Robot and camera frames of the synthetic scenes, and the closed-form floor plane of a mounted camera.
+"""Robot, camera and ground frames, the camera mount, and the closed-form floor plane of a mounted camera.
 
 Frames (all metres, radians inside, degrees only in :class:`CameraExtrinsics` fields):
 
@@ -6,6 +6,18 @@ Frames (all metres, radians inside, degrees only in :class:`CameraExtrinsics` fi
 * **Robot** (pose :class:`~floorjax.core.pose.Pose2` ``(x, y, theta)`` in the world): origin on the floor under the
   robot, ``x`` forward, ``y`` left, ``z`` up (ROS REP 103); ``theta`` counter-clockwise from world ``+x``.
 * **Camera** (the package convention): ``x`` right, ``y`` down, ``z`` forward (optical axis).
+* **Ground** (:class:`GroundFrame`, :func:`ground_frame`; the paper 002 ``(X_cp, Y_cp, Z_cp)``,
+  "/viewpoint_projection" of its Fig. 3): **the one frame of every top-down product** -- the floor-calibration
+  frame, the ground-edge points and the particle filter's observations (:mod:`floorjax.localize`), and the colour
+  floor map and its occupancy grid (:mod:`floorjax.colour.floormap`). Metres, origin at the foot of the camera
+  centre on the floor plane (``-d n``), ``x`` forward = the normalised projection of the camera's ``z`` axis onto
+  the plane, ``z = n`` up, ``y = z x x`` left. (Paper 002 writes ``Y_cp`` as "the external product of X_cp with
+  Z_cp"; ``X_cp x Z_cp`` would point right and make a left-handed frame, so floorjax uses ``Z_cp x X_cp``.) It
+  has the robot frame's axes (x forward, y left, z up); for a camera mounted without yaw or lateral offset the two
+  differ only by the camera's forward offset ``x_m``. Should the camera look straight down (no forward
+  direction), ``x`` falls back to the projection of the image's up direction (camera ``-y``). A top-down grid in
+  this frame follows :class:`~floorjax.core.occupancy.OccupancyMap`: ``grid[iy, ix]``, ``ix`` along ``x``
+  (forward), ``iy`` along ``y`` (left).
 
 Camera mount (:class:`CameraExtrinsics`): the camera centre sits at ``(x_m, y_m, height_m)`` in the robot frame,
 and its rotation is
@@ -34,7 +46,7 @@ from __future__ import annotations
 
 import equinox as eqx
 import jax.numpy as jnp
-from jaxtyping import Array, Float
+from jaxtyping import Array, Bool, Float
 
 from floorjax.core.geometry import Plane
 from floorjax.core.pose import Pose2
@@ -166,3 +178,82 @@ def floor_plane_to_camera_extrinsics(plane: Plane):
     pitch = jnp.arcsin(jnp.clip(-n[..., 2], -1.0, 1.0)) * deg
     roll = jnp.arctan2(-n[..., 0], -n[..., 1]) * deg
     return d, pitch, roll
+
+
+# ------------------------------------------------------------------------------------------ ground-plane frame
+
+
+class GroundFrame(eqx.Module):
+    """The ground-plane frame of a floor plane given in the camera frame (module docstring, **Ground**).
+
+    Fields:
+      plane: the floor in the camera frame, unit normal up (towards the camera), ``offset = d`` = camera height (m).
+      rotation: ``(3, 3)``; rows are ``X_cp, Y_cp, Z_cp`` in camera coordinates (``R_ground_cam``).
+      origin: ``(3,)`` the foot of the camera centre on the floor, camera frame (m).
+      ok: scalar bool; False for a degenerate plane (zero normal).
+    """
+
+    plane: Plane
+    rotation: Float[Array, "3 3"]
+    origin: Float[Array, "3"]
+    ok: Bool[Array, ""]
+
+    def cam_to_ground(self, points: Float[Array, "*n 3"]) -> Float[Array, "*n 3"]:
+        """Camera-frame points (m) -> ground frame (m): ``R (p - origin)``; floor points have z = 0."""
+        return (points - self.origin) @ self.rotation.T
+
+    def ground_to_cam(self, points: Float[Array, "*n 3"]) -> Float[Array, "*n 3"]:
+        """Ground-frame points (m) -> camera frame (m): ``R^T p + origin``."""
+        return points @ self.rotation + self.origin
+
+    def matrix(self) -> Float[Array, "4 4"]:
+        """``T_ground_cam`` (4x4 homogeneous): camera-frame points -> ground frame."""
+        t = -self.rotation @ self.origin
+        top = jnp.concatenate([self.rotation, t[:, None]], axis=1)
+        return jnp.concatenate([top, jnp.array([[0.0, 0.0, 0.0, 1.0]], top.dtype)], axis=0)
+
+    def inverse_matrix(self) -> Float[Array, "4 4"]:
+        """``T_cam_ground`` (4x4): ground-frame points -> camera frame."""
+        top = jnp.concatenate([self.rotation.T, self.origin[:, None]], axis=1)
+        return jnp.concatenate([top, jnp.array([[0.0, 0.0, 0.0, 1.0]], top.dtype)], axis=0)
+
+    @property
+    def height(self) -> Float[Array, ""]:
+        """Camera height above the floor (m)."""
+        return self.plane.offset
+
+
+def _unit(v, fallback):
+    n = jnp.linalg.norm(v, axis=-1, keepdims=True)
+    ok = n > 1e-6
+    return jnp.where(ok, v / jnp.where(ok, n, 1.0), fallback), ok[..., 0]
+
+
+def ground_frame(plane: Plane) -> GroundFrame:
+    """The ground-plane frame of a floor plane given in the camera frame (pure, jit-able, vmappable).
+
+    The plane is first oriented so the camera centre is on its positive side (normal up, ``d >= 0``) and
+    renormalised. ``X_cp = normalise(e_z - (e_z . n) n)``; if the optical axis is (nearly) perpendicular to the
+    floor, ``X_cp`` is the projection of ``-e_y`` (image up) instead. ``Y_cp = n x X_cp``, ``Z_cp = n``.
+
+    Args:
+      plane: :class:`~floorjax.core.geometry.Plane` with ``normal (3,)``, ``offset ()``, camera frame.
+
+    Returns:
+      :class:`GroundFrame` (``ok`` False and an identity-like frame for a zero normal).
+    """
+    n_raw, d_raw = plane.normal, plane.offset
+    norm = jnp.linalg.norm(n_raw)
+    ok = norm > 1e-6
+    inv = jnp.where(ok, 1.0 / jnp.where(ok, norm, 1.0), 0.0)
+    n, d = n_raw * inv, d_raw * inv
+    s = jnp.where(d < 0, -1.0, 1.0)
+    n, d = n * s, d * s
+    n = jnp.where(ok, n, jnp.array([0.0, -1.0, 0.0], n.dtype))
+    ez = jnp.array([0.0, 0.0, 1.0], n.dtype)
+    up_img = jnp.array([0.0, -1.0, 0.0], n.dtype)
+    x_fb, _ = _unit(up_img - jnp.dot(up_img, n) * n, jnp.array([1.0, 0.0, 0.0], n.dtype))
+    x_axis, _ = _unit(ez - jnp.dot(ez, n) * n, x_fb)
+    y_axis = jnp.cross(n, x_axis)
+    rot = jnp.stack([x_axis, y_axis, n])
+    return GroundFrame(Plane(n, d), rot, -d * n, ok)

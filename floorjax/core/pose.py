@@ -1,7 +1,10 @@
 """Planar robot poses SE(2): ``(x, y, theta)``, metres and radians, world (map) frame.
 
 ``Pose2`` holds one array ``xyt`` of shape ``(..., 3)``; leading axes batch and broadcast, so a particle set is
-one ``Pose2`` with ``xyt (p, 3)``. ``a.compose(b)`` is ``a * b`` (b expressed in a's frame).
+one ``Pose2`` with ``xyt (p, 3)``. ``a.compose(b)`` is ``a * b`` (b expressed in a's frame); ``a.between(b)`` is
+the relative motion ``a^-1 * b`` (the one definition of an odometry increment; sequences of them and the odometry
+noise model are in :mod:`floorjax.core.odometry`). Robot frame: x forward, y left (:mod:`floorjax.core.mount`).
+``xyt`` keeps a floating dtype (float32 by default, float64 under ``jax.enable_x64`` for gradient checks).
 """
 
 from __future__ import annotations
@@ -16,10 +19,16 @@ def wrap_angle(theta):
     return (theta + jnp.pi) % (2 * jnp.pi) - jnp.pi
 
 
+def _floating(v):
+    """Array with a floating dtype: floating inputs keep theirs, others get the default float dtype."""
+    a = jnp.asarray(v)
+    return a if jnp.issubdtype(a.dtype, jnp.floating) else a.astype(jnp.result_type(float))
+
+
 class Pose2(eqx.Module):
     """SE(2) pose(s), ``xyt (..., 3)`` = x (m), y (m), theta (rad, counter-clockwise from +x)."""
 
-    xyt: Float[Array, "*b 3"] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32))
+    xyt: Float[Array, "*b 3"] = eqx.field(converter=_floating)
 
     @classmethod
     def identity(cls, batch_axes: tuple[int, ...] = ()) -> "Pose2":
@@ -27,7 +36,7 @@ class Pose2(eqx.Module):
 
     @classmethod
     def from_xyt(cls, x, y, theta) -> "Pose2":
-        x, y, theta = jnp.broadcast_arrays(jnp.asarray(x, jnp.float32), jnp.asarray(y, jnp.float32), jnp.asarray(theta, jnp.float32))
+        x, y, theta = jnp.broadcast_arrays(_floating(x), _floating(y), _floating(theta))
         return cls(jnp.stack([x, y, theta], axis=-1))
 
     @property

@@ -16,6 +16,13 @@ With up known, a plane is horizontal when its normal is within ``horizontal_tol_
 camera, e.g. tables, are "other"), above it a ceiling when large; vertical (within ``vertical_tol_deg`` of
 perpendicular) planes are walls; everything else is "other".
 
+Frames (:func:`detect_planes`) and clouds (:func:`detect_cloud_planes`, the ``floorjax planes`` pipeline: voxel
+grid, RANSAC planes, classification, each plane refined on the full-resolution points) are the two entry points.
+Pixels on a plane use the package's one tolerance, :func:`floorjax.depth.noise.on_plane`.
+
+Status (``status`` fields, bit flags of :data:`STATUS`): ``NO_FLOOR`` no plane passed the floor tests;
+``UP_ASSUMED`` no floor and no prior, so up is assumed to be the image's up (-y).
+
 Camera frame (x right, y down, z forward, metres). Every plane's unit normal points towards the camera (d >= 0).
 """
 
@@ -30,17 +37,26 @@ import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
 from floorjax.core._checks import check_array, check_range
-from floorjax.core.camera import Intrinsics, depth_to_points
+from floorjax.core.camera import Intrinsics, RGBDFrame, depth_to_points
 from floorjax.core.geometry import Plane, PointCloud
+from floorjax.core.status import OK, StatusFlags
+from floorjax.depth import noise
+from floorjax.depth import voxel as V
 from floorjax.depth.ransac import OK as RANSAC_OK
-from floorjax.depth.ransac import RansacConfig, fit_plane, usable_points
+from floorjax.depth.ransac import RansacConfig, fit_plane, refine_plane, usable_points
 from floorjax.depth.ransac import validate as validate_ransac
 
 FLOOR, CEILING, WALL, OTHER, NONE = 0, 1, 2, 3, -1
 LABEL_NAMES = {FLOOR: "floor", CEILING: "ceiling", WALL: "wall", OTHER: "other", NONE: "none"}
 
-# Classification.status
-UP_FROM_FLOOR, UP_FROM_PRIOR, UP_DEFAULT = 0, 1, 2  # how "up" was obtained
+STATUS = StatusFlags("planes", NO_FLOOR="no plane passed the floor tests",
+                     UP_ASSUMED="no floor and no prior: up assumed to be the image's up (-y)")
+NO_FLOOR, UP_ASSUMED = STATUS.NO_FLOOR, STATUS.UP_ASSUMED
+
+# Classification.up_source: how "up" was obtained (an enumeration, not a status)
+UP_FROM_FLOOR, UP_FROM_PRIOR, UP_FROM_IMAGE = 0, 1, 2
+UP_SOURCE_NAMES = {UP_FROM_FLOOR: "estimated from the floor", UP_FROM_PRIOR: "given",
+                   UP_FROM_IMAGE: "image up (no floor found)"}
 IMAGE_UP = (0.0, -1.0, 0.0)
 
 
@@ -168,9 +184,10 @@ class Classification(NamedTuple):
       up: ``(3,)`` unit up direction used (camera frame).
       floor_index: int32 index of the floor plane in the set, -1 when there is none.
       floor: the floor :class:`Plane` (zeros when none).
-      up_source: int32 UP_FROM_FLOOR (estimated), UP_FROM_PRIOR (given) or UP_DEFAULT (no floor found and no prior:
-        the image's up, -y, the paper's level-camera assumption).
+      up_source: int32 UP_FROM_FLOOR (estimated), UP_FROM_PRIOR (given) or UP_FROM_IMAGE (no floor found and no
+        prior: the image's up, -y, the paper's level-camera assumption); :data:`UP_SOURCE_NAMES` describes them.
       below_fraction: ``(m,)`` float32 share of the points more than ``below_margin`` under each plane.
+      status: int32 bit flags of :data:`STATUS` (``NO_FLOOR``, ``UP_ASSUMED``).
     """
 
     labels: Int[Array, " m"]
@@ -179,6 +196,7 @@ class Classification(NamedTuple):
     floor: Plane
     up_source: Int[Array, ""]
     below_fraction: Float[Array, " m"]
+    status: Int[Array, ""]
 
 
 def _below_fraction(planes: Plane, cloud: PointCloud, usable, margin):
@@ -216,7 +234,7 @@ def classify_planes(cloud: PointCloud, ps: PlaneSet, cfg: ClassifyConfig, *, up=
         has = jnp.any(cand)
         fi = jnp.argmax(jnp.where(cand, d, -jnp.inf)).astype(jnp.int32)
         up_vec = jnp.where(has, n[fi], image_up)
-        up_source = jnp.where(has, UP_FROM_FLOOR, UP_DEFAULT).astype(jnp.int32)
+        up_source = jnp.where(has, UP_FROM_FLOOR, UP_FROM_IMAGE).astype(jnp.int32)
         # re-check the chosen floor against the resulting up (it is horizontal by construction)
     else:
         up_vec = jnp.asarray(up, jnp.float32)
@@ -236,7 +254,8 @@ def classify_planes(cloud: PointCloud, ps: PlaneSet, cfg: ClassifyConfig, *, up=
     labels = jnp.where(idx == floor_index, FLOOR, labels)
     labels = jnp.where(ps.valid, labels, NONE)
     floor = Plane(jnp.where(has, n[jnp.maximum(fi, 0)], 0.0), jnp.where(has, d[jnp.maximum(fi, 0)], 0.0))
-    return Classification(labels, up_vec, floor_index, floor, up_source, below)
+    status = jnp.where(has, OK, NO_FLOOR) | jnp.where(up_source == UP_FROM_IMAGE, UP_ASSUMED, OK)
+    return Classification(labels, up_vec, floor_index, floor, up_source, below, status.astype(jnp.int32))
 
 
 class FloorResult(NamedTuple):
@@ -256,26 +275,174 @@ def find_floor(key, cloud: PointCloud, seg: SegmentConfig, cls: ClassifyConfig, 
     return FloorResult(ps, classify_planes(cloud, ps, cls, up=up, mask=mask))
 
 
+# ------------------------------------------------------------------------------------- refinement, clouds
+def refine_planes(planes: Plane, valid: Bool[Array, " m"], cloud: PointCloud, cfg: RansacConfig, *,
+                  iterations: int = 10) -> Plane:
+    """Each valid plane of a set refined by :func:`floorjax.depth.ransac.refine_plane` on ``cloud`` (e.g. the
+    full-resolution points of a voxelized cloud), ``iterations`` (static) TLS rounds on the points within its
+    threshold; invalid planes are returned unchanged. ``planes``: ``normal (m, 3)``, ``offset (m,)``."""
+    def one(n, d):
+        out = refine_plane(Plane(n, d), cloud, cfg, iterations=iterations)
+        return out.normal, out.offset
+
+    nn, dd = jax.vmap(one)(planes.normal, planes.offset)
+    return Plane(jnp.where(valid[:, None], nn, planes.normal), jnp.where(valid, dd, planes.offset))
+
+
+class CloudPlanes(NamedTuple):
+    """Result of :func:`detect_cloud_planes` (host side).
+
+    Fields:
+      num_points: usable points of the input cloud (int).
+      num_voxels: occupied voxels (int; ``num_points`` without a voxel grid).
+      result: :class:`FloorResult`, the planes refined on the full-resolution cloud when voxelized;
+        ``result.classes.floor`` is the floor plane, ``result.classes.floor_index >= 0`` when there is one.
+      up: ``(3,)`` float numpy, the up direction used (camera frame).
+      up_source: int, ``UP_FROM_FLOOR`` / ``UP_FROM_PRIOR`` / ``UP_FROM_IMAGE`` (:data:`UP_SOURCE_NAMES`).
+      status: int bit flags of :data:`STATUS`.
+    """
+
+    num_points: int
+    num_voxels: int
+    result: FloorResult
+    up: np.ndarray
+    up_source: int
+    status: int
+
+
+def cloud_segment_config(*, distance=0.02, num_hypotheses=1000, max_planes=6, min_inliers=100,
+                         range_aware=True) -> SegmentConfig:
+    """The :class:`SegmentConfig` of ``floorjax planes`` (range-aware RANSAC threshold by default)."""
+    rcfg = RansacConfig(distance=distance, num_hypotheses=num_hypotheses, range_aware=range_aware)
+    return SegmentConfig(rcfg, max_planes=max_planes, min_inliers=min_inliers)
+
+
+_voxel_jit = jax.jit(V.voxel_down_sample)
+_find_floor_jit = jax.jit(find_floor)
+_refine_jit = jax.jit(refine_planes, static_argnames="iterations")
+
+
+def detect_cloud_planes(key, cloud: PointCloud, seg: SegmentConfig | None = None, cls: ClassifyConfig | None = None,
+                        *, voxel: float = 0.03, up=None, refine_iterations: int = 10,
+                        capacity: int | None = None) -> CloudPlanes:
+    """The planes of a cloud the way ``floorjax planes`` finds them (seed 001 sections 2.1-2.2): voxel grid
+    (``voxel`` metres, 0 = off; Open3D's grid), up to ``seg.max_planes`` RANSAC planes and their classification
+    (:func:`find_floor`, relative to the prior ``up`` when given), then, with a voxel grid, each plane refined by
+    ``refine_iterations`` TLS rounds on its full-resolution points (:func:`refine_planes`: a fixed point; the
+    voxel centroids weight the far, noisy floor more than the pixels do).
+
+    Host-side driver (the voxel count sets the working capacity); its stages are jitted once per shape.
+
+    Args:
+      key: PRNG key of the RANSAC samples.
+      cloud: ``(n,)``-capacity cloud (metres, camera frame).
+      seg: default :func:`cloud_segment_config` (range-aware RANSAC). cls: default :class:`ClassifyConfig`.
+      voxel: leaf size in metres (>= 0).
+      up: optional ``(3,)`` up prior (:func:`up_from_gravity`, :func:`up_from_pitch`).
+      refine_iterations: static TLS rounds per plane.
+      capacity: the voxel cloud is cut to this many rows (default ``num_voxels`` rounded up to a multiple of
+        4096, :func:`floorjax.depth.voxel.round_capacity`); a fixed value lets several inputs share one
+        compilation. ValueError when the voxels do not fit.
+
+    Returns:
+      :class:`CloudPlanes`.
+    """
+    seg = cloud_segment_config() if seg is None else seg
+    cls = ClassifyConfig() if cls is None else cls
+    check_cloud(cloud)
+    validate(seg, cls)
+    if not (np.isfinite(voxel) and voxel >= 0):
+        raise ValueError(f"voxel: expected a finite number of metres >= 0, got {voxel}")
+    n_valid = int(np.asarray(usable_points(cloud)).sum())
+    work = cloud
+    if voxel > 0:
+        grid = _voxel_jit(cloud, V.VoxelConfig(voxel))
+        n_vox = int(grid.num_voxels)
+        cap = capacity if capacity is not None else V.round_capacity(n_vox)
+        if n_vox > cap:
+            raise ValueError(f"capacity: {n_vox} voxels do not fit in {cap}")
+        work = V.shrink(grid.cloud, min(cap, grid.cloud.capacity))
+    else:
+        n_vox = n_valid
+    ps, cl = _find_floor_jit(key, work, seg, cls, up=up)
+    if voxel > 0:  # refine each plane on its full-resolution points
+        planes = _refine_jit(ps.planes, ps.valid, cloud, seg.ransac, iterations=refine_iterations)
+        ps = ps._replace(planes=planes)
+        fi = jnp.maximum(cl.floor_index, 0)
+        has = cl.floor_index >= 0
+        cl = cl._replace(floor=Plane(jnp.where(has, planes.normal[fi], 0.0), jnp.where(has, planes.offset[fi], 0.0)))
+    return CloudPlanes(n_valid, n_vox, FloorResult(ps, cl), np.asarray(cl.up, np.float64), int(cl.up_source),
+                       int(cl.status))
+
+
+# ------------------------------------------------------------------------------------------------- frames
+class Walls(NamedTuple):
+    """Wall planes of a frame (e.g. for the colour ROI): planes ``normal (m, 3)``, ``offset (m,)`` and
+    ``valid (m,)``; m may be 0."""
+
+    planes: Plane
+    valid: Bool[Array, " m"]
+
+    @classmethod
+    def none(cls) -> "Walls":
+        return cls(Plane(jnp.zeros((0, 3), jnp.float32), jnp.zeros((0,), jnp.float32)), jnp.zeros((0,), bool))
+
+    @classmethod
+    def from_coefficients(cls, abcd, valid=None) -> "Walls":
+        abcd = jnp.asarray(abcd, jnp.float32).reshape(-1, 4)
+        v = jnp.ones((abcd.shape[0],), bool) if valid is None else jnp.asarray(valid, bool)
+        return cls(Plane.from_coefficients(abcd), v)
+
+
+class FramePlanes(NamedTuple):
+    """Result of :func:`detect_planes`: floor plane (camera frame); floor_ok ``()`` bool; walls :class:`Walls`
+    (the vertical planes found); status ``()`` int32 bit flags of :data:`STATUS`."""
+
+    floor: Plane
+    floor_ok: Bool[Array, ""]
+    walls: Walls
+    status: Int[Array, ""]
+
+
+FRAME_REFINE = RansacConfig(distance=0.03, noise_sigmas=3.0, range_aware=True)
+"""Refinement of a frame's floor on every pixel (:func:`detect_planes`): 3 cm + 3 sigma of the depth noise."""
+
+
+def detect_planes(key, frame: RGBDFrame, *, stride: int = 4, max_planes: int = 10, min_inliers: int = 150,
+                  refine: bool = True) -> FramePlanes:
+    """Floor and wall planes of an RGB-D frame: RANSAC + classification (:func:`find_floor`) on every
+    ``stride``-th pixel's point (static), then the floor refined by 3 TLS rounds on every pixel within
+    :data:`FRAME_REFINE`'s tolerance (:func:`floorjax.depth.ransac.refine_plane`; RANSAC on a subsampled cloud
+    can sit a few centimetres off a small floor). Pure; wrap in ``jax.jit``."""
+    xyz, valid = depth_to_points(frame.depth, frame.intrinsics)
+    cloud = PointCloud(xyz[::stride, ::stride].reshape(-1, 3), valid[::stride, ::stride].reshape(-1))
+    res = find_floor(key, cloud, SegmentConfig(max_planes=max_planes, min_inliers=min_inliers), ClassifyConfig())
+    floor = res.classes.floor
+    ok = res.classes.floor_index >= 0
+    if refine:
+        floor = refine_plane(floor, PointCloud(xyz.reshape(-1, 3), valid.reshape(-1)), FRAME_REFINE, iterations=3)
+    walls = Walls(res.planes.planes, res.planes.valid & (res.classes.labels == WALL))
+    ok = ok & floor.is_valid()
+    status = (res.classes.status | jnp.where(ok, OK, NO_FLOOR)).astype(jnp.int32)
+    return FramePlanes(floor, ok, walls, status)
+
+
 # -------------------------------------------------------------------------------------------------- floor mask
 def floor_mask(depth: Float[Array, "h w"], intr: Intrinsics, plane: Plane, *, distance=0.02,
-               noise_coeff=4.3e-3) -> Bool[Array, "h w"]:
-    """Pixels of a depth image whose 3-D point lies on ``plane``.
+               num_sigmas=3.0) -> Bool[Array, "h w"]:
+    """Pixels of a depth image whose 3-D point lies on ``plane``: :func:`floorjax.depth.noise.on_plane` with base
+    ``distance`` (metres) and ``num_sigmas`` (default 3) of the Kinect distance noise ``1.425e-3 z |n . p|``,
+    so far floor is not lost to noise. Pixels without depth and an invalid plane give False.
 
-    A pixel is floor when ``|n . p + d| <= distance + noise_coeff * z^2 * |n . (x/z, y/z, 1)|``: the second term is
-    3 sigma of the Kinect depth noise (sigma_z = 1.425e-3 z^2, Khoshelham & Elberink 2012) projected on the plane
-    normal, so far floor is not lost to noise. Pixels without depth and an invalid plane give False.
+    This is the depth-labelled floor of the paper's protocol; where a method trains on the same rule, an
+    independent truth is preferable (see :mod:`floorjax.depth.noise`).
 
     Args:
       depth: ``(h, w)`` metres, NaN / <= 0 = no reading. intr: the camera. plane: camera-frame plane.
-      distance: base tolerance (metres). noise_coeff: metres^-1 (0 = a constant band).
+      distance: base tolerance (metres). num_sigmas: sigmas of the depth noise added (0 = a constant band).
     """
     xyz, valid = depth_to_points(depth, intr)
-    z = jnp.where(valid, depth, 0.0)
-    dist = jnp.abs(xyz @ plane.normal + plane.offset)
-    safe_z = jnp.where(valid, z, 1.0)
-    ray_dot = jnp.abs(xyz @ plane.normal) / safe_z
-    tol = jnp.asarray(distance, jnp.float32) + jnp.asarray(noise_coeff, jnp.float32) * z * z * ray_dot
-    return valid & plane.is_valid() & (dist <= tol)
+    return noise.on_plane(xyz, valid, plane, distance, num_sigmas)
 
 
 def plane_angle_offset(a: Plane, b: Plane, point=None):

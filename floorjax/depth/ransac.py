@@ -10,9 +10,12 @@ refinement is kept only when it does not worsen the score.
 Planes are ``n . p + d = 0`` with a unit normal oriented towards the origin (the sensor in the camera frame),
 i.e. ``d >= 0``. Distances and the threshold are metres.
 
-Status codes (``PlaneFit.status``, int32): ``OK`` 0, ``TOO_FEW_POINTS`` 1 (< 3 usable points),
-``DEGENERATE`` 2 (every sample was near-collinear). When the status is not OK the plane is all zeros
+Status (``PlaneFit.status``, int32 bit flags of :data:`STATUS`, :mod:`floorjax.core.status`): ``OK`` 0,
+``TOO_FEW_POINTS`` (< 3 usable points), ``DEGENERATE`` (every sample was near-collinear; set alone, as fewer
+than 3 points make every sample degenerate too). When the status is not OK the plane is all zeros
 (``Plane.is_valid`` False), there are no inliers, and nothing is NaN.
+
+Inlier tests use the package's one "on a plane" tolerance, :func:`floorjax.depth.noise.plane_tolerance`.
 """
 
 from __future__ import annotations
@@ -25,11 +28,14 @@ import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
 from floorjax.core._checks import check_array, check_range
+from floorjax.core.chunks import chunk_for_budget, chunked_map
 from floorjax.core.geometry import Plane, PointCloud, fit_plane_lstsq
+from floorjax.core.status import OK, StatusFlags
+from floorjax.depth import noise
 
-OK, TOO_FEW_POINTS, DEGENERATE = 0, 1, 2
-STATUS_MESSAGES = {OK: "ok", TOO_FEW_POINTS: "no plane: fewer than 3 usable points",
-                   DEGENERATE: "no plane: every minimal sample was degenerate (collinear points)"}
+STATUS = StatusFlags("ransac", TOO_FEW_POINTS="no plane: fewer than 3 usable points",
+                     DEGENERATE="no plane: every minimal sample was degenerate (collinear points)")
+TOO_FEW_POINTS, DEGENERATE = STATUS.TOO_FEW_POINTS, STATUS.DEGENERATE
 
 
 def _f32(v):
@@ -41,22 +47,24 @@ class RansacConfig(eqx.Module):
 
     Fields:
       distance: inlier threshold ``t`` (metres), array leaf.
-      noise_coeff: ``k`` (1/m) of the range-aware threshold, array leaf; used only when ``range_aware``.
+      noise_sigmas: sigmas of the Kinect distance noise added to ``t`` by the range-aware threshold
+        (:func:`floorjax.depth.noise.plane_tolerance`), array leaf; used only when ``range_aware``.
       min_sine: a sample is degenerate when the sine of its angle at the first point is below this, array leaf.
       num_hypotheses: ``K`` minimal samples (static).
-      chunk: hypotheses scored together (static); None = as many as keep ``chunk * n <= 2**21`` distances.
+      chunk: hypotheses scored together (static, :func:`floorjax.core.chunks.chunked_map`); None = as many as
+        keep ``chunk * n`` near ``2**18`` distances (:func:`floorjax.core.chunks.chunk_for_budget`).
       refine_iterations: least-squares refinement rounds of the best hypothesis (static).
       select: ``"msac"`` (lowest truncated-quadratic cost, default) or ``"count"`` (most inliers, like PCL and
         Open3D; ties go to the lowest sample index) (static).
       range_aware: False (default): a point is an inlier when ``|d| <= t`` (PCL, Open3D). True: when
-        ``|d| <= t + k z^2 |n . (x/z, y/z, 1)|`` = ``t + k z |n . p|``, i.e. the threshold grows with the depth
-        noise of a structured-light sensor (sigma_z = 1.425e-3 z^2 for the Kinect, Khoshelham & Elberink 2012)
-        projected on the plane normal. On Kinect clouds this keeps a far wall, which depth quantisation splits into
-        slabs ~7 cm apart at 5 m, one plane instead of five (static).
+        ``|d| <=`` :func:`floorjax.depth.noise.plane_tolerance` ``(p, n, t, noise_sigmas)`` = ``t + noise_sigmas
+        * 1.425e-3 z |n . p|``, i.e. the threshold grows with the depth noise of a structured-light sensor
+        projected on the plane normal. On Kinect clouds this keeps a far wall, which depth quantisation splits
+        into slabs ~7 cm apart at 5 m, one plane instead of five (static).
     """
 
     distance: Float[Array, ""] = eqx.field(converter=_f32, default=0.02)
-    noise_coeff: Float[Array, ""] = eqx.field(converter=_f32, default=1.425e-3)
+    noise_sigmas: Float[Array, ""] = eqx.field(converter=_f32, default=1.0)
     min_sine: Float[Array, ""] = eqx.field(converter=_f32, default=1e-3)
     num_hypotheses: int = eqx.field(static=True, default=1000)
     chunk: int | None = eqx.field(static=True, default=None)
@@ -77,6 +85,7 @@ def validate(cfg: RansacConfig) -> RansacConfig:
         raise ValueError(f"select: expected 'msac' or 'count', got {cfg.select!r}")
     check_range("distance", cfg.distance, 0.0, None, lo_open=True)
     check_range("min_sine", cfg.min_sine, 0.0, 1.0)
+    check_range("noise_sigmas", cfg.noise_sigmas, 0.0, None)
     return cfg
 
 
@@ -92,7 +101,7 @@ class PlaneFit(NamedTuple):
       num_points: int32 usable points (valid, finite, inside the mask).
       num_good_hypotheses: int32 non-degenerate samples.
       best_hypothesis: int32 index of the winning sample (before refinement).
-      status: int32 status code (module docstring).
+      status: int32 bit flags of :data:`STATUS` (module docstring).
     """
 
     plane: Plane
@@ -147,33 +156,25 @@ def planes_from_samples(triples: Float[Array, "k 3 3"], min_sine) -> tuple[Float
     return jnp.where(ok[:, None], coeffs, 0.0), ok
 
 
-def _auto_chunk(k: int, n: int, chunk: int | None) -> int:
-    if chunk is not None:
-        return max(1, min(chunk, k))
-    return max(1, min(k, max(8, (1 << 18) // max(n, 1))))
-
-
 def score_planes(coeffs: Float[Array, "k 4"], xyz: Float[Array, "n 3"], usable: Bool[Array, " n"], distance,
                  *, chunk: int | None = None, counts: bool = True, msac: bool = True, noise_coeff=None):
     """Inlier counts ``(k,)`` int32 and MSAC costs ``(k,)`` float32 (m^2) of ``k`` planes over the usable points.
 
     Args:
       coeffs: ``(k, 4)`` planes (unit normals). xyz: ``(n, 3)``. usable: ``(n,)`` bool. distance: threshold (m).
-      chunk: hypotheses per chunk (static; default keeps ``chunk * n`` near 2^18, at least 8).
+      chunk: hypotheses per chunk (static; default :func:`floorjax.core.chunks.chunk_for_budget`: ``chunk * n``
+        near 2^18, at least 8).
       counts, msac: which scores to compute (static; each is one fused pass, the other is returned as None).
       noise_coeff: None (fixed threshold) or ``k`` of the range-aware threshold (``RansacConfig.range_aware``);
         then residuals are normalised by each point's threshold ``T_i``: cost ``t^2 sum min(d_i^2 / T_i^2, 1)``.
 
     Each chunk of hypotheses is one fused elementwise pass over the points laid out as ``(3, n)`` rows
-    (``lax.map`` over chunks, so memory stays ``O(chunk * n)`` without materialising distances). A point is an
+    (:func:`floorjax.core.chunks.chunked_map`, so memory stays ``O(chunk * n)``). A point is an
     inlier when ``d^2 <= t^2``; the MSAC cost is ``sum_usable min(d^2, t^2)`` (unusable points are counted as
     outliers inside the pass, a constant subtracted afterwards, which costs less than a weight).
     """
-    k = coeffs.shape[0]
     n = xyz.shape[0]
-    c = _auto_chunk(k, n, chunk)
-    pad = (-k) % c
-    cpad = jnp.concatenate([coeffs, jnp.zeros((pad, 4), coeffs.dtype)], axis=0).reshape(-1, c, 4)
+    c = chunk_for_budget(n) if chunk is None else chunk
     xt = jnp.where(usable[:, None], xyz, 0.0).T  # (3, n)
     t = jnp.asarray(distance, jnp.float32)
     t2 = t * t
@@ -193,7 +194,7 @@ def score_planes(coeffs: Float[Array, "k 4"], xyz: Float[Array, "n 3"], usable: 
             d2, tt2 = d2_t2(h)
             return jnp.sum((usable & (d2 <= tt2)).astype(jnp.int32), axis=1)
 
-        out_cnt = jax.lax.map(one_cnt, cpad).reshape(-1)[:k]
+        out_cnt = chunked_map(one_cnt, coeffs, c)
     if msac:
         def one(h):
             d2, tt2 = d2_t2(h)
@@ -201,19 +202,18 @@ def score_planes(coeffs: Float[Array, "k 4"], xyz: Float[Array, "n 3"], usable: 
                 d2 = d2 * (t2 / tt2)
             return jnp.sum(jnp.where(usable & (d2 <= t2), d2, t2), axis=1)
 
-        cost = jax.lax.map(one, cpad).reshape(-1)[:k] - n_out * t2
+        cost = chunked_map(one, coeffs, c) - n_out * t2
         out_cost = jnp.maximum(cost, 0.0)
     return out_cnt, out_cost
 
 
 def point_thresholds(plane: Plane, xyz, cfg: RansacConfig):
-    """Per-point inlier thresholds ``(n,)`` (metres) of ``plane``: ``t``, or ``t + k z |n . p|`` when range-aware."""
+    """Per-point inlier thresholds ``(n,)`` (metres) of ``plane``: ``t``, or, when range-aware,
+    :func:`floorjax.depth.noise.plane_tolerance` with base ``t`` and ``cfg.noise_sigmas``."""
     t = jnp.asarray(cfg.distance, jnp.float32)
     if not cfg.range_aware:
         return jnp.broadcast_to(t, xyz.shape[:1])
-    n = plane.normal
-    sp = xyz[:, 0] * n[0] + xyz[:, 1] * n[1] + xyz[:, 2] * n[2]
-    return t + cfg.noise_coeff * xyz[:, 2] * jnp.abs(sp)
+    return noise.plane_tolerance(xyz, plane.normal, t, cfg.noise_sigmas)
 
 
 def plane_inliers(plane: Plane, cloud: PointCloud, cfg: RansacConfig, *, mask=None) -> Bool[Array, " n"]:
@@ -255,7 +255,7 @@ def fit_plane_from_hypotheses(coeffs: Float[Array, "k 4"], good: Bool[Array, " k
     xyz = jnp.where(usable[:, None], xyz, 0.0)
     t = cfg.distance
     num_points = jnp.sum(usable.astype(jnp.int32))
-    k = cfg.noise_coeff if cfg.range_aware else None
+    k = cfg.noise_sigmas * noise.KINECT_SIGMA_COEFF if cfg.range_aware else None
     if cfg.select == "count":  # most inliers, lowest index on ties (PCL / Open3D)
         cnt, _ = score_planes(coeffs, xyz, usable, t, chunk=cfg.chunk, counts=True, msac=False, noise_coeff=k)
         best = jnp.argmax(jnp.where(good, cnt, -1)).astype(jnp.int32)

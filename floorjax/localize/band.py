@@ -31,18 +31,25 @@ from jaxtyping import Array, Bool, Float, Int, Key
 
 from floorjax.core._checks import check_array, check_range
 from floorjax.core.geometry import Plane, PointCloud
+from floorjax.core.mount import GroundFrame
+from floorjax.core.status import OK, StatusFlags
 from floorjax.depth import ransac
-from floorjax.localize.floorcal import GroundFrame
 
-STATUS_OK = 0
-STATUS_FEW_BAND_POINTS = 1  #: fewer than ``min_points`` in the band: calibrated plane used
-STATUS_NO_HYPOTHESIS = 2  #: no admissible hypothesis (or RANSAC failed): calibrated plane used
+#: status bit flags of ``BandResult.status`` (at most one is set: too few band points skip the hypothesis check)
+STATUS = StatusFlags(
+    "band",
+    FEW_BAND_POINTS="fewer than min_points in the band: calibrated plane used",
+    NO_HYPOTHESIS="no admissible hypothesis (or RANSAC failed): calibrated plane used",
+)
+STATUS_OK = OK
+STATUS_FEW_BAND_POINTS = STATUS.FEW_BAND_POINTS
+STATUS_NO_HYPOTHESIS = STATUS.NO_HYPOTHESIS
 
 _f32 = lambda v: jnp.asarray(v, jnp.float32)  # noqa: E731
 
 
 def _default_ransac() -> ransac.RansacConfig:
-    return ransac.RansacConfig(distance=0.02, noise_coeff=0.005, num_hypotheses=128, range_aware=True)
+    return ransac.RansacConfig(distance=0.02, noise_sigmas=3.5, num_hypotheses=128, range_aware=True)
 
 
 class BandConfig(eqx.Module):
@@ -85,7 +92,7 @@ class BandResult(NamedTuple):
       floor: ``(n,)`` bool, inliers of ``plane`` (range-aware threshold) among all valid points.
       num_band, num_floor: int32 counts.
       tilt_deg: angle between ``plane`` and the calibrated plane (degrees).
-      status: int32 ``STATUS_*``.
+      status: int32 bit flags of :data:`STATUS` (``STATUS_*``).
     """
 
     plane: Plane
@@ -119,7 +126,7 @@ def true_ground_plane(key: Key, cloud: PointCloud, calib: GroundFrame, cfg: Band
       key: PRNG key (hypothesis sampling).
       cloud: :class:`~floorjax.core.geometry.PointCloud` ``xyz (n, 3)`` camera frame (m), ``valid (n,)``; an
         organised frame's ``to_cloud()`` keeps the pixel order, so the masks reshape to ``(h, w)``.
-      calib: the calibrated :class:`~floorjax.localize.floorcal.GroundFrame`.
+      calib: the calibrated :class:`~floorjax.core.mount.GroundFrame`.
       cfg: :class:`BandConfig`.
 
     Returns:

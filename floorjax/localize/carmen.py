@@ -3,8 +3,9 @@
 The protocol of issue 6: the map is built at 0.05 m from the scans at their SLAM-corrected poses; the
 ground-edge observation of each scan is the set of laser end points within +-28.5 degrees of the heading and
 0.6-3.5 m range (what a tilted RGB-D camera would see as the floor/wall boundary), at most 64 points; odometry is
-the relative motion between consecutive corrected poses corrupted by the odometry motion model (see
-:func:`noisy_odometry`), seeded. Laser and robot frames coincide (CARMEN's FLASER pose is the laser pose).
+the relative motion between consecutive corrected poses corrupted by the odometry motion model
+(:func:`floorjax.core.odometry.noisy_odometry`, alphas :data:`ODOM_ALPHAS`, a PRNG key from the caller). Laser and
+robot frames coincide (CARMEN's FLASER pose is the laser pose).
 
 Index convention: ``odom[t]`` is the motion from scan ``t - 1`` to scan ``t`` (``odom[0] = 0``), so a filter
 initialised at the pose of scan ``K`` runs ``step(odom[K] := 0, edges[K])``, ``step(odom[K+1], edges[K+1])``...
@@ -15,18 +16,20 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import cv2
+import jax
 import jax.numpy as jnp
 import numpy as np
 
-from floorjax.core._checks import check_array
 from floorjax.core.occupancy import FREE, OCCUPIED, UNKNOWN, OccupancyMap
+from floorjax.core.odometry import noisy_odometry
+from floorjax.core.pose import Pose2
 from floorjax.localize.edges import EdgePoints
 
 EDGE_HALF_FOV = np.deg2rad(28.5)  #: radians, half the camera's horizontal field of view
 EDGE_MIN_RANGE = 0.6  #: metres
 EDGE_MAX_RANGE = 3.5  #: metres
 EDGE_CAPACITY = 64
-ODOM_ALPHAS = (0.05, 0.05, 0.05, 0.05)  #: default odometry noise (standard-deviation factors a1..a4)
+ODOM_ALPHAS = (0.05, 0.05, 0.05, 0.05)  #: default odometry noise ``(a1..a4)`` of :mod:`floorjax.core.odometry`
 
 
 def _wrap(a):
@@ -107,44 +110,7 @@ def scan_edges(
     return EdgePoints(jnp.asarray(xy), jnp.asarray(valid))
 
 
-def relative_motion(poses) -> np.ndarray:
-    """``(T, 3)`` motion ``poses[t-1]^-1 * poses[t]`` in the previous robot frame; row 0 is zero."""
-    p = np.asarray(poses, np.float64)
-    check_array("poses", p, ndim=2)
-    if p.shape[1] != 3:
-        raise ValueError(f"poses: expected shape (T, 3), got {p.shape}")
-    d = p[1:, :2] - p[:-1, :2]
-    c, s = np.cos(p[:-1, 2]), np.sin(p[:-1, 2])
-    out = np.zeros_like(p)
-    out[1:, 0] = c * d[:, 0] + s * d[:, 1]
-    out[1:, 1] = -s * d[:, 0] + c * d[:, 1]
-    out[1:, 2] = _wrap(p[1:, 2] - p[:-1, 2])
-    return out
-
-
-def noisy_odometry(poses, alphas=ODOM_ALPHAS, seed: int = 0) -> np.ndarray:
-    """Simulated odometry: the true relative motion corrupted by the odometry motion model.
-
-    Each motion is decomposed into ``rot1, trans, rot2`` and perturbed with zero-mean Gaussian noise of standard
-    deviations ``a1 |rot1| + a2 trans``, ``a3 trans + a4 (|rot1| + |rot2|)``, ``a1 |rot2| + a2 trans`` (the
-    alphas of Thrun et al.'s model read as standard deviations), drawn from ``numpy.random.default_rng(seed)``.
-
-    Returns:
-      ``(T, 3)`` float32 noisy ``(dx, dy, dtheta)``; row 0 is zero.
-    """
-    u = relative_motion(poses)
-    a1, a2, a3, a4 = (float(a) for a in alphas)
-    rng = np.random.default_rng(seed)
-    trans = np.hypot(u[:, 0], u[:, 1])
-    rot1 = np.where(trans > 1e-4, np.arctan2(u[:, 1], u[:, 0]), 0.0)
-    rot2 = _wrap(u[:, 2] - rot1)
-    n = rng.standard_normal((len(u), 3))
-    r1 = rot1 + (a1 * np.abs(rot1) + a2 * trans) * n[:, 0]
-    tr = trans + (a3 * trans + a4 * (np.abs(rot1) + np.abs(rot2))) * n[:, 1]
-    r2 = rot2 + (a1 * np.abs(rot2) + a2 * trans) * n[:, 2]
-    out = np.stack([tr * np.cos(r1), tr * np.sin(r1), _wrap(r1 + r2)], -1)
-    out[0] = 0.0
-    return out.astype(np.float32)
+_noisy_odometry_jit = jax.jit(noisy_odometry)
 
 
 class TrackErrors(NamedTuple):
@@ -212,10 +178,17 @@ class CarmenSequence(NamedTuple):
         return self._replace(timestamps=None)
 
 
-def prepare(log, *, omap: OccupancyMap | None = None, resolution: float = 0.05, odom_alphas=ODOM_ALPHAS,
-            odom_seed: int = 0) -> CarmenSequence:
-    """Map (built from the log unless given), distance field, edge observations and seeded noisy odometry."""
-    from floorjax.localize.distance_field import distance_field
+def prepare(log, *, odom_key, omap: OccupancyMap | None = None, resolution: float = 0.05,
+            odom_alphas=ODOM_ALPHAS) -> CarmenSequence:
+    """Map (built from the log unless given), distance field, edge observations and simulated odometry.
+
+    Args:
+      log: :class:`floorjax.io.CarmenLog`.
+      odom_key: PRNG key of the odometry noise (:func:`floorjax.core.odometry.noisy_odometry` on the corrected
+        poses, ``odom_alphas``).
+      omap: the map (default :func:`build_map` at ``resolution``).
+    """
+    from floorjax.localize.distance_field import DistanceField
 
     if omap is None:
         omap = build_map(log, resolution)
@@ -224,9 +197,10 @@ def prepare(log, *, omap: OccupancyMap | None = None, resolution: float = 0.05, 
         ts = np.arange(len(ts), dtype=np.float64)
     return CarmenSequence(
         omap=omap,
-        field=distance_field(omap),
+        field=DistanceField.from_map(omap),
         edges=scan_edges(log),
-        odom=jnp.asarray(noisy_odometry(log.poses, odom_alphas, odom_seed)),
+        odom=_noisy_odometry_jit(odom_key, Pose2(jnp.asarray(log.poses, jnp.float32)),
+                                 jnp.asarray(odom_alphas, jnp.float32)).increments.xyt,
         truth=jnp.asarray(log.poses, jnp.float32),
         timestamps=ts,
     )
@@ -243,8 +217,6 @@ def localize_window(key, start, seq: CarmenSequence, cfg, *, num_particles: int,
     Returns:
       ``(final PFState, PFInfo stacked over num_updates)``.
     """
-    import jax
-
     from floorjax.localize import particle_filter as pf
 
     if init not in INIT_MODES:

@@ -1,8 +1,8 @@
 """Distance field of an occupancy map and its bilinear lookup (the ``D(.)`` of eq. 2 in paper 002).
 
-Built once on the host: ``cv2.distanceTransform`` (L2, exact mask) of the non-occupied cells gives, for every
-cell centre, the Euclidean distance (metres) to the centre of the nearest occupied cell; occupied cells are 0 and
-unknown cells count as not occupied. Values are capped at ``max_distance``.
+Built once on the host (:meth:`DistanceField.from_map`): ``cv2.distanceTransform`` (L2, exact mask) of the
+non-occupied cells gives, for every cell centre, the Euclidean distance (metres) to the centre of the nearest
+occupied cell; occupied cells are 0 and unknown cells count as not occupied. Values are capped at ``max_distance``.
 
 Lookup (traced, differentiable in the query point, hence in the pose): world point ``(x, y)`` -> continuous cell
 coordinates ``u = (x - ox) / res - 0.5``, ``v = (y - oy) / res - 0.5`` (integers at cell centres, matching
@@ -22,6 +22,7 @@ from jaxtyping import Array, Bool, Float
 
 from floorjax.core._checks import check_array, check_range
 from floorjax.core.occupancy import OCCUPIED, OccupancyMap
+from floorjax.core.pose import Pose2
 
 _PATCH_DIMS = jax.lax.GatherDimensionNumbers(offset_dims=(1, 2), collapsed_slice_dims=(), start_index_map=(0, 1))
 
@@ -47,46 +48,47 @@ class DistanceField(eqx.Module):
     def shape(self) -> tuple[int, int]:
         return tuple(self.distance.shape)
 
+    @classmethod
+    def from_map(cls, omap: OccupancyMap, *, max_distance: float | None = None) -> "DistanceField":
+        """Host-side: the distance field of an occupancy map (``cv2.distanceTransform``, run once).
 
-def distance_field(omap: OccupancyMap, *, max_distance: float | None = None) -> DistanceField:
-    """Host-side: the :class:`DistanceField` of an occupancy map (``cv2.distanceTransform``, run once).
+        Args:
+          omap: the map (``grid`` 1 occupied / 0 free / -1 unknown), at least 2x2 cells.
+          max_distance: cap in metres; default the largest distance in the map (the map diagonal when the map has
+            no occupied cell). Off-map points cost this value.
 
-    Args:
-      omap: the map (``grid`` 1 occupied / 0 free / -1 unknown), at least 2x2 cells.
-      max_distance: cap in metres; default the largest distance in the map (the map diagonal when the map has
-        no occupied cell). Off-map points cost this value.
-
-    Returns:
-      :class:`DistanceField` (same grid, resolution and origin as ``omap``).
-    """
-    grid = np.asarray(omap.grid)
-    check_array("omap.grid", grid, ndim=2)
-    h, w = grid.shape
-    if h < 2 or w < 2:
-        raise ValueError(f"omap.grid: expected at least 2x2 cells, got {grid.shape}")
-    res = float(omap.resolution)
-    check_range("omap.resolution", res, 0.0, lo_open=True)
-    if abs(float(np.asarray(omap.origin)[2])) > 1e-9:
-        raise ValueError(f"omap.origin: expected theta 0 (map_server maps are axis aligned), got {float(omap.origin[2])}")
-    occ = grid == OCCUPIED
-    has_occ = bool(occ.any())
-    if has_occ:
-        d = cv2.distanceTransform((~occ).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE).astype(np.float32)
-        d *= np.float32(res)
-        default_cap = float(d.max())
-    else:
-        default_cap = float(np.hypot(h, w) * res)
-        d = np.full((h, w), default_cap, np.float32)
-    cap = default_cap if max_distance is None else float(max_distance)
-    check_range("max_distance", cap, 0.0, lo_open=True)
-    d = np.minimum(d, np.float32(cap))
-    return DistanceField(
-        distance=jnp.asarray(d),
-        resolution=jnp.asarray(res, jnp.float32),
-        origin=jnp.asarray(np.asarray(omap.origin)[:2], jnp.float32),
-        max_distance=jnp.asarray(cap, jnp.float32),
-        has_occupied=jnp.asarray(has_occ),
-    )
+        Returns:
+          :class:`DistanceField` (same grid, resolution and origin as ``omap``).
+        """
+        grid = np.asarray(omap.grid)
+        check_array("omap.grid", grid, ndim=2)
+        h, w = grid.shape
+        if h < 2 or w < 2:
+            raise ValueError(f"omap.grid: expected at least 2x2 cells, got {grid.shape}")
+        res = float(omap.resolution)
+        check_range("omap.resolution", res, 0.0, lo_open=True)
+        if abs(float(np.asarray(omap.origin)[2])) > 1e-9:
+            raise ValueError("omap.origin: expected theta 0 (map_server maps are axis aligned), "
+                             f"got {float(omap.origin[2])}")
+        occ = grid == OCCUPIED
+        has_occ = bool(occ.any())
+        if has_occ:
+            d = cv2.distanceTransform((~occ).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE).astype(np.float32)
+            d *= np.float32(res)
+            default_cap = float(d.max())
+        else:
+            default_cap = float(np.hypot(h, w) * res)
+            d = np.full((h, w), default_cap, np.float32)
+        cap = default_cap if max_distance is None else float(max_distance)
+        check_range("max_distance", cap, 0.0, lo_open=True)
+        d = np.minimum(d, np.float32(cap))
+        return cls(
+            distance=jnp.asarray(d),
+            resolution=jnp.asarray(res, jnp.float32),
+            origin=jnp.asarray(np.asarray(omap.origin)[:2], jnp.float32),
+            max_distance=jnp.asarray(cap, jnp.float32),
+            has_occupied=jnp.asarray(has_occ),
+        )
 
 
 def lookup(field: DistanceField, xy: Float[Array, "*n 2"]) -> Float[Array, "*n"]:
@@ -114,17 +116,10 @@ def lookup(field: DistanceField, xy: Float[Array, "*n 2"]) -> Float[Array, "*n"]
     return jnp.where(inside, val, field.max_distance)
 
 
-def transform_points(poses: Float[Array, "*p 3"], xy: Float[Array, "e 2"]) -> Float[Array, "*p e 2"]:
-    """Robot-frame points ``xy (e, 2)`` seen from every pose ``(*p, 3)`` -> world ``(*p, e, 2)``."""
-    c = jnp.cos(poses[..., 2:3])
-    s = jnp.sin(poses[..., 2:3])
-    px, py = xy[:, 0], xy[:, 1]
-    return jnp.stack([c * px - s * py + poses[..., 0:1], s * px + c * py + poses[..., 1:2]], axis=-1)
-
-
 def point_distances(field: DistanceField, poses: Float[Array, "*p 3"], xy: Float[Array, "e 2"]) -> Float[Array, "*p e"]:
-    """``D(P_i^{pose})`` for every pose and point (metres): the per-point terms of eq. 2 (paper 002)."""
-    return lookup(field, transform_points(poses, xy))
+    """``D(P_i^{pose})`` for every pose and point (metres): the per-point terms of eq. 2 (paper 002); robot-frame
+    points ``xy (e, 2)`` go to the world through :meth:`floorjax.core.pose.Pose2.apply_many`."""
+    return lookup(field, Pose2(poses).apply_many(xy))
 
 
 def edge_cost(field: DistanceField, pose: Float[Array, "3"], xy: Float[Array, "e 2"], valid: Bool[Array, " e"]) -> Float[Array, ""]:

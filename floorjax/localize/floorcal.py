@@ -11,14 +11,9 @@ Plane conventions (:class:`~floorjax.core.geometry.Plane`, camera frame x right,
 calibrated floor ``n . p + d = 0`` has its unit normal pointing **up**, towards the camera, so ``d > 0`` is the
 camera's height above the floor.
 
-Ground-plane frame (:class:`GroundFrame`, the paper's ``(X_cp, Y_cp, Z_cp)``, "/viewpoint_projection" of its
-Fig. 3): origin at the foot of the camera centre on the plane (``-d n``), ``X_cp`` the normalised projection of
-the camera's z axis onto the plane (forward), ``Z_cp = n`` (up), and ``Y_cp = Z_cp x X_cp`` (left). The paper
-writes ``Y_cp`` as "the external product of X_cp with Z_cp"; ``X_cp x Z_cp`` would point to the right and make a
-left-handed frame, so floorjax uses ``Z_cp x X_cp``: the ground frame is right-handed and has the same axes as
-the robot frame (x forward, y left, z up; ROS REP 103). For a camera mounted without yaw or lateral offset the
-two frames differ only by the camera's forward offset. Should the camera look straight down (no forward
-direction), ``X_cp`` falls back to the projection of the image's up direction (camera ``-y``).
+The calibrated floor's ground-plane frame (the paper's ``(X_cp, Y_cp, Z_cp)``, "/viewpoint_projection" of its
+Fig. 3: x forward, y left, z up, origin at the camera's foot) is :class:`floorjax.core.mount.GroundFrame`, the one
+top-down frame of floorjax (defined in :mod:`floorjax.core.mount`).
 """
 
 from __future__ import annotations
@@ -34,98 +29,27 @@ import optimistix as optx
 from jaxtyping import Array, Bool, Float, Int
 
 from floorjax.core._checks import check_array, check_range
-from floorjax.core.camera import Intrinsics
+from floorjax.core.camera import Intrinsics, pixel_rays
 from floorjax.core.geometry import Plane, fit_plane_lstsq
+from floorjax.core.mount import GroundFrame, ground_frame
+from floorjax.core.status import OK, StatusFlags
 
-# PlaneFit.status / Calibration.status
-STATUS_OK = 0
-STATUS_TOO_FEW_POINTS = 1  #: fewer than 3 usable corners
-STATUS_SOLVER_FAILED = 2  #: optimistix did not report success (max steps or non-finite); the plane is its last iterate
-STATUS_NOT_FOUND = 4  #: the chessboard was not detected (host wrappers only)
+#: status bit flags of ``PlaneFit.status`` / ``Calibration.status``
+STATUS = StatusFlags(
+    "floorcal",
+    TOO_FEW_POINTS="fewer than 3 usable corners",
+    SOLVER_FAILED="the solver did not report success (max steps or non-finite); the plane is its last iterate",
+    NOT_FOUND="the chessboard was not detected",
+)
+STATUS_OK = OK
+STATUS_TOO_FEW_POINTS = STATUS.TOO_FEW_POINTS
+STATUS_SOLVER_FAILED = STATUS.SOLVER_FAILED
+STATUS_NOT_FOUND = STATUS.NOT_FOUND  # host wrappers only
 
 METHODS = ("depth", "pnp", "auto")
 RESIDUALS = ("depth", "point")
 
 _f32 = lambda v: jnp.asarray(v, jnp.float32)  # noqa: E731
-
-
-# ------------------------------------------------------------------------------------------ ground-plane frame
-
-
-class GroundFrame(eqx.Module):
-    """The ground-plane frame of a calibrated floor plane (see the module docstring).
-
-    Fields:
-      plane: the floor in the camera frame, unit normal up (towards the camera), ``offset = d`` = camera height (m).
-      rotation: ``(3, 3)``; rows are ``X_cp, Y_cp, Z_cp`` in camera coordinates (``R_ground_cam``).
-      origin: ``(3,)`` the foot of the camera centre on the floor, camera frame (m).
-      ok: scalar bool; False for a degenerate plane (zero normal).
-    """
-
-    plane: Plane
-    rotation: Float[Array, "3 3"]
-    origin: Float[Array, "3"]
-    ok: Bool[Array, ""]
-
-    def cam_to_ground(self, points: Float[Array, "*n 3"]) -> Float[Array, "*n 3"]:
-        """Camera-frame points (m) -> ground frame (m): ``R (p - origin)``; floor points have z = 0."""
-        return (points - self.origin) @ self.rotation.T
-
-    def ground_to_cam(self, points: Float[Array, "*n 3"]) -> Float[Array, "*n 3"]:
-        """Ground-frame points (m) -> camera frame (m): ``R^T p + origin``."""
-        return points @ self.rotation + self.origin
-
-    def matrix(self) -> Float[Array, "4 4"]:
-        """``T_ground_cam`` (4x4 homogeneous): camera-frame points -> ground frame."""
-        t = -self.rotation @ self.origin
-        top = jnp.concatenate([self.rotation, t[:, None]], axis=1)
-        return jnp.concatenate([top, jnp.array([[0.0, 0.0, 0.0, 1.0]], top.dtype)], axis=0)
-
-    def inverse_matrix(self) -> Float[Array, "4 4"]:
-        """``T_cam_ground`` (4x4): ground-frame points -> camera frame."""
-        top = jnp.concatenate([self.rotation.T, self.origin[:, None]], axis=1)
-        return jnp.concatenate([top, jnp.array([[0.0, 0.0, 0.0, 1.0]], top.dtype)], axis=0)
-
-    @property
-    def height(self) -> Float[Array, ""]:
-        """Camera height above the floor (m)."""
-        return self.plane.offset
-
-
-def _unit(v, fallback):
-    n = jnp.linalg.norm(v, axis=-1, keepdims=True)
-    ok = n > 1e-6
-    return jnp.where(ok, v / jnp.where(ok, n, 1.0), fallback), ok[..., 0]
-
-
-def ground_frame(plane: Plane) -> GroundFrame:
-    """The ground-plane frame of a floor plane given in the camera frame (pure, jit-able, vmappable).
-
-    The plane is first oriented so the camera centre is on its positive side (normal up, ``d >= 0``) and
-    renormalised. ``X_cp = normalise(e_z - (e_z . n) n)``; if the optical axis is (nearly) perpendicular to the
-    floor, ``X_cp`` is the projection of ``-e_y`` (image up) instead. ``Y_cp = n x X_cp``, ``Z_cp = n``.
-
-    Args:
-      plane: :class:`~floorjax.core.geometry.Plane` with ``normal (3,)``, ``offset ()``, camera frame.
-
-    Returns:
-      :class:`GroundFrame` (``ok`` False and an identity-like frame for a zero normal).
-    """
-    n_raw, d_raw = plane.normal, plane.offset
-    norm = jnp.linalg.norm(n_raw)
-    ok = norm > 1e-6
-    inv = jnp.where(ok, 1.0 / jnp.where(ok, norm, 1.0), 0.0)
-    n, d = n_raw * inv, d_raw * inv
-    s = jnp.where(d < 0, -1.0, 1.0)
-    n, d = n * s, d * s
-    n = jnp.where(ok, n, jnp.array([0.0, -1.0, 0.0], n.dtype))
-    ez = jnp.array([0.0, 0.0, 1.0], n.dtype)
-    up_img = jnp.array([0.0, -1.0, 0.0], n.dtype)
-    x_fb, _ = _unit(up_img - jnp.dot(up_img, n) * n, jnp.array([1.0, 0.0, 0.0], n.dtype))
-    x_axis, _ = _unit(ez - jnp.dot(ez, n) * n, x_fb)
-    y_axis = jnp.cross(n, x_axis)
-    rot = jnp.stack([x_axis, y_axis, n])
-    return GroundFrame(Plane(n, d), rot, -d * n, ok)
 
 
 # --------------------------------------------------------------------------------------- corners (host, OpenCV)
@@ -185,11 +109,6 @@ def board_object_points(pattern_size: tuple[int, int], square_m: float) -> np.nd
 # -------------------------------------------------------------------------------------- corners -> 3-D points
 
 
-def rays(uv: Float[Array, "*n 2"], intr: Intrinsics) -> Float[Array, "*n 3"]:
-    """Camera-frame ray directions ``((u - cx) / fx, (v - cy) / fy, 1)`` (z = 1) of pixel coordinates."""
-    return jnp.stack([(uv[..., 0] - intr.cx) / intr.fx, (uv[..., 1] - intr.cy) / intr.fy, jnp.ones_like(uv[..., 0])], -1)
-
-
 def sample_depth(depth: Float[Array, "h w"], uv: Float[Array, "n 2"]):
     """Depth (m) at sub-pixel positions by bilinear interpolation of the **inverse** depth over the valid
     neighbours (inverse depth is affine in the pixel coordinates on a plane, so this is exact on the floor).
@@ -227,11 +146,11 @@ def sample_depth(depth: Float[Array, "h w"], uv: Float[Array, "n 2"]):
 def corner_points(uv: Float[Array, "n 2"], depth: Float[Array, "h w"], intr: Intrinsics, found=True):
     """Chessboard corners with their depths -> camera-frame 3-D points.
 
-    Returns ``(xyz (n, 3), valid (n,))`` (metres; invalid rows are 0): ``xyz = z * ray(uv)`` with ``z`` from
+    Returns ``(xyz (n, 3), valid (n,))`` (metres; invalid rows are 0): ``xyz = z * pixel_rays(uv)`` with ``z`` from
     :func:`sample_depth`; ``found`` (bool, e.g. from :func:`detect_corners`) masks every corner when False."""
     z, valid = sample_depth(depth, uv)
     valid = valid & jnp.asarray(found)
-    xyz = rays(uv, intr) * z[:, None]
+    xyz = pixel_rays(uv, intr) * z[:, None]
     return jnp.where(valid[:, None], xyz, 0.0), valid
 
 
@@ -280,7 +199,7 @@ class PlaneFit(NamedTuple):
       rms_m: RMS orthogonal distance (m) of the valid points to the plane.
       num_points: int32 number of valid points used.
       steps: int32 solver steps taken.
-      status: int32 ``STATUS_OK`` / ``STATUS_TOO_FEW_POINTS`` / ``STATUS_SOLVER_FAILED``.
+      status: int32 bit flags of :data:`STATUS`: ``STATUS_OK`` / ``STATUS_TOO_FEW_POINTS`` / ``STATUS_SOLVER_FAILED``.
     """
 
     plane: Plane
@@ -435,7 +354,7 @@ class Calibration(NamedTuple):
       rms_m: RMS distance of the corners to the plane (m; NaN for PnP, whose corners have no depth).
       reprojection_rms_px: PnP reprojection RMS (pixels; NaN for the depth route).
       method: ``"depth"`` or ``"pnp"`` (the route actually used).
-      status: int ``STATUS_*`` (``STATUS_NOT_FOUND`` when no board was detected).
+      status: int bit flags of :data:`STATUS` (``STATUS_NOT_FOUND`` when no board was detected).
     """
 
     frame: GroundFrame

@@ -3,7 +3,7 @@
 The paper takes the concave hull of the floor points and drops the hull points that lie near the lines where
 the field-of-view planes cut the ground. floorjax computes a vectorised equivalent on a fixed ground-frame grid:
 
-1. **Rasterise** the floor points (ground frame, :class:`~floorjax.localize.floorcal.GroundFrame`) into a grid of
+1. **Rasterise** the floor points (ground frame, :class:`~floorjax.core.mount.GroundFrame`) into a grid of
    ``grid_x x grid_y`` cells of ``resolution`` metres, ``x`` in ``[x_min, x_min + grid_x res)`` forward and ``y``
    centred on the camera's foot. With ``splat="segments"`` (organised clouds, the default) the segments between
    4-adjacent floor pixels are sampled too (``samples`` points each, only where the two points are closer than
@@ -43,10 +43,10 @@ import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
 from floorjax.core._checks import check_array, check_range
-from floorjax.core.camera import Intrinsics, project
+from floorjax.core.camera import Intrinsics, pixel_rays, project
+from floorjax.core.mount import GroundFrame
 from floorjax.core.pose import Pose2
 from floorjax.localize.edges import EdgePoints
-from floorjax.localize.floorcal import GroundFrame, rays
 
 SPLATS = ("segments", "points")
 
@@ -104,7 +104,7 @@ def validate(cfg: EdgeConfig) -> EdgeConfig:
 
 
 class GroundEdges(NamedTuple):
-    """Result of :func:`ground_edges` (one frame; a leading axis when vmapped).
+    """Result of :func:`extract_ground_edges` (one frame; a leading axis when vmapped).
 
     Fields:
       edges: :class:`~floorjax.localize.edges.EdgePoints` ``xy (capacity, 2)`` robot frame (m), ``valid``.
@@ -201,7 +201,7 @@ def fov_ground_lines(frame: GroundFrame, intr: Intrinsics, cfg: EdgeConfig) -> F
     m = cfg.border_px
     u0, u1 = -0.5 + m, intr.width - 0.5 - m
     v0, v1 = -0.5 + m, intr.height - 0.5 - m
-    corner = lambda u, v: rays(jnp.stack([jnp.asarray(u, jnp.float32), jnp.asarray(v, jnp.float32)]), intr)  # noqa: E731
+    corner = lambda u, v: pixel_rays(jnp.stack([jnp.asarray(u, jnp.float32), jnp.asarray(v, jnp.float32)]), intr)  # noqa: E731
     tl, tr, bl, br = corner(u0, v0), corner(u1, v0), corner(u0, v1), corner(u1, v1)
     # plane normals through the camera centre; sign irrelevant (distances are absolute)
     normals = jnp.stack([jnp.cross(tl, bl), jnp.cross(tr, br), jnp.cross(tl, tr), jnp.cross(bl, br)])
@@ -238,7 +238,7 @@ def _select(mask_flat, xy_flat, capacity):
     return jnp.where(valid[:, None], xy_flat[idx], 0.0), valid, count
 
 
-def ground_edges(
+def extract_ground_edges(
     points_g: Float[Array, "*s 3"],
     mask: Bool[Array, "*s"],
     frame: GroundFrame,
@@ -254,7 +254,7 @@ def ground_edges(
       points_g: floor points in the **ground frame** (m): organised ``(h, w, 3)`` (pixel grid, for
         ``splat="segments"``) or ``(n, 3)``.
       mask: ``(h, w)`` / ``(n,)`` bool, the floor points.
-      frame: the :class:`~floorjax.localize.floorcal.GroundFrame` the points are expressed in (FOV lines, probes).
+      frame: the :class:`~floorjax.core.mount.GroundFrame` the points are expressed in (FOV lines, probes).
       intr: camera intrinsics.
       cfg: :class:`EdgeConfig`.
       mount: pose of the ground frame in the robot frame (``x, y`` m, ``theta`` rad); default identity.

@@ -3,9 +3,9 @@
 State: ``p`` SE(2) particles ``(x, y, theta)`` (metres, radians, map frame) with normalised log-weights.
 ``step(key, state, odom, edges, field, cfg)``:
 
-1. **predict** -- odometry motion model (Thrun et al., *Probabilistic Robotics*, ``sample_motion_model_odometry``,
-   with the alphas read as *standard deviations*: ``std(rot1) = a1 |rot1| + a2 trans``,
-   ``std(trans) = a3 trans + a4 (|rot1| + |rot2|)``, ``std(rot2) = a1 |rot2| + a2 trans``) plus fixed zero-mean
+1. **predict** -- the odometry motion model of :mod:`floorjax.core.odometry` (Thrun et al., *Probabilistic
+   Robotics*, ``sample_motion_model_odometry``, alphas read as *standard deviations*; the same model simulates
+   the odometry of synthetic sequences and of the CARMEN benchmark), one draw per particle, plus fixed zero-mean
    Gaussian noise ``predict_noise = (sx, sy, stheta)`` in the robot frame (the paper's "adds zero mean Gaussian
    noise"). ``odom`` is the relative pose ``(dx, dy, dtheta)`` of the new robot pose in the previous robot frame.
 2. **update** -- the cost of eq. 2, ``C_j = sum_i D(P_i^{pose_j})`` (L1 sum of the distance-field values of the
@@ -25,7 +25,11 @@ State: ``p`` SE(2) particles ``(x, y, theta)`` (metres, radians, map frame) with
 
 The estimate is the weighted mean (circular mean for theta) of the updated particles, with its covariance
 (theta residuals wrapped) and the weighted RMS position spread. Costs are computed over particles in chunks of
-``cfg.chunk_size`` (``lax.map``), so memory is ``O(chunk_size * e)`` for the lookups plus ``O(p)`` for the state.
+``cfg.chunk`` (:func:`floorjax.core.chunks.chunked_map`), so memory is ``O(chunk * e)`` for the lookups plus
+``O(p)`` for the state.
+
+Status (:data:`STATUS`, :class:`floorjax.core.status.StatusFlags`): ``PFInfo.status`` ORs ``STATUS_NO_EDGES``,
+``STATUS_BAD_ODOMETRY`` and ``STATUS_COLLAPSED``.
 
 Nothing is jitted here: wrap ``step`` / ``run`` in ``jax.jit`` (``cfg`` is a pytree, its static fields set shapes
 and branches).
@@ -42,16 +46,25 @@ import numpy as np
 from jaxtyping import Array, Bool, Float, Int, Key
 
 from floorjax.core._checks import check_array, check_range
+from floorjax.core.chunks import chunked_map
 from floorjax.core.occupancy import FREE, OccupancyMap
-from floorjax.core.pose import wrap_angle
+from floorjax.core.odometry import sample_motion
+from floorjax.core.pose import Pose2, wrap_angle
+from floorjax.core.status import OK, StatusFlags
 from floorjax.localize.distance_field import DistanceField, point_distances
 from floorjax.localize.edges import EdgePoints
 
-# status bit flags (PFInfo.status)
-STATUS_OK = 0
-STATUS_NO_EDGES = 1  #: the observation had no valid point: update skipped
-STATUS_BAD_ODOMETRY = 2  #: non-finite odometry: treated as zero motion (noise still applied)
-STATUS_COLLAPSED = 4  #: every weight was non-finite: weights reset to uniform
+#: status bit flags of ``PFInfo.status``
+STATUS = StatusFlags(
+    "particle_filter",
+    NO_EDGES="the observation had no valid point: update skipped",
+    BAD_ODOMETRY="non-finite odometry: treated as zero motion (noise still applied)",
+    COLLAPSED="every weight was non-finite: weights reset to uniform",
+)
+STATUS_OK = OK
+STATUS_NO_EDGES = STATUS.NO_EDGES
+STATUS_BAD_ODOMETRY = STATUS.BAD_ODOMETRY
+STATUS_COLLAPSED = STATUS.COLLAPSED
 
 WEIGHTS = ("inverse", "likelihood", "robust")
 
@@ -65,9 +78,10 @@ class PFConfig(eqx.Module):
 
     Static:
       weight: ``"inverse" | "likelihood" | "robust"`` (see the module docstring).
-      chunk_size: particles per chunk of the cost computation (bounded memory); ``p <= chunk_size`` is one chunk.
+      chunk: particles per chunk of the cost computation (bounded memory); ``p <= chunk`` is one chunk.
     Traced:
-      alphas: ``(4,)`` odometry-model noise factors ``(a1, a2, a3, a4)`` used as standard deviations.
+      alphas: ``(4,)`` odometry-model noise ``(a1, a2, a3, a4)``, standard-deviation coefficients
+        (:mod:`floorjax.core.odometry`).
       predict_noise: ``(3,)`` fixed Gaussian noise ``(sx m, sy m, stheta rad)`` added every predict, robot frame.
       sigma: metres, scale of the likelihood / robust weights.
       outlier_prob: ``eps_out`` of the robust mixture, in (0, 1).
@@ -77,7 +91,7 @@ class PFConfig(eqx.Module):
     """
 
     weight: str = eqx.field(static=True, default="robust")
-    chunk_size: int = eqx.field(static=True, default=8192)
+    chunk: int = eqx.field(static=True, default=8192)
     alphas: Float[Array, "4"] = eqx.field(converter=_f32, default=(0.05, 0.05, 0.05, 0.05))
     predict_noise: Float[Array, "3"] = eqx.field(converter=_f32, default=(0.03, 0.03, np.deg2rad(1.0)))
     sigma: Float[Array, ""] = eqx.field(converter=_f32, default=0.05)
@@ -107,8 +121,8 @@ def validate(cfg: PFConfig) -> PFConfig:
     """Boundary checks of a concrete config (ValueError naming the field)."""
     if cfg.weight not in WEIGHTS:
         raise ValueError(f"cfg.weight: expected one of {WEIGHTS}, got {cfg.weight!r}")
-    if not isinstance(cfg.chunk_size, int) or cfg.chunk_size < 1:
-        raise ValueError(f"cfg.chunk_size: expected a positive int, got {cfg.chunk_size!r}")
+    if not isinstance(cfg.chunk, int) or cfg.chunk < 1:
+        raise ValueError(f"cfg.chunk: expected a positive int, got {cfg.chunk!r}")
     check_array("cfg.alphas", cfg.alphas, shape=(4,))
     check_array("cfg.predict_noise", cfg.predict_noise, shape=(3,))
     check_range("cfg.alphas", cfg.alphas, 0.0)
@@ -144,7 +158,7 @@ class PFInfo(NamedTuple):
       resampled: bool, whether this step resampled.
       num_edges: int32 number of valid edge points used.
       best_cost: smallest eq.-2 cost over the particles (metres; 0 when no edge point).
-      status: int32 bit flags ``STATUS_*``.
+      status: int32 bit flags of :data:`STATUS` (``STATUS_*``).
     """
 
     estimate: Float[Array, "3"]
@@ -213,28 +227,21 @@ def _check_count(num_particles):
 
 # ------------------------------------------------------------------------------------------------------ predict
 def predict(key: Key, poses: Float[Array, "p 3"], odom: Float[Array, "3"], cfg: PFConfig):
-    """Sample the odometry motion model for every particle.
+    """Move every particle by a draw of the odometry motion model (:func:`floorjax.core.odometry.sample_motion`
+    with ``cfg.alphas``) plus ``cfg.predict_noise * N(0, I)`` in the robot frame, composed onto its pose.
+
+    Args:
+      key: PRNG key; poses: ``(p, 3)`` particles (map frame); odom: ``(3,)`` ``(dx, dy, dtheta)`` in the previous
+        robot frame.
 
     Returns ``(poses (p, 3), odom_ok)``; non-finite ``odom`` is replaced by zero motion (``odom_ok`` False)."""
     odom_ok = jnp.all(jnp.isfinite(odom))
     odom = jnp.where(odom_ok, odom, 0.0)
-    dx, dy, dth = odom[0], odom[1], odom[2]
-    trans = jnp.hypot(dx, dy)
-    moved = trans > 1e-4
-    rot1 = jnp.where(moved, jnp.arctan2(jnp.where(moved, dy, 0.0), jnp.where(moved, dx, 1.0)), 0.0)
-    rot2 = wrap_angle(dth - rot1)
-    a1, a2, a3, a4 = cfg.alphas[0], cfg.alphas[1], cfg.alphas[2], cfg.alphas[3]
-    std = jnp.stack([a1 * jnp.abs(rot1) + a2 * trans, a3 * trans + a4 * (jnp.abs(rot1) + jnp.abs(rot2)),
-                     a1 * jnp.abs(rot2) + a2 * trans])
-    n_model, n_fixed = jnp.split(jax.random.normal(key, (poses.shape[0], 6), jnp.float32), 2, axis=1)
-    noisy = jnp.stack([rot1, trans, rot2]) + std * n_model
-    r1, t, r2 = noisy[:, 0], noisy[:, 1], noisy[:, 2]
-    lx = t * jnp.cos(r1) + cfg.predict_noise[0] * n_fixed[:, 0]
-    ly = t * jnp.sin(r1) + cfg.predict_noise[1] * n_fixed[:, 1]
-    lth = r1 + r2 + cfg.predict_noise[2] * n_fixed[:, 2]
-    c, s = jnp.cos(poses[:, 2]), jnp.sin(poses[:, 2])
-    out = jnp.stack([poses[:, 0] + c * lx - s * ly, poses[:, 1] + s * lx + c * ly, wrap_angle(poses[:, 2] + lth)], -1)
-    return out, odom_ok
+    k_model, k_fixed = jax.random.split(key)
+    p = poses.shape[0]
+    local = sample_motion(k_model, odom, cfg.alphas, (p,))
+    local = local + cfg.predict_noise * jax.random.normal(k_fixed, (p, 3), jnp.float32)
+    return Pose2(poses).compose(Pose2(local)).xyt, odom_ok
 
 
 # ------------------------------------------------------------------------------------------------------- update
@@ -256,14 +263,12 @@ def _loglik_from_distances(d, valid, cfg: PFConfig):
 def log_likelihood(field: DistanceField, poses: Float[Array, "p 3"], edges: EdgePoints, cfg: PFConfig):
     """``(loglik (p,), cost (p,))`` of every particle for one observation (eq. 2 cost, metres).
 
-    Chunked over particles with ``lax.map`` when ``p > cfg.chunk_size`` (memory ``O(chunk_size * e)``)."""
+    Chunked over particles (:func:`floorjax.core.chunks.chunked_map`) when ``p > cfg.chunk`` (memory
+    ``O(chunk * e)``)."""
     def one(pose):
         return _loglik_from_distances(point_distances(field, pose, edges.xy), edges.valid, cfg)
 
-    p = poses.shape[0]
-    if p <= cfg.chunk_size:
-        return jax.vmap(one)(poses)
-    return jax.lax.map(one, poses, batch_size=cfg.chunk_size)
+    return chunked_map(jax.vmap(one), poses, cfg.chunk)
 
 
 def effective_sample_size(log_w: Float[Array, " p"]) -> Float[Array, ""]:

@@ -5,9 +5,10 @@ Per frame (:func:`frame_edges`, pure, jit-able, vmappable over frames):
 1. depth image -> organised camera-frame cloud (:func:`~floorjax.core.camera.depth_to_points`);
 2. dynamic threshold band around the calibrated floor and RANSAC inside it -> the frame's true ground plane and
    its floor points (:func:`~floorjax.localize.band.true_ground_plane`);
-3. the ground-plane frame of the true plane (:func:`~floorjax.localize.floorcal.ground_frame`) and the floor points in it;
+3. the ground-plane frame of the true plane (:func:`~floorjax.core.mount.ground_frame`) and the floor points in it;
 4. floor-region boundary minus field-of-view / range / occlusion edges -> fixed-capacity
-   :class:`~floorjax.localize.edges.EdgePoints` in the robot frame (:func:`~floorjax.localize.ground_edges.ground_edges`).
+   :class:`~floorjax.localize.edges.EdgePoints` in the robot frame
+   (:func:`~floorjax.localize.ground_edges.extract_ground_edges`).
 
 Sequences (:func:`sequence_edges`, :func:`run_sequence`): the per-frame step vmapped over ``t`` depth frames with
 pre-split keys, then :func:`floorjax.particle_filter.run` over the odometry and the edges.
@@ -30,13 +31,13 @@ from jaxtyping import Array, Bool, Float, Int, Key
 from floorjax.core._checks import check_array
 from floorjax.core.camera import Intrinsics, depth_to_points
 from floorjax.core.geometry import Plane, PointCloud
+from floorjax.core.mount import GroundFrame, ground_frame
 from floorjax.core.pose import Pose2
 from floorjax.localize import band as band_mod
 from floorjax.localize import ground_edges as ge_mod
 from floorjax.localize import particle_filter as pf
 from floorjax.localize.distance_field import DistanceField
 from floorjax.localize.edges import EdgePoints
-from floorjax.localize.floorcal import GroundFrame, ground_frame
 
 
 class FrontEndConfig(eqx.Module):
@@ -62,7 +63,7 @@ class FrameEdges(NamedTuple):
       floor: ``(h, w)`` bool floor pixels (inliers of ``plane``).
       num_band, num_floor, num_edges: int32 counts.
       tilt_deg: angle between the true and the calibrated plane (degrees).
-      status: int32 band status (:mod:`floorjax.localize.band` ``STATUS_*``).
+      status: int32 bit flags of :data:`floorjax.localize.band.STATUS` (the front end's only degraded stage).
     """
 
     edges: EdgePoints
@@ -76,7 +77,7 @@ class FrameEdges(NamedTuple):
 
 
 def mount_from_extrinsics(extrinsics) -> Pose2:
-    """Ground frame in the robot frame for a camera mounted as :class:`floorjax.synth.CameraExtrinsics`:
+    """Ground frame in the robot frame for a camera mounted as :class:`floorjax.core.mount.CameraExtrinsics`:
     ``(x_m, y_m, yaw)`` (m, m, rad); the optical axis' projection on the floor points at the mount's yaw for
     any pitch and roll."""
     return Pose2.from_xyt(extrinsics.x_m, extrinsics.y_m, jnp.deg2rad(extrinsics.yaw_deg))
@@ -92,7 +93,8 @@ def frame_edges(
       key: PRNG key (RANSAC hypotheses).
       depth: ``(h, w)`` float32 z-depth (m), NaN = no reading.
       intr: intrinsics (``width``/``height`` static).
-      calib: calibrated :class:`~floorjax.localize.floorcal.GroundFrame` (from :func:`floorjax.localize.floorcal.calibrate_floor`).
+      calib: calibrated :class:`~floorjax.core.mount.GroundFrame` (from
+        :func:`floorjax.localize.floorcal.calibrate_floor`).
       cfg: :class:`FrontEndConfig`.
       mount: ground frame in the robot frame (default identity).
 
@@ -106,7 +108,7 @@ def frame_edges(
     frame = ground_frame(res.plane)
     floor = res.floor.reshape(h, w)
     pg = frame.cam_to_ground(xyz)
-    out = ge_mod.ground_edges(pg, floor, frame, intr, cfg.edges, mount=mount, depth=depth)
+    out = ge_mod.extract_ground_edges(pg, floor, frame, intr, cfg.edges, mount=mount, depth=depth)
     return FrameEdges(out.edges, res.plane, floor, res.num_band, res.num_floor, out.edges.num_valid.astype(jnp.int32),
                       res.tilt_deg, res.status)
 

@@ -1,30 +1,31 @@
-"""``floorjax localize FOLDER``: the RGB-D ground-edge pipeline on a sequence folder written by ``floorjax synth``.
+"""The RGB-D ground-edge pipeline on a sequence folder written by ``floorjax synth`` (what ``floorjax localize
+FOLDER`` runs): :func:`localize_folder`, a library function with explicit arguments and key.
 
 Steps (host side, then one jitted call):
 
-1. :func:`floorjax.synth.read_sequence` reads the folder (depth in metres, NaN = no reading; robot poses and
+1. :func:`floorjax.io.synth_folder.read_sequence` reads the folder (depth in metres, NaN = no reading; robot poses and
    dead-reckoned odometry poses in the world frame; the nominal camera mount; the exact occupancy map).
 2. Floor calibration from frame 0 (the robot standing at the path's start): with a chessboard in the folder
    (``chessboard.json`` gives the inner-corner pattern and the square size), :func:`floorjax.localize.floorcal.calibrate_floor`
    (``method="auto"``: corner depths, PnP when too few corners have a reading); without one, or when the board is
    not found (a warning on stderr), the recorded floor plane of frame 0 (``meta.json``).
-3. The map's :func:`floorjax.localize.distance_field.distance_field`.
+3. The map's :meth:`~floorjax.localize.distance_field.DistanceField.from_map`.
 4. Odometry increments ``(dx, dy, dtheta)`` of frame ``k`` in frame ``k-1``'s robot frame from consecutive
-   odometry poses (float64 on the host; the first increment of the window is zero: the particles start at frame
-   ``start``).
+   odometry poses (:func:`floorjax.core.odometry.increments`; the first increment of the window is zero: the
+   particles start at frame ``start``).
 5. Particles: ``track`` Gaussian around the true pose of frame ``start`` (:data:`floorjax.localize.carmen.TRACK_INIT_STD`),
    ``box`` uniform in +-2 m and +-10 degrees around it, ``global`` uniform over the free cells, exactly as the
    CARMEN path; then :func:`floorjax.localize.rgbd.run_sequence` with the mount of the folder's nominal extrinsics
    (:func:`~floorjax.localize.rgbd.mount_from_extrinsics`).
 
-The odometry noise is the folder's own (rendered by ``floorjax synth``); ``seed`` seeds only the filter and the
-front end's RANSAC here.
+The odometry noise is the folder's own (rendered by ``floorjax synth``); ``key`` drives only the initial particles,
+the filter and the front end's RANSAC here.
 """
 
 from __future__ import annotations
 
 import functools
-import sys
+import warnings
 from pathlib import Path
 from typing import NamedTuple
 
@@ -63,26 +64,11 @@ def _run_jit():
     return jax.jit(go)
 
 
-def odometry_increments(odom_poses: np.ndarray) -> np.ndarray:
-    """``(t, 3)`` increments of frame ``k`` in frame ``k-1``'s robot frame from ``(t, 3)`` odometry poses
-    ``(x, y, theta)`` (float64; row 0 is zero)."""
-    p = np.asarray(odom_poses, np.float64)
-    if p.ndim != 2 or p.shape[1] != 3:
-        raise ValueError(f"odom_poses: expected shape (t, 3), got {p.shape}")
-    d = np.zeros_like(p)
-    if p.shape[0] > 1:
-        dx, dy = p[1:, 0] - p[:-1, 0], p[1:, 1] - p[:-1, 1]
-        c, s = np.cos(p[:-1, 2]), np.sin(p[:-1, 2])
-        d[1:, 0] = c * dx + s * dy
-        d[1:, 1] = -s * dx + c * dy
-        d[1:, 2] = np.angle(np.exp(1j * (p[1:, 2] - p[:-1, 2])))
-    return d
-
-
 def floor_calibration(seq):
     """``(GroundFrame, description)``: the chessboard calibration of frame 0 when the folder has a board and it is
     found, else the recorded floor plane of frame 0."""
     from floorjax.core.geometry import Plane
+    from floorjax.core.mount import ground_frame
     from floorjax.localize import floorcal
 
     board = seq.chessboard
@@ -92,63 +78,66 @@ def floor_calibration(seq):
                                        square_m=float(board["square_m"]), method="auto")
         if cal.status == floorcal.STATUS_OK:
             return cal.frame, f"chessboard {pattern[0]}x{pattern[1]} in frame 0 ({cal.method})"
-        print(f"warning: {seq.folder}: chessboard calibration of frame 0 failed (floorcal status {cal.status}); "
-              "using the recorded floor plane of frame 0", file=sys.stderr)
+        warnings.warn(f"{seq.folder}: chessboard calibration of frame 0 failed "
+                      f"({floorcal.STATUS.describe(cal.status)}); using the recorded floor plane of frame 0",
+                      stacklevel=2)
     plane = Plane.from_coefficients(np.asarray(seq.floor_planes[0], np.float32))
-    return floorcal.ground_frame(plane), "recorded floor plane of frame 0"
+    return ground_frame(plane), "recorded floor plane of frame 0"
 
 
-def localize_folder(folder, *, particles: int, init: str, start: int, updates: int | None, pf_cfg, seed: int,
-                    front_cfg=None) -> SequenceRun:
+def localize_folder(folder, *, key, particles: int, init: str = "track", start: int = 0, updates: int | None = None,
+                    pf_cfg=None, front_cfg=None) -> SequenceRun:
     """Run the RGB-D ground-edge particle filter on a ``floorjax synth`` folder (see the module docstring).
 
     Args:
       folder: the sequence folder.
+      key: PRNG key, split into the initial particles' key and the run's (filter and front-end RANSAC).
       particles: number of particles (>= 1).
       init: ``"track"``, ``"box"`` or ``"global"``.
       start: first frame index; ``updates``: number of frames (default: to the end).
-      pf_cfg: :class:`~floorjax.localize.particle_filter.PFConfig` (validated).
-      seed: seeds the initial particles, the filter and the front end's RANSAC.
+      pf_cfg: :class:`~floorjax.localize.particle_filter.PFConfig` (default ``PFConfig()``; validated here).
       front_cfg: :class:`~floorjax.localize.rgbd.FrontEndConfig` (default settings).
 
     Raises:
-      ValueError naming ``--particles`` / ``--start`` / ``--updates`` / ``--init`` when out of range.
+      ValueError naming ``particles`` / ``start`` / ``updates`` / ``init`` when out of range.
     """
     import jax
     import jax.numpy as jnp
 
+    from floorjax.core.odometry import increments
+    from floorjax.core.pose import Pose2
     from floorjax.io.synth_folder import read_sequence
     from floorjax.localize import carmen
     from floorjax.localize import particle_filter as pf
     from floorjax.localize import rgbd as rl
-    from floorjax.localize.distance_field import distance_field
+    from floorjax.localize.distance_field import DistanceField
 
     if particles < 1:
-        raise ValueError(f"--particles: expected >= 1, got {particles}")
+        raise ValueError(f"particles: expected >= 1, got {particles}")
     if init not in carmen.INIT_MODES:
-        raise ValueError(f"--init: expected one of {carmen.INIT_MODES}, got {init!r}")
+        raise ValueError(f"init: expected one of {carmen.INIT_MODES}, got {init!r}")
     seq = read_sequence(Path(folder))
     T = len(seq)
     if T < 1:
         raise ValueError(f"{folder}: the sequence has no frames")
     if not 0 <= start < T:
-        raise ValueError(f"--start: expected a frame index in [0, {T - 1}], got {start}")
+        raise ValueError(f"start: expected a frame index in [0, {T - 1}], got {start}")
     n = T - start if updates is None else updates
     if not 1 <= n <= T - start:
-        raise ValueError(f"--updates: expected 1..{T - start} (sequence has {T} frames, start {start}), got {n}")
+        raise ValueError(f"updates: expected 1..{T - start} (sequence has {T} frames, start {start}), got {n}")
     stop = start + n
 
     calib, floor_source = floor_calibration(seq)
-    field = distance_field(seq.occupancy)
-    odoms = odometry_increments(seq.odometry)[start:stop].astype(np.float32)
-    odoms[0] = 0.0
+    pf_cfg = pf.validate(pf.PFConfig() if pf_cfg is None else pf_cfg)
+    field = DistanceField.from_map(seq.occupancy)
+    odoms = increments(Pose2(jnp.asarray(seq.odometry[start:stop], jnp.float32))).xyt  # row 0: identity
     truth = np.asarray(seq.poses[start:stop], np.float64)
     depths = jnp.asarray(seq.depth[start:stop], jnp.float32)
     intr = seq.intrinsics
     mount = rl.mount_from_extrinsics(seq.extrinsics)
     front_cfg = rl.validate(rl.FrontEndConfig() if front_cfg is None else front_cfg)
 
-    k_init, k_run = jax.random.split(jax.random.key(seed))
+    k_init, k_run = jax.random.split(key)
     center = jnp.asarray(truth[0], jnp.float32)
     if init == "track":
         state = pf.init_gaussian(k_init, particles, center, jnp.asarray(carmen.TRACK_INIT_STD))
@@ -157,6 +146,6 @@ def localize_folder(folder, *, particles: int, init: str, start: int, updates: i
     else:
         state = pf.init_global(k_init, particles, seq.occupancy)
 
-    res = _run_jit()(k_run, state, depths, jnp.asarray(odoms), intr, calib, field, pf_cfg, front_cfg, mount)
+    res = _run_jit()(k_run, state, depths, odoms, intr, calib, field, pf_cfg, front_cfg, mount)
     return SequenceRun(res.info, truth, np.asarray(seq.timestamps[start:stop], np.float64), int(n), floor_source,
                        np.asarray(res.frames.num_edges), np.asarray(res.frames.status))

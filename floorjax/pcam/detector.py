@@ -63,15 +63,21 @@ import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
 from floorjax.core._checks import check_array, check_finite, check_range
+from floorjax.core.status import OK as OK
+from floorjax.core.status import StatusFlags
 
 GRAY_WEIGHTS = (0.299, 0.587, 0.114)  # R, G, B (OpenCV's RGB2GRAY / BGR2GRAY coefficients)
 
-# status bits of Info.status
-OK = 0
-DARK_SAMPLE = 1  #: the sample mean was below ``min_sample``; the denominator was clamped
-ALL_FLOOR = 2  #: every cell is floor
-NO_FLOOR_BUT_SAMPLE = 4  #: only the sample block is floor
-CLIPPED = 8  #: the threshold update hit ``t_min`` or ``t_max``
+#: bit flags of ``Detection.status`` / ``Info.status`` (``OK`` = 0: none set)
+STATUS = StatusFlags(
+    "pcam",
+    DARK_SAMPLE="the sample cell was darker than min_sample: the PCAM denominator was clamped",
+    ALL_FLOOR="every cell is floor",
+    NO_FLOOR_BUT_SAMPLE="only the sample block is floor",
+    CLIPPED="the threshold update hit t_min or t_max",
+)
+DARK_SAMPLE, ALL_FLOOR, NO_FLOOR_BUT_SAMPLE, CLIPPED = (
+    STATUS.DARK_SAMPLE, STATUS.ALL_FLOOR, STATUS.NO_FLOOR_BUT_SAMPLE, STATUS.CLIPPED)
 
 RULES = ("fixed", "algorithm", "text")
 

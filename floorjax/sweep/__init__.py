@@ -7,6 +7,7 @@ Quick use::
     res = sweep.run_sweep(stage, frames, {"threshold": [0.1, 0.2, 0.3]}, out="table.csv")
     res.table                     # tidy: config, frame, <grid keys>, metric, value
     sweep.best_configs(res.table)  # best config per metric (mean over frames)
+    sweep.best_along(res.table, by="space", along="threshold", metric="f")  # per space, the best threshold
 
 Modules: :mod:`.grid` (validation, static/traced split), :mod:`.engine` (chunking, sharding, prefetch,
 resume), :mod:`.table` (the table and its journal), :mod:`.plots` (summaries), :mod:`.stages` (adapters for
@@ -21,7 +22,9 @@ from floorjax.sweep.grid import Grid as Grid
 from floorjax.sweep.grid import config_fields as config_fields
 from floorjax.sweep.grid import linspace_values as linspace_values
 from floorjax.sweep.grid import make_grid as make_grid
+from floorjax.sweep.plots import best_along as best_along
 from floorjax.sweep.plots import best_configs as best_configs
+from floorjax.sweep.plots import colour_figure as colour_figure
 from floorjax.sweep.plots import f_vs_threshold as f_vs_threshold
 from floorjax.sweep.plots import frame_heatmap as frame_heatmap
 from floorjax.sweep.plots import metric_vs as metric_vs
@@ -32,6 +35,6 @@ from floorjax.sweep.table import Table as Table
 
 __all__ = [
     "Dataset", "Stage", "SweepResult", "run_sweep", "Grid", "config_fields", "linspace_values", "make_grid",
-    "best_configs", "f_vs_threshold", "frame_heatmap", "metric_vs", "pr_curves", "save_figure",
-    "summary_figures", "Table",
+    "best_along", "best_configs", "colour_figure", "f_vs_threshold", "frame_heatmap", "metric_vs", "pr_curves",
+    "save_figure", "summary_figures", "Table",
 ]

@@ -5,7 +5,9 @@
 * :func:`colour_dataset`: RGB-D inputs (anything :func:`floorjax.io.load_rgbd` reads) -> planes from depth ->
   :class:`floorjax.colour.segment.SweepInputs`.
 
-Each frame ``i`` gets its own key, ``fold_in(key(seed), i)``, so frames never share random numbers.
+Keys come from the caller: the plane detection of frame ``i`` uses ``fold_in(key, i)`` (PCAM) or ``fold_in(key,
+2 i)`` (colour; the odd fold-ins stay free for the caller, e.g. ``fold_in(key, 1)`` as the sweep's key), so frames
+never share random numbers.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from floorjax.sweep.stages import colour_frame, pcam_frame
 
 IMAGE_EXT = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm")
 
-_detect_planes = jax.jit(S.detect_planes)
+_detect_planes = jax.jit(P.detect_planes)
 _sweep_inputs = jax.jit(S.sweep_inputs)
 
 
@@ -57,13 +59,12 @@ def depth_truth(frame, key):
     return fp, jax.device_get(truth)
 
 
-def pcam_dataset(inputs, *, seed: int = 0, frame: int = 0) -> Dataset:
-    """PCAM frames from image files / folders and RGB-D inputs (truth from depth for the latter)."""
+def pcam_dataset(inputs, *, key, frame: int = 0) -> Dataset:
+    """PCAM frames from image files / folders and RGB-D inputs (truth from depth for the latter, planes from
+    ``fold_in(key, i)``); ``frame`` picks the frame of a synthetic / TUM folder."""
     import cv2
 
-
     paths = expand_images(inputs)
-    key = jax.random.key(seed)
 
     def load(i):
         p = paths[i]
@@ -82,9 +83,10 @@ def pcam_dataset(inputs, *, seed: int = 0, frame: int = 0) -> Dataset:
     return Dataset(frame_ids(paths), load)
 
 
-def colour_dataset(inputs, cfg, *, seed: int = 0, frame: int = 0) -> Dataset:
-    """Colour frames: each input's planes from depth, its depth floor as truth, :func:`segment.sweep_inputs`."""
-    key = jax.random.key(seed)
+def colour_dataset(inputs, cfg, *, key, frame: int = 0) -> Dataset:
+    """Colour frames from RGB-D inputs (anything :func:`floorjax.io.load_rgbd` reads; ``frame`` picks the frame of
+    a synthetic / TUM folder): each input's planes from depth (``fold_in(key, 2 i)``), its depth floor as truth,
+    :func:`floorjax.colour.segment.sweep_inputs` with ``cfg`` (training pixels, ROI, obstacle pixels)."""
 
     def load(i):
         fr, _ = load_rgbd(inputs[i], frame=frame)

@@ -24,13 +24,16 @@ Execution model (see :func:`run_sweep`):
   ``SweepResult.skipped_frames``) and skipped; the rest of the dataset still runs.
 * Rows go to the journal (:mod:`floorjax.sweep.table`) as each chunk finishes; ``resume=True`` skips every chunk
   whose rows are already there.
+* Nothing is hidden in module state: a random stage (``Stage.keyed``) gets frame ``i``'s key ``fold_in(key, i)``
+  from the caller's ``run_sweep(..., key=)``, and data a stage reads but does not sweep travels as its traced
+  ``Stage.params``. The only caches are of compiled chunks, keyed on the stage's function objects (held by the
+  cache, so never reused ids), the config's structure and static values, and the argument shapes.
 
 Multi-host (``jax.distributed``) runs are not wired in: the engine builds its mesh from local devices.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import math
 import queue
@@ -80,6 +83,14 @@ class Stage:
             traced leaves are the base config's, not the swept values), unless listed in ``prepare_uses``.
         prepare_uses: traced keys that ``prepare`` reads; when a grid sweeps one of them, ``prepare`` runs per
             config inside ``evaluate``/``step`` instead (correct, slower).
+        keyed: ``prepare`` is random: it is called ``prepare(frame, cfg, key)`` with the frame's own PRNG key,
+            ``fold_in(key, i)`` of the key given to :func:`run_sweep` and the frame's position ``i`` in the dataset
+            (so results depend neither on the chunking nor on resuming). Needs ``prepare``.
+        params: a pytree of arrays (e.g. an ``eqx.Module``) that ``evaluate``/``step`` read but the grid does not
+            sweep; passed to them as their last argument (``evaluate(frame, cfg, params)``, ``step(state, frame,
+            cfg, params)``) as traced data replicated on every device, so stage functions can be module-level
+            (compiled chunks are reused) and never close over a config. Static fields of ``params`` are part of
+            the compiled function.
     """
 
     name: str
@@ -91,12 +102,16 @@ class Stage:
     check: Callable | None = None
     prepare: Callable | None = None
     prepare_uses: tuple = ()
+    keyed: bool = False
+    params: Any = None
 
     def __post_init__(self):
         if (self.evaluate is None) == (self.step is None):
             raise ValueError(f"stage {self.name!r}: give either evaluate or init+step, not both or neither")
         if self.step is not None and self.init is None:
             raise ValueError(f"stage {self.name!r}: a sequential stage needs init as well as step")
+        if self.keyed and self.prepare is None:
+            raise ValueError(f"stage {self.name!r}: keyed=True hands the frame's key to prepare; give prepare")
 
     @property
     def sequential(self) -> bool:
@@ -197,6 +212,7 @@ class _Block:
     index: int
     frames: Any            # device pytree (F, ...)
     mask: Any              # device bool (F,)
+    positions: Any         # device int32 (F,): each frame's position in the dataset (padding repeats the last)
     ids: list              # ids of the valid frames, in order
     first_source: int      # dataset position of the first source this block consumed
     next_source: int       # dataset position after the last source it consumed
@@ -253,7 +269,7 @@ class _Loader:
     def _run(self):
         dataset, start, first, spec_tree, F, sharding, skipped = self.args
         try:
-            pending = [] if first is None else [(dataset.ids[start - 1], first)]
+            pending = [] if first is None else [(start - 1, first)]
             block_first = start - 1 if first is not None else start
             b = 0
             i = start
@@ -263,18 +279,20 @@ class _Loader:
                     fr = _load_one(dataset, i, spec_tree, skipped)
                     i += 1
                     if fr is not None:
-                        pending.append((dataset.ids[i - 1], fr))
+                        pending.append((i - 1, fr))
                 if not pending:
                     break
-                ids = [p[0] for p in pending]
+                ids = [dataset.ids[p[0]] for p in pending]
                 frames = [p[1] for p in pending]
                 mask = np.zeros(F, bool)
                 mask[: len(frames)] = True
+                pos = np.asarray([p[0] for p in pending] + [pending[-1][0]] * (F - len(frames)), np.int32)
                 frames = frames + [frames[-1]] * (F - len(frames))
                 stacked = jax.tree_util.tree_map(lambda *xs: np.stack(xs), *frames)
                 dev = jax.device_put(stacked, sharding)
                 devm = jax.device_put(mask, sharding)
-                if not self._put(_Block(b, dev, devm, ids, block_first, i)):
+                devp = jax.device_put(pos, sharding)
+                if not self._put(_Block(b, dev, devm, devp, ids, block_first, i)):
                     return
                 b += 1
                 block_first = i
@@ -316,32 +334,55 @@ class _Group:
     chunk_bytes: int = 0
 
 
-def _chunk_function(stage: Stage, traced_keys, counter: dict, mesh, b: int, fb: int):
-    """``f(tv, state, frames, fmask, cfg) -> (metrics {name: (C, F)}, state)`` for one static group (``cfg`` is
-    the group's base config: its static values are part of the compiled function, its leaves arguments).
+def _chunk_function(stage: Stage, traced_keys, counter: dict, mesh, b: int, fb: int, fused: bool, key_impl):
+    """``f(tv, state, frames, fmask, fpos, key_data, cfg, params) -> (metrics {name: (C, F)}, state)`` for one
+    static group (``cfg`` is the group's base config: its static values are part of the compiled function, its
+    leaves arguments; ``fpos (F,)`` the frames' dataset positions; ``key_data`` the sweep key's raw data, of
+    ``key_impl``; ``params`` the stage's params or ``()``).
 
-    Each device (``shard_map`` over the config axis) loops (``lax.map``) over micro-batches of ``b`` configs and
-    ``fb`` frames and vmaps only inside one micro-batch, so the compiled arithmetic of every item is the same
-    whatever the chunk size or the device count: the table does not depend on them (XLA picks different fusions,
-    hence different float roundings, for different batch shapes).
+    ``fused``: run ``prepare`` per config (a swept traced key is in ``stage.prepare_uses``) instead of once per
+    frame. Each device (``shard_map`` over the config axis) loops (``lax.map``) over micro-batches of ``b``
+    configs and ``fb`` frames and vmaps only inside one micro-batch, so the compiled arithmetic of every item is
+    the same whatever the chunk size or the device count: the table does not depend on them (XLA picks different
+    fusions, hence different float roundings, for different batch shapes).
     """
-    prepare = stage.prepare if stage.prepare is not None else (lambda fr, cfg: fr)
+    has_params = stage.params is not None
+
+    def prep(fr, pos, key, cfg):
+        if stage.prepare is None:
+            return fr
+        if stage.keyed:
+            return stage.prepare(fr, cfg, jax.random.fold_in(key, pos))
+        return stage.prepare(fr, cfg)
 
     def split(x, n):
         return x.reshape((x.shape[0] // n, n) + x.shape[1:])
 
-    def local(tv, state, frames, fmask, cfg_g):
+    def local(tv, state, frames, fmask, fpos, key_data, cfg_g, params):
+        key = jax.random.wrap_key_data(key_data, impl=key_impl)
+        extra = (params,) if has_params else ()
+
         def cfg_of(t):
             return with_traced(cfg_g, {k: t[k] for k in traced_keys})
 
+        def features(x, cfg):  # x = (frame, position): the frame's features for one config
+            return prep(x[0], x[1], key, cfg) if fused else x
+
         F = fmask.shape[0]
-        feats = jax.lax.map(lambda fm: jax.vmap(lambda fr: prepare(fr, cfg_g))(fm),
-                            jax.tree_util.tree_map(lambda x: split(x, fb), frames))  # (F/fb, fb, ...)
+        xs = jax.tree_util.tree_map(lambda x: split(x, fb), (frames, fpos))
+        if fused:
+            feats = xs
+        else:
+            feats = jax.lax.map(lambda fm: jax.vmap(lambda fr, p: prep(fr, p, key, cfg_g))(*fm), xs)  # (F/fb, fb, ...)
         tv_mb = jax.tree_util.tree_map(lambda x: split(x, b), tv)
         if not stage.sequential:
             def cfg_block(tvb):
                 def frame_block(fe):
-                    return jax.vmap(lambda t: jax.vmap(lambda f: stage.evaluate(f, cfg_of(t)))(fe))(tvb)
+                    def one(t, f):
+                        c = cfg_of(t)
+                        return stage.evaluate(features(f, c), c, *extra)
+
+                    return jax.vmap(lambda t: jax.vmap(lambda f: one(t, f))(fe))(tvb)
 
                 out = jax.lax.map(frame_block, feats)  # (F/fb, b, fb)
                 return jax.tree_util.tree_map(lambda o: jnp.swapaxes(o, 0, 1).reshape((b, F)), out)
@@ -357,7 +398,12 @@ def _chunk_function(stage: Stage, traced_keys, counter: dict, mesh, b: int, fb: 
 
             def body(st, xs):
                 fe, m = xs
-                st2, met = jax.vmap(lambda t, si: stage.step(si, fe, cfg_of(t)))(tvb, st)
+
+                def one(t, si):
+                    c = cfg_of(t)
+                    return stage.step(si, features(fe, c), c, *extra)
+
+                st2, met = jax.vmap(one)(tvb, st)
                 st2 = jax.tree_util.tree_map(lambda a, c: jnp.where(m, a, c), st2, st)
                 return st2, met
 
@@ -368,36 +414,41 @@ def _chunk_function(stage: Stage, traced_keys, counter: dict, mesh, b: int, fb: 
         merge = lambda x: x.reshape((-1,) + x.shape[2:])  # noqa: E731
         return jax.tree_util.tree_map(merge, mets), jax.tree_util.tree_map(merge, st)
 
-    sharded = jax.shard_map(local, mesh=mesh, in_specs=(PartitionSpec(AXIS), PartitionSpec(AXIS),
-                                                         PartitionSpec(), PartitionSpec(), PartitionSpec()),
+    rep = PartitionSpec()
+    sharded = jax.shard_map(local, mesh=mesh, in_specs=(PartitionSpec(AXIS), PartitionSpec(AXIS), rep, rep, rep,
+                                                         rep, rep, rep),
                             out_specs=(PartitionSpec(AXIS), PartitionSpec(AXIS)), check_vma=False)
 
-    def chunk(tv, state, frames, fmask, cfg):
+    def chunk(tv, state, frames, fmask, fpos, key_data, cfg, params):
         counter["traces"] += 1
-        return sharded(tv, state, frames, fmask, cfg)
+        return sharded(tv, state, frames, fmask, fpos, key_data, cfg, params)
 
     return chunk
-
-
-_FUSED: dict = {}
-
-
-def _fused(stage: Stage) -> Stage:
-    """``stage`` with ``prepare`` folded into ``evaluate``/``step`` (run per config); memoised so compiled chunk
-    functions stay reusable."""
-    key = (stage.prepare, stage.evaluate, stage.step)
-    if key not in _FUSED:
-        p, e, s = stage.prepare, stage.evaluate, stage.step
-        ev = None if e is None else (lambda fr, c: e(p(fr, c), c))
-        st = None if s is None else (lambda state, fr, c: s(state, p(fr, c), c))
-        _FUSED[key] = (ev, st)
-    ev, st = _FUSED[key]
-    return dataclasses.replace(stage, prepare=None, evaluate=ev, step=st)
 
 
 _COMPILED: dict = {}  # compiled chunk functions, reused by later sweeps in this process (same stage and shapes)
 _INITS: dict = {}
 _CACHE_SIZE = 64
+
+
+def _key_parts(stage: Stage, key):
+    """``(raw key data, impl, journal meta)`` of the sweep key (a placeholder for a stage that draws none)."""
+    if not stage.keyed:
+        key = jax.random.key(0)  # unused: keeps one chunk signature for every stage
+    elif key is None:
+        raise ValueError(f"key: stage {stage.name!r} is random (keyed); pass key=jax.random.key(seed)")
+    key = jnp.asarray(key) if not isinstance(key, jax.Array) else key
+    if not jax.dtypes.issubdtype(key.dtype, jax.dtypes.prng_key):
+        if key.dtype != jnp.uint32 or key.ndim != 1:
+            raise ValueError(f"key: expected a jax PRNG key (jax.random.key(seed)), got dtype {key.dtype} shape "
+                             f"{key.shape}")
+        key = jax.random.wrap_key_data(key)
+    if key.shape != ():
+        raise ValueError(f"key: expected one PRNG key (shape ()), got shape {key.shape}")
+    impl = jax.random.key_impl(key)
+    data = np.asarray(jax.random.key_data(key))
+    meta = {"key": [str(impl), data.tolist()]} if stage.keyed else {}
+    return data, impl, meta
 
 
 def _spec_key(tree):
@@ -482,7 +533,7 @@ def run_sweep(stage: Stage, dataset: Dataset, grid, *, out=None, resume: bool = 
               memory_budget: int | float = 2 * 1024**3, configs_per_chunk: int | None = None,
               frames_per_chunk: int | None = None, devices: int | Sequence | None = None, progress: bool = True,
               prefetch: int = 2, flush_seconds: float = 30.0, parquet: bool = False,
-              vmap_block: tuple[int, int] = (8, 8), cache: bool = True) -> SweepResult:
+              vmap_block: tuple[int, int] = (8, 8), cache: bool = True, key=None) -> SweepResult:
     """Run ``stage`` for every config of ``grid`` on every frame of ``dataset``.
 
     Args:
@@ -508,13 +559,16 @@ def run_sweep(stage: Stage, dataset: Dataset, grid, *, out=None, resume: bool = 
             budget), so a resumed sweep must use the same value (checked). Larger blocks suit GPUs.
         cache: reuse chunk functions compiled by an earlier sweep in this process (same stage functions, config
             structure, shapes and devices); a stage whose functions read mutable globals should pass False.
+        key: PRNG key of a ``keyed`` stage (required there, ignored otherwise): frame ``i`` of the dataset gets
+            ``jax.random.fold_in(key, i)``, whatever the chunking, the devices or a resume (the key's data is
+            stored with the journal and checked on resume).
 
     Returns:
         :class:`SweepResult` with the table, the grid, skipped frames and statistics.
 
     Raises:
         ValueError: bad grid keys or values, no readable frame, more devices than available, a resumed table
-            from another sweep, or the stage's own ``check``.
+            from another sweep, a keyed stage without ``key``, or the stage's own ``check``.
     """
     t_start = time.perf_counter()
     if not isinstance(stage, Stage):
@@ -522,8 +576,8 @@ def run_sweep(stage: Stage, dataset: Dataset, grid, *, out=None, resume: bool = 
     if not isinstance(dataset, Dataset):
         dataset = Dataset.from_arrays(dataset)
     grid = make_grid(stage.config, grid, stage.choices)
-    if stage.prepare is not None and set(grid.traced_keys) & set(stage.prepare_uses):
-        stage = _fused(stage)
+    fused = stage.prepare is not None and bool(set(grid.traced_keys) & set(stage.prepare_uses))
+    key_data, key_impl, key_meta = _key_parts(stage, key)
     if prefetch < 1:
         raise ValueError(f"prefetch: expected >= 1, got {prefetch}")
     if memory_budget <= 0:
@@ -570,7 +624,10 @@ def run_sweep(stage: Stage, dataset: Dataset, grid, *, out=None, resume: bool = 
         raise ValueError(f"frames_per_chunk: expected >= 1, got {F}")
     F = math.ceil(F / fb) * fb
 
-    frame_abs = _abstract(first)
+    params = () if stage.params is None else stage.params
+    params_abs = _abstract(params)
+    params_dev = jax.device_put(params, replicated)
+    key_dev = jax.device_put(key_data, replicated)
     base_groups = grid.static_groups()
 
     traced_keys = grid.traced_keys
@@ -589,22 +646,22 @@ def run_sweep(stage: Stage, dataset: Dataset, grid, *, out=None, resume: bool = 
         if stage.check is not None:
             stage.check(cfg_g, first)
         g = _Group(gi, static_vals, idx, cfg_g)
-        fn = _chunk_function(stage, traced_keys, counter, mesh, b, fb)
+        fn = _chunk_function(stage, traced_keys, counter, mesh, b, fb, fused, key_impl)
         cfg_dev = jax.device_put(cfg_g, replicated)
         g.cfg_dev = cfg_dev
         tv_proto = {k: np.asarray(grid.points[idx[0]][k], dtype=grid.fields[k].dtype) for k in traced_keys}
         tv_proto["__config__"] = np.asarray(0, np.int32)
         st_proto = jax.eval_shape(stage.init, cfg_g) if stage.sequential else ()
-        jitted = jax.jit(fn, in_shardings=(shard_c, shard_c, replicated, replicated, replicated),
-                         out_shardings=(shard_c, shard_c))
+        jitted = jax.jit(fn, in_shardings=(shard_c, shard_c) + (replicated,) * 6, out_shardings=(shard_c, shard_c))
 
         def compile_for(C, jitted=jitted, tv_proto=tv_proto, st_proto=st_proto, cfg_g=cfg_g):
             args = (_abstract(tv_proto, C), _abstract(st_proto, C) if stage.sequential else (),
-                    frame_abs_block, jax.ShapeDtypeStruct((F,), np.bool_), _abstract(cfg_g))
+                    frame_abs_block, jax.ShapeDtypeStruct((F,), np.bool_), jax.ShapeDtypeStruct((F,), np.int32),
+                    _abstract(key_data), _abstract(cfg_g), params_abs)
             key = None
             if cache:
-                key = (stage.evaluate, stage.step, stage.init, stage.prepare, traced_keys, b, fb,
-                       tuple(d.id for d in devs), _spec_key(args))
+                key = (stage.evaluate, stage.step, stage.init, stage.prepare, stage.keyed, fused, str(key_impl),
+                       traced_keys, b, fb, tuple(d.id for d in devs), _spec_key(args))
                 if key in _COMPILED:
                     return _COMPILED[key], args
             comp = jitted.lower(*args).compile()
@@ -665,7 +722,7 @@ def run_sweep(stage: Stage, dataset: Dataset, grid, *, out=None, resume: bool = 
         metrics = names
 
     journal = Journal(out, grid.keys, fmt_cfg, dataset.ids, metrics, resume=resume,
-                      meta={"vmap_block": [b, fb], "stage": stage.name})
+                      meta={"vmap_block": [b, fb], "stage": stage.name, **key_meta})
     done = journal.done
     resumed = bool(done)
     # frame positions fully done per config (all metrics), for the resume checks
@@ -741,7 +798,8 @@ def run_sweep(stage: Stage, dataset: Dataset, grid, *, out=None, resume: bool = 
                         stats["chunks_skipped"] += 1
                         continue
                     st = states.get((g.index, j), ())
-                    mets, st = g.compiled(tv, st, block.frames, block.mask, g.cfg_dev)
+                    mets, st = g.compiled(tv, st, block.frames, block.mask, block.positions, key_dev, g.cfg_dev,
+                                          params_dev)
                     if stage.sequential:
                         states[(g.index, j)] = st
                     pending.append((blk_cfgs, pos, mets))

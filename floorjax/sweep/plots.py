@@ -69,6 +69,85 @@ def best_configs(table: Table, metric: str | None = None, *, maximize: bool = Tr
     return out
 
 
+def best_along(table: Table, *, by: str = "space", along: str = "threshold", metric: str = "f",
+               report: Sequence[str] = ("precision", "recall")) -> dict:
+    """Per value of the ``by`` column: the ``along`` value with the best (largest) mean ``metric``.
+
+    A pivot of the tidy table: for each ``(by, along)`` pair the mean of each metric over its rows (frames, and
+    any other config columns), NaN values ignored; ties go to the ``along`` value met first in the table (the
+    grid's order).
+
+    Returns:
+        ``{by value: {along: best value, metric: mean, <report metric>: mean, ..., "per_frame_<metric>":
+        {frame: mean}}}`` in the order the ``by`` values appear; a group whose means are all NaN is left out.
+        For the colour sweep (the defaults): per space the threshold with the best mean F, with its mean
+        precision and recall and the per-frame F.
+    """
+    for k in (by, along):
+        if k not in table.config_keys:
+            raise ValueError(f"{k!r}: expected a config column of the table, one of {table.config_keys}")
+    have = set(table.unique("metric"))
+    for m in (metric, *report):
+        if m not in have:
+            raise ValueError(f"metric: expected one of {sorted(have)}, got {m!r}")
+    ib, ia, ifr = table.columns.index(by), table.columns.index(along), table.columns.index("frame")
+    im, iv = table.columns.index("metric"), table.columns.index("value")
+    want = (metric, *report)
+    acc: dict = {}
+    for r in table.rows:
+        if r[im] in want:
+            acc.setdefault(r[ib], {}).setdefault(r[ia], {}).setdefault(r[im], {}).setdefault(r[ifr], []).append(
+                float(r[iv]))
+
+    def mean(xs):
+        a = np.asarray(xs, float)
+        a = a[np.isfinite(a)]
+        return float(a.mean()) if a.size else float("nan")
+
+    out = {}
+    for g, by_along in acc.items():
+        means = {a: mean([x for xs in d.get(metric, {}).values() for x in xs]) for a, d in by_along.items()}
+        cand = [a for a in by_along if math.isfinite(means[a])]
+        if not cand:
+            continue
+        best = max(cand, key=lambda a: means[a])  # max keeps the first of equal means
+        d = by_along[best]
+        res = {along: best, metric: means[best]}
+        for m in report:
+            res[m] = mean([x for xs in d.get(m, {}).values() for x in xs])
+        res[f"per_frame_{metric}"] = {fr: mean(xs) for fr, xs in d.get(metric, {}).items()}
+        out[g] = res
+    return out
+
+
+def colour_figure(table: Table, title: str = ""):
+    """Figs. 10-11 of paper 001 from a colour sweep table: mean precision-recall curves per space and mean F vs
+    threshold, HSV thresholds drawn divided by :data:`floorjax.colour.segment.HSV_DISTANCE_SCALE` (the paper's
+    scaling), so every space shares the axis. Returns the matplotlib Figure (save it with :func:`save_figure`)."""
+    from floorjax.colour.segment import distance_scale
+
+    plt = _figure()
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 4))
+    for (sp,), pts in _groups(table, "threshold", ("space",), ["precision", "recall", "f"]).items():
+        s = distance_scale(sp)
+        ax1.plot([p[1]["recall"] for p in pts], [p[1]["precision"] for p in pts], "o-", label=str(sp).upper())
+        ax2.plot([p[0] / s for p in pts], [p[1]["f"] for p in pts], "o-",
+                 label=str(sp).upper() + (f" (th / {s:g})" if s != 1.0 else ""))
+    ax1.set_xlabel("recall")
+    ax1.set_ylabel("precision")
+    ax1.set_title("precision / recall (mean over frames)")
+    ax2.set_xlabel("threshold th")
+    ax2.set_ylabel("F")
+    ax2.set_title("F vs threshold")
+    for ax in (ax1, ax2):
+        ax.grid(alpha=0.3)
+        ax.legend()
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    return fig
+
+
 def _groups(table: Table, along: str, by: Sequence[str], metrics: Sequence[str]):
     """``{by values: sorted [(along value, {metric: mean})]}`` with means over frames and any other keys."""
     for k in (along, *by):

@@ -106,7 +106,26 @@ def _pcam_metrics(filtered, t, feats, avoid_cfg):
     }
 
 
-_PCAM_FUNCS: dict = {}
+# Module-level stage functions (the same objects for every pcam_stage() call, so compiled chunks are reused);
+# the avoidance config reaches them as the stage's traced ``params``, never through a closure or a cache.
+def _pcam_init(c):
+    from floorjax.pcam import detector as pcam
+
+    return pcam.init(c)
+
+
+def _pcam_step(state, feats, c, avoid_cfg):
+    from floorjax.pcam import detector as pcam
+
+    st, info = pcam.step_means(state, feats["means"], c)
+    return st, _pcam_metrics(info.filtered, info.threshold, feats, avoid_cfg)
+
+
+def _pcam_evaluate(feats, c, avoid_cfg):
+    from floorjax.pcam import detector as pcam
+
+    det = pcam.detect_means(feats["means"], c.threshold, c)
+    return _pcam_metrics(det.filtered, c.threshold, feats, avoid_cfg)
 
 
 def pcam_stage(config=None, *, sequential: bool = True, avoidance_config=None) -> Stage:
@@ -118,7 +137,8 @@ def pcam_stage(config=None, *, sequential: bool = True, avoidance_config=None) -
             (initial), ``size`` (``(300, 535)``), ``grid`` (``(37, 5)``), ``rule``, ``chroma_weight``.
         sequential: frames are a sequence in dataset order and the adaptive threshold is carried from frame to
             frame (``rule`` matters); False detects every frame independently at ``threshold``.
-        avoidance_config: :class:`floorjax.pcam.avoidance.AvoidanceConfig` for the speed/steer metrics.
+        avoidance_config: :class:`floorjax.pcam.avoidance.AvoidanceConfig` for the speed/steer metrics (the
+            stage's ``params``: traced, not swept; one compiled chunk serves every value of it).
 
     Metrics per frame: ``floor_fraction`` (fraction of floor cells), ``threshold`` (the ``t`` used),
     ``cell_accuracy``, ``precision``, ``recall``, ``f`` of the floor cells against the cell truth (NaN without
@@ -129,21 +149,9 @@ def pcam_stage(config=None, *, sequential: bool = True, avoidance_config=None) -
 
     cfg = pcam.PcamConfig() if config is None else config
     avoid_cfg = avoidance.AvoidanceConfig() if avoidance_config is None else avoidance_config
-    key = (sequential, id(avoidance_config) if avoidance_config is not None else None)
-    if key not in _PCAM_FUNCS:  # the same function objects each call: compiled chunks are reused in-process
-        def init(c):
-            return pcam.init(c)
-
-        def step(state, feats, c):
-            st, info = pcam.step_means(state, feats["means"], c)
-            return st, _pcam_metrics(info.filtered, info.threshold, feats, avoid_cfg)
-
-        def evaluate(feats, c):
-            det = pcam.detect_means(feats["means"], c.threshold, c)
-            return _pcam_metrics(det.filtered, c.threshold, feats, avoid_cfg)
-
-        _PCAM_FUNCS[key] = (init, step, evaluate)
-    init, step, evaluate = _PCAM_FUNCS[key]
+    if not isinstance(avoid_cfg, avoidance.AvoidanceConfig):
+        raise ValueError(f"avoidance_config: expected a floorjax.pcam.avoidance.AvoidanceConfig, got "
+                         f"{type(avoid_cfg).__name__}")
 
     def check(c, frame):
         pcam.validate(c)
@@ -156,14 +164,16 @@ def pcam_stage(config=None, *, sequential: bool = True, avoidance_config=None) -
 
     choices = {"rule": pcam.RULES, "sample_reduce": ("mean", "median"), "connect": (True, False)}
     if sequential:
-        return Stage("pcam", cfg, init=init, step=step, prepare=_pcam_prepare, choices=choices, check=check)
-    return Stage("pcam", cfg, evaluate=evaluate, prepare=_pcam_prepare, choices=choices, check=check)
+        return Stage("pcam", cfg, init=_pcam_init, step=_pcam_step, prepare=_pcam_prepare, choices=choices,
+                     check=check, params=avoid_cfg)
+    return Stage("pcam", cfg, evaluate=_pcam_evaluate, prepare=_pcam_prepare, choices=choices, check=check,
+                 params=avoid_cfg)
 
 
 # ----------------------------------------------------------------------------------------------------- colour
 
 COLOUR_FIT_LEAVES = ("reg", "min_points", "min_mass_fraction", "tol", "floor_tolerance", "obstacle_height",
-                     "noise_coeff")
+                     "noise_sigmas")
 
 
 def colour_frame(inputs) -> dict:
@@ -186,28 +196,25 @@ def colour_frame(inputs) -> dict:
     return out
 
 
-def _colour_prepare(frame, cfg, seed: int = 0):
+def _colour_prepare(frame, cfg, key):
+    """The frame's labelling distance (``(h, w)``, HSV already x :data:`~floorjax.colour.segment.HSV_DISTANCE_SCALE`)
+    from its own key (k-means++ seeding of the floor and obstacle models)."""
     from floorjax.colour import segment as S
     from floorjax.colour import spaces as colour
 
-    key = jax.random.key(seed)
     k_floor, k_obs = jax.random.split(key)
     feats = colour.features(frame["rgb"], cfg.space)
     fit = S.fit_model(k_floor, feats, frame["train"], cfg)
     obs = S.fit_obstacles(k_obs, feats, frame["obstacle"], cfg)
-    dist = S.floor_distance(feats, fit.gaussians, frame["roi"], cfg, obs)
+    dist = S.floor_distance(feats, fit.gaussians, frame["roi"], cfg, obs) * S.distance_scale(cfg.space)
     return {"dist": dist, "truth": frame["truth"], "known": frame["known"],
             "model_ok": fit.ok, "num_train": jnp.sum(frame["train"]).astype(jnp.float32)}
-
-
-HSV_SCALE = 10.0  # paper 001, Fig. 11: HSV Mahalanobis values are multiplied by 10 (thresholds 20..50)
 
 
 def _colour_evaluate(feats, cfg):
     from floorjax.core import metrics
 
-    scale = HSV_SCALE if cfg.space == "hsv" else 1.0  # the paper's threshold grids for every space
-    pred = feats["dist"] * scale < cfg.threshold
+    pred = feats["dist"] < cfg.threshold
     s = metrics.scores(pred, feats["truth"], feats["known"])
     return {"precision": s.precision, "recall": s.recall, "f": s.f, "iou": s.iou,
             "floor_fraction": jnp.mean(pred.astype(jnp.float32))}
@@ -220,11 +227,13 @@ def colour_stage(config=None) -> Stage:
         config: base :class:`floorjax.colour.segment.SegmentConfig`. Grid keys: its fields, e.g. ``threshold`` (the
             Mahalanobis threshold ``th``), ``space`` (``rgb | hsv | lab``), ``k``, ``use_roi``.
 
-    HSV distances are multiplied by 10 before the comparison (the paper's convention: HSV thresholds 20..50,
-    RGB and LAB 2..5). Per frame the colour model is fitted (k-means++ from a fixed key) and the distance image
+    HSV distances are multiplied by :data:`~floorjax.colour.segment.HSV_DISTANCE_SCALE` before the comparison (the
+    paper's convention: HSV thresholds 20..50, RGB and LAB 2..5; :func:`colour_grid` gives those grids). The stage
+    is random (``keyed``): :func:`~floorjax.sweep.engine.run_sweep` needs ``key=``, and frame ``i`` fits its
+    model (k-means++) from ``fold_in(key, i)``. Per frame the colour model is fitted and the distance image
     computed once per static group; each threshold is then one comparison. Sweeping a fitting knob (``reg``,
-    ``min_points``, ...) refits per config. Metrics: ``precision``, ``recall``, ``f``, ``iou`` against the depth-labelled floor on
-    pixels with depth (the paper's protocol), ``floor_fraction`` of labelled pixels.
+    ``min_points``, ...) refits per config. Metrics: ``precision``, ``recall``, ``f``, ``iou`` against the
+    depth-labelled floor on pixels with depth (the paper's protocol), ``floor_fraction`` of labelled pixels.
     """
     from floorjax.colour import segment as S
     from floorjax.colour import spaces as colour
@@ -235,8 +244,34 @@ def colour_stage(config=None) -> Stage:
         S.validate(c)
 
     return Stage("colour", cfg, evaluate=_colour_evaluate, prepare=_colour_prepare,
-                 prepare_uses=COLOUR_FIT_LEAVES, check=check,
+                 prepare_uses=COLOUR_FIT_LEAVES, check=check, keyed=True,
                  choices={"space": colour.SPACES, "compare": ("mahalanobis", "likelihood")})
+
+
+def colour_grid(spaces=None, *, thresholds=None, steps: int | None = None) -> list[dict]:
+    """The colour sweep's explicit grid points ``[{"space": s, "threshold": t}, ...]``: every space with its
+    threshold grid.
+
+    Args:
+        spaces: colour spaces (default all of :data:`floorjax.colour.spaces.SPACES`).
+        thresholds: ``{space: (lo, hi, steps)}`` overriding :data:`floorjax.colour.segment.PAPER_THRESHOLDS`
+            (the paper's grids: 2:5:10 for RGB and LAB, 20:50:10 for HSV, in x10 HSV units).
+        steps: override the number of thresholds of every grid.
+    """
+    from floorjax.colour import segment as S
+    from floorjax.colour import spaces as colour
+    from floorjax.sweep.grid import linspace_values
+
+    spaces = tuple(colour.SPACES if spaces is None else spaces)
+    bad = [s for s in spaces if s not in colour.SPACES]
+    if bad or not spaces:
+        raise ValueError(f"spaces: expected names from {colour.SPACES}, got {spaces}")
+    grids = {**S.PAPER_THRESHOLDS, **(thresholds or {})}
+    out = []
+    for sp in spaces:
+        lo, hi, n = grids[sp]
+        out += [{"space": sp, "threshold": t} for t in linspace_values(lo, hi, int(n if steps is None else steps))]
+    return out
 
 
 # --------------------------------------------------------------------------------------------------- localize

@@ -63,12 +63,10 @@ from floorjax.synth.scene import make_chessboard as make_chessboard
 from floorjax.synth.scene import make_scene as make_scene
 from floorjax.synth.scene import no_chessboard as no_chessboard
 from floorjax.synth.scene import occupancy_map as occupancy_map
+from floorjax.synth.sequence import ODOMETRY_ALPHAS as ODOMETRY_ALPHAS
 from floorjax.synth.sequence import ExtrinsicsJitter as ExtrinsicsJitter
-from floorjax.synth.sequence import Odometry as Odometry
-from floorjax.synth.sequence import OdometryNoise as OdometryNoise
 from floorjax.synth.sequence import SynthSequence as SynthSequence
 from floorjax.synth.sequence import jitter_extrinsics as jitter_extrinsics
 from floorjax.synth.sequence import make_sequence as make_sequence
-from floorjax.synth.sequence import noisy_odometry as noisy_odometry
 from floorjax.synth.sequence import path_poses as path_poses
 from floorjax.synth.sequence import render_frames as render_frames

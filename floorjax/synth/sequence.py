@@ -1,19 +1,12 @@
 """Sequences of synthetic frames along a trajectory, with ground-truth poses and noisy odometry.
 
 Poses follow the scene's closed ``path`` (world frame) at a constant spacing; headings are the path's tangent.
-Odometry is the standard odometry motion model (rot1 - trans - rot2, Thrun et al., Probabilistic Robotics,
-sec. 5.4) applied to consecutive true poses, with Gaussian noise whose standard deviations are
-
-    ``sigma_rot1 = a1 |rot1| + a2 trans``, ``sigma_trans = a3 trans + a4 (|rot1| + |rot2|)``,
-    ``sigma_rot2 = a1 |rot2| + a2 trans``
-
-(``alphas`` are standard-deviation coefficients, not variances). Frames are rendered with ``lax.map`` over the
-poses (one frame at a time, rays chunked inside), so memory stays bounded for long sequences.
-"""
+Odometry is :func:`floorjax.core.odometry.noisy_odometry` (the standard odometry motion model, rot1 - trans - rot2,
+with standard-deviation coefficients ``alphas``; the model is written in :mod:`floorjax.core.odometry`) applied to
+consecutive true poses. Frames are rendered with ``lax.map`` over the poses (one frame at a time, rays chunked
+inside), so memory stays bounded for long sequences."""
 
 from __future__ import annotations
-
-from typing import NamedTuple
 
 import equinox as eqx
 import jax
@@ -22,22 +15,17 @@ from jaxtyping import Array, Float
 
 from floorjax.core.camera import Intrinsics
 from floorjax.core.mount import CameraExtrinsics
-from floorjax.core.pose import Pose2, wrap_angle
+from floorjax.core.odometry import Odometry, noisy_odometry
+from floorjax.core.pose import Pose2
 from floorjax.synth.render import RenderConfig, SynthFrame, render_frame
 from floorjax.synth.scene import Scene
 
 _f32 = lambda v: jnp.asarray(v, jnp.float32)  # noqa: E731
 
 
-class OdometryNoise(eqx.Module):
-    """Odometry motion-model noise (standard-deviation coefficients, array leaves).
-
-    ``rot_rot`` (rad/rad), ``rot_trans`` (rad/m), ``trans_trans`` (m/m), ``trans_rot`` (m/rad)."""
-
-    rot_rot: Float[Array, ""] = eqx.field(converter=_f32, default=0.05)
-    rot_trans: Float[Array, ""] = eqx.field(converter=_f32, default=0.02)
-    trans_trans: Float[Array, ""] = eqx.field(converter=_f32, default=0.05)
-    trans_rot: Float[Array, ""] = eqx.field(converter=_f32, default=0.01)
+#: default odometry noise of synthetic sequences, ``(a1, a2, a3, a4)`` of :mod:`floorjax.core.odometry`
+#: (rad/rad, rad/m, m/m, m/rad, standard-deviation coefficients)
+ODOMETRY_ALPHAS = (0.05, 0.02, 0.05, 0.01)
 
 
 class ExtrinsicsJitter(eqx.Module):
@@ -73,39 +61,6 @@ def path_poses(scene: Scene, n_frames: int, *, step_m: float = 0.1, start_m: flo
     behind = jax.vmap(point)(s - 0.05)
     th = jnp.arctan2(ahead[:, 1] - behind[:, 1], ahead[:, 0] - behind[:, 0])
     return Pose2(jnp.concatenate([p, th[:, None]], axis=1))
-
-
-class Odometry(NamedTuple):
-    """``increments``: ``Pose2 (t, 3)`` noisy relative motion from frame ``k-1`` to ``k`` in the robot frame of
-    ``k-1`` (row 0 is the identity); ``poses``: ``Pose2 (t, 3)`` dead-reckoned poses, starting at the true
-    first pose."""
-
-    increments: Pose2
-    poses: Pose2
-
-
-def noisy_odometry(key, poses: Pose2, noise: OdometryNoise) -> Odometry:
-    """Noisy odometry from ground-truth poses ``(t, 3)`` with the rot1-trans-rot2 model (module docstring)."""
-    prev, cur = Pose2(poses.xyt[:-1]), Pose2(poses.xyt[1:])
-    dx, dy = cur.x - prev.x, cur.y - prev.y
-    trans = jnp.sqrt(dx * dx + dy * dy)
-    moving = trans > 1e-6
-    rot1 = jnp.where(moving, wrap_angle(jnp.arctan2(dy, jnp.where(moving, dx, 1.0)) - prev.theta), 0.0)
-    rot2 = wrap_angle(cur.theta - prev.theta - rot1)
-    e = jax.random.normal(key, (trans.shape[0], 3))
-    s_rot1 = noise.rot_rot * jnp.abs(rot1) + noise.rot_trans * trans
-    s_trans = noise.trans_trans * trans + noise.trans_rot * (jnp.abs(rot1) + jnp.abs(rot2))
-    s_rot2 = noise.rot_rot * jnp.abs(rot2) + noise.rot_trans * trans
-    r1, tr, r2 = rot1 + s_rot1 * e[:, 0], trans + s_trans * e[:, 1], rot2 + s_rot2 * e[:, 2]
-    inc = jnp.stack([tr * jnp.cos(r1), tr * jnp.sin(r1), wrap_angle(r1 + r2)], axis=1)
-    inc = jnp.concatenate([jnp.zeros((1, 3)), inc])
-
-    def step(pose, d):
-        nxt = Pose2(pose).compose(Pose2(d)).xyt
-        return nxt, nxt
-
-    _, dead = jax.lax.scan(step, poses.xyt[0], inc[1:])
-    return Odometry(Pose2(inc), Pose2(jnp.concatenate([poses.xyt[:1], dead])))
 
 
 def jitter_extrinsics(key, extrinsics: CameraExtrinsics, jitter: ExtrinsicsJitter, n_frames: int) -> CameraExtrinsics:
@@ -144,7 +99,7 @@ class SynthSequence(eqx.Module):
     Fields:
       frames: stacked :class:`SynthFrame` ``(t, ...)``.
       poses: true robot poses ``Pose2 (t, 3)`` (world).
-      odometry: :class:`Odometry` (noisy increments and dead-reckoned poses).
+      odometry: :class:`~floorjax.core.odometry.Odometry` (noisy increments and dead-reckoned poses).
       timestamps: ``(t,)`` float32 seconds.
       extrinsics: per-frame camera mount ``(t,)`` (the nominal one plus any jitter).
       nominal_extrinsics: the mount without jitter.
@@ -184,7 +139,7 @@ def make_sequence(
     step_m: float = 0.1,
     dt_s: float = 0.2,
     start_m: float = 0.0,
-    odometry_noise: OdometryNoise | None = None,
+    odometry_alphas=ODOMETRY_ALPHAS,
     jitter: ExtrinsicsJitter | None = None,
     scene_kind: str = "custom",
     seed: int = 0,
@@ -201,7 +156,8 @@ def make_sequence(
       cfg: :class:`RenderConfig` (default sensor noise).
       step_m: path spacing between frames (m); ``dt_s``: time between frames (s), timestamps ``k * dt_s``.
       start_m: arc length of the first pose along the path.
-      odometry_noise: :class:`OdometryNoise` (defaults); ``jitter``: :class:`ExtrinsicsJitter` (default none).
+      odometry_alphas: ``(4,)`` odometry-noise coefficients of :mod:`floorjax.core.odometry` (default
+        :data:`ODOMETRY_ALPHAS`); ``jitter``: :class:`ExtrinsicsJitter` (default none).
       scene_kind, seed: recorded in the result (and in ``meta.json`` by the writer).
     """
     if n_frames < 1:
@@ -210,12 +166,11 @@ def make_sequence(
         raise ValueError(f"dt_s: expected > 0, got {dt_s}")
     extrinsics = CameraExtrinsics() if extrinsics is None else extrinsics
     cfg = RenderConfig() if cfg is None else cfg
-    odometry_noise = OdometryNoise() if odometry_noise is None else odometry_noise
     jitter = ExtrinsicsJitter() if jitter is None else jitter
     k_render, k_odom, k_jit = jax.random.split(key, 3)
     poses = _path_poses_jit(scene, int(n_frames), step_m=step_m, start_m=start_m)
     ex = jax.jit(jitter_extrinsics, static_argnums=(3,))(k_jit, extrinsics, jitter, int(n_frames))
     frames = _render_frames_jit(k_render, scene, poses, ex, intrinsics, cfg)
-    odom = _odometry_jit(k_odom, poses, odometry_noise)
+    odom = _odometry_jit(k_odom, poses, jnp.asarray(odometry_alphas, jnp.float32))
     ts = jnp.arange(n_frames, dtype=jnp.float32) * jnp.float32(dt_s)
     return SynthSequence(frames, poses, odom, ts, ex, extrinsics, scene, intrinsics, cfg, scene_kind, int(seed))
