@@ -5,6 +5,9 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+# CLI calls in tests compile afresh: the persistent cache has its own test (tests/test_compile_cache.py)
+os.environ.setdefault("FLOORJAX_NO_CACHE", "1")
+
 import jax
 import numpy as np
 import pytest

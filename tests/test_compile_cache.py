@@ -1,0 +1,37 @@
+"""The command line's persistent compilation cache: the second identical run compiles nothing new."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+
+
+def _pcam(tmp_path, cache, *extra):
+    img = tmp_path / "f_rgb.png"
+    env = {k: v for k, v in os.environ.items() if k != "FLOORJAX_NO_CACHE"}
+    env["FLOORJAX_CACHE_DIR"] = str(cache)
+    cmd = [sys.executable, "-m", "floorjax.cli", "pcam", str(img), "--json", *extra]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
+    assert res.returncode == 0, res.stderr
+    return res.stdout
+
+
+def test_second_run_is_served_from_the_cache(tmp_path):
+    import cv2
+
+    rng = np.random.default_rng(0)
+    cv2.imwrite(str(tmp_path / "f_rgb.png"), rng.integers(0, 255, (120, 160, 3), dtype=np.uint8))
+    cache = tmp_path / "cache"
+    first = _pcam(tmp_path, cache)
+    entries = sorted(p.name for p in cache.rglob("*") if p.is_file())
+    assert entries, "the first run wrote nothing into the cache"
+    second = _pcam(tmp_path, cache)
+    assert second == first
+    assert sorted(p.name for p in cache.rglob("*") if p.is_file()) == entries  # every program was a cache hit
+    # --no-cache leaves the folder alone
+    other = tmp_path / "other"
+    _pcam(tmp_path, other, "--no-cache")
+    assert not other.exists() or not any(other.rglob("*"))
