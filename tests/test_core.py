@@ -181,7 +181,10 @@ def test_occupancy_from_points_and_cell_mapping():
     cells = np.floor(np.asarray(m.world_to_cell(jnp.asarray(xy, jnp.float32)))).astype(int)
     assert all(int(m.grid[iy, ix]) == 1 for ix, iy in cells)
     assert int((m.grid == 1).sum()) == 2
-    assert_close(m.cell_to_world(cells[0]), xy[0] + 0.05, atol=0.051)
+    # cell_to_world is the cell's centre, origin + (index + 0.5) * resolution, and each point lies in its cell
+    centres = np.asarray(m.cell_to_world(jnp.asarray(cells)))
+    assert_close(centres, np.asarray(m.origin[:2]) + (cells + 0.5) * 0.1, atol=1e-6)
+    assert np.all(np.abs(centres - xy) <= 0.05 + 1e-6)
 
 
 # ------------------------------------------------------------------------------ odometry model, chunked map

@@ -57,7 +57,8 @@ def test_quick_demo_numbers_are_sane(quick_run):
     assert 0.7 < s["colour_f_synth"] <= 1.0
     assert s["localize_synth_ate_m"] < 0.3
     assert abs(s["calib_plane_err_height_cm"]) < 2.0 and abs(s["calib_plane_err_pitch_deg"]) < 1.0
-    assert 0.5 < s["sweep_pcam_best"]["cell_accuracy"] <= 1.0
+    # an all-floor answer scores about the floor-cell fraction (0.74 in the nearest frame here): demand much more
+    assert 0.95 < s["sweep_pcam_best"]["cell_accuracy"] <= 1.0
     assert s["sweep_pcam_items_per_s"] > 0 and math.isfinite(s["sweep_colour_items_per_s"])
 
 
