@@ -50,8 +50,8 @@ def test_folder_tracks_with_the_chessboard_calibration(folder, tmp_path, capsys)
     # odometry increments recomputed from the folder's dead-reckoned poses equal the generator's increments
     assert_close(increments(Pose2(back.odometry)).xyt, seq.odometry.increments.xyt, atol=2e-5)
     # the floor comes from the chessboard of frame 0 and agrees with the recorded plane
-    calib, source = floor_calibration(back)
-    assert source.startswith("chessboard"), source
+    calib, source, kind = floor_calibration(back)
+    assert source.startswith("chessboard") and kind == "chessboard", source
     n_true = back.floor_planes[0, :3]
     angle = np.degrees(np.arccos(min(1.0, abs(float(np.dot(np.asarray(calib.plane.normal), n_true))))))
     assert angle < 1.5 and abs(float(calib.plane.offset) - back.floor_planes[0, 3]) < 0.03, (angle, calib.plane)
@@ -81,8 +81,10 @@ def test_folder_without_chessboard_uses_the_recorded_plane(folder, tmp_path, cap
     (plain / "chessboard.json").unlink()
     back = synth.read_sequence(plain)
     assert back.chessboard is None
-    calib, source = floor_calibration(back)
-    assert source.startswith("recorded")
+    calib, source, kind = floor_calibration(back)
+    assert source.startswith("recorded") and kind == "recorded"
+    with pytest.raises(ValueError, match="require_calibration"):  # the fallback is refused when asked
+        floor_calibration(back, require_calibration=True)
     assert_close(calib.plane.coefficients(), back.floor_planes[0], atol=1e-6)
     # same shapes as the first test's run: no new compilation
     res, _ = _localize(capsys, plain, "--particles", 2000, "--init", "track", "--start", 0, "--updates", T)

@@ -8,7 +8,9 @@ Steps (host side, then one jitted call):
 2. Floor calibration from frame 0 (the robot standing at the path's start): with a chessboard in the folder
    (``chessboard.json`` gives the inner-corner pattern and the square size), :func:`floorjax.localize.floorcal.calibrate_floor`
    (``method="auto"``: corner depths, PnP when too few corners have a reading); without one, or when the board is
-   not found (a warning on stderr), the recorded floor plane of frame 0 (``meta.json``).
+   not found, the recorded floor plane of frame 0 (``meta.json``): a fallback, reported as
+   ``SequenceRun.calibration == "recorded"`` (and a warning when a board was there but not found);
+   ``require_calibration=True`` makes it an error instead.
 3. The map's :meth:`~floorjax.localize.distance_field.DistanceField.from_map`.
 4. Odometry increments ``(dx, dy, dtheta)`` of frame ``k`` in frame ``k-1``'s robot frame from consecutive
    odometry poses (:func:`floorjax.core.odometry.increments`; the first increment of the window is zero: the
@@ -37,8 +39,9 @@ class SequenceRun(NamedTuple):
 
     Fields: ``info`` (:class:`~floorjax.localize.particle_filter.PFInfo` stacked over the updates); ``truth (n, 3)`` the
     recorded robot poses of the window; ``timestamps (n,)`` s; ``num_updates``; ``floor_source`` (how the floor was
-    calibrated, for the text report); ``num_edges (n,)`` int edge points per frame; ``band_status (n,)`` int the
-    front end's band status per frame.
+    calibrated, for the text report); ``calibration`` (``"chessboard"`` or ``"recorded"``: which floor the front end
+    used, the second a fallback); ``num_edges (n,)`` int edge points per frame; ``band_status (n,)`` int the front
+    end's band status per frame.
     """
 
     info: object
@@ -46,6 +49,7 @@ class SequenceRun(NamedTuple):
     timestamps: np.ndarray
     num_updates: int
     floor_source: str
+    calibration: str
     num_edges: np.ndarray
     band_status: np.ndarray
 
@@ -64,9 +68,10 @@ def _run_jit():
     return jax.jit(go)
 
 
-def floor_calibration(seq):
-    """``(GroundFrame, description)``: the chessboard calibration of frame 0 when the folder has a board and it is
-    found, else the recorded floor plane of frame 0."""
+def floor_calibration(seq, *, require_calibration: bool = False):
+    """``(GroundFrame, description, source)``: the chessboard calibration of frame 0 when the folder has a board and
+    it is found (source ``"chessboard"``), else the recorded floor plane of frame 0 (source ``"recorded"``, a
+    fallback; ``require_calibration`` raises ValueError instead)."""
     from floorjax.core.geometry import Plane
     from floorjax.core.mount import ground_frame
     from floorjax.localize import floorcal
@@ -77,16 +82,21 @@ def floor_calibration(seq):
         cal = floorcal.calibrate_floor(seq.rgb[0], seq.depth[0], seq.intrinsics, pattern,
                                        square_m=float(board["square_m"]), method="auto")
         if cal.status == floorcal.STATUS_OK:
-            return cal.frame, f"chessboard {pattern[0]}x{pattern[1]} in frame 0 ({cal.method})"
+            return cal.frame, f"chessboard {pattern[0]}x{pattern[1]} in frame 0 ({cal.method})", "chessboard"
+        if require_calibration:
+            raise ValueError(f"{seq.folder}: chessboard calibration of frame 0 failed "
+                             f"({floorcal.STATUS.describe(cal.status)}) and require_calibration is set")
         warnings.warn(f"{seq.folder}: chessboard calibration of frame 0 failed "
                       f"({floorcal.STATUS.describe(cal.status)}); using the recorded floor plane of frame 0",
                       stacklevel=2)
+    elif require_calibration:
+        raise ValueError(f"{seq.folder}: no chessboard in this sequence and require_calibration is set")
     plane = Plane.from_coefficients(np.asarray(seq.floor_planes[0], np.float32))
-    return ground_frame(plane), "recorded floor plane of frame 0"
+    return ground_frame(plane), "recorded floor plane of frame 0", "recorded"
 
 
 def localize_folder(folder, *, key, particles: int, init: str = "track", start: int = 0, updates: int | None = None,
-                    pf_cfg=None, front_cfg=None) -> SequenceRun:
+                    pf_cfg=None, front_cfg=None, require_calibration: bool = False) -> SequenceRun:
     """Run the RGB-D ground-edge particle filter on a ``floorjax synth`` folder (see the module docstring).
 
     Args:
@@ -97,6 +107,7 @@ def localize_folder(folder, *, key, particles: int, init: str = "track", start: 
       start: first frame index; ``updates``: number of frames (default: to the end).
       pf_cfg: :class:`~floorjax.localize.particle_filter.PFConfig` (default ``PFConfig()``; validated here).
       front_cfg: :class:`~floorjax.localize.rgbd.FrontEndConfig` (default settings).
+      require_calibration: fail instead of falling back to the recorded floor plane (see :func:`floor_calibration`).
 
     Raises:
       ValueError naming ``particles`` / ``start`` / ``updates`` / ``init`` when out of range.
@@ -127,7 +138,7 @@ def localize_folder(folder, *, key, particles: int, init: str = "track", start: 
         raise ValueError(f"updates: expected 1..{T - start} (sequence has {T} frames, start {start}), got {n}")
     stop = start + n
 
-    calib, floor_source = floor_calibration(seq)
+    calib, floor_source, calibration = floor_calibration(seq, require_calibration=require_calibration)
     pf_cfg = pf.validate(pf.PFConfig() if pf_cfg is None else pf_cfg)
     field = DistanceField.from_map(seq.occupancy)
     odoms = increments(Pose2(jnp.asarray(seq.odometry[start:stop], jnp.float32))).xyt  # row 0: identity
@@ -147,5 +158,5 @@ def localize_folder(folder, *, key, particles: int, init: str = "track", start: 
         state = pf.init_global(k_init, particles, seq.occupancy)
 
     res = _run_jit()(k_run, state, depths, odoms, intr, calib, field, pf_cfg, front_cfg, mount)
-    return SequenceRun(res.info, truth, np.asarray(seq.timestamps[start:stop], np.float64), int(n), floor_source,
+    return SequenceRun(res.info, truth, np.asarray(seq.timestamps[start:stop], np.float64), int(n), floor_source, calibration,
                        np.asarray(res.frames.num_edges), np.asarray(res.frames.status))
