@@ -2,7 +2,9 @@
 
 Recognised: PCD clouds (organized or not), PCL tiff pairs and folders of them, single tiff/png/jpg images,
 CARMEN logs (plain or gzip), ROS map_server maps (the YAML), TUM trajectories and TUM RGB-D sequence folders,
-and floorjax synthetic folders (``meta.json`` with ``"kind": "floorjax-synth"``). A file that is unreadable or
+floorjax synthetic folders (``meta.json`` with ``"kind": "floorjax-synth"``), and ROS 1 / ROS 2 bags (``.bag``,
+``.db3``, ``.mcap``, a folder with ``metadata.yaml``: every topic with its type, message count and rate, the
+default topics the commands would use, and the number of associated RGB-D frames and of laser scans). A file that is unreadable or
 malformed exits nonzero with a message naming the file and the problem.
 """
 
@@ -20,7 +22,7 @@ IMAGE_EXTS = {".png", ".jpg", ".jpeg", ".bmp", ".pgm", ".ppm", ".tif", ".tiff"}
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("path", help="a file (.pcd, .tiff, .png, .log[.gz], map .yaml, trajectory .txt) or a folder")
+    parser.add_argument("path", help="a file (.pcd, .tiff, .png, .log[.gz], map .yaml, trajectory .txt, .bag/.db3/.mcap) or a folder")
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
 
 
@@ -169,6 +171,39 @@ def describe_synth(folder: Path, meta: dict) -> dict:
             "first_frame": _depth_stats(seq.depth[0]) if len(seq) else None}
 
 
+def describe_bag(path: Path) -> dict:
+    """Topics (type, count, rate from the bag's receive times), default topics, associated RGB-D frames, scans."""
+    from floorjax.io import bag_topics, default_topics, load_bag_rgbd
+
+    topics = bag_topics(path)
+    if path.suffix.lower() == ".bag":
+        kind, storage = "ros1-bag", "rosbag1"
+    else:
+        files = [path] if path.is_file() else sorted(path.iterdir())
+        storage = "mcap" if any(f.suffix == ".mcap" for f in files) else "sqlite3"
+        kind = "ros2-bag"
+    firsts = [t.first_s for t in topics if t.first_s is not None]
+    lasts = [t.last_s for t in topics if t.last_s is not None]
+    info = {
+        "kind": kind, "storage": storage, "num_messages": int(sum(t.count for t in topics)),
+        "duration_s": _round(max(lasts) - min(firsts), 4) if firsts else 0.0,
+        "topics": [{"topic": t.topic, "type": t.msgtype, "count": t.count,
+                    "rate_hz": None if t.rate_hz is None else _round(t.rate_hz, 4)} for t in topics],
+        "defaults": default_topics(path),
+    }
+    d = info["defaults"]
+    if d["rgb_topic"] and d["depth_topic"]:
+        try:
+            seq = load_bag_rgbd(path)
+            info["num_frames"] = len(seq)
+            info["intrinsics"] = _intr(seq.intrinsics)
+        except ValueError as e:  # the bag is still described; the RGB-D stream's problem is reported
+            info["rgbd_problem"] = str(e)
+    if d["scan_topic"]:
+        info["num_scans"] = next(t.count for t in topics if t.topic == d["scan_topic"])
+    return info
+
+
 def describe_folder(folder: Path) -> dict:
     meta_path = folder / "meta.json"
     if meta_path.is_file():
@@ -203,8 +238,12 @@ def _looks_like_carmen(path: Path) -> bool:
 
 def describe(path) -> dict:
     """A JSON-able description of ``path`` (see the module docstring); ValueError naming the file if malformed."""
+    from floorjax.io import is_bag
+
     path = Path(path)
-    if path.is_dir():
+    if path.exists() and is_bag(path):
+        info = describe_bag(path)
+    elif path.is_dir():
         info = describe_folder(path)
     elif not path.is_file():
         raise FileNotFoundError(f"{path}: no such file or folder")

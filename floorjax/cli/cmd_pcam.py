@@ -1,5 +1,6 @@
-"""``floorjax pcam IMAGE_OR_DIR... [--size 300x535] [--grid 37x5] [--threshold T] [--rule algorithm|text]
-[--overlay OUT_DIR] [--json]``: PCAM floor detection (paper 000) over a sequence of colour images.
+"""``floorjax pcam IMAGE_OR_DIR_OR_BAG... [--size 300x535] [--grid 37x5] [--threshold T] [--rule algorithm|text]
+[--overlay OUT_DIR] [--rgb-topic T] [--frames A:B] [--json]``: PCAM floor detection (paper 000) over a sequence of
+colour images.
 
 Images are read with OpenCV (BGR files; converted to RGB for floorjax). The files form one sequence in the order
 given (directories expand to their image files, sorted by name): the adaptive threshold is carried from frame to
@@ -7,6 +8,12 @@ frame. The cell means of all frames are computed as stacks (grouped by image siz
 frames), then one ``lax.scan`` carries the threshold. Unreadable or non-colour files named on the command line are
 reported on stderr (naming the file) and the others are still processed; the exit status is then 1. Single-channel
 images found inside a directory (e.g. the depth tiffs next to the colour ones) are skipped with a note.
+
+A ROS 1 / ROS 2 bag input (:func:`floorjax.io.is_bag`) contributes the images of its colour topic (``--rgb-topic``,
+default the bag's one colour image topic), frames ``--frames START:STOP`` of it (default all), decoded lazily and
+streamed through the cell means in chunks of ``--chunk`` frames, so a bag larger than memory is fine (a progress
+bar on stderr when it is a terminal; ``--overlay`` walks the bag a second time). Its JSON records add ``frame``,
+``topic`` and ``timestamp`` (seconds, the image's ``header.stamp``); ``path`` is the bag's.
 """
 
 from __future__ import annotations
@@ -16,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from floorjax.cli._common import atomic_write_image, emit_json, parse_size
+from floorjax.cli._common import add_bag_arguments, atomic_write_image, emit_json, flag_error, parse_range, parse_size
 
 NAME = "pcam"
 HELP = "PCAM monocular floor detection with adaptive threshold and avoidance commands (paper 000)"
@@ -25,7 +32,8 @@ IMAGE_EXTS = {".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".ppm", ".pgm", 
 
 
 def add_arguments(p) -> None:
-    p.add_argument("inputs", nargs="+", metavar="IMAGE_OR_DIR", help="colour image files or folders of them")
+    p.add_argument("inputs", nargs="+", metavar="IMAGE_OR_DIR_OR_BAG",
+                   help="colour image files or folders of them, or ROS bags")
     p.add_argument("--size", default="300x535", help="area-resize size ROWSxCOLS (default 300x535, the paper's)")
     p.add_argument("--grid", default="37x5", help="cells over the bottom half, ROWSxCOLS (default 37x5)")
     p.add_argument("--threshold", type=float, default=None,
@@ -37,15 +45,24 @@ def add_arguments(p) -> None:
     p.add_argument("--overlay", metavar="OUT_DIR", default=None,
                    help="write each image with its grid tinted (floor green, not floor red) to OUT_DIR")
     p.add_argument("--chunk", type=int, default=64, help="frames per stacked computation (bounds memory)")
+    add_bag_arguments(p, depth=False)
+    p.add_argument("--frames", default=None, metavar="START:STOP",
+                   help="bag inputs: the frames START <= i < STOP of the colour topic (default all)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar while walking a bag")
     p.add_argument("--json", action="store_true", help="print one JSON object {frames: [...]}")
 
 
 def _expand(inputs):
-    """``[(path, explicit)]`` in order; raises nothing (missing paths are reported when read)."""
+    """``[(path, explicit)]`` in order (``explicit`` is ``"bag"`` for a bag); raises nothing (missing paths are
+    reported when read)."""
+    from floorjax.io import is_bag
+
     out = []
     for s in inputs:
         p = Path(s)
-        if p.is_dir():
+        if is_bag(p) and p.exists():
+            out.append((p, "bag"))
+        elif p.is_dir():
             files = sorted(f for f in p.iterdir() if f.is_file() and f.suffix.lower() in IMAGE_EXTS)
             out.extend((f, False) for f in files)
         else:
@@ -70,6 +87,28 @@ def _read_rgb(path: Path):
         else:
             return None, f"unsupported image dtype {img.dtype}", False
     return np.ascontiguousarray(img[..., 2::-1]), None, False  # BGR(A) -> RGB
+
+
+def _bag_frames(path, args, start, stop):
+    """``(BagImages, frame indices)`` of a bag input (errors name the flags)."""
+    from floorjax.io import load_bag_images
+
+    try:
+        seq = load_bag_images(path, getattr(args, "rgb_topic", None))
+    except ValueError as e:
+        raise flag_error(e) from None
+    n = len(seq)
+    stop = n if stop is None else stop
+    if not 0 <= start < stop <= n:
+        raise ValueError(f"--frames: expected 0 <= START < STOP <= {n} for {path} ({seq.topic}), got {start}:{stop}")
+    return seq, np.arange(start, stop)
+
+
+def _progress(it, total: int, desc: str, off: bool):
+    """``it`` with a tqdm bar on stderr (only when stderr is a terminal, and not with ``--no-progress``)."""
+    from tqdm.auto import tqdm
+
+    return tqdm(it, total=total, desc=desc, unit="frame", disable=True if off else None, file=sys.stderr)
 
 
 def _overlay(rgb, filtered, cfg):
@@ -115,9 +154,42 @@ def run(args) -> int:
     pcam.validate(cfg)
     acfg = avoidance.AvoidanceConfig()
 
+    start, stop = parse_range(args.frames, "--frames")
+    items = _expand(args.inputs)
+    if args.frames is not None and not any(kind == "bag" for _, kind in items):
+        raise ValueError(f"--frames: selects frames of a bag input, and no input is a bag ({' '.join(args.inputs)})")
+
+    # cell means in chunks of consecutive same-size images (one compile per size and chunk length); images are
+    # kept only for --overlay of files (a bag is walked again for that)
+    means_fn = jax.jit(pcam.colour_grid_means)
+    means, records, kept, pending = [], [], {}, []
+
+    def flush():
+        if pending:
+            m = np.asarray(means_fn(np.stack([im for _, im in pending]), cfg))
+            for (r, _), mi in zip(pending, m):
+                means[r] = mi
+            pending.clear()
+
+    def add(rec, rgb):
+        if pending and (len(pending) >= args.chunk or pending[0][1].shape != rgb.shape):
+            flush()
+        records.append(rec)
+        means.append(None)
+        pending.append((len(records) - 1, rgb))
+        if args.overlay and "frame" not in rec:
+            kept[len(records) - 1] = rgb
+
     failed = 0
-    paths, images = [], []
-    for path, explicit in _expand(args.inputs):
+    bags = []
+    for path, explicit in items:
+        if explicit == "bag":
+            seq, idx = _bag_frames(path, args, start, stop)
+            bags.append((seq, idx, len(records)))
+            for i, rgb in _progress(seq.images(idx), len(idx), f"pcam {path.name}", args.no_progress):
+                add({"path": str(path), "frame": int(i), "topic": seq.topic,
+                     "timestamp": float(seq.timestamps[i])}, rgb)
+            continue
         rgb, problem, skip = _read_rgb(path)
         if rgb is None:
             if skip and not explicit:
@@ -126,24 +198,11 @@ def run(args) -> int:
             print(f"floorjax pcam: error: {path}: {problem}", file=sys.stderr)
             failed += 1
             continue
-        paths.append(path)
-        images.append(rgb)
-    if not images:
+        add({"path": str(path)}, rgb)
+    flush()
+    if not records:
         print("floorjax pcam: error: no readable colour images", file=sys.stderr)
         return 1
-
-    # cell means: stacks grouped by image shape, in chunks (one compile per shape and chunk length)
-    means_fn = jax.jit(pcam.colour_grid_means)
-    means = [None] * len(images)
-    by_shape: dict = {}
-    for i, im in enumerate(images):
-        by_shape.setdefault(im.shape, []).append(i)
-    for idx in by_shape.values():
-        for k in range(0, len(idx), args.chunk):
-            part = idx[k : k + args.chunk]
-            m = np.asarray(means_fn(np.stack([images[i] for i in part]), cfg))
-            for i, mi in zip(part, m):
-                means[i] = mi
 
     @jax.jit
     def sequence(cm, cfg, acfg):
@@ -154,19 +213,23 @@ def run(args) -> int:
     info = jax.tree_util.tree_map(np.asarray, info)
     cmd = jax.tree_util.tree_map(np.asarray, cmd)
 
-    records = []
-    for i, path in enumerate(paths):
-        rec = {"path": str(path), "threshold": float(info.threshold[i]),
-               "filtered": info.filtered[i].astype(int).tolist(), "sample_mean": float(info.sample_mean[i]),
-               "steer_rad": float(cmd.steer_rad[i]), "speed_mps": float(cmd.speed_mps[i])}
-        records.append(rec)
-        if args.overlay:
-            out = Path(args.overlay) / f"{path.stem}_pcam.png"
-            atomic_write_image(out, _overlay(images[i], info.filtered[i], cfg))
+    for i, rec in enumerate(records):
+        rec.update({"threshold": float(info.threshold[i]), "filtered": info.filtered[i].astype(int).tolist(),
+                    "sample_mean": float(info.sample_mean[i]), "steer_rad": float(cmd.steer_rad[i]),
+                    "speed_mps": float(cmd.speed_mps[i])})
+        if args.overlay and i in kept:
+            out = Path(args.overlay) / f"{Path(rec['path']).stem}_pcam.png"
+            atomic_write_image(out, _overlay(kept[i], info.filtered[i], cfg))
+    if args.overlay:
+        for seq, idx, r0 in bags:
+            for j, (i, rgb) in enumerate(seq.images(idx)):
+                out = Path(args.overlay) / f"{Path(seq.path).stem}_{i:06d}_pcam.png"
+                atomic_write_image(out, _overlay(rgb, info.filtered[r0 + j], cfg))
     if args.json:
         emit_json({"frames": records})
     else:
         for rec, f in zip(records, info.filtered):
-            print(f"{rec['path']}: t={rec['threshold']:.1f} floor={np.mean(f == 0):.2f} "
+            where = rec["path"] + (f"#{rec['frame']}" if "frame" in rec else "")
+            print(f"{where}: t={rec['threshold']:.1f} floor={np.mean(f == 0):.2f} "
                   f"s(A)={rec['sample_mean']:.1f} steer={rec['steer_rad']:+.3f} rad speed={rec['speed_mps']:.3f} m/s")
     return 1 if failed else 0

@@ -1,8 +1,9 @@
 """``floorjax planes INPUT ...``: voxel grid, RANSAC multi-plane segmentation, floor / ceiling / wall labels.
 
 INPUT is a ``.pcd`` file (organized or not), a PCL tiff pair (either ``*_rgb.tiff`` or ``*_depth.tiff``), a
-floorjax synthetic sequence folder (``meta.json``) or a TUM RGB-D folder (``rgb.txt``; frame ``--frame``), or
-none with ``--rgb FILE --depth FILE --intrinsics fx,fy,cx,cy [--depth-scale 0.001]``.
+floorjax synthetic sequence folder (``meta.json``), a TUM RGB-D folder (``rgb.txt``) or a ROS 1 / ROS 2 bag
+(``--rgb-topic --depth-topic --info-topic``, default the bag's topics of those types) -- frame ``--frame`` of a
+folder or bag -- or none with ``--rgb FILE --depth FILE --intrinsics fx,fy,cx,cy [--depth-scale 0.001]``.
 
 Pipeline (seed 001 sections 2.1-2.2): voxel grid (``--voxel`` metres, 0 = off, Open3D's grid), up to
 ``--max-planes`` planes by RANSAC with ``--hypotheses`` samples and threshold ``--distance`` (range-aware for
@@ -17,18 +18,21 @@ from __future__ import annotations
 
 import numpy as np
 
+from floorjax.cli._common import add_bag_arguments
+
 NAME = "planes"
 HELP = "Segment the planes of a depth frame / cloud and label floor, ceiling and walls (JSON with --json)."
 
 
 def add_arguments(p) -> None:
     p.add_argument("input", nargs="?", default=None,
-                   help=".pcd file, PCL *_rgb.tiff / *_depth.tiff, synthetic (meta.json) or TUM folder")
+                   help=".pcd file, PCL *_rgb.tiff / *_depth.tiff, synthetic (meta.json) or TUM folder, ROS bag")
     p.add_argument("--rgb", default=None, help="colour image (with --depth and --intrinsics)")
     p.add_argument("--depth", default=None, help="16-bit depth image (with --rgb and --intrinsics)")
     p.add_argument("--intrinsics", default=None, help="fx,fy,cx,cy in pixels")
     p.add_argument("--depth-scale", type=float, default=0.001, help="metres per depth unit (default 0.001)")
-    p.add_argument("--frame", type=int, default=0, help="frame index in a synthetic / TUM folder (default 0)")
+    p.add_argument("--frame", type=int, default=0, help="frame index in a synthetic / TUM folder or a bag (default 0)")
+    add_bag_arguments(p)
     p.add_argument("--voxel", type=float, default=0.03, help="voxel leaf in metres, 0 = off (default 0.03)")
     p.add_argument("--distance", type=float, default=0.02, help="RANSAC inlier threshold in metres (default 0.02)")
     p.add_argument("--hypotheses", type=int, default=1000, help="RANSAC minimal samples per plane (default 1000)")

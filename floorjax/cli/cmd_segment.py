@@ -1,8 +1,10 @@
 """``floorjax segment INPUT``: learned colour floor segmentation of one RGB-D frame (seed 001).
 
 INPUT is an organized RGB-D frame: an organized ``.pcd`` (x y z rgb/rgba), a PCL tiff pair (either
-``*_rgb.tiff`` or ``*_depth.tiff``), a synthetic folder (``meta.json``, ``--frame``) or a TUM RGB-D folder
-(``rgb.txt``, ``--frame``); or ``--rgb --depth --intrinsics``.
+``*_rgb.tiff`` or ``*_depth.tiff``), a synthetic folder (``meta.json``, ``--frame``), a TUM RGB-D folder
+(``rgb.txt``, ``--frame``) or a ROS 1 / ROS 2 bag (``--frame`` of its associated colour/depth pairs;
+``--rgb-topic --depth-topic --info-topic``, default the bag's topics of those types); or
+``--rgb --depth --intrinsics``.
 
 Depth teaches the model, the plane and the ROI but never labels a pixel itself: the floor plane and the walls
 come from RANSAC (:mod:`floorjax.depth.planes`), the floor pixels seen by depth teach the colour model, and the mask is
@@ -15,10 +17,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from floorjax.cli._common import add_bag_arguments
+
 NAME = "segment"
 HELP = "learned colour floor segmentation of an RGB-D frame (Gaussian colour models, Mahalanobis labels, ROI, map)"
 
-DEFAULT_THRESHOLDS = {"rgb": 5.0, "hsv": 5.0, "lab": 5.0}  # best mean F on the real frames, paper grid (HSV: 50 / 10)
 
 
 def add_input_arguments(p) -> None:
@@ -27,17 +30,19 @@ def add_input_arguments(p) -> None:
     p.add_argument("--depth", default=None, help="16-bit depth image (with --rgb and --intrinsics)")
     p.add_argument("--intrinsics", default=None, help="fx,fy,cx,cy in pixels")
     p.add_argument("--depth-scale", type=float, default=0.001, help="metres per depth unit (default 0.001)")
-    p.add_argument("--frame", type=int, default=0, help="frame index in a synthetic / TUM folder (default 0)")
+    p.add_argument("--frame", type=int, default=0, help="frame index in a synthetic / TUM folder or a bag (default 0)")
     p.add_argument("--seed", type=int, default=0, help="PRNG seed (default 0)")
 
 
 def add_arguments(p) -> None:
     p.add_argument("input", nargs="?", default=None,
-                   help="organized .pcd, PCL *_rgb.tiff / *_depth.tiff, synthetic (meta.json) or TUM folder")
+                   help="organized .pcd, PCL *_rgb.tiff / *_depth.tiff, synthetic (meta.json) or TUM folder, ROS bag")
     add_input_arguments(p)
+    add_bag_arguments(p)
     p.add_argument("--space", choices=("rgb", "hsv", "lab"), default="lab", help="colour space (default lab)")
     p.add_argument("--threshold", type=float, default=None,
-                   help="Mahalanobis threshold (default 5 in every space)")
+                   help="Mahalanobis threshold (default: the library's per-space default, "
+                        "floorjax.colour.segment.DEFAULT_THRESHOLDS: rgb 10.75, hsv 8.75, lab 8)")
     p.add_argument("--k", type=int, default=3, help="k-means clusters of floor colour (default 3)")
     p.add_argument("--obstacle-k", type=int, default=3,
                    help="clusters of the obstacle colour model taught by depth, 0 = off (default 3)")
@@ -76,7 +81,7 @@ def make_config(args, space: str | None = None):
     cfg = S.SegmentConfig(
         space=sp, k=args.k, obstacle_k=args.obstacle_k, min_mass_fraction=args.min_mass,
         use_roi=not getattr(args, "no_roi", False),
-        threshold=DEFAULT_THRESHOLDS[sp] if th is None else th,
+        threshold=S.DEFAULT_THRESHOLDS[sp] if th is None else th,
         # 20 m forward, 16 m across, whatever the resolution (ground frame: x forward, y left)
         map=FloorMapConfig(rows=int(round(16.0 / res)), cols=int(round(20.0 / res)), resolution=res,
                            x_min=0.0, y_min=-8.0),

@@ -6,9 +6,29 @@ Every loader raises ``ValueError`` naming the file and the problem for a malform
 
 from floorjax.io._files import atomic_write_bytes as atomic_write_bytes
 from floorjax.io._files import atomic_write_text as atomic_write_text
+from floorjax.io.bags import BagImages as BagImages
+from floorjax.io.bags import BagRGBDSequence as BagRGBDSequence
+from floorjax.io.bags import TopicInfo as TopicInfo
+from floorjax.io.bags import bag_topics as bag_topics
+from floorjax.io.bags import default_topics as default_topics
+from floorjax.io.bags import is_bag as is_bag
+from floorjax.io.bags import load_bag_images as load_bag_images
+from floorjax.io.bags import load_bag_rgbd as load_bag_rgbd
+from floorjax.io.bags import read_bag_odometry as read_bag_odometry
+from floorjax.io.bags import read_bag_scans as read_bag_scans
 from floorjax.io.carmen import CarmenLog as CarmenLog
 from floorjax.io.carmen import carmen_beam_angles as carmen_beam_angles
 from floorjax.io.carmen import read_carmen as read_carmen
+from floorjax.io.datasets import DATASETS as DATASETS
+from floorjax.io.datasets import NamedFrame as NamedFrame
+from floorjax.io.datasets import load_home_frame as load_home_frame
+from floorjax.io.datasets import load_nyu_raw_frame as load_nyu_raw_frame
+from floorjax.io.datasets import load_tum_pair as load_tum_pair
+from floorjax.io.datasets import nyu_disparity_to_metres as nyu_disparity_to_metres
+from floorjax.io.datasets import read_home_poses as read_home_poses
+from floorjax.io.datasets import read_nyu_raw_depth as read_nyu_raw_depth
+from floorjax.io.datasets import real_rgbd_frames as real_rgbd_frames
+from floorjax.io.datasets import register_nyu_depth as register_nyu_depth
 from floorjax.io.pcd import PcdData as PcdData
 from floorjax.io.pcd import estimate_intrinsics as estimate_intrinsics
 from floorjax.io.pcd import load_pcd as load_pcd
@@ -34,7 +54,9 @@ from floorjax.io.tum_trajectory import write_tum_trajectory as write_tum_traject
 from floorjax.io.tum_trajectory import yaw_quaternions as yaw_quaternions
 
 __all__ = [
-    "atomic_write_bytes", "atomic_write_text",
+    "atomic_write_bytes", "atomic_write_text", "DATASETS", "NamedFrame",
+    "load_home_frame", "load_nyu_raw_frame", "load_tum_pair", "nyu_disparity_to_metres", "read_home_poses",
+    "read_nyu_raw_depth", "real_rgbd_frames", "register_nyu_depth",
     "CarmenLog", "PcdData", "PclFramePaths", "TumSequence", "TumTrajectory",
     "associate", "carmen_beam_angles", "estimate_intrinsics", "list_pcl_frames", "load_pcd", "load_pcd_cloud",
     "load_pcd_frame", "load_pcl_frame", "load_rgbd", "load_tum_sequence", "parse_map_yaml", "read_carmen",
