@@ -3,11 +3,13 @@
 Used by the PCAM, colour-segmentation and plane experiments/tests to score floor masks and floor planes.
 
     from _floor_truth import real_frames, floor_truth, score_mask
-    for name, rgb, depth, intr in real_frames(data_dir):
+    for dataset, name, rgb, depth, intr in real_frames(data_dir, PCL_DATASETS):
         coeffs, mask = floor_truth(name, rgb, depth, intr)
 
-``real_frames(data_dir)`` -> list of ``(name, rgb, depth, intr)``:
-  name: ``"five_people"``, ``"office1"``, ``"frame_20121214T142255.814212"`` (and the two other tiff frames);
+``real_frames(data_dir, datasets=ALL_DATASETS)`` -> list of ``RealFrame(dataset, name, rgb, depth, intr)``:
+  dataset: ``pcl_seq``, ``five_people``, ``office1``, ``home``, ``tum_fr2_desk``, ``nyu_basement``;
+  name: ``"five_people"``, ``"office1"``, ``"frame_20121214T142255.814212"`` (and the two other tiff frames),
+  ``home`` ``"1"``..``"5"``, ``tum_fr2_desk`` ``"1"``, ``"2"``, ``nyu_basement`` ``"basement"``;
   rgb: ``(H, W, 3)`` uint8, RGB order; depth: ``(H, W)`` float32 metres along z, NaN = no reading;
   intr: :class:`floorjax.core.camera.Intrinsics` (525/525, principal point from the loader).
 
@@ -45,6 +47,7 @@ from __future__ import annotations
 
 import hashlib
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -52,40 +55,38 @@ ROOT = Path(__file__).resolve().parents[1]
 CACHE = ROOT / "results" / "floor_truth"
 METHOD_VERSION = 1
 
+#: the frozen per-pixel truth (made once by experiments/make_floor_truth.py): <dataset>/<frame>.png + .json
+TRUTH_DIR = ROOT / "tests" / "data" / "truth"
+TRUTH_FLOOR, TRUTH_NOT_FLOOR, TRUTH_UNKNOWN = 255, 0, 128
+
 TIFF_STAMPS = ("20121214T142255.814212", "20121214T142256.068683", "20121214T142256.332395")
 
 
 # ----------------------------------------------------------------------------------------------- loading
-def _from_frame(fr):
-    return np.asarray(fr.rgb), np.asarray(fr.depth, np.float32), fr.intrinsics
+#: every real dataset (floorjax.io.datasets.DATASETS order) and the original five-frame PCL subset
+ALL_DATASETS = ("pcl_seq", "five_people", "office1", "home", "tum_fr2_desk", "nyu_basement")
+PCL_DATASETS = ("pcl_seq", "five_people", "office1")
 
 
-def _load_tiff(data_dir: Path, stamp: str):
-    from floorjax.io import (
-        load_pcl_frame,  # intrinsics from grabber_intrinsics.xml beside the depth file
-    )
+class RealFrame(NamedTuple):
+    """One real frame: ``dataset`` (one of :data:`ALL_DATASETS`), ``name`` (unique within its dataset; the PCL
+    frames keep their historical names), ``rgb`` (H, W, 3) uint8 RGB, ``depth`` (H, W) float32 m NaN = none,
+    ``intr`` :class:`floorjax.core.camera.Intrinsics`."""
 
-    pcl = data_dir / "pcl"
-    return _from_frame(load_pcl_frame(pcl / f"frame_{stamp}_rgb.tiff", pcl / f"frame_{stamp}_depth.tiff"))
-
-
-def _load_pcd(path: Path):
-    from floorjax.io import (
-        load_pcd_frame,  # depth = z, intrinsics fitted to the organized cloud
-    )
-
-    return _from_frame(load_pcd_frame(path))
+    dataset: str
+    name: str
+    rgb: np.ndarray
+    depth: np.ndarray
+    intr: object
 
 
-def real_frames(data_dir) -> list:
-    """The five real frames as ``(name, rgb uint8 HxWx3 RGB, depth float32 m NaN=none, Intrinsics)``."""
-    data_dir = Path(data_dir)
-    out = []
-    for stamp in TIFF_STAMPS:
-        out.append((f"frame_{stamp}", *_load_tiff(data_dir, stamp)))
-    for name in ("five_people", "office1"):
-        out.append((name, *_load_pcd(data_dir / "pcl" / f"{name}.pcd")))
-    return out
+def real_frames(data_dir, datasets=ALL_DATASETS) -> list[RealFrame]:
+    """The real frames of ``datasets`` (default all six; 14 frames) as :class:`RealFrame`s, loaded by
+    :func:`floorjax.io.real_rgbd_frames` (the NYU frame registered with the NYU toolbox calibration)."""
+    from floorjax.io import real_rgbd_frames
+
+    return [RealFrame(f.dataset, f.name, np.asarray(f.frame.rgb), np.asarray(f.frame.depth, np.float32),
+                      f.frame.intrinsics) for f in real_rgbd_frames(Path(data_dir), datasets)]
 
 
 # ----------------------------------------------------------------------------------------------- geometry
@@ -168,8 +169,11 @@ def _ransac_candidates(pts, rng, *, n_planes=8, hyps=3000, thr=0.02, min_frac=0.
     return planes
 
 
-def compute_floor_truth(rgb, depth, intr, *, seed: int = 0):
-    """The uncached computation (see the module docstring). Returns ``(coeffs (4,), mask (H, W), info dict)``."""
+def compute_floor_truth(rgb, depth, intr, *, seed: int = 0, below_max: float = 0.01):
+    """The uncached computation (see the module docstring). Returns ``(coeffs (4,), mask (H, W), info dict)``.
+
+    ``below_max``: the largest fraction of points more than 5 cm under a floor candidate (step 2; 0.01 here,
+    0.03 in ``make_floor_truth.py``, where TUM fr2's noisy far floor puts 1.9 % of the points under its own plane)."""
     from scipy import ndimage
 
     depth = np.asarray(depth, np.float32)
@@ -185,7 +189,7 @@ def compute_floor_truth(rgb, depth, intr, *, seed: int = 0):
     info = {"candidates": []}
     for n, d, cnt in cands:
         below = np.mean(sub @ n + d < -0.05)
-        ok = (n @ up_img > np.cos(np.radians(60))) and below < 0.01
+        ok = (n @ up_img > np.cos(np.radians(60))) and below < below_max
         info["candidates"].append({"normal": n.tolist(), "d": float(d), "inliers": cnt, "below": float(below), "floor_ok": bool(ok)})
         if ok and (floor is None or d > floor[1]):
             floor = (n, d)
@@ -223,6 +227,7 @@ def compute_floor_truth(rgb, depth, intr, *, seed: int = 0):
             break
     info["mask_changed_last"] = changed
     info.update(fit_inliers=int(inl.sum()), mask_pixels=int(mask.sum()), rms=float(np.sqrt(np.mean(dist[mask] ** 2))))
+    info.update(normals=normals, normals_ok=nok)
     return np.concatenate([n, [d]]), mask, info
 
 
@@ -246,6 +251,49 @@ def floor_truth(name: str, rgb, depth, intr, *, cache_dir: Path | None = None, r
     np.savez_compressed(tmp, coeffs=coeffs, mask=mask, key=np.array(key))
     tmp.replace(path)
     return coeffs, mask
+
+
+class Truth(NamedTuple):
+    """A frozen truth: ``labels`` (H, W) uint8 (255 floor, 0 not floor, 128 unknown), ``plane`` (4,) float64
+    ``a b c d`` (camera frame, unit normal up towards the camera, ``d`` camera height m), ``meta`` (the JSON)."""
+
+    labels: np.ndarray
+    plane: np.ndarray
+    meta: dict
+
+    @property
+    def floor(self) -> np.ndarray:
+        """(H, W) bool: truth says floor."""
+        return self.labels == TRUTH_FLOOR
+
+    @property
+    def known(self) -> np.ndarray:
+        """(H, W) bool: truth says floor or not floor (not unknown)."""
+        return self.labels != TRUTH_UNKNOWN
+
+
+def load_truth(dataset: str, frame: str, truth_dir: Path | None = None) -> Truth:
+    """The frozen truth of one real frame (``tests/data/truth/<dataset>/<frame>.png`` and ``.json``).
+
+    Raises FileNotFoundError naming the file when it is missing, ValueError when the PNG is not a one-channel
+    uint8 image of the three values."""
+    import json
+
+    import cv2
+
+    base = Path(truth_dir) if truth_dir is not None else TRUTH_DIR
+    png, js = base / dataset / f"{frame}.png", base / dataset / f"{frame}.json"
+    for p in (png, js):
+        if not p.is_file():
+            raise FileNotFoundError(f"{p}: no frozen truth (run experiments/make_floor_truth.py)")
+    labels = cv2.imread(str(png), cv2.IMREAD_UNCHANGED)
+    if labels is None or labels.ndim != 2 or labels.dtype != np.uint8:
+        raise ValueError(f"{png}: expected a one-channel uint8 PNG")
+    bad = ~np.isin(labels, (TRUTH_FLOOR, TRUTH_NOT_FLOOR, TRUTH_UNKNOWN))
+    if bad.any():
+        raise ValueError(f"{png}: expected only the values 0, 128, 255, got {np.unique(labels[bad])[:5]}")
+    meta = json.loads(js.read_text())
+    return Truth(labels, np.asarray(meta["plane"], np.float64), meta)
 
 
 def score_mask(pred, truth, depth) -> dict:
@@ -289,7 +337,7 @@ if __name__ == "__main__":  # recompute and print a summary; overlays with --png
     ap.add_argument("--data", default=str(ROOT.parent / "shared" / "data"))
     ap.add_argument("--png", default=None)
     args = ap.parse_args()
-    for name, rgb, depth, intr in real_frames(args.data):
+    for _, name, rgb, depth, intr in real_frames(args.data, PCL_DATASETS):
         coeffs, mask, info = compute_floor_truth(rgb, depth, intr)
         floor_truth(name, rgb, depth, intr, recompute=True)
         print(name, np.round(coeffs, 5), info["mask_pixels"], "rms", round(info["rms"], 4), "changed", info["mask_changed_last"])

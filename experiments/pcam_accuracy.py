@@ -1,21 +1,26 @@
-"""PCAM cell accuracy on the five real RGB-D frames (paper 000 claims 92 %).
+"""PCAM cell accuracy across datasets, defaults chosen leave-one-dataset-out (paper 000 claims 92 %).
 
-Ground truth: ``_floor_truth`` (helper D: plane fit on the depth, per-pixel floor mask). A grid cell's truth is
-"floor" when at least half of its *known* pixels (pixels with depth) are floor, using exactly the area weights of
-the PCAM pipeline (resize + bottom half + cell, :func:`floorjax.pcam.detector.fused_weights`); cells with fewer than half
-of their pixels known (no depth: the Kinect's blind bottom rows of office1, windows) are not scored.
+Protocol:
+  * frames: every real RGB-D frame (``_floor_truth.real_frames``: pcl_seq 3, five_people, office1, home 5,
+    tum_fr2_desk 2, nyu_basement 1); the synthetic corridors (renderer truth) are reported apart and never used to
+    choose anything;
+  * truth: the frozen per-pixel truth (``tests/data/truth``, ``load_truth``; 255 floor, 0 not, 128 unknown). A cell's
+    known fraction and floor fraction use exactly the PCAM pipeline's area weights (resize + bottom half + cell,
+    :func:`floorjax.pcam.detector.fused_weights`); cells less than half known are not scored; a scored cell is floor
+    when at least half of its known pixels are;
+  * score: per frame, the fraction of scored cells where ``FM == 0`` agrees with the truth; per dataset, the mean
+    over its frames; over datasets, the mean of the dataset means (each dataset weighs the same);
+  * choice: a grid over the consensus-sample method's knobs (``sample_mode="consensus"``; one vmapped call per
+    static setting); **leave-one-dataset-out** (choose on five datasets, score on the sixth, rotate): the headline
+    is the LODO mean over the six datasets. ``PcamConfig.consensus()`` is the choice on all six (in-sample);
+    the shipped default ``PcamConfig()`` (fixed sample cell, chosen earlier on the PCL frames) is reported
+    in-sample too, both labelled as such;
+  * the paper's method (``PcamConfig.paper()``: t = 40, single bottom-middle sample cell, grey only) beside it on
+    every dataset, and its best fixed threshold chosen leave-one-dataset-out too.
 
-Reported:
-  * the paper's method (``PcamConfig.paper()``) at fixed thresholds 20, 30, 40, 50 (Fig. 6), and its comparison
-    baselines (cells filtered by pixel variance / standard deviation, Fig. 3);
-  * the default configuration (``PcamConfig()``);
-  * a grid search over the improved method's knobs (initial/global threshold, local region-growing threshold,
-    chroma weight, core fraction; one vmapped call over the leaves) with leave-one-out: the knobs are chosen on four frames and
-    scored on the fifth, so the number is not tuned on the frame it reports;
-  * the adaptive rules on sequences: the three consecutive tiff frames, and each frame repeated 8 times (a robot
-    standing still), from the initial threshold, mean accuracy over the sequence.
+    .venv/bin/python experiments/pcam_accuracy.py [--data ../shared/data] [--quick] [--no-synth]
 
-    .venv/bin/python experiments/pcam_accuracy.py [--json] [--data ../shared/data]
+Writes ``results/pcam_accuracy.json`` (``experiments/_results.py``).
 """
 
 from __future__ import annotations
@@ -23,37 +28,77 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import itertools
-import json
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
 from floorjax.pcam import detector as pcam  # noqa: E402
 
+#: the knobs searched (leaves of PcamConfig) and their grids; static sample_rows searched by a loop
+KNOBS = ("threshold", "local_threshold", "chroma_weight", "core_fraction", "min_sample", "agree_threshold",
+         "centre_penalty")
+GRID = {
+    "threshold": [30.0, 40.0, 50.0, 60.0, 80.0],
+    "local_threshold": [10.0, 15.0, 20.0, 30.0, 1e9],
+    "chroma_weight": [0.0, 2.0, 4.0, 6.0],
+    "core_fraction": [0.0, 0.3, 0.5],
+    "min_sample": [1.0, 10.0, 25.0],
+    "agree_threshold": [10.0, 20.0, 30.0],
+    "centre_penalty": [0.0, 1.0, 3.0],
+}
+QUICK = {"threshold": [40.0, 60.0], "local_threshold": [15.0, 20.0], "chroma_weight": [0.0, 6.0],
+         "core_fraction": [0.5], "min_sample": [1.0, 10.0], "agree_threshold": [20.0],
+         "centre_penalty": [0.0, 3.0]}
+SAMPLE_ROWS = (4, 8, 12)
 
-def cell_truth(mask, depth, cfg: pcam.PcamConfig):
-    """``(truth (R, C) bool, scored (R, C) bool)`` from a per-pixel floor mask and the depth (NaN = unknown)."""
-    my, mx, h0, h1 = pcam.fused_weights(mask.shape, cfg.size, cfg.grid)
-    known = np.isfinite(depth) & (np.nan_to_num(depth) > 0)
-    kf = my @ known[h0:h1].astype(np.float64) @ mx.T
-    ff = my @ (mask & known)[h0:h1].astype(np.float64) @ mx.T
+
+def cell_truth(labels, cfg: pcam.PcamConfig):
+    """``(truth (R, C) bool, scored (R, C) bool)`` from a frozen truth image (255 floor, 0 not, 128 unknown)."""
+    my, mx, h0, h1 = pcam.fused_weights(labels.shape, cfg.size, cfg.grid)
+    known = (labels != 128)[h0:h1].astype(np.float64)
+    floor = (labels == 255)[h0:h1].astype(np.float64)
+    kf = my @ known @ mx.T
+    ff = my @ floor @ mx.T
     return ff >= 0.5 * np.maximum(kf, 1e-12), kf >= 0.5
 
 
-def load(data_dir):
-    from _floor_truth import floor_truth, real_frames
+def mask_cell_truth(mask, known, cfg: pcam.PcamConfig):
+    """:func:`cell_truth` from a boolean floor mask and a boolean known mask (the synthetic corridors)."""
+    lab = np.where(known, np.where(mask, 255, 0), 128).astype(np.uint8)
+    return cell_truth(lab, cfg)
 
+
+def load(data_dir):
+    """``[(dataset, name, rgb, (truth, scored))]`` for every real frame."""
+    from _floor_truth import load_truth, real_frames
+
+    cfg = pcam.PcamConfig()
+    return [(f.dataset, f.name, f.rgb, cell_truth(load_truth(f.dataset, f.name).labels, cfg))
+            for f in real_frames(data_dir)]
+
+
+def synth_corridors(n: int = 3):
+    """``[(name, rgb, (truth, scored))]``: rendered corridors (320 x 240), renderer floor labels on pixels with depth."""
+    from floorjax import synth
+
+    intr = synth.kinect_intrinsics(320, 240)
+    cfg = pcam.PcamConfig()
     out = []
-    for name, rgb, depth, intr in real_frames(data_dir):
-        _, mask = floor_truth(name, rgb, depth, intr)
-        out.append((name, np.asarray(rgb), np.asarray(depth), np.asarray(mask, bool)))
+    for seed in range(n):
+        scene = synth.make_scene("corridor", seed)
+        seq = synth.make_sequence(jax.random.key(seed), scene, 1, intrinsics=intr, step_m=0.5)
+        rgb = np.asarray(seq.frames.rgb)[0]
+        known = np.isfinite(np.asarray(seq.frames.depth)[0])
+        out.append((f"corridor{seed}", rgb, mask_cell_truth(np.asarray(seq.frames.floor_mask)[0], known, cfg)))
     return out
 
 
@@ -62,115 +107,130 @@ def accuracy(filtered, truth, scored) -> float:
     return float(np.mean(((np.asarray(filtered) == 0) == truth)[scored]))
 
 
-def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--data", default=str(ROOT.parent / "shared" / "data"))
-    ap.add_argument("--json", action="store_true")
-    args = ap.parse_args(argv)
+_DETECT = jax.jit(jax.vmap(pcam.detect_means, in_axes=(0, None, None)))
 
-    frames = load(args.data)
-    names = [f[0] for f in frames]
-    default = pcam.PcamConfig()
-    truths = [cell_truth(m, d, default) for _, _, d, m in frames]
-    stack = np.stack([f[1] for f in frames])  # (5, 480, 640, 3) RGB
-    cm = jax.jit(pcam.colour_grid_means)(stack, default)  # same size/grid for every config here
 
-    def accs(fm):  # fm (5, R, C)
-        return [accuracy(f, t, s) for f, (t, s) in zip(np.asarray(fm), truths)]
-
-    detect_frames = jax.jit(jax.vmap(pcam.detect_means, in_axes=(0, None, None)))
-    out = {"frames": names, "scored_cells": [int(s.sum()) for _, s in truths],
-           "floor_cells": [int((t & s).sum()) for t, s in truths]}
-
-    # 1. the paper's method at fixed thresholds
-    paper = pcam.PcamConfig.paper(rule="fixed")
-    out["paper"] = {str(t): accs(detect_frames(cm, float(t), paper).filtered) for t in (20, 30, 40, 50, 60)}
-
-    # 1b. the paper's comparison baselines (Fig. 3 b, c): the same rule on each cell's pixel variance / std
-    base_fn = jax.jit(jax.vmap(lambda im, t, stat_is_var: jnp.where(
-        stat_is_var, pcam.baseline_filter(im, t, paper, statistic="variance"),
-        pcam.baseline_filter(im, t, paper, statistic="std")), in_axes=(0, None, None)))
-    out["baselines"] = {f"{stat} t={t}": accs(base_fn(stack, float(t), stat == "variance"))
-                        for stat in ("variance", "std") for t in (40, 50)}
-
-    # 2. the default configuration, first frame of a sequence = its initial threshold
-    out["default"] = {"config": {k: (np.asarray(v).item() if hasattr(v, "shape") else v)
-                                 for k, v in dataclasses.asdict(default).items()},
-                      "accuracy": accs(detect_frames(cm, default.threshold, default).filtered)}
-
-    # 3. grid search over the leaves of the improved method, one vmapped call, and leave-one-out
-    t_g = [40.0, 50.0, 60.0, 70.0, 80.0]
-    t_l = [10.0, 15.0, 20.0, 25.0, 30.0, 1e9]
-    c_w = [0.0, 2.0, 3.0, 4.0, 6.0, 8.0]
-    c_f = [0.0, 0.4, 0.5, 0.6]
-    combos = np.array(list(itertools.product(t_g, t_l, c_w, c_f)), np.float32)
-    base = pcam.PcamConfig(connect=True, rule="fixed")
-
+def _search_fn(base: pcam.PcamConfig):
     @jax.jit
     def search(cm, combos):
         def one(c):
-            cfg = dataclasses.replace(base, local_threshold=c[1], chroma_weight=c[2], core_fraction=c[3])
+            cfg = dataclasses.replace(base, **{k: c[i] for i, k in enumerate(KNOBS) if k != "threshold"})
             return jax.vmap(pcam.detect_means, in_axes=(0, None, None))(cm, c[0], cfg).filtered
-        return jax.vmap(one)(combos)
+        return jax.lax.map(one, combos, batch_size=64)
+    return search
 
-    fms = np.asarray(search(cm, jnp.asarray(combos)))  # (K, 5, R, C)
-    table = np.array([accs(f) for f in fms])  # (K, 5)
-    best = int(np.argmax(table.mean(1)))
-    loo = []
-    for i in range(len(names)):
-        others = [j for j in range(len(names)) if j != i]
+
+def dataset_means(acc_frames: np.ndarray, datasets: list[str], order: list[str]) -> np.ndarray:
+    """``(..., D)`` per-dataset means of ``(..., F)`` per-frame accuracies."""
+    ds = np.asarray(datasets)
+    return np.stack([acc_frames[..., ds == d].mean(-1) for d in order], -1)
+
+
+def lodo(table: np.ndarray, order: list[str]) -> dict:
+    """Leave-one-dataset-out over a ``(K, D)`` table of per-dataset accuracies: choose the row with the best
+    mean over the other datasets, score it on the held-out one."""
+    rows = {}
+    for i, d in enumerate(order):
+        others = [j for j in range(len(order)) if j != i]
         k = int(np.argmax(table[:, others].mean(1)))
-        loo.append({"held_out": names[i], "chosen": combos[k].tolist(), "accuracy": float(table[k, i])})
-    d = np.array([float(default.threshold), float(default.local_threshold), float(default.chroma_weight),
-                  float(default.core_fraction)], np.float32)
-    # robustness of the default: its neighbours (local threshold 15..25, same other knobs)
-    nb = [k for k, c in enumerate(combos) if c[0] == d[0] and c[2] == d[2] and c[3] == d[3] and 15 <= c[1] <= 25]
-    out["search"] = {"knobs": ["threshold", "local_threshold", "chroma_weight", "core_fraction"],
-                     "default_neighbourhood_mean": float(table[nb].mean()),
-                     "default_neighbourhood_per_frame": table[nb].mean(0).tolist(), "best": combos[best].tolist(),
-                     "best_accuracy": table[best].tolist(), "best_mean": float(table[best].mean()),
-                     "leave_one_out": loo, "leave_one_out_mean": float(np.mean([r["accuracy"] for r in loo])),
-                     "no_connect_best_mean": None}
+        rows[d] = {"chosen_row": k, "accuracy": float(table[k, i])}
+    return {"per_dataset": rows, "mean": float(np.mean([r["accuracy"] for r in rows.values()]))}
 
-    # 4. adaptive rules on sequences (the tiffs in order; every frame repeated: a robot standing still)
-    seqs = {"tiff_sequence": [0, 1, 2], **{f"static_{n}": [i] * 8 for i, n in enumerate(names)}}
-    rules = {}
-    for rule in pcam.RULES:
-        for label, cfg0 in (("paper", pcam.PcamConfig.paper(rule=rule)), ("default", dataclasses.replace(default, rule=rule))):
-            res = {}
-            for sname, idx in seqs.items():
-                _, info = jax.jit(pcam.run_means)(pcam.init(cfg0), cm[jnp.asarray(idx)], cfg0)
-                a = [accuracy(f, *truths[i]) for f, i in zip(np.asarray(info.filtered), idx)]
-                res[sname] = {"mean_accuracy": float(np.mean(a)), "final_threshold": float(info.next_threshold[-1])}
-            res["mean_over_sequences"] = float(np.mean([r["mean_accuracy"] for r in res.values()]))
-            rules[f"{label}/{rule}"] = res
-    out["rules"] = rules
 
-    if args.json:
-        print(json.dumps(out))
-        return 0
-    w = max(len(n) for n in names)
-    print(f"{'frame':<{w}}  scored floor  " + "  ".join(f"paper t={t}" for t in out["paper"]) + "  default")
-    for i, n in enumerate(names):
-        print(f"{n:<{w}}  {out['scored_cells'][i]:6d} {out['floor_cells'][i]:5d}  "
-              + "  ".join(f"{out['paper'][t][i]:11.3f}" for t in out["paper"])
-              + f"  {out['default']['accuracy'][i]:7.3f}")
-    print(f"{'mean':<{w}}  {'':12s}  " + "  ".join(f"{np.mean(out['paper'][t]):11.3f}" for t in out["paper"])
-          + f"  {np.mean(out['default']['accuracy']):7.3f}")
-    for k, v in out["baselines"].items():
-        print(f"baseline {k:<14} " + " ".join(f"{a:.3f}" for a in v) + f"  mean {np.mean(v):.3f}")
-    s = out["search"]
-    print(f"\ngrid search ({len(combos)} configs, one vmapped call): best {s['best']} mean {s['best_mean']:.3f} "
-          f"per frame {np.round(s['best_accuracy'], 3).tolist()}")
-    for r in s["leave_one_out"]:
-        print(f"  leave-one-out: held out {r['held_out']:<{w}} chosen {r['chosen']} -> {r['accuracy']:.3f}")
-    print(f"  leave-one-out mean {s['leave_one_out_mean']:.3f}")
-    print(f"  default's neighbourhood (local threshold 15..25): mean {s['default_neighbourhood_mean']:.3f} "
-          f"per frame {np.round(s['default_neighbourhood_per_frame'], 3).tolist()}")
-    print("\nadaptive rules (mean accuracy over each sequence):")
-    for k, r in rules.items():
-        print(f"  {k:<18} " + " ".join(f"{sn}={v['mean_accuracy']:.3f}" for sn, v in r.items() if sn != "mean_over_sequences")
-              + f"  | mean {r['mean_over_sequences']:.3f}")
+def main(argv=None):
+    from _results import write
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", default=str(ROOT.parent / "shared" / "data"))
+    ap.add_argument("--quick", action="store_true", help="a small grid (a smoke run)")
+    ap.add_argument("--no-synth", action="store_true")
+    args = ap.parse_args(argv)
+    t0 = time.time()
+    frames = load(args.data)
+    datasets = [f[0] for f in frames]
+    order = list(dict.fromkeys(datasets))
+    truths = [f[3] for f in frames]
+    default = pcam.PcamConfig()
+    cm = jax.jit(pcam.colour_grid_means)(np.stack([f[2] for f in frames]), default)
+
+    def accs(fm, tr=truths):
+        return np.array([accuracy(f, t, s) for f, (t, s) in zip(np.asarray(fm), tr)])
+
+    out = {"protocol": __doc__.split("Protocol:")[1].split("    .venv")[0].strip(),
+           "frames": [f"{d}/{n}" for d, n, *_ in frames], "datasets": order,
+           "scored_cells": [int(s.sum()) for _, s in truths], "floor_cells": [int((t & s).sum()) for t, s in truths]}
+
+    # the paper's method (t = 40) and its fixed thresholds; LODO over the threshold
+    paper = pcam.PcamConfig.paper()
+    pt = [20.0, 30.0, 40.0, 50.0, 60.0]
+    ptab = np.array([accs(_DETECT(cm, t, pcam.PcamConfig.paper(rule="fixed")).filtered) for t in pt])
+    pds = dataset_means(ptab, datasets, order)
+    paper_acc = accs(_DETECT(cm, paper.threshold, paper).filtered)
+    pl = lodo(pds, order)
+    out["paper"] = {"per_frame": paper_acc.tolist(),
+                    "per_dataset": dict(zip(order, dataset_means(paper_acc, datasets, order).tolist())),
+                    "mean": float(dataset_means(paper_acc, datasets, order).mean()),
+                    "fixed_thresholds": {str(t): dict(zip(order, r.tolist())) for t, r in zip(pt, pds)},
+                    "lodo_threshold": {d: {"threshold": pt[r["chosen_row"]], "accuracy": r["accuracy"]}
+                                       for d, r in pl["per_dataset"].items()},
+                    "lodo_threshold_mean": pl["mean"]}
+
+    # the shipped default (chosen on the PCL frames before this protocol: in-sample on pcl_seq/five_people/office1)
+    d_acc = accs(_DETECT(cm, default.threshold, default).filtered)
+    out["default"] = {"config": {k: (np.asarray(v).item() if hasattr(v, "shape") else v)
+                                 for k, v in dataclasses.asdict(default).items()},
+                      "per_frame": d_acc.tolist(),
+                      "per_dataset_in_sample": dict(zip(order, dataset_means(d_acc, datasets, order).tolist())),
+                      "mean_in_sample": float(dataset_means(d_acc, datasets, order).mean())}
+
+    # grid search + leave-one-dataset-out (each static sample_rows value is one compiled search)
+    grid = QUICK if args.quick else GRID
+    combos = np.array(list(itertools.product(*(grid[k] for k in KNOBS))), np.float32)
+    rows, labels = [], []
+    for sr in SAMPLE_ROWS:
+        base = dataclasses.replace(default, sample_mode="consensus", sample_rows=sr, rule="fixed")
+        fms = np.asarray(_search_fn(base)(cm, jnp.asarray(combos)))  # (K, F, R, C)
+        tab = np.array([accs(f) for f in fms])
+        rows.append(dataset_means(tab, datasets, order))
+        labels += [dict(sample_rows=sr, **dict(zip(KNOBS, map(float, c)))) for c in combos]
+    table = np.concatenate(rows)  # (K * len(SAMPLE_ROWS), D)
+    res = lodo(table, order)
+    best = int(np.argmax(table.mean(1)))
+    out["search"] = {
+        "knobs": ["sample_rows", *KNOBS], "grid": grid, "sample_rows": list(SAMPLE_ROWS), "configs": len(labels),
+        "lodo": {d: {"chosen": labels[r["chosen_row"]], "accuracy": r["accuracy"],
+                     "paper": out["paper"]["per_dataset"][d]} for d, r in res["per_dataset"].items()},
+        "lodo_mean": res["mean"],
+        "all_datasets_choice": labels[best], "all_datasets_choice_in_sample": dict(zip(order, table[best].tolist())),
+        "all_datasets_choice_in_sample_mean": float(table[best].mean()),
+    }
+    cons = pcam.PcamConfig.consensus()
+    c_acc = accs(_DETECT(cm, cons.threshold, cons).filtered)
+    out["consensus"] = {"per_dataset_in_sample": dict(zip(order, dataset_means(c_acc, datasets, order).tolist())),
+                        "mean_in_sample": float(dataset_means(c_acc, datasets, order).mean())}
+    out["headline"] = {"pcam_lodo_mean_cell_accuracy": res["mean"],
+                       "pcam_lodo_min_dataset": min(r["accuracy"] for r in res["per_dataset"].values()),
+                       "paper_mean_cell_accuracy": out["paper"]["mean"]}
+
+    if not args.no_synth:
+        syn = synth_corridors()
+        scm = jax.jit(pcam.colour_grid_means)(np.stack([s[1] for s in syn]), default)
+        st = [s[2] for s in syn]
+        out["synthetic"] = {"default": dict(zip([s[0] for s in syn], accs(_DETECT(scm, default.threshold, default).filtered, st).tolist())),
+                            "paper": dict(zip([s[0] for s in syn], accs(_DETECT(scm, paper.threshold, paper).filtered, st).tolist()))}
+    out["seconds"] = time.time() - t0
+    write("pcam_accuracy", out)
+
+    print(f"{'dataset':<14} {'paper':>6} {'default(in)':>11} {'LODO':>6}  chosen when held out")
+    for d in order:
+        r = out["search"]["lodo"][d]
+        print(f"{d:<14} {out['paper']['per_dataset'][d]:6.3f} {out['default']['per_dataset_in_sample'][d]:11.3f} "
+              f"{r['accuracy']:6.3f}  {r['chosen']}")
+    print(f"{'mean':<14} {out['paper']['mean']:6.3f} {out['default']['mean_in_sample']:11.3f} {res['mean']:6.3f}")
+    print(f"paper, threshold chosen LODO: mean {pl['mean']:.3f}")
+    print(f"all-datasets choice: {labels[best]} in-sample mean {table[best].mean():.3f}")
+    if "synthetic" in out:
+        print("synthetic (apart):", out["synthetic"])
     return 0
 
 

@@ -309,3 +309,119 @@ def test_cli_json_overlay_and_bad_file(tmp_path, rng, capsys):
                                                                   "steer_rad", "speed_mps"}
     assert frames[0]["steer_rad"] < 0 < frames[1]["steer_rad"]  # obstacle left -> turn right, and vice versa
     assert (tmp_path / "ov" / "a_pcam.png").is_file()
+
+
+# ------------------------------------------------------------------------------------------ default method
+def _np_default_method(cm, t, cfg):
+    """Plain-numpy transcription of the default method from the colour cell means ``(R, C, 3)`` (issue 16):
+    consensus sample over the bottom ``sample_rows`` rows, grey/chroma PCAM, region growing with core cells.
+    Loops and Python sets on purpose: an independent reading of the docstrings, not of the JAX code."""
+    f32 = np.float32
+    cm = np.asarray(cm, f32)
+    g = (cm * np.asarray(pcam.GRAY_WEIGHTS, f32)).sum(-1)
+    tot = cm.sum(-1)
+    ch = np.where(tot[..., None] > 1e-3, cm[..., :2] / np.maximum(tot, 1e-3)[..., None], f32(1 / 3))
+    w, ms = float(cfg.chroma_weight), float(cfg.min_sample)
+
+    def change(a, ref):  # PCAM of cell a against reference cell ref (percent)
+        p = abs(g[a] - g[ref]) / max(g[ref], ms) * 100
+        q = max(abs(ch[a][k] - ch[ref][k]) / max(ch[ref][k], 1e-3) * 100 for k in range(2))
+        return max(p, w * q) if w > 0 else p
+
+    R, C = g.shape
+    mid = (C - 1) / 2
+    if cfg.sample_mode == "fixed":  # the paper's bottom-middle cell
+        cands = [(R - 1, C // 2)]
+    else:
+        cands = [(r, c) for r in range(R - min(cfg.sample_rows, R), R) for c in range(C)]
+    agree_t = float(cfg.agree_threshold)
+    best, best_score = None, -np.inf
+    for i in cands:
+        support = sum(change(j, i) < agree_t for j in cands)
+        score = support - float(cfg.centre_penalty) * abs(i[1] - mid) - 1e-3 * (abs(i[1] - mid) + R - 1 - i[0])
+        if score > best_score + 1e-6:
+            best, best_score = i, score
+    group = [j for j in cands if change(j, best) < agree_t] if cfg.sample_mode != "fixed" else cands
+    s_g = np.mean([g[j] for j in group])
+    s_c = np.mean([ch[j] for j in group], axis=0)
+    if cfg.sample_mode != "fixed" and len(group) < float(cfg.min_support):
+        return np.ones((R, C), np.int8)
+    p_all = np.zeros((R, C))
+    for r in range(R):
+        for c in range(C):
+            p = abs(g[r, c] - s_g) / max(s_g, ms) * 100
+            q = max(abs(ch[r, c][k] - s_c[k]) / max(s_c[k], 1e-3) * 100 for k in range(2))
+            p_all[r, c] = max(p, w * q) if w > 0 else p
+    floor = t > p_all
+    core = t * float(cfg.core_fraction) > p_all
+    grown = {j for j in group if floor[j]}
+    frontier = list(grown)
+    while frontier:
+        m = frontier.pop()
+        for dr, dc in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+            n = (m[0] + dr, m[1] + dc)
+            inside = 0 <= n[0] < R and 0 <= n[1] < C
+            if inside and n not in grown and floor[n] and (core[n] or change(n, m) < float(cfg.local_threshold)):
+                grown.add(n)
+                frontier.append(n)
+    fm = np.ones((R, C), np.int8)
+    for j in grown:
+        fm[j] = 0
+    return fm
+
+
+_DETECT_MEANS = jax.jit(jax.vmap(pcam.detect_means, in_axes=(0, None, None)))
+_DETECT = jax.jit(pcam.detect)
+
+
+@pytest.mark.parametrize("which", ["default", "consensus"])
+def test_default_method_matches_numpy_transcription(shared_data, rng, which):
+    from floorjax.io import datasets as D
+
+    cfg = pcam.PcamConfig() if which == "default" else pcam.PcamConfig.consensus()
+    assert cfg.connect and cfg.sample_mode == ("fixed" if which == "default" else "consensus")
+    pcl = shared_data / "pcl"
+    frames = [D.load_pcl_frame(pcl / "frame_20121214T142255.814212_rgb.tiff", pcl / "frame_20121214T142255.814212_depth.tiff"),
+              D.load_pcd_frame(pcl / "office1.pcd"), D.load_home_frame(shared_data / "rgbd" / "home", 4),
+              D.load_home_frame(shared_data / "rgbd" / "home", 1),
+              D.load_tum_pair(shared_data / "rgbd" / "tum_fr2_desk" / "1.png", shared_data / "rgbd" / "tum_fr2_desk" / "1_depth.png")]
+    frames = [np.asarray(f.rgb) for f in frames]
+    # a synthetic corridor: a floor brightening towards the camera, walls, a dark box, a white bottom border
+    syn = np.full((480, 640, 3), 170, np.uint8)
+    syn[240:] = np.linspace(80, 130, 240).astype(np.uint8)[:, None, None]
+    syn[240:, :120] = syn[240:, 520:] = 175
+    syn[300:380, 250:330] = (40, 30, 30)
+    syn[470:] = 250
+    noise = np.clip(rng.normal(110, 25, (480, 640, 3)), 0, 255).astype(np.uint8)  # a featureless frame
+    stack = np.stack(frames + [syn, noise])
+    cm = np.asarray(jax.jit(pcam.colour_grid_means)(stack, cfg))
+    t = float(cfg.threshold)
+    got = _DETECT_MEANS(jnp.asarray(cm), t, cfg)
+    for i in range(len(stack)):
+        np.testing.assert_array_equal(np.asarray(got.filtered[i]), _np_default_method(cm[i], t, cfg), err_msg=f"frame {i}")
+    assert np.asarray(got.filtered[:-1]).min(axis=(1, 2)).max() == 0  # every real/synthetic frame finds floor
+
+
+def test_consensus_sample_skips_a_border_and_refuses_without_agreement():
+    cfg = pcam.PcamConfig.consensus(**SMALL)  # 6 x 4 cells
+    cfg = dataclasses.replace(cfg, sample_rows=3, min_support=4.0, agree_threshold=10.0)
+    img = np.full((48, 64, 3), 90, np.uint8)  # floor grey 90 ...
+    img[:24] = 200  # ... a bright wall in the top half
+    img[44:] = 255  # and a white border on the bottom rows (the paper's sample cell)
+    det = _DETECT(img, 40.0, cfg)
+    fm = np.asarray(det.filtered)
+    assert not int(det.status) & pcam.NO_SAMPLE
+    assert abs(float(det.sample_mean) - 90.0) < 1.0  # the sample is the floor, not the border
+    assert fm[:-1].max() == 0 and fm[-1].min() == 1  # every floor row is floor, the border row is not
+    paper = _DETECT(img, 40.0, pcam.PcamConfig.paper(**SMALL))  # the paper's cell is the border
+    assert np.asarray(paper.filtered)[:-1].min() == 1
+    # four columns of different grey: at most 3 bottom cells (one column) agree, fewer than 7: refuse, say so
+    stripes = np.zeros((48, 64, 3), np.uint8)
+    for j in range(4):
+        stripes[:, j * 16:(j + 1) * 16] = 30 + 60 * j
+    det = _DETECT(stripes, 40.0, dataclasses.replace(cfg, min_support=7.0))
+    assert int(det.status) & pcam.NO_SAMPLE and np.asarray(det.filtered).min() == 1
+    with pytest.raises(ValueError, match="sample_mode"):
+        pcam.validate(dataclasses.replace(cfg, sample_mode="median"))
+    with pytest.raises(ValueError, match="sample_rows"):
+        pcam.validate(dataclasses.replace(cfg, sample_rows=0))

@@ -114,12 +114,12 @@ def test_priors_and_stopping():
 # ------------------------------------------------------------------------------------------------ real frames
 @pytest.fixture(scope="module")
 def real(shared_data):
-    from _floor_truth import floor_truth, real_frames
+    from _floor_truth import PCL_DATASETS, floor_truth, real_frames
 
     from floorjax.core.camera import frame_from_numpy
 
     out = {}
-    for name, rgb, depth, intr in real_frames(shared_data):
+    for _, name, rgb, depth, intr in real_frames(shared_data, PCL_DATASETS):
         coeffs, mask = floor_truth(name, rgb, depth, intr)
         cloud = frame_from_numpy(rgb, depth, intr).to_cloud()
         # the CLI's defaults; one capacity: one compilation for all frames

@@ -24,8 +24,9 @@ OpenCV pipeline by a fraction of a grey level (tested to < 0.5).
 
 Choices where the paper is vague (each is tested):
 
-* **Black sample cell** (``s(A) = 0``): the denominator is ``max(s(A), cfg.min_sample)`` (default 1 grey level),
-  so a black floor still matches black cells and nothing divides by zero; ``Info.status`` has ``DARK_SAMPLE``.
+* **Black sample cell** (``s(A) = 0``): the denominator is ``max(s(A), cfg.min_sample)``,
+  so a black floor still matches black cells and nothing divides by zero (1 grey level in :meth:`PcamConfig.paper`,
+  25 by default); ``Info.status`` has ``DARK_SAMPLE``.
 * **All-floor / all-obstacle frames**: ``var(FM) = 0``; both adaptive rules treat this as "low spread" and raise
   ``t`` (the paper's direction), and ``t`` is clipped to ``[cfg.t_min, cfg.t_max]``. The sample cell itself is
   always floor (``p = 0 < t``), so a frame whose sample cell is an obstacle cannot be recognised by the method;
@@ -42,6 +43,13 @@ Options beyond the paper (off in :meth:`PcamConfig.paper`, the plain transcripti
 * ``sample``: a block of cells ``(row0, row1, col0, col1)`` (half-open, negative rows count from the bottom)
   whose per-channel median (``sample_reduce="median"``) or mean is the sample value; default the paper's single
   bottom-middle cell.
+* ``sample_mode="consensus"`` (:meth:`PcamConfig.consensus`): the sample segment is not assumed to be floor. The candidate cells
+  are the bottom ``sample_rows`` rows (all columns; the very bottom rows of a registered or undistorted image are
+  often a border, and the floor need not be under the middle column); each candidate counts the candidates that
+  match it (combined grey/chroma PCAM below ``agree_threshold``); the one with the most support, less
+  ``centre_penalty`` per column away from the middle (ties: nearest the bottom middle), and the candidates matching it form the sample group, whose mean colour is the sample value
+  and whose cells seed the region growing. With fewer than ``min_support`` cells in the group the detector refuses:
+  nothing is floor and ``status`` has ``NO_SAMPLE``.
 * ``connect``: floor cells must be 4-connected to the sample block through floor cells (removes walls seen
   above obstacles, which look like the floor in grey level); with ``local_threshold`` a cell is entered only from
   a neighbour it matches within that PCAM (region growing), which follows lighting gradients along the floor.
@@ -75,9 +83,11 @@ STATUS = StatusFlags(
     ALL_FLOOR="every cell is floor",
     NO_FLOOR_BUT_SAMPLE="only the sample block is floor",
     CLIPPED="the threshold update hit t_min or t_max",
+    NO_SAMPLE="consensus sample: fewer than min_support bottom cells agree, nothing was called floor",
 )
-DARK_SAMPLE, ALL_FLOOR, NO_FLOOR_BUT_SAMPLE, CLIPPED = (
-    STATUS.DARK_SAMPLE, STATUS.ALL_FLOOR, STATUS.NO_FLOOR_BUT_SAMPLE, STATUS.CLIPPED)
+DARK_SAMPLE, ALL_FLOOR, NO_FLOOR_BUT_SAMPLE, CLIPPED, NO_SAMPLE = (
+    STATUS.DARK_SAMPLE, STATUS.ALL_FLOOR, STATUS.NO_FLOOR_BUT_SAMPLE, STATUS.CLIPPED, STATUS.NO_SAMPLE)
+SAMPLE_MODES = ("fixed", "consensus")
 
 RULES = ("fixed", "algorithm", "text")
 
@@ -89,11 +99,11 @@ def _leaf(v):
 class PcamConfig(eqx.Module):
     """PCAM configuration.
 
-    The defaults are the improved method (grey + 6 x chroma PCAM, region growing from the sample cell with a 20 %
-    neighbour threshold, cells below half the threshold always join, initial ``t = 60``, Algorithm 1's update):
-    the best of a grid search on the five real RGB-D frames (``experiments/pcam_accuracy.py`` reports its mean
-    cell accuracy, leave-one-out and the neighbourhood of the choice). :meth:`paper` gives the plain transcription
-    (81 % at its best fixed ``t = 50``).
+    The defaults are the improved method (grey + 6 x chroma PCAM, region growing from the paper's sample cell with
+    a 20 % neighbour threshold, cells below half the threshold always join, initial ``t = 60``, Algorithm 1's
+    update), chosen on the five PCL frames. ``experiments/pcam_accuracy.py`` scores them on all six real datasets
+    against the frozen truth (in-sample there: they were not chosen leave-one-dataset-out) and searches the
+    consensus-sample variant (:meth:`consensus`) leave-one-dataset-out. :meth:`paper` gives the plain transcription.
 
     Static fields set shapes or Python branches (changing them recompiles); numeric knobs
     are float32 array leaves (sweepable with ``vmap``).
@@ -103,7 +113,9 @@ class PcamConfig(eqx.Module):
       grid: ``(rows, cols)`` cells over the bottom half (static), the paper's 37 x 5.
       sample: ``(row0, row1, col0, col1)`` cell block of the sample segment (static, half-open, negative rows from
         the bottom) or ``None`` for the paper's bottom row, middle column.
-      sample_reduce: ``"mean"`` or ``"median"`` over the sample block's cells (static).
+      sample_reduce: ``"mean"`` or ``"median"`` over the sample block's cells (static; ``"fixed"`` mode).
+      sample_mode: ``"fixed"`` (the block ``sample``; the paper) or ``"consensus"`` (module docstring; static).
+      sample_rows: bottom cell rows holding the consensus candidates (static; all rows of a smaller grid).
       rule: threshold update ``"fixed" | "algorithm" | "text"`` (static).
       connect: keep only floor cells 4-connected to the sample block (static).
       threshold: initial threshold ``t`` (percent); 40 in :meth:`paper` (the paper's value), 60 in the default
@@ -112,18 +124,26 @@ class PcamConfig(eqx.Module):
       growth: Algorithm 1's factor (``t <- t * (1 + growth)``), 0.1.
       step_size: the text rule's unit (percent points), 1.
       t_min, t_max: clip range of ``t`` after every update.
-      min_sample: floor of the PCAM denominator (grey levels), see the module docstring.
+      min_sample: floor of the PCAM denominator (grey levels), see the module docstring (1 in :meth:`paper`; 25 by
+        default, so a few grey levels of noise on a dark carpet is not a large percentage change).
       chroma_weight: weight of the chromaticity PCAM (0 = the paper's grey-only method).
       local_threshold: with ``connect``, the largest PCAM (percent) between a cell and the neighbour it is reached
         from (region growing); 1e9 means plain connectivity.
       core_fraction: with ``connect``, cells whose PCAM is below ``core_fraction * t`` join from any floor
         neighbour whatever the local change (a textured floor never cuts the growth); 0 = off.
+      agree_threshold: consensus sample: the PCAM (percent, grey/chroma combined) under which two candidate
+        cells match.
+      min_support: consensus sample: the fewest cells the sample group must hold, else ``NO_SAMPLE``.
+      centre_penalty: consensus sample: support (cells) a candidate loses per column away from the middle (the
+        robot looks where it drives: the floor is most likely in front of it).
     """
 
     size: tuple[int, int] = eqx.field(static=True, default=(300, 535))
     grid: tuple[int, int] = eqx.field(static=True, default=(37, 5))
     sample: tuple[int, int, int, int] | None = eqx.field(static=True, default=None)
     sample_reduce: str = eqx.field(static=True, default="mean")
+    sample_mode: str = eqx.field(static=True, default="fixed")
+    sample_rows: int = eqx.field(static=True, default=8)
     rule: str = eqx.field(static=True, default="algorithm")
     connect: bool = eqx.field(static=True, default=True)
     threshold: Float[Array, ""] = eqx.field(converter=_leaf, default=60.0)
@@ -136,13 +156,27 @@ class PcamConfig(eqx.Module):
     chroma_weight: Float[Array, ""] = eqx.field(converter=_leaf, default=6.0)
     local_threshold: Float[Array, ""] = eqx.field(converter=_leaf, default=20.0)
     core_fraction: Float[Array, ""] = eqx.field(converter=_leaf, default=0.5)
+    agree_threshold: Float[Array, ""] = eqx.field(converter=_leaf, default=10.0)
+    min_support: Float[Array, ""] = eqx.field(converter=_leaf, default=4.0)
+    centre_penalty: Float[Array, ""] = eqx.field(converter=_leaf, default=0.0)
 
     @classmethod
     def paper(cls, **kw) -> "PcamConfig":
         """The plain transcription of paper 000: grey only, single bottom-middle sample cell, no connectivity,
         Algorithm 1's update. Keyword arguments override fields."""
-        base = dict(sample=None, sample_reduce="mean", connect=False, chroma_weight=0.0, rule="algorithm",
-                    threshold=40.0, local_threshold=1e9, core_fraction=0.0)
+        base = dict(sample=None, sample_reduce="mean", sample_mode="fixed", connect=False, chroma_weight=0.0, min_sample=1.0,
+                    rule="algorithm", threshold=40.0, local_threshold=1e9, core_fraction=0.0)
+        base.update(kw)
+        return cls(**base)
+
+    @classmethod
+    def consensus(cls, **kw) -> "PcamConfig":
+        """The consensus-sample variant: the all-six-datasets choice of ``experiments/pcam_accuracy.py``'s grid
+        (leave-one-dataset-out mean cell accuracy of that search: 0.73; these values in-sample: 0.86). Not the
+        default: grey only, it calls a grey-ish box in the demo's synthetic approach floor (25 % darker than the
+        floor, under ``t = 60``), which the default's chroma term catches. Keyword arguments override fields."""
+        base = dict(sample_mode="consensus", sample_rows=8, threshold=60.0, local_threshold=10.0, chroma_weight=0.0,
+                    core_fraction=0.3, min_sample=25.0, agree_threshold=10.0, centre_penalty=0.0, min_support=4.0)
         base.update(kw)
         return cls(**base)
 
@@ -173,6 +207,10 @@ def validate(cfg: PcamConfig) -> PcamConfig:
         raise ValueError(f"cfg.sample: expected a non-empty cell block inside the {cfg.grid} grid, got {cfg.sample!r}")
     if cfg.rule not in RULES:
         raise ValueError(f"cfg.rule: expected one of {RULES}, got {cfg.rule!r}")
+    if cfg.sample_mode not in SAMPLE_MODES:
+        raise ValueError(f"cfg.sample_mode: expected one of {SAMPLE_MODES}, got {cfg.sample_mode!r}")
+    if not (isinstance(cfg.sample_rows, (int, np.integer)) and cfg.sample_rows >= 1):
+        raise ValueError(f"cfg.sample_rows: expected an int >= 1, got {cfg.sample_rows!r}")
     if cfg.sample_reduce not in ("mean", "median"):
         raise ValueError(f"cfg.sample_reduce: expected 'mean' or 'median', got {cfg.sample_reduce!r}")
     check_range("cfg.threshold", cfg.threshold, 0.0, lo_open=True)
@@ -409,16 +447,43 @@ def _local_change(gray, chroma, dr, dc, cfg: PcamConfig):
     return jnp.where(cfg.chroma_weight > 0, jnp.maximum(p, cfg.chroma_weight * pc), p)
 
 
-def connect_to_sample(floor: Bool[Array, "R C"], cfg: PcamConfig, gray=None, chroma=None, core=None) -> Bool[Array, "R C"]:
+def consensus_sample(gray: Float[Array, "R C"], chroma: Float[Array, "R C 2"], cfg: PcamConfig):
+    """The consensus sample group (module docstring): ``(group (R, C) bool, sample_gray (), sample_chroma (2,),
+    ok ())``. ``ok`` is False when the group has fewer than ``cfg.min_support`` cells."""
+    rows, cols = gray.shape
+    k = min(cfg.sample_rows, rows)  # a grid with fewer rows: all of them
+    g = gray[rows - k:].reshape(-1)
+    ch = chroma[rows - k:].reshape(-1, 2)
+    # p[i, j]: candidate j against reference i (the same combined PCAM the detector uses)
+    pg = _relative_change(g[None, :], g[:, None], cfg.min_sample)
+    pc = jnp.max(_relative_change(ch[None, :, :], ch[:, None, :], 1e-3), axis=-1)
+    p = jnp.where(cfg.chroma_weight > 0, jnp.maximum(pg, cfg.chroma_weight * pc), pg)
+    agree = p < cfg.agree_threshold
+    rr, cc = np.meshgrid(np.arange(rows - k, rows), np.arange(cols), indexing="ij")
+    off = np.abs(cc - (cols - 1) / 2.0).reshape(-1)
+    tie = (off + (rows - 1 - rr).reshape(-1)) * 1e-3  # breaks exact ties: nearest the bottom middle
+    score = (jnp.sum(agree, axis=1).astype(jnp.float32) - cfg.centre_penalty * jnp.asarray(off, jnp.float32)
+             - jnp.asarray(tie, jnp.float32))
+    best = jnp.argmax(score)
+    sel = agree[best]
+    n = jnp.sum(sel)
+    w = sel.astype(jnp.float32) / jnp.maximum(n, 1).astype(jnp.float32)
+    group = jnp.zeros((rows, cols), bool).at[rows - k:].set(sel.reshape(k, cols))
+    return group, jnp.sum(w * g), jnp.sum(w[:, None] * ch, axis=0), n.astype(jnp.float32) >= cfg.min_support
+
+
+def connect_to_sample(floor: Bool[Array, "R C"], cfg: PcamConfig, gray=None, chroma=None, core=None,
+                      seed_cells=None) -> Bool[Array, "R C"]:
     """Floor cells 4-connected to the sample block through floor cells (flood fill in a ``lax.while_loop``).
 
     The fill starts from the sample block's floor cells and spreads only into floor cells; with a finite
     ``cfg.local_threshold`` (and ``gray`` ``(R, C)`` / ``chroma`` ``(R, C, 2)`` given) a cell is only entered from
     a neighbour whose value it matches within ``local_threshold`` percent (region growing: follows slow lighting
-    gradients along the floor, stops at the jump to an obstacle)."""
+    gradients along the floor, stops at the jump to an obstacle). ``seed_cells`` ``(R, C)`` bool replaces the
+    sample block as the seed (the consensus sample group)."""
     r0, r1, c0, c1 = cfg.sample_block()
     block = jnp.zeros(floor.shape, bool).at[r0:r1, c0:c1].set(True)
-    seed = block & floor
+    seed = (block if seed_cells is None else seed_cells) & floor
     if gray is not None:
         links = [_local_change(gray, chroma, dr, dc, cfg) < cfg.local_threshold for dr, dc in _NEIGHBOURS]
         if core is not None:  # "core" cells (close to the sample) enter from any floor neighbour
@@ -447,24 +512,30 @@ def connect_to_sample(floor: Bool[Array, "R C"], cfg: PcamConfig, gray=None, chr
 def detect_means(colour_means: Float[Array, "R C 3"], threshold, cfg: PcamConfig) -> Detection:
     """PCAM (eq. 2) and FM (eq. 3) from one frame's colour cell means and a threshold (percent)."""
     gray = to_gray(colour_means)
-    s_gray = _sample_value(gray[..., None], cfg)[0]
-    p = _relative_change(gray, s_gray, cfg.min_sample)
     # chromaticity of the cell means; (R+G+B) clamped before dividing (a black cell has chroma 1/3, 1/3)
     tot = jnp.sum(colour_means, axis=-1, keepdims=True)
     safe = jnp.maximum(tot, 1e-3)
     chroma = jnp.where(tot > 1e-3, colour_means[..., :2] / safe, 1.0 / 3.0)
-    s_chroma = _sample_value(chroma, cfg)
+    r0, r1, c0, c1 = cfg.sample_block()
+    block = jnp.zeros(gray.shape, bool).at[r0:r1, c0:c1].set(True)
+    if cfg.sample_mode == "consensus":
+        block, s_gray, s_chroma, sample_ok = consensus_sample(gray, chroma, cfg)
+    else:
+        s_gray = _sample_value(gray[..., None], cfg)[0]
+        s_chroma = _sample_value(chroma, cfg)
+        sample_ok = jnp.bool_(True)
+    p = _relative_change(gray, s_gray, cfg.min_sample)
     p_chroma = jnp.max(_relative_change(chroma, s_chroma, 1e-3), axis=-1)
     p = jnp.where(cfg.chroma_weight > 0, jnp.maximum(p, cfg.chroma_weight * p_chroma), p)
     floor = jnp.asarray(threshold, jnp.float32) > p
     if cfg.connect:
         core = jnp.asarray(threshold, jnp.float32) * cfg.core_fraction > p
-        floor = connect_to_sample(floor, cfg, gray, chroma, core)
+        floor = connect_to_sample(floor, cfg, gray, chroma, core, seed_cells=block)
+    floor = floor & sample_ok
     filtered = (~floor).astype(jnp.int8)
-    r0, r1, c0, c1 = cfg.sample_block()
-    block = jnp.zeros(floor.shape, bool).at[r0:r1, c0:c1].set(True)
     status = (
         jnp.where(s_gray < cfg.min_sample, DARK_SAMPLE, 0)
+        | jnp.where(sample_ok, 0, NO_SAMPLE)
         | jnp.where(jnp.all(floor), ALL_FLOOR, 0)
         | jnp.where(~jnp.any(floor & ~block), NO_FLOOR_BUT_SAMPLE, 0)
     ).astype(jnp.int32)
