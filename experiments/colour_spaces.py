@@ -1,26 +1,31 @@
-"""Colour spaces for learned floor segmentation (seed 001, section 3): real frames and synthetic corridors.
+"""Colour floor segmentation across datasets (seed 001; issue 13): leave-one-dataset-out defaults, frozen truth.
 
-Protocol (the paper's): depth teaches the colour model, the floor plane and the ROI but never labels a pixel;
-precision / recall / F are computed against the floor labelled by depth, on the pixels that have depth. Planes
-come from floorjax's RANSAC (:func:`floorjax.depth.planes.detect_planes`); the reference floor of the real frames is
-``experiments/_floor_truth.py`` (an independent numpy fit), of the synthetic frames the renderer's exact floor mask.
+Protocol:
 
-Sweeps run through the sweep engine (:func:`floorjax.sweep.run_sweep` with
-:func:`floorjax.sweep.stages.colour_stage`; frame ``i`` fits its model from ``fold_in(key, i)``). HSV thresholds are
-in the paper's x10 units everywhere (:data:`floorjax.colour.segment.HSV_DISTANCE_SCALE`): the "wide" grid, th 2..9
-in Mahalanobis units in every space, is 20..90 for HSV.
+* Frames: every real frame of ``pcl_seq``, ``five_people``, ``office1``, ``home``, ``tum_fr2_desk``,
+  ``nyu_basement`` (``experiments/_floor_truth.py`` :func:`real_frames`), the synthetic corridors apart.
+* The method sees only the RGB-D frame: floorjax's own planes (:func:`floorjax.depth.planes.detect_planes`), its
+  training pixels, ROI and colour model (:func:`floorjax.colour.segment.segment_frame`; the distance map is compared
+  with every threshold of the grid, so one segmentation per frame and space).
+* Truth: the frozen files ``tests/data/truth/<dataset>/<frame>.png`` (made once from depth by
+  ``experiments/make_floor_truth.py`` with rules floorjax does not use, overlays looked at and corrected); scored
+  on the pixels the truth knows (floor or not floor, never unknown), **all** of them and those **not used to
+  train** the colour model (the floor the paper wants colour to add).
+* Defaults by leave-one-dataset-out (LODO): for each held-out dataset the threshold (per space, and jointly the
+  space and threshold) is the one with the best mean F over the *other* datasets (a dataset's F = the mean over its
+  frames, so the three PCL sequence frames weigh as one dataset); the held-out dataset is scored at it. The
+  headline is the mean over datasets of those held-out F; the in-sample figure (threshold chosen on all six) is
+  shown beside it, labelled as such.
+* Variants: the configurations of the fixes, each scored with the same protocol (before/after table).
 
-Writes ``results/colour_spaces/``: ``real.csv`` and ``synth.csv`` (the engine's tidy tables), ``real.png`` and
-``synth.png`` (Figs. 10-11 style: PR curves, F vs th), ``maps/<frame>.png`` (top-down floor maps),
-``overlays/<frame>.png`` and ``summary.json`` (best F per space, the baseline, an ablation of what earns the F,
-the failures and the sequence model). Usage: ``python experiments/colour_spaces.py [--data DIR] [--quick]``.
+Writes ``results/colour_spaces.json`` (:func:`_results.write`) and overlays ``results/colour_spaces/overlays/``.
+Usage: ``python experiments/colour_spaces.py [--data DIR] [--variants a,b] [--synth] [--overlays]``.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import sys
 import time
 from pathlib import Path
@@ -33,233 +38,217 @@ sys.path.insert(0, str(ROOT / "experiments"))
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
-from floorjax import sweep  # noqa: E402
-from floorjax.cli.cmd_segment import map_image  # noqa: E402
-from floorjax.colour import gaussians as G  # noqa: E402
-from floorjax.colour import segment as S
+from floorjax.colour import segment as S  # noqa: E402
 from floorjax.colour.floormap import FloorMapConfig  # noqa: E402
 from floorjax.core.camera import RGBDFrame  # noqa: E402
 from floorjax.depth import planes as P  # noqa: E402
-from floorjax.sweep import stages  # noqa: E402
 
 OUT = ROOT / "results" / "colour_spaces"
 SPACES = ("rgb", "hsv", "lab")
+DATASETS = ("pcl_seq", "five_people", "office1", "home", "tum_fr2_desk", "nyu_basement")
+#: thresholds in Mahalanobis units (HSV reported x10, the paper's units: :func:`segment.distance_scale`)
+THRESHOLDS = np.round(np.arange(1.5, 12.01, 0.25), 3)
+SMALL_MAP = FloorMapConfig(rows=8, cols=8, resolution=0.5)  # the map is not scored here
 
 
-def stack(xs):
-    return jax.tree_util.tree_map(lambda *a: jnp.stack(a), *xs)
+def _base() -> S.SegmentConfig:
+    return dataclasses.replace(S.SegmentConfig(), map=SMALL_MAP)
 
 
-def best_summary(table):
-    b = sweep.best_along(table)
-    return {sp: {"threshold": v["threshold"], "f": round(v["f"], 4), "precision": round(v["precision"], 4),
-                 "recall": round(v["recall"], 4), "per_frame_f": {k: round(f, 4) for k, f in v["per_frame_f"].items()}}
-            for sp, v in b.items()}
+def variants() -> dict:
+    """Named configurations: ``shipped`` is :class:`SegmentConfig` as shipped; each other variant undoes (or adds)
+    one fix, so the table shows what each fix helped and hurt."""
+    base = _base()
+    r = dataclasses.replace
+    return {
+        "shipped": base,
+        "before_fixes": r(base, connected=False, obstacle_erode=0),
+        "no_connectivity": r(base, connected=False),
+        "no_obstacle_erode": r(base, obstacle_erode=0),
+        "no_obstacle_model": r(base, obstacle_k=0),
+    }
 
 
-def run_grid(inputs, names, cfg, points, key):
-    """The engine's tidy table of the colour stage over ``points`` (frames: :class:`SweepInputs`)."""
-    frames = [stages.colour_frame(jax.device_get(i)) for i in inputs]
-    ds = sweep.Dataset(names, lambda i: frames[i])
-    return sweep.run_sweep(stages.colour_stage(cfg), ds, points, progress=False, key=key).table
+SEG = jax.jit(S.segment_frame)
+DETECT = jax.jit(P.detect_planes)
 
 
-def save_plot(table, path, title):
-    sweep.save_figure(sweep.colour_figure(table, title), path)
+def f_table(dist, truth_floor, known, train):
+    """``(2, T)`` F (all known truth pixels; known pixels not used to train) at every threshold of THRESHOLDS,
+    plus ``(2, T, 2)`` (precision, recall)."""
+    d = np.asarray(dist)[known]
+    t = truth_floor[known]
+    unt = ~np.asarray(train)[known]
+    out, pr = np.zeros((2, len(THRESHOLDS))), np.zeros((2, len(THRESHOLDS), 2))
+    for j, m in enumerate((np.ones_like(t), unt)):
+        dd, tt = d[m], t[m]
+        for i, th in enumerate(THRESHOLDS):
+            lab = dd < th
+            tp = np.sum(lab & tt)
+            p = tp / max(np.sum(lab), 1)
+            r = tp / max(np.sum(tt), 1)
+            out[j, i] = 0.0 if tp == 0 else 2 * p * r / (p + r)
+            pr[j, i] = p, r
+    return out, pr
 
 
-def load_real(data_dir):
-    from _floor_truth import floor_truth, real_frames
+def load(data_dir):
+    from _floor_truth import load_truth, real_frames
 
     frames = []
-    for name, rgb, depth, intr in real_frames(data_dir):
-        _, mask = floor_truth(name, rgb, depth, intr)
-        frames.append((name.replace("frame_20121214T", "tiff_"), RGBDFrame(jnp.asarray(rgb), jnp.asarray(depth), intr),
-                       jnp.asarray(mask)))
+    for i, rf in enumerate(real_frames(data_dir)):
+        tr = load_truth(rf.dataset, rf.name)
+        fr = RGBDFrame(jnp.asarray(rf.rgb), jnp.asarray(rf.depth), rf.intr)
+        fp = DETECT(jax.random.fold_in(jax.random.key(0), i), fr)
+        frames.append((rf.dataset, rf.name, fr, fp, tr.floor, tr.known))
     return frames
 
 
-def overlay(rgb, labels, truth, known, roi):
-    o = (np.asarray(rgb) // 2).astype(np.uint8)
-    lab, t, k = np.asarray(labels), np.asarray(truth), np.asarray(known)
-    o[lab & t] = [0, 200, 0]          # floor, right
-    o[lab & ~t & k] = [255, 0, 0]     # labelled floor, depth says not floor
-    o[~lab & t] = [0, 0, 255]         # missed floor
-    o[lab & ~k] = [230, 230, 0]       # floor beyond depth (no reference)
-    r = np.asarray(roi)
+def score_variant(frames, cfg, key, overlays_dir=None):
+    """Per frame and space: F tables (2, T) and the training pixel count."""
+    res = {}
+    for i, (ds, name, fr, fp, floor, known) in enumerate(frames):
+        for sp in SPACES:
+            c = dataclasses.replace(cfg, space=sp)
+            seg = SEG(jax.random.fold_in(key, i), fr, fp.floor, fp.walls, c, floor_ok=fp.floor_ok)
+            f, pr = f_table(seg.distance, floor, known, seg.train)
+            res[(ds, name, sp)] = {"f": f, "pr": pr, "train": int(seg.num_train), "status": int(seg.status),
+                                   "train_in_truth_floor": float(np.mean(floor[np.asarray(seg.train) & known]))
+                                   if np.any(np.asarray(seg.train) & known) else float("nan")}
+            if overlays_dir is not None and sp == "lab":
+                _overlay(overlays_dir / f"{ds}_{name}.png", fr, seg, floor, known, c.threshold)
+    return res
+
+
+def _overlay(path, fr, seg, floor, known, th):
+    import cv2
+
+    rgb = np.asarray(fr.rgb)
+    o = (rgb // 2).astype(np.uint8)
+    lab = np.asarray(seg.distance) < th
+    o[lab & floor & known] = [0, 200, 0]
+    o[lab & ~floor & known] = [255, 0, 0]
+    o[~lab & floor & known] = [0, 0, 255]
+    o[np.asarray(seg.train)] = o[np.asarray(seg.train)] // 2 + [0, 100, 100]
+    r = np.asarray(seg.roi.mask)
     o[~r] = o[~r] // 2
-    return o
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(path), np.concatenate([rgb, o], 1)[..., ::-1])
+
+
+def per_dataset(res, sp, what="f"):
+    """``{dataset: (2, T)}`` mean F (``what="pr"``: (2, T, 2) precision, recall) over the dataset's frames."""
+    out = {}
+    for ds in DATASETS:
+        fs = [v[what] for (d, _, s), v in res.items() if d == ds and s == sp]
+        if fs:
+            out[ds] = np.mean(fs, axis=0)
+    return out
+
+
+def lodo(res):
+    """Leave-one-dataset-out: per space and joint (space, threshold). Returns a JSON-ready dict."""
+    per = {sp: per_dataset(res, sp) for sp in SPACES}
+    prs = {sp: per_dataset(res, sp, "pr") for sp in SPACES}
+    dss = [d for d in DATASETS if d in per[SPACES[0]]]
+    out = {"per_space": {}, "joint": {}}
+    for sp in SPACES:
+        rows = {}
+        for d in dss:
+            others = np.mean([per[sp][o][0] for o in dss if o != d], axis=0)
+            j = int(np.argmax(others))
+            rows[d] = {"threshold": float(THRESHOLDS[j]), "f_all": float(per[sp][d][0, j]),
+                       "f_untrained": float(per[sp][d][1, j]),
+                       "precision_recall_all": np.round(prs[sp][d][0, j], 4).tolist(),
+                       "precision_recall_untrained": np.round(prs[sp][d][1, j], 4).tolist()}
+        ins = int(np.argmax(np.mean([per[sp][d][0] for d in dss], axis=0)))
+        out["per_space"][sp] = {
+            "lodo": rows,
+            "lodo_mean_f_all": float(np.mean([r["f_all"] for r in rows.values()])),
+            "lodo_mean_f_untrained": float(np.mean([r["f_untrained"] for r in rows.values()])),
+            "in_sample_threshold": float(THRESHOLDS[ins]),
+            "in_sample": {d: {"f_all": float(per[sp][d][0, ins]), "f_untrained": float(per[sp][d][1, ins])}
+                          for d in dss},
+            "in_sample_mean_f_all": float(np.mean([per[sp][d][0, ins] for d in dss])),
+            "in_sample_mean_f_untrained": float(np.mean([per[sp][d][1, ins] for d in dss])),
+        }
+    rows = {}
+    for d in dss:
+        best = max(((sp, j) for sp in SPACES for j in range(len(THRESHOLDS))),
+                   key=lambda p: np.mean([per[p[0]][o][0, p[1]] for o in dss if o != d]))
+        rows[d] = {"space": best[0], "threshold": float(THRESHOLDS[best[1]]),
+                   "f_all": float(per[best[0]][d][0, best[1]]), "f_untrained": float(per[best[0]][d][1, best[1]])}
+    out["joint"] = {"lodo": rows, "lodo_mean_f_all": float(np.mean([r["f_all"] for r in rows.values()])),
+                    "lodo_mean_f_untrained": float(np.mean([r["f_untrained"] for r in rows.values()]))}
+    return out
+
+
+def _print(name, summ):
+    print(f"== {name}")
+    for sp, v in summ["per_space"].items():
+        cells = " ".join(f"{d[:8]}={r['f_all']:.3f}/{r['f_untrained']:.3f}@{r['threshold']:g}"
+                         for d, r in v["lodo"].items())
+        print(f"  {sp}: LODO mean F {v['lodo_mean_f_all']:.3f} (untrained {v['lodo_mean_f_untrained']:.3f}); "
+              f"in-sample {v['in_sample_mean_f_all']:.3f}@{v['in_sample_threshold']:g} | {cells}")
+    j = summ["joint"]
+    cells = " ".join(f"{d[:8]}={r['f_all']:.3f}/{r['f_untrained']:.3f}@{r['space']}{r['threshold']:g}"
+                     for d, r in j["lodo"].items())
+    print(f"  joint: LODO mean F {j['lodo_mean_f_all']:.3f} (untrained {j['lodo_mean_f_untrained']:.3f}) | {cells}")
+
+
+def synth_corridors(cfg, key):
+    """Synthetic corridors (reported apart; exact truth from the renderer, on every pixel with depth)."""
+    from floorjax import synth
+
+    intr = synth.kinect_intrinsics(320, 240)
+    out = {}
+    for seed in range(3):
+        scene = synth.make_scene("corridor", seed)
+        seq = synth.make_sequence(jax.random.key(seed), scene, 1, intrinsics=intr, step_m=0.5)
+        f = jax.tree_util.tree_map(lambda a: jnp.asarray(np.asarray(a)[0]), seq.frames)
+        fr = RGBDFrame(f.rgb, f.depth, intr)
+        fp = DETECT(jax.random.fold_in(key, 1000 + seed), fr)
+        truth = np.asarray(f.floor_mask)
+        known = np.isfinite(np.asarray(fr.depth))
+        seg = SEG(jax.random.fold_in(key, 2000 + seed), fr, fp.floor, fp.walls, cfg, floor_ok=fp.floor_ok)
+        f_, _ = f_table(seg.distance, truth, known, seg.train)
+        j = int(np.argmin(np.abs(THRESHOLDS - float(cfg.threshold))))
+        out[f"corridor{seed}"] = {"f_all": float(f_[0, j]), "f_untrained": float(f_[1, j])}
+    return out
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", default=str(ROOT.parent / "shared" / "data"))
-    ap.add_argument("--quick", action="store_true", help="skip the ablation and the synthetic corridors")
+    ap.add_argument("--variants", default=None, help="comma-separated subset of the variants (default all)")
+    ap.add_argument("--synth", action="store_true", help="also score the synthetic corridors (reported apart)")
+    ap.add_argument("--overlays", action="store_true", help="write LAB overlays of the shipped variant")
     args = ap.parse_args(argv)
-    import cv2
+    from _results import write
 
-    (OUT / "maps").mkdir(parents=True, exist_ok=True)
-    (OUT / "overlays").mkdir(parents=True, exist_ok=True)
-    key = jax.random.key(0)
     t0 = time.time()
-    summary: dict = {"protocol": "depth teaches model, plane and ROI; scored vs depth-labelled floor on depth pixels"}
-
-    # ------------------------------------------------------------------ real frames
-    real = load_real(args.data)
-    names = [n for n, _, _ in real]
-    detect = jax.jit(P.detect_planes)
-    planes = [detect(jax.random.fold_in(key, i), fr) for i, (_, fr, _) in enumerate(real)]
-
-    summary["planes"] = {}
-    for (n, fr, _), fp in zip(real, planes):
-        summary["planes"][n] = {"floor": np.round(np.asarray(fp.floor.coefficients()), 4).tolist(),
-                                "floor_ok": bool(fp.floor_ok), "walls_found": int(jnp.sum(fp.walls.valid))}
-    cfg = S.SegmentConfig()
-    build = jax.jit(S.sweep_inputs)
-    inputs = [build(fr, fp.floor, fp.walls, truth, cfg, floor_ok=fp.floor_ok)
-              for (_, fr, truth), fp in zip(real, planes)]
-    paper_grid = stages.colour_grid(SPACES)  # segment.PAPER_THRESHOLDS
-    wide_grid = stages.colour_grid(SPACES, thresholds={sp: (2.0 * S.distance_scale(sp), 9.0 * S.distance_scale(sp), 15)
-                                                       for sp in SPACES})  # th 2..9 in Mahalanobis units
-    k_sweep = jax.random.fold_in(key, 3000)  # the sweep key (frame i: fold_in(k_sweep, i))
-    rows_paper = run_grid(inputs, names, cfg, paper_grid, k_sweep)
-    rows_wide = run_grid(inputs, names, cfg, wide_grid, k_sweep)
-    (OUT / "real.csv").write_text(rows_paper.to_csv_text())
-    (OUT / "real_wide.csv").write_text(rows_wide.to_csv_text())
-    save_plot(rows_paper, OUT / "real.png", "real frames (PCL tiff x3, five_people, office1), paper's grids")
-    save_plot(rows_wide, OUT / "real_wide.png", "real frames, th 2..9 in every space (HSV 20..90, x10)")
-    summary["real_paper_grid"] = best_summary(rows_paper)
-    summary["real_wide_grid"] = best_summary(rows_wide)
-    print("real, paper grids:", json.dumps({k: (v["threshold"], v["f"]) for k, v in summary["real_paper_grid"].items()}))
-    print("real, wide grid:  ", json.dumps({k: (v["threshold"], v["f"]) for k, v in summary["real_wide_grid"].items()}))
-
-    # baseline of the issue: k = 3 on the whole image, taught on the true floor pixels, plain Mahalanobis
-    base_cfg = dataclasses.replace(cfg, use_roi=False, obstacle_k=0, min_mass_fraction=0.0, compare="mahalanobis")
-    base_inputs = [i._replace(train=truth, roi=jnp.ones_like(truth)) for i, (_, _, truth) in zip(inputs, real)]
-    rows_base = run_grid(base_inputs, names, base_cfg, wide_grid, k_sweep)
-    summary["baseline_whole_image_true_floor"] = best_summary(rows_base)
-    print("baseline:         ", json.dumps({k: (v["threshold"], v["f"]) for k, v in summary["baseline_whole_image_true_floor"].items()}))
-
-    if not args.quick:
-        ablation = {}
-        steps = [
-            ("depth-taught, whole image, plain", dataclasses.replace(base_cfg, erode=0), "nowalls", False),
-            ("+ horizon ROI", dataclasses.replace(base_cfg, use_roi=True, erode=0), "nowalls", False),
-            ("+ wall ROI", dataclasses.replace(base_cfg, use_roi=True, erode=0), "walls", False),
-            ("+ contact band (erode 6)", dataclasses.replace(base_cfg, use_roi=True), "walls", False),
-            ("+ light Gaussians dropped (bright patches)", dataclasses.replace(base_cfg, use_roi=True, min_mass_fraction=0.1), "walls", False),
-            ("+ obstacle model (floorjax default)", cfg, "walls", False),
-        ]
-        for label, c, walls, _ in steps:
-            ins = [build(fr, fp.floor, fp.walls if walls == "walls" else P.Walls.none(), truth, c, floor_ok=fp.floor_ok)
-                   for (_, fr, truth), fp in zip(real, planes)]
-            b = best_summary(run_grid(ins, names, c, wide_grid, k_sweep))
-            ablation[label] = {sp: (v["threshold"], v["f"]) for sp, v in b.items()}
-            print(f"ablation {label:<45}", json.dumps(ablation[label]))
-        summary["ablation_best_f_per_space"] = ablation
-
-    # per-frame segmentation at the best LAB threshold: overlays, maps, failure analysis
-    best = summary["real_wide_grid"]["lab"]["threshold"]
-    seg_cfg = dataclasses.replace(cfg, space="lab", threshold=best,
-                                  map=FloorMapConfig(rows=320, cols=400, resolution=0.05, x_min=0.0, y_min=-8.0))
-    seg_fn = jax.jit(S.segment_frame)
-    nomass = dataclasses.replace(seg_cfg, min_mass_fraction=0.0)
-    noobs = dataclasses.replace(seg_cfg, obstacle_k=0)
-    per = {}
-    for i, ((n, fr, truth), fp) in enumerate(zip(real, planes)):
-        k = jax.random.fold_in(key, 100 + i)
-        seg = seg_fn(k, fr, fp.floor, fp.walls, seg_cfg, floor_ok=fp.floor_ok)
-        known = jnp.isfinite(fr.depth)
-        sc = S.evaluate(seg.labels, truth, fr.depth)
-        above = S.above_floor(fr.depth, fr.intrinsics, fp.floor, 0.05) & seg.roi.mask
-        s_nomass = S.evaluate(seg_fn(k, fr, fp.floor, fp.walls, nomass, floor_ok=fp.floor_ok).labels, truth, fr.depth)
-        seg_noobs = seg_fn(k, fr, fp.floor, fp.walls, noobs, floor_ok=fp.floor_ok)
-        s_noobs = S.evaluate(seg_noobs.labels, truth, fr.depth)
-        g = seg.gaussians
-        use = np.asarray(G.usable(g, seg_cfg.min_mass_fraction))
-        depth_range = float(jnp.nanmax(fr.depth))
-        from floorjax.colour.floormap import pixels_to_plane
-
-        xy, hit, _ = pixels_to_plane(fr.intrinsics, fp.floor)
-        rng = jnp.linalg.norm(xy, axis=-1)
-        depth_floor_range = float(jnp.max(jnp.where(truth & hit, rng, 0.0)))
-        per[n] = {
-            "f": round(float(sc.f), 4), "precision": round(float(sc.precision), 4), "recall": round(float(sc.recall), 4),
-            "iou": round(float(sc.iou), 4), "status": int(seg.status), "walls_used": int(seg.roi.num_walls),
-            "training_pixels": int(seg.num_train),
-            "gaussian_masses": [round(float(m), 1) for m, v in zip(np.asarray(g.mass), np.asarray(g.valid)) if v],
-            "gaussians_dropped_as_light": int(np.sum(np.asarray(g.valid) & ~use)),
-            "f_without_dropping_light_gaussians": round(float(s_nomass.f), 4),
-            "f_without_obstacle_model": round(float(s_noobs.f), 4),
-            "obstacle_pixels_in_roi": int(jnp.sum(above)),
-            "obstacle_pixels_labelled_floor": int(jnp.sum(above & seg.labels)),
-            "obstacle_pixels_labelled_floor_without_obstacle_model": int(jnp.sum(above & seg_noobs.labels)),
-            "floor_labelled_without_depth_px": int(jnp.sum(seg.labels & ~known)),
-            "depth_floor_max_range_m": round(depth_floor_range, 2),
-            "map_floor_max_range_m": round(float(seg.map.max_floor_range), 2),
-            "max_depth_m": round(depth_range, 2),
-        }
-        cv2.imwrite(str(OUT / "overlays" / f"{n}.png"),
-                    np.concatenate([np.asarray(fr.rgb), overlay(fr.rgb, seg.labels, truth, known, seg.roi.mask)], 1)[..., ::-1])
-        cv2.imwrite(str(OUT / "maps" / f"{n}.png"), map_image(seg.map))
-        print(n, json.dumps(per[n]))
-    summary["real_frames_at_best_lab_threshold"] = {"threshold": best, "frames": per}
-
-    # model learning over the three consecutive tiff frames (lax.scan): learned model vs per-frame model
-    tiff = [(n, fr, t, fp) for (n, fr, t), fp in zip(real, planes) if n.startswith("tiff_")]
-    frames = stack([fr for _, fr, _, _ in tiff])
-    floors = stack([fp.floor for *_, fp in tiff])
-    walls = P.Walls(stack([fp.walls.planes for *_, fp in tiff]), jnp.stack([fp.walls.valid for *_, fp in tiff]))
-    st, info = jax.jit(S.segment_sequence)(jax.random.fold_in(key, 7), frames, floors, walls, seg_cfg,
-                                           G.ModelConfig(capacity=8), floor_ok=jnp.stack([fp.floor_ok for *_, fp in tiff]))
-    summary["sequence_tiff"] = {
-        "f_learned_model": [round(float(S.evaluate(info.labels[i], t, fr.depth).f), 4) for i, (_, fr, t, _) in enumerate(tiff)],
-        "f_per_frame_model": [per[n]["f"] for n, *_ in tiff],
-        "learned_gaussians": int(info.update.num_valid[-1]),
-        "merged": np.asarray(info.update.merged).tolist(),
-    }
-    print("sequence:", json.dumps(summary["sequence_tiff"]))
-
-    (OUT / "summary.json").write_text(json.dumps(summary, indent=1))  # the real-frame part, before the synthetic one
-
-    # ------------------------------------------------------------------ synthetic corridors (people, bins, boxes)
-    if not args.quick:
-      try:
-          from floorjax import synth
-
-          intr = synth.kinect_intrinsics(320, 240)
-          syn_names, syn_inputs, beyond = [], [], []
-          for seed in range(3):
-              scene = synth.make_scene("corridor", seed)
-              seq = synth.make_sequence(jax.random.key(seed), scene, 3, intrinsics=intr, step_m=0.5)
-              for t in range(3):
-                  f = jax.tree_util.tree_map(lambda a: jnp.asarray(np.asarray(a)[t]), seq.frames)
-                  fr = RGBDFrame(f.rgb, f.depth, intr)
-                  fp = detect(jax.random.fold_in(key, 1000 + 3 * seed + t), fr)
-                  truth = f.floor_mask & jnp.isfinite(fr.depth)
-                  syn_inputs.append(build(fr, fp.floor, fp.walls, truth, cfg, floor_ok=fp.floor_ok))
-                  syn_names.append(f"corridor{seed}_{t}")
-                  seg = seg_fn(jax.random.fold_in(key, 2000 + 3 * seed + t), fr, fp.floor, fp.walls, seg_cfg, floor_ok=fp.floor_ok)
-                  far = f.floor_mask & ~jnp.isfinite(fr.depth)  # floor beyond the depth range (exact truth)
-                  beyond.append((float(jnp.sum(seg.labels & far)) / max(float(jnp.sum(far)), 1.0),
-                                 float(jnp.sum(seg.labels & ~f.floor_mask & ~jnp.isfinite(fr.depth)))
-                                 / max(float(jnp.sum(seg.labels & ~jnp.isfinite(fr.depth))), 1.0)))
-          rows_syn = run_grid(syn_inputs, syn_names, cfg, wide_grid, k_sweep)
-          (OUT / "synth.csv").write_text(rows_syn.to_csv_text())
-          save_plot(rows_syn, OUT / "synth.png", "synthetic corridors with people, bins and boxes")
-          summary["synth_corridors"] = best_summary(rows_syn)
-          summary["synth_beyond_depth_range_lab_best"] = {
-              "recall_of_floor_beyond_depth": round(float(np.mean([b[0] for b in beyond])), 4),
-              "false_share_of_labels_beyond_depth": round(float(np.mean([b[1] for b in beyond])), 4)}
-          print("synthetic:", json.dumps({k: (v["threshold"], v["f"]) for k, v in summary["synth_corridors"].items()}),
-                json.dumps(summary["synth_beyond_depth_range_lab_best"]))
-      except Exception as e:  # noqa: BLE001 - record the failure, keep the real-frame results
-        summary["synth_corridors_error"] = f"{type(e).__name__}: {e}"
-        print("synthetic part failed:", summary["synth_corridors_error"])
-
-    summary["seconds"] = round(time.time() - t0, 1)
-    (OUT / "summary.json").write_text(json.dumps(summary, indent=1))
-    print(f"wrote {OUT} in {summary['seconds']} s")
+    key = jax.random.key(0)
+    frames = load(args.data)
+    vs = variants()
+    if args.variants:
+        vs = {k: v for k, v in vs.items() if k in args.variants.split(",")}
+    figures = {"protocol": __doc__.split("Protocol:")[1].split("Writes")[0].strip(),
+               "thresholds_mahalanobis": THRESHOLDS.tolist(), "hsv_scale": S.distance_scale("hsv"),
+               "frames": [f"{d}/{n}" for d, n, *_ in frames], "variants": {}}
+    for name, cfg in vs.items():
+        res = score_variant(frames, cfg, key, OUT / "overlays" if (args.overlays and name == "shipped") else None)
+        summ = lodo(res)
+        summ["per_frame_train_pixels"] = {f"{d}/{n}/{s}": v["train"] for (d, n, s), v in res.items() if s == "lab"}
+        summ["per_frame_train_precision"] = {f"{d}/{n}": round(v["train_in_truth_floor"], 4)
+                                             for (d, n, s), v in res.items() if s == "lab"}
+        figures["variants"][name] = summ
+        _print(name, summ)
+    if args.synth and "shipped" in vs:
+        figures["synthetic_corridors_shipped"] = synth_corridors(vs["shipped"], key)
+        print("synthetic:", figures["synthetic_corridors_shipped"])
+    figures["seconds"] = round(time.time() - t0, 1)
+    path = write("colour_spaces", figures)
+    print(f"wrote {path} in {figures['seconds']} s")
     return 0
 
 

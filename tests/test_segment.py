@@ -6,12 +6,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from _colour_scene import corridor
+from _colour_scene import _slab, corridor
 from helpers import assert_close
 from sklearn.metrics import f1_score, jaccard_score, precision_score, recall_score
 
 from floorjax.colour import segment as S
-from floorjax.colour.floormap import FloorMapConfig, pixels_to_plane
+from floorjax.colour.floormap import FloorMapConfig, cell_centres, floor_map, pixels_to_plane
 from floorjax.colour.roi import (
     ROI_NO_FLOOR,
     ROI_NO_WALLS,
@@ -143,6 +143,126 @@ def test_floor_map_occupancy_is_in_the_localizers_ground_frame():
     assert_close(g[:, 2], 0.0, atol=1e-4)
 
 
+def _np_floor_map(labels, region, intr, n, d, cfg, nearest=False):
+    """numpy transcription of the backward floor map (module docstring of floorjax.colour.floormap): ground
+    frame from its definition, sub-cell points -> camera -> pixels, bilinear (or nearest) lookup by hand."""
+    n = np.asarray(n, np.float64)
+    n, d = n / np.linalg.norm(n), d / np.linalg.norm(n)
+    if d < 0:
+        n, d = -n, -d
+    ex = np.array([0.0, 0.0, 1.0]) - n[2] * n
+    ex /= np.linalg.norm(ex)
+    rot = np.stack([ex, np.cross(n, ex), n])
+    s, res = cfg.samples, float(cfg.resolution)
+    off = (np.arange(s) + 0.5) / s
+    gx = float(cfg.x_min) + (np.arange(cfg.cols)[:, None] + off) * res  # (c, s)
+    gy = float(cfg.y_min) + (np.arange(cfg.rows)[:, None] + off) * res  # (r, s)
+    X = np.broadcast_to(gx[None, :, None, :], (cfg.rows, cfg.cols, s, s)).reshape(cfg.rows, cfg.cols, -1)
+    Y = np.broadcast_to(gy[:, None, :, None], (cfg.rows, cfg.cols, s, s)).reshape(cfg.rows, cfg.cols, -1)
+    pc = np.stack([X, Y, np.zeros_like(X)], -1) @ rot - d * n
+    fx, fy, cx, cy = (float(intr.fx), float(intr.fy), float(intr.cx), float(intr.cy))
+    H, W = labels.shape
+    z = pc[..., 2]
+    zs = np.where(z > 1e-6, z, 1.0)
+    u, v = fx * pc[..., 0] / zs + cx, fy * pc[..., 1] / zs + cy
+    valid = (z > 1e-6) & (u >= -0.5) & (u < W - 0.5) & (v >= -0.5) & (v < H - 0.5)
+    valid &= d >= np.sin(np.radians(float(cfg.horizon_margin_deg))) * np.linalg.norm(pc, axis=-1)
+
+    def look(img):
+        img = img.astype(np.float64)
+        uu, vv = np.clip(u, 0, W - 1), np.clip(v, 0, H - 1)
+        if nearest:
+            return img[np.floor(vv + 0.5).astype(int), np.floor(uu + 0.5).astype(int)]
+        u0, v0 = np.minimum(np.floor(uu).astype(int), W - 2), np.minimum(np.floor(vv).astype(int), H - 2)
+        a, b = uu - u0, vv - v0
+        return ((1 - a) * (1 - b) * img[v0, u0] + a * (1 - b) * img[v0, u0 + 1] + (1 - a) * b * img[v0 + 1, u0]
+                + a * b * img[v0 + 1, u0 + 1])
+
+    seen = np.where(valid, look(region), 0.0).mean(-1)
+    floor = np.where(valid, look(labels & region), 0.0).mean(-1)
+    xc = float(cfg.x_min) + (np.arange(cfg.cols) + 0.5) * res
+    yc = float(cfg.y_min) + (np.arange(cfg.rows) + 0.5) * res
+    rng = np.hypot(xc[None, :], yc[:, None])
+    free = (seen >= float(cfg.min_support)) & (floor >= float(cfg.min_fraction) * seen)
+    return floor, seen, float(np.max(np.where(free, rng, 0.0)))
+
+
+@pytest.mark.parametrize("interp", ["bilinear", "nearest"])
+def test_floor_map_backward_matches_numpy(rng, interp):
+    from floorjax.core.camera import Intrinsics
+
+    intr = Intrinsics(70.0, 72.0, 39.0, 28.5, 80, 60)
+    n = np.array([0.08, -0.85, -0.42])  # pitched down and rolled
+    labels = rng.random((60, 80)) < 0.6
+    region = rng.random((60, 80)) < 0.8
+    cfg = FloorMapConfig(rows=30, cols=40, resolution=0.15, x_min=0.0, y_min=-2.2, samples=2, interpolation=interp,
+                         horizon_margin_deg=4.0)
+    plane = Plane(jnp.asarray(n / np.linalg.norm(n), jnp.float32), jnp.asarray(0.9, jnp.float32))
+    fm = jax.jit(floor_map)(jnp.asarray(labels), jnp.asarray(region), intr, plane, cfg)
+    floor, seen, reach = _np_floor_map(labels, region, intr, n / np.linalg.norm(n), 0.9, cfg,
+                                       nearest=interp == "nearest")
+    assert (seen > 0).sum() > 200 and (seen == 0).sum() > 50  # the test covers seen and unseen cells
+    assert_close(np.asarray(fm.seen), seen, atol=2e-5)
+    assert_close(np.asarray(fm.floor), floor, atol=2e-5)
+    assert_close(float(fm.max_floor_range), reach, atol=1e-4)
+    # the footprint area of a cell in pixels^2: res^2 fx fy h / Z^3 at its centre (finite differences of the
+    # projection give the same Jacobian)
+    pix = np.asarray(fm.pixels)
+    iy, ix = np.argwhere(seen > 0)[len(np.argwhere(seen > 0)) // 2]
+    g = np.asarray(cfg.x_min) + (ix + 0.5) * 0.15, np.asarray(cfg.y_min) + (iy + 0.5) * 0.15
+    from floorjax.core.mount import ground_frame
+
+    gf = ground_frame(plane)
+
+    def uv(x, y):
+        p = np.asarray(gf.ground_to_cam(jnp.array([x, y, 0.0], jnp.float32)), np.float64)
+        return np.array([70.0 * p[0] / p[2], 72.0 * p[1] / p[2]])
+
+    e = 1e-2
+    jac = np.stack([(uv(g[0] + e, g[1]) - uv(g[0] - e, g[1])) / (2 * e),
+                    (uv(g[0], g[1] + e) - uv(g[0], g[1] - e)) / (2 * e)], -1)
+    assert_close(pix[iy, ix], abs(np.linalg.det(jac)) * 0.15 ** 2, rtol=2e-3)
+
+
+def test_floor_map_on_exact_corridor_floor(scene):
+    """The renderer's exact floor mask as labels: the corridor floor (|y| < 1.5 m, up to the far wall at 9 m) is
+    free, the floor behind the walls (whose pixels are wall) is occupied, no cell of the strip is skipped, and the
+    reach is the far wall's foot within one pixel's footprint there; wall pixels labelled floor reach no farther
+    than the horizon margin allows."""
+    frame, floor, _, truth = scene
+    intr = frame.intrinsics
+    cfg = FloorMapConfig(rows=100, cols=260, resolution=0.1, x_min=0.0, y_min=-5.0)
+    fm = floor_map(jnp.asarray(truth), jnp.ones(truth.shape, bool), intr, floor, cfg)
+    c = np.asarray(cell_centres(cfg))
+    seen, fl = np.asarray(fm.seen), np.asarray(fm.floor)
+    near = 1.0 * 50.0 / (intr.height - 1 - float(intr.cy))  # the bottom row's floor range (level camera, h = 1)
+
+    def visible(x, y):  # exact: corridor floor whose ray from the camera passes the blue box (numpy slab test)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            r = np.stack([-y / x, 1.0 / x, np.ones_like(x)], -1)  # camera-frame rays, scaled to z = 1
+        tn, tf = _slab(r, np.array([0.3, 0.5, 2.4]), np.array([0.8, 1.0, 2.9]))
+        return (np.abs(y) < 1.5) & (x < 9.0) & ~((tn <= tf) & (tn > 0) & (tn < x))
+
+    half = 0.05
+    full = np.ones(c.shape[:2], bool)  # the whole cell is visible floor (its four corners)
+    for dx in (-half, half):
+        for dy in (-half, half):
+            full &= visible(c[..., 0] + dx, c[..., 1] + dy)
+    strip = full & (c[..., 0] > near + 0.2) & (c[..., 0] < 8.0)
+    assert strip.sum() > 800 and seen[strip].min() == 1.0 and fl[strip].min() >= 0.5
+    behind = (np.abs(c[..., 1]) > 1.7) & (seen > 0)
+    assert behind.sum() > 500 and fl[behind].max() < 0.5
+    footprint = 9.0 ** 2 / (50.0 * 1.0)  # metres of floor along one pixel row at 9 m
+    assert abs(float(fm.max_floor_range) - 9.0) < footprint
+    # every pixel labelled floor (walls too): the reach stops at the horizon margin, h / tan(margin)
+    for margin in (10.0, 20.0):
+        m = floor_map(jnp.ones(truth.shape, bool), jnp.ones(truth.shape, bool), intr, floor,
+                      dataclasses.replace(cfg, horizon_margin_deg=margin))
+        lim = 1.0 / np.tan(np.radians(margin))
+        assert lim - 0.15 < float(m.max_floor_range) <= lim + 0.1
+        assert np.asarray(m.seen)[np.hypot(c[..., 0], c[..., 1]) > lim + 0.15].max() == 0.0
+
+
 def test_roi_between_walls_below_horizon(scene):
     frame, floor, walls, truth = scene
     intr = frame.intrinsics
@@ -178,8 +298,11 @@ def test_segment_frame_on_the_corridor(scene, getkey):
     assert (lab & ~known & truth).sum() > 20
     z_known = float(np.nanmax(np.where(truth, np.asarray(frame.depth), np.nan)))
     assert float(seg.map.max_floor_range) > z_known + 1.0
-    assert float(seg.map.floor.sum()) == float((lab & np.asarray(seg.roi.mask) & np.asarray(
-        pixels_to_plane(frame.intrinsics, floor)[1])).sum()) - float(_off_grid(seg, frame, floor))
+    # the backward map has no stripes: every cell of the corridor strip between the nearest visible floor and
+    # 1 m short of the reach is seen (forward splatting leaves empty rows of cells there)
+    centres = np.asarray(cell_centres(CFG.map))
+    strip = (np.abs(centres[..., 1]) < 1.4) & (centres[..., 0] > 2.3) & (centres[..., 0] < float(seg.map.max_floor_range) - 1.0)
+    assert strip.sum() > 500 and np.asarray(seg.map.seen)[strip].min() >= 0.5
     assert np.isfinite(np.asarray(seg.distance)[lab]).all()
 
 
@@ -194,16 +317,6 @@ def test_floor_coloured_obstacle_is_the_papers_failure(getkey):
     assert box.sum() > 50 and np.asarray(seg.labels)[box].mean() > 0.9
     sc = S.evaluate(seg.labels, jnp.asarray(floor), frame.depth)
     assert float(sc.recall) > 0.95 and float(sc.precision) < 0.85
-
-
-def _off_grid(seg, frame, floor):
-    xy, hit, _ = pixels_to_plane(frame.intrinsics, floor)
-    xy = np.asarray(xy)
-    c = CFG.map
-    ix = np.floor((xy[..., 0] - float(c.x_min)) / float(c.resolution))
-    iy = np.floor((xy[..., 1] - float(c.y_min)) / float(c.resolution))
-    out = (ix < 0) | (ix >= c.cols) | (iy < 0) | (iy >= c.rows)
-    return (out & np.asarray(seg.labels) & np.asarray(hit)).sum()
 
 
 def test_jit_equals_eager(scene, getkey):
@@ -393,3 +506,57 @@ def test_cli_segment_and_sweep(tmp_path, scene, capsys):
         parse_spaces("rgb,xyz")
     with pytest.raises(ValueError, match="LO:HI:N"):
         parse_grid("2-5", "--thresholds")
+
+
+def test_connected_distance_is_seeded_components_at_every_threshold(rng):
+    """D < th == the 8-connected components of dist < th that hold a seed (scipy.ndimage.label), for every th,
+    on a random field with winding paths (more turns than one row/column sweep covers)."""
+    from scipy import ndimage
+
+    d = rng.random((30, 40)).astype(np.float32) * 4.0
+    d[rng.random((30, 40)) < 0.1] = np.inf  # outside the ROI
+    # a spiral corridor of low distance that needs many rounds
+    d[5, 2:38] = 0.5
+    d[5:25, 37] = 0.5
+    d[24, 3:38] = 0.5
+    d[9:25, 3] = 0.5
+    d[9, 3:30] = 0.5
+    seeds = np.zeros((30, 40), bool)
+    seeds[5, 2] = True
+    seeds[rng.integers(0, 30, 3), rng.integers(0, 40, 3)] = True
+    D = np.asarray(jax.jit(S.connected_distance)(jnp.asarray(d), jnp.asarray(seeds)))
+    assert np.all(D >= np.where(np.isfinite(d), d, np.inf)) and not np.isnan(D).any()
+    for th in (0.6, 1.0, 2.0, 2.9, 3.5):
+        lab, _ = ndimage.label(d < th, structure=np.ones((3, 3)))
+        keep = np.setdiff1d(np.unique(lab[seeds & (d < th)]), [0])
+        assert np.array_equal(D < th, np.isin(lab, keep) & (lab > 0)), th
+    assert D[9, 29] == 0.5  # the end of the spiral is reached through every turn
+    # the seed erosion: a lone training pixel seeds nothing, a 5x5 block seeds its centre
+    t = np.zeros((12, 12), bool)
+    t[1, 1] = True
+    t[4:9, 4:9] = True
+    sd = np.asarray(S.seed_pixels(jnp.asarray(t), 2))
+    assert sd.sum() == 1 and sd[6, 6]
+
+
+def test_connectivity_drops_floor_coloured_regions_off_the_floor(getkey):
+    """A floor-coloured box standing in the corridor, seen with a band of wall between it and the floor: with
+    connectivity it is not floor; the floor's labels are unchanged."""
+    rgb, depth, intr, coeffs, walls, floor = corridor(floor_box=True)
+    rgb = rgb.copy()
+    box = (np.abs(rgb.astype(float) - [150, 120, 90]).max(-1) < 40) & ~floor & np.isfinite(depth)
+    # outline the box with a 2-pixel red ring (a dark skirting board, a shadow): no floor-coloured path joins it
+    ring = np.asarray(S.dilate_mask(jnp.asarray(box), 2)) & ~box
+    rgb[ring] = (200, 30, 30)
+    frame = RGBDFrame(jnp.asarray(rgb), jnp.asarray(depth), intr)
+    pl, wl = Plane.from_coefficients(coeffs), P.Walls.from_coefficients(walls)
+    cfg = dataclasses.replace(PAPER, erode=3)  # the ring does not teach the floor model
+    on = SEG(getkey(), frame, pl, wl, dataclasses.replace(cfg, connected=True))
+    off = SEG(getkey(), frame, pl, wl, dataclasses.replace(cfg, connected=False))
+    assert box.sum() > 30 and np.asarray(off.labels)[box].mean() > 0.9 and not np.asarray(on.labels)[box].any()
+    # the floor right of the box (left of it the ring and the box cut a corner of floor off in the image:
+    # connectivity drops it, as it should)
+    right = np.arange(box.shape[1])[None, :] > np.nonzero(ring.any(0))[0].max()
+    rest = floor & np.isfinite(depth) & right
+    assert rest.sum() > 300
+    assert np.asarray(on.labels)[rest].mean() >= np.asarray(off.labels)[rest].mean() - 0.01 > 0.9

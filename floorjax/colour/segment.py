@@ -10,7 +10,9 @@ the ROI but never labels a pixel itself.
    ``cfg.space`` (every ``stride``-th pixel; k-means on ``fit_samples`` of them), clusters -> Gaussians with masses.
 3. ROI (section 2.5, :mod:`floorjax.colour.roi`): below the floor's horizon and between the wall planes that bound
    the depth floor (:func:`floorjax.colour.roi.bounding_walls`).
-4. Labelling (section 2.6): floor where the minimum Mahalanobis distance is below ``threshold``, inside the ROI.
+4. Labelling (section 2.6): floor where the minimum Mahalanobis distance is below ``threshold``, inside the ROI,
+   and (``cfg.connected``, floorjax's addition) joined to the depth floor by a path of such pixels
+   (:func:`connected_distance`).
 5. Map (section 2.7, :mod:`floorjax.colour.floormap`).
 
 Sweeps run through :mod:`floorjax.sweep` (``floorjax.sweep.stages.colour_stage``): this module gives them a frame's
@@ -69,7 +71,13 @@ class SegmentConfig(eqx.Module):
     floor tolerance but have the object's colour); ``use_roi``; ``obstacle_k`` (clusters of an obstacle colour
     model taught by the depth pixels standing ``obstacle_height`` off the floor inside the ROI, 0 = off: a pixel
     is floor only when the floor model explains its colour better); ``compare`` (``"likelihood"``: Gaussian
-    log-likelihood d^2 + log det(cov), or ``"mahalanobis"``: the smaller distance); the map size in ``map``.
+    log-likelihood d^2 + log det(cov), or ``"mahalanobis"``: the smaller distance); ``connected``: floor is the
+    colour-floor region connected (8-neighbours) to the depth floor that taught the model (:func:`connected_distance`:
+    floor-coloured furniture, desks and walls that no floor-coloured path joins to the floor are not floor);
+    ``obstacle_erode`` (pixels: obstacle pixels this close to a depth floor pixel do not teach the obstacle model:
+    the object's foot, its depth edge smeared onto the floor in the colour image and its shadow have the floor's
+    colour, and an obstacle model that learns them takes the floor next to every object); ``seed_erode`` (pixels: only training pixels whose ``(2 seed_erode + 1)^2`` window is all training pixels seed
+    the region, so a stray training pixel on a desk does not); the map size in ``map``.
 
     Array leaves (sweepable): ``threshold`` (Mahalanobis units), ``reg`` (covariance regulariser, feature units
     squared), ``floor_tolerance`` (metres) and ``noise_sigmas`` (sigmas of the Kinect depth noise added to it,
@@ -87,7 +95,10 @@ class SegmentConfig(eqx.Module):
     use_roi: bool = eqx.field(static=True, default=True)
     obstacle_k: int = eqx.field(static=True, default=3)
     compare: str = eqx.field(static=True, default="likelihood")
-    threshold: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=3.5)
+    connected: bool = eqx.field(static=True, default=True)
+    obstacle_erode: int = eqx.field(static=True, default=6)
+    seed_erode: int = eqx.field(static=True, default=2)
+    threshold: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=8.0)
     reg: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=1.0)
     floor_tolerance: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=0.015)
     min_points: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=8.0)
@@ -113,6 +124,10 @@ def validate(cfg: SegmentConfig) -> SegmentConfig:
         raise ValueError(f"k: expected >= 1, got {cfg.k}")
     if cfg.fit_samples < 0:
         raise ValueError(f"fit_samples: expected >= 0, got {cfg.fit_samples}")
+    if cfg.obstacle_erode < 0:
+        raise ValueError(f"obstacle_erode: expected >= 0, got {cfg.obstacle_erode}")
+    if cfg.seed_erode < 0:
+        raise ValueError(f"seed_erode: expected >= 0, got {cfg.seed_erode}")
     if cfg.stride < 1:
         raise ValueError(f"stride: expected >= 1, got {cfg.stride}")
     from floorjax.core._checks import check_range
@@ -171,8 +186,11 @@ def training_pixels(depth, intr: Intrinsics, floor: Plane, cfg: "SegmentConfig",
 
 def obstacle_pixels(depth, intr: Intrinsics, floor: Plane, roi_mask, cfg: "SegmentConfig") -> Bool[Array, "h w"]:
     """Pixels inside the ROI whose depth point is more than ``cfg.obstacle_height`` from the floor plane: they
-    teach the obstacle colour model. Never used as labels themselves."""
-    return above_floor(depth, intr, floor, cfg.obstacle_height) & roi_mask
+    teach the obstacle colour model, except within ``cfg.obstacle_erode`` pixels of a depth floor pixel
+    (:func:`floor_pixels`). Never used as labels themselves."""
+    near_floor = dilate_mask(floor_pixels(depth, intr, floor, cfg.floor_tolerance, cfg.noise_sigmas), cfg.obstacle_erode)
+    keep = ~near_floor if cfg.obstacle_erode > 0 else True
+    return above_floor(depth, intr, floor, cfg.obstacle_height) & roi_mask & keep
 
 
 def _subsample(x: Float[Array, "h w d"], m: Bool[Array, "h w"], stride: int):
@@ -229,25 +247,78 @@ def _roi(intr, floor, walls: Walls, cfg: SegmentConfig, floor_ok, depth=None, tr
     return Roi(jnp.ones((h, w), bool), jnp.int32(ROI_OK), jnp.int32(0))
 
 
+def _clamp_scan(lo, hi, axis: int, reverse: bool):
+    """Prefix composition of the clamps ``x -> clamp(x, lo_i, hi_i)`` along ``axis`` (associative: a clamp of a
+    clamp is the clamp of its end points), evaluated at ``+inf``: ``F_i = clamp(F_{i-1}, lo_i, hi_i)``."""
+
+    def comb(a, b):  # a earlier, b later
+        return jnp.clip(a[0], b[0], b[1]), jnp.clip(a[1], b[0], b[1])
+
+    return jax.lax.associative_scan(comb, (lo, hi), axis=axis, reverse=reverse)[1]
+
+
+def connected_distance(dist: Float[Array, "h w"], seeds: Bool[Array, "h w"], max_rounds: int = 64
+                       ) -> Float[Array, "h w"]:
+    """The minimax path distance from the seeds: ``D(p) = min over 8-connected paths seed -> p of the largest
+    ``dist`` on the path`` (``+inf`` where no finite path). So ``D < th`` is exactly the union of the 8-connected
+    components of ``dist < th`` that hold a seed, for every threshold at once (a sweep compares ``D`` with each).
+
+    Computed by relaxation ``D = max(dist, min(D, D of a neighbour))`` to a fixed point: each round sweeps rows and
+    columns both ways with an associative scan (``D_i = clamp(D_{i-1}, dist_i, D_i)``) and takes the 3x3 minimum
+    (diagonals), so a round crosses the image along any row/column run; at most ``max_rounds`` rounds (static; a
+    path with more turns than that stays at its partial value, never below the true ``D``)."""
+    d = jnp.asarray(dist, jnp.float32)
+    init = jnp.where(seeds, d, jnp.inf)
+
+    def one(D):
+        for axis in (1, 0):
+            for rev in (False, True):
+                D = _clamp_scan(d, D, axis, rev)
+        m = jax.lax.reduce_window(D, jnp.inf, jax.lax.min, (3, 3), (1, 1), ((1, 1), (1, 1)))
+        return jnp.maximum(d, jnp.minimum(D, m))
+
+    def cond(c):
+        i, D, changed = c
+        return changed & (i < max_rounds)
+
+    def body(c):
+        i, D, _ = c
+        new = one(D)
+        return i + 1, new, jnp.any(new != D)
+
+    return jax.lax.while_loop(cond, body, (jnp.int32(0), init, jnp.bool_(True)))[1]
+
+
+def seed_pixels(train: Bool[Array, "h w"], erode: int) -> Bool[Array, "h w"]:
+    """Training pixels whose whole ``(2 erode + 1)^2`` window is training pixels (binary erosion)."""
+    return ~dilate_mask(~train, erode)
+
+
 def floor_distance(feats: Float[Array, "h w 3"], model: G.Gaussians, roi_mask: Bool[Array, "h w"],
-                   cfg: "SegmentConfig", obstacles: G.Gaussians | None = None) -> Float[Array, "h w"]:
+                   cfg: "SegmentConfig", obstacles: G.Gaussians | None = None,
+                   seeds: Bool[Array, "h w"] | None = None) -> Float[Array, "h w"]:
     """The labelling distance: the minimum Mahalanobis distance to the floor model (eq. 5) inside the ROI,
     ``+inf`` outside it and, with an obstacle model, ``+inf`` where an obstacle Gaussian explains the colour
-    better (``cfg.compare``: smaller Mahalanobis distance, or larger Gaussian likelihood). Thresholds do not
-    change it: compare it with every threshold of a sweep."""
+    better (``cfg.compare``: smaller Mahalanobis distance, or larger Gaussian likelihood). With ``cfg.connected``
+    and ``seeds`` (the training pixels) it is the minimax path distance from the (eroded, ``cfg.seed_erode``)
+    seeds (:func:`connected_distance`). Thresholds do not change it: compare it with every threshold of a
+    sweep."""
     f = G.min_mahalanobis(feats, model, min_mass_fraction=cfg.min_mass_fraction)
     d_f = f.distance
     if obstacles is not None:
         o = G.min_mahalanobis(feats, obstacles)
         better = (f.neg_log_likelihood <= o.neg_log_likelihood) if cfg.compare == "likelihood" else (d_f <= o.distance)
         d_f = jnp.where(better, d_f, jnp.inf)
-    return jnp.where(roi_mask, d_f, jnp.inf)
+    d_f = jnp.where(roi_mask, d_f, jnp.inf)
+    if cfg.connected and seeds is not None:
+        d_f = connected_distance(d_f, seed_pixels(seeds, cfg.seed_erode) & roi_mask)
+    return d_f
 
 
 def label_frame(feats: Float[Array, "h w 3"], model: G.Gaussians, roi_mask: Bool[Array, "h w"], cfg: SegmentConfig,
-                obstacles: G.Gaussians | None = None):
+                obstacles: G.Gaussians | None = None, seeds: Bool[Array, "h w"] | None = None):
     """``(labels, distance)``: :func:`floor_distance` and ``distance < threshold`` (never NaN)."""
-    dist = floor_distance(feats, model, roi_mask, cfg, obstacles)
+    dist = floor_distance(feats, model, roi_mask, cfg, obstacles, seeds)
     return dist < cfg.threshold, dist
 
 
@@ -282,7 +353,7 @@ def segment_frame(key: Key, frame: RGBDFrame, floor: Plane, walls: Walls, cfg: S
     g = fit.gaussians if model is None else model
     roi = _roi(frame.intrinsics, floor, walls, cfg, fok, frame.depth, train)
     obs = fit_obstacles(k_obs, feats, obstacle_pixels(frame.depth, frame.intrinsics, floor, roi.mask, cfg), cfg)
-    labels, dist = label_frame(feats, g, roi.mask, cfg, obs)
+    labels, dist = label_frame(feats, g, roi.mask, cfg, obs, train)
     model_ok = jnp.any(G.usable(g, cfg.min_mass_fraction))
     num_train = jnp.sum(train).astype(jnp.int32)
     fmap = floor_map(labels, roi.mask, frame.intrinsics, floor, cfg.map)
@@ -331,7 +402,7 @@ def segment_sequence(key: Key, frames: RGBDFrame, floors: Plane, walls: Walls, c
         state, upd = G.model_step(state, fit.gaussians, model_cfg)
         roi = _roi(fr.intrinsics, fl, w, cfg, ok, fr.depth, train)
         obs = fit_obstacles(k_obs, feats, obstacle_pixels(fr.depth, fr.intrinsics, fl, roi.mask, cfg), cfg)
-        labels, _ = label_frame(feats, state.gaussians, roi.mask, cfg, obs)
+        labels, _ = label_frame(feats, state.gaussians, roi.mask, cfg, obs, train)
         model_ok = jnp.any(G.usable(state.gaussians, cfg.min_mass_fraction))
         n = jnp.sum(train).astype(jnp.int32)
         return state, SequenceInfo(labels, _status(ok & fl.is_valid(), n, model_ok, roi, cfg), n, upd)
@@ -341,6 +412,19 @@ def segment_sequence(key: Key, frames: RGBDFrame, floors: Plane, walls: Walls, c
 
 
 # -------------------------------------------------------------------------------------------------- sweeps
+DEFAULT_THRESHOLDS = {"rgb": 10.75, "hsv": 8.75, "lab": 8.0}
+"""Default thresholds per space, Mahalanobis units (HSV not x10), of :class:`SegmentConfig` with its other defaults
+(connectivity on): the best mean F over the six real datasets' frozen truth (``experiments/colour_spaces.py``,
+``results/colour_spaces.json``); leave-one-dataset-out picks the same value for 4-5 of the 6 held-out datasets, and
+the held-out mean F is the figure to quote (without connectivity the best threshold is near 4.75-5)."""
+
+
+def default_config(space: str = "lab", **kw) -> "SegmentConfig":
+    """:class:`SegmentConfig` for ``space`` at its :data:`DEFAULT_THRESHOLDS` (other fields from ``kw``)."""
+    colour._check_space(space)
+    return SegmentConfig(space=space, threshold=kw.pop("threshold", DEFAULT_THRESHOLDS[space]), **kw)
+
+
 PAPER_THRESHOLDS = {"rgb": (2.0, 5.0, 10), "lab": (2.0, 5.0, 10), "hsv": (20.0, 50.0, 10)}
 """The paper's threshold grids (seed 001, section 3.1) as ``(lo, hi, steps)`` per space (``steps`` evenly spaced
 thresholds, both ends included): th 2..5 for RGB and LAB, 20..50 for HSV, whose thresholds are compared with
