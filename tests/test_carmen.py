@@ -133,18 +133,24 @@ def test_localize_cli_json_and_trajectory(shared_data, tmp_path, capsys):
 
     log = str(shared_data / "carmen" / "orebro-corrected.log.gz")
     traj = tmp_path / "est.txt"
+    # orebro has no wheel odometry: the default --odometry log is refused, the simulation runs
+    assert main(["localize", log, "--updates", "3"]) == 2
+    assert "no odometry" in capsys.readouterr().err
     rc = main(["localize", log, "--particles", "300", "--init", "box", "--start", "10", "--updates", "6", "--seed", "4",
-               "--trajectory", str(traj), "--json"])
+               "--odometry", "simulated", "--trajectory", str(traj), "--json"])
     assert rc == 0
     out = json.loads(capsys.readouterr().out)
     assert set(out) == {"ate_rmse_m", "max_error_m", "final_error_m", "final_heading_error_deg", "final_spread_m",
-                        "converged", "updates", "particles"}
+                        "converged", "updates", "particles", "odometry", "split", "within_0_5m", "lost",
+                        "localized_fraction", "false_confidence", "odometry_gaps", "recovery"}
+    assert out["odometry"] == "simulated" and out["split"] == "even-odd" and out["recovery"] is True
+    assert 0 <= out["false_confidence"] <= out["localized_fraction"] <= 1 and isinstance(out["lost"], bool)
     assert out["updates"] == 6 and out["particles"] == 300 and isinstance(out["converged"], bool)
     assert out["max_error_m"] >= out["ate_rmse_m"] >= 0
     assert len(read_tum_trajectory(traj)) == 6
     # bad input: one clear line and exit status 2
-    assert main(["localize", log, "--start", "100000"]) == 2
-    assert main(["localize", log, "--updates", "0"]) == 2
+    assert main(["localize", log, "--odometry", "simulated", "--start", "100000"]) == 2
+    assert main(["localize", log, "--odometry", "simulated", "--updates", "0"]) == 2
     bad = tmp_path / "bad.log"
     bad.write_text("not a carmen log\n")
     assert main(["localize", str(bad)]) == 2

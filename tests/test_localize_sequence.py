@@ -25,7 +25,8 @@ from floorjax.localize.sequence import floor_calibration
 T = 8
 # the CARMEN path's JSON keys (floorjax/cli/cmd_localize.py docstring)
 KEYS = {"ate_rmse_m", "max_error_m", "final_error_m", "final_heading_error_deg", "final_spread_m", "converged",
-        "updates", "particles"}
+        "updates", "particles", "within_0_5m", "lost", "localized_fraction", "false_confidence", "odometry", "split",
+        "calibration"}
 
 
 @pytest.fixture(scope="module")
@@ -59,7 +60,7 @@ def test_folder_tracks_with_the_chessboard_calibration(folder, tmp_path, capsys)
     traj = tmp_path / "est.txt"
     res, err = _localize(capsys, out, "--particles", 2000, "--init", "track", "--seed", 1, "--trajectory", traj)
     assert set(res) == KEYS
-    assert res["updates"] == T and res["particles"] == 2000
+    assert res["updates"] == T and res["particles"] == 2000 and res["calibration"] == "chessboard"
     assert res["ate_rmse_m"] < 0.3 and res["final_error_m"] < 0.3, res
     assert res["max_error_m"] >= res["ate_rmse_m"] and res["final_spread_m"] < 0.5
     assert "warning" not in err
@@ -88,7 +89,9 @@ def test_folder_without_chessboard_uses_the_recorded_plane(folder, tmp_path, cap
     assert_close(calib.plane.coefficients(), back.floor_planes[0], atol=1e-6)
     # same shapes as the first test's run: no new compilation
     res, _ = _localize(capsys, plain, "--particles", 2000, "--init", "track", "--start", 0, "--updates", T)
-    assert set(res) == KEYS and res["ate_rmse_m"] < 0.3, res
+    assert set(res) == KEYS and res["ate_rmse_m"] < 0.3 and res["calibration"] == "recorded", res
+    # the fallback is refused when the user asks for a calibration
+    assert main(["localize", str(plain), "--require-calibration", "--json"]) == 2
 
 
 def test_folder_bad_options(folder):

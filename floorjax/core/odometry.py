@@ -5,6 +5,11 @@
 (metres, radians; robot frame x forward, y left, see :mod:`floorjax.core.mount`). :func:`increments` computes a
 sequence of them (row 0 is the identity), :func:`dead_reckon` chains them back.
 
+**Logged odometry.** :func:`reanchored_increments` reads increments off an odometry stream that is reset to a
+reference pose at every scan (``u_k = anchor_{k-1}^-1 * end_{k-1}``), with unknown rows (gaps) NaN;
+:func:`subsequence_increments` composes the increments between the kept scans of a subsequence (a gap anywhere in a
+run makes that row NaN).
+
 **Odometry motion model** (Thrun, Burgard & Fox, *Probabilistic Robotics*, sec. 5.4,
 ``sample_motion_model_odometry``). An increment is decomposed into a rotation towards the direction of travel,
 a translation and a final rotation (:func:`decompose`)::
@@ -16,6 +21,11 @@ and each part is perturbed by zero-mean Gaussian noise with standard deviations 
     std(rot1)  = a1 |rot1| + a2 trans
     std(trans) = a3 trans + a4 (|rot1| + |rot2|)
     std(rot2)  = a1 |rot2| + a2 trans
+
+where, with ``amcl=True`` and in these noise terms only (as ROS AMCL's ``sample_motion_model_odometry``), ``|rot1|`` and ``|rot2|`` are the
+angles to the nearer of forward and backward travel (``min(|r|, pi - |r|)``, so backing up is not a half-turn) and
+below ``NOISE_MIN_TRANS_M`` of translation the direction of travel is ignored (``rot1 -> 0``, ``rot2 -> dtheta``:
+a turn in place is not scattered by an ill-defined heading of travel) (:func:`noise_angles`).
 
 ``alphas = (a1, a2, a3, a4)`` are **standard-deviation** coefficients (rad/rad, rad/m, m/m, m/rad), not the
 variances of the book. The noisy increment is ``(trans' cos rot1', trans' sin rot1', wrap(rot1' + rot2'))``
@@ -38,6 +48,8 @@ from floorjax.core.pose import Pose2, wrap_angle
 
 #: metres; below this translation the direction of travel is undefined and ``rot1 = 0`` (all rotation in rot2)
 MIN_TRANS_M = 1e-4
+#: metres; below this translation the noise terms treat the motion as a turn in place (:func:`noise_angles`)
+NOISE_MIN_TRANS_M = 0.01
 
 
 def increments(poses: Pose2) -> Pose2:
@@ -64,6 +76,44 @@ def dead_reckon(start: Pose2, incs: Pose2) -> Pose2:
     return Pose2(jnp.concatenate([start.xyt[None], rest], axis=0))
 
 
+def reanchored_increments(anchors: Pose2, ends: Pose2, known) -> Pose2:
+    """Increments of re-anchored odometry: row ``k`` (``k >= 1``) = ``anchors[k-1]^-1 * ends[k-1]``, the motion
+    from scan ``k-1`` to scan ``k`` in the robot frame of ``k-1``, where ``known[k]``; NaN rows where not (gaps);
+    row 0 the identity.
+
+    Args:
+      anchors: ``Pose2 (t, 3)`` the pose the odometry was reset to at each scan (world frame).
+      ends: ``Pose2 (t, 3)`` the last odometry pose before the next scan (same frame; row ``t-1`` unused).
+      known: ``(t,)`` bool, whether row ``k`` is measured (``known[0]`` ignored).
+    """
+    rel = Pose2(anchors.xyt[:-1]).between(Pose2(ends.xyt[:-1])).xyt
+    rel = jnp.where(jnp.asarray(known)[1:, None], rel, jnp.nan)
+    return Pose2(jnp.concatenate([jnp.zeros((1, 3), rel.dtype), rel], axis=0))
+
+
+def subsequence_increments(incs: Pose2, keep) -> Pose2:
+    """Increments ``(m, 3)`` between consecutive kept scans: row ``j`` = the composition of ``incs`` rows
+    ``keep[j-1] + 1 .. keep[j]`` (row 0 the identity); NaN where any of those rows is NaN (a gap).
+
+    Args:
+      incs: ``Pose2 (t, 3)`` increments as :func:`increments` writes them (row 0 ignored; NaN rows = gaps).
+      keep: ``(m,)`` increasing host int indices into ``0 .. t-1``.
+    """
+    import numpy as np
+
+    keep = np.asarray(keep)
+    if keep.ndim != 1 or len(keep) < 1 or np.any(np.diff(keep) <= 0):
+        raise ValueError(f"keep: expected increasing indices, got {keep[:8]}...")
+    xyt = incs.xyt
+    gap = ~jnp.all(jnp.isfinite(xyt), axis=-1)
+    gap = gap.at[0].set(False)
+    chain = dead_reckon(Pose2(jnp.zeros(3, xyt.dtype)), Pose2(jnp.where(gap[:, None], 0.0, xyt))).xyt
+    ngap = jnp.cumsum(gap.astype(jnp.int32))
+    rel = Pose2(chain[keep[:-1]]).between(Pose2(chain[keep[1:]])).xyt
+    rel = jnp.where((ngap[keep[1:]] > ngap[keep[:-1]])[:, None], jnp.nan, rel)
+    return Pose2(jnp.concatenate([jnp.zeros((1, 3), rel.dtype), rel], axis=0))
+
+
 def decompose(u: Float[Array, "*n 3"]):
     """``(rot1, trans, rot2)`` of relative motions ``u (..., 3)`` (radians, metres, radians; see the module
     docstring). Gradient-safe at zero translation."""
@@ -80,20 +130,36 @@ def recompose(rot1, trans, rot2) -> Float[Array, "*n 3"]:
     return jnp.stack([trans * jnp.cos(rot1), trans * jnp.sin(rot1), wrap_angle(rot1 + rot2)], axis=-1)
 
 
-def motion_std(u: Float[Array, "*n 3"], alphas) -> Float[Array, "*n 3"]:
+def noise_angles(u: Float[Array, "*n 3"]):
+    """``(|rot1|, trans, |rot2|)`` as the noise terms of :func:`motion_std` read them (module docstring): angles to
+    the nearer of forward / backward travel, a turn in place below ``NOISE_MIN_TRANS_M``."""
+    rot1, trans, rot2 = decompose(u)
+    small = trans < NOISE_MIN_TRANS_M
+    r1 = jnp.where(small, 0.0, rot1)
+    r2 = jnp.where(small, wrap_angle(u[..., 2]), rot2)
+    fold = lambda r: jnp.minimum(jnp.abs(r), jnp.pi - jnp.abs(r))
+    return fold(r1), trans, fold(r2)
+
+
+def motion_std(u: Float[Array, "*n 3"], alphas, *, amcl: bool = False) -> Float[Array, "*n 3"]:
     """Standard deviations ``(std rot1 rad, std trans m, std rot2 rad)`` of the model for motions ``u (..., 3)``.
 
     Args:
       alphas: ``(4,)`` ``(a1, a2, a3, a4)``, standard-deviation coefficients (module docstring).
     """
     a = jnp.asarray(alphas, jnp.float32)
-    rot1, trans, rot2 = decompose(u)
-    return jnp.stack([a[0] * jnp.abs(rot1) + a[1] * trans,
-                      a[2] * trans + a[3] * (jnp.abs(rot1) + jnp.abs(rot2)),
-                      a[0] * jnp.abs(rot2) + a[1] * trans], axis=-1)
+    if amcl:
+        r1, trans, r2 = noise_angles(u)
+    else:
+        rot1, trans, rot2 = decompose(u)
+        r1, r2 = jnp.abs(rot1), jnp.abs(rot2)
+    return jnp.stack([a[0] * r1 + a[1] * trans,
+                      a[2] * trans + a[3] * (r1 + r2),
+                      a[0] * r2 + a[1] * trans], axis=-1)
 
 
-def sample_motion(key: Key, u: Float[Array, "*n 3"], alphas, shape: tuple[int, ...] = ()) -> Float[Array, "*s *n 3"]:
+def sample_motion(key: Key, u: Float[Array, "*n 3"], alphas, shape: tuple[int, ...] = (), *,
+                  amcl: bool = False) -> Float[Array, "*s *n 3"]:
     """Noisy relative motions drawn from the odometry motion model around the true motions ``u (*n, 3)``.
 
     Args:
@@ -101,13 +167,14 @@ def sample_motion(key: Key, u: Float[Array, "*n 3"], alphas, shape: tuple[int, .
       u: ``(*n, 3)`` true relative motions ``(dx m, dy m, dtheta rad)`` in the previous robot frame.
       alphas: ``(4,)`` standard-deviation coefficients ``(a1, a2, a3, a4)``.
       shape: leading sample shape (static), e.g. ``(p,)`` for one draw per particle.
+      amcl: static; the noise terms of :func:`noise_angles` (module docstring), for real odometry.
 
     Returns:
       ``(*shape, *n, 3)`` float32 noisy motions (zero alphas return ``u`` with its angle wrapped).
     """
     u = jnp.asarray(u, jnp.float32)
     rot1, trans, rot2 = decompose(u)
-    std = motion_std(u, alphas)
+    std = motion_std(u, alphas, amcl=amcl)
     e = jax.random.normal(key, (*shape, *u.shape), jnp.float32)
     return recompose(rot1 + std[..., 0] * e[..., 0], trans + std[..., 1] * e[..., 1], rot2 + std[..., 2] * e[..., 2])
 

@@ -2,7 +2,12 @@
 
 A line ``FLASER n r_0 .. r_{n-1} x y theta odom_x odom_y odom_theta ipc_timestamp host logger_timestamp``:
 ``n`` ranges (metres), then the corrected robot pose (use as ground truth), then the raw odometry pose, then
-timestamps. Other messages (``ODOM``, ``PARAM``, ``NEFF``, ...) are skipped. Beam ``i`` points at
+timestamps. ``ODOM x y theta tv rv accel timestamp host logger_timestamp`` lines are the wheel odometry,
+re-anchored in these gmapping-corrected logs (data README): the first ``ODOM`` line after ``FLASER k`` repeats the
+corrected pose ``P_k`` (the reset) and the following ones are ``P_k`` composed with the raw motion since scan
+``k``. The reader keeps, per scan, how many ``ODOM`` lines follow it (before the next ``FLASER``), the first and the
+last of them (file order: some logs' timestamps are constant or zero); the increments themselves are
+:func:`floorjax.localize.carmen.log_odometry`. Other messages (``PARAM``, ``NEFF``, ...) are skipped. Beam ``i`` points at
 ``-90 deg + i * step`` in the robot frame (counter-clockwise), with ``step = 180 deg / (n - n % 2)``: 1 degree for
 180 and 181 beams, 0.5 degree for 360 and 361. "No return" is written as the log's maximum range value.
 """
@@ -28,6 +33,9 @@ class CarmenLog(NamedTuple):
       odom: ``(T, 3)`` float64 raw odometry poses (the Radish logs' odometry is unreliable).
       timestamps: ``(T,)`` float64 seconds (``ipc_timestamp``; unusable in some logs, index by scan then).
       max_range: the log's no-return value (the maximum of ``ranges``), metres.
+      odom_count: ``(T,)`` int32 number of ``ODOM`` lines between ``FLASER k`` and ``FLASER k+1`` (or the end).
+      odom_first: ``(T, 3)`` float64 the first of them (the reset, ``== poses[k]`` in these logs); NaN if none.
+      odom_last: ``(T, 3)`` float64 the last of them (``P_k`` (+) raw motion up to scan ``k+1``); NaN if none.
     """
 
     ranges: np.ndarray
@@ -36,6 +44,9 @@ class CarmenLog(NamedTuple):
     odom: np.ndarray
     timestamps: np.ndarray
     max_range: float
+    odom_count: np.ndarray | None = None
+    odom_first: np.ndarray | None = None
+    odom_last: np.ndarray | None = None
 
     @property
     def num_scans(self) -> int:
@@ -81,8 +92,18 @@ def read_carmen(path, *, angle_step: float | None = None) -> CarmenLog:
     """
     text = read_text(path)
     rows, stamps, lines = [], [], []
+    od_count, od_first, od_last = [], [], []
     num_beams = None
     for lineno, line in enumerate(text.splitlines(), start=1):
+        if line.startswith("ODOM"):
+            if rows:  # ODOM lines before the first scan carry no increment
+                pose = _odom_pose(line)
+                if pose is not None:
+                    if od_count[-1] == 0:
+                        od_first[-1] = pose
+                    od_last[-1] = pose
+                    od_count[-1] += 1
+            continue
         if not line.startswith("FLASER"):
             continue
         tok = line.split()
@@ -113,6 +134,9 @@ def read_carmen(path, *, angle_step: float | None = None) -> CarmenLog:
             raise bad_file(path, "FLASER: non-finite value", line=lineno)
         rows.append(vals)
         lines.append(lineno)
+        od_count.append(0)
+        od_first.append(_NAN3)
+        od_last.append(_NAN3)
     if not rows:
         raise bad_file(path, "no FLASER lines (not a CARMEN laser log?)")
     data = np.stack(rows)
@@ -128,7 +152,25 @@ def read_carmen(path, *, angle_step: float | None = None) -> CarmenLog:
         odom=np.ascontiguousarray(data[:, n + 3 : n + 6]),
         timestamps=np.ascontiguousarray(data[:, n + 6]),
         max_range=float(ranges.max()),
+        odom_count=np.asarray(od_count, np.int32),
+        odom_first=np.asarray(od_first, np.float64).reshape(-1, 3),
+        odom_last=np.asarray(od_last, np.float64).reshape(-1, 3),
     )
+
+
+_NAN3 = (float("nan"),) * 3
+
+
+def _odom_pose(line: str):
+    """``(x, y, theta)`` of an ``ODOM`` line, or None when it is malformed (skipped like unknown messages)."""
+    tok = line.split()
+    if tok[0] != "ODOM" or len(tok) < 4:
+        return None
+    try:
+        pose = (float(tok[1]), float(tok[2]), float(tok[3]))
+    except ValueError:
+        return None
+    return pose if all(np.isfinite(pose)) else None
 
 
 def _is_float(t: str) -> bool:

@@ -1,6 +1,16 @@
 """CARMEN laser logs as a ground-edge localization benchmark (host-side numpy, plus small helpers).
 
-The protocol of issue 6: the map is built at 0.05 m from the scans at their SLAM-corrected poses; the
+Two protocols (:func:`prepare`):
+
+* ``odometry="log"`` (issue 12, the real task): the robot's own wheel odometry (:func:`log_odometry`: the logs'
+  re-anchored ``ODOM`` lines, ``u_k = P_(k-1)^-1 (+) O_last``; segments without odometry are gaps, NaN rows and
+  ``odom_known`` False; a log without odometry, orebro, is refused with a ValueError), and with ``split="even-odd"``
+  the map from the even-indexed scans and the localization sequence the odd-indexed scans, their odometry composed
+  between consecutive odd scans (:func:`floorjax.core.odometry.subsequence_increments`);
+* ``odometry="simulated"`` (issue 6, a **simulation**): the true relative motion corrupted by the filter's own
+  motion model (below); with ``split="none"`` the map is built from the very scans that are matched.
+
+The simulated protocol of issue 6: the map is built at 0.05 m from the scans at their SLAM-corrected poses; the
 ground-edge observation of each scan is the set of laser end points within +-28.5 degrees of the heading and
 0.6-3.5 m range (what a tilted RGB-D camera would see as the floor/wall boundary), at most 64 points; odometry is
 the relative motion between consecutive corrected poses corrupted by the odometry motion model
@@ -30,6 +40,15 @@ EDGE_MIN_RANGE = 0.6  #: metres
 EDGE_MAX_RANGE = 3.5  #: metres
 EDGE_CAPACITY = 64
 ODOM_ALPHAS = (0.05, 0.05, 0.05, 0.05)  #: default odometry noise ``(a1..a4)`` of :mod:`floorjax.core.odometry`
+ODOMETRY_MODES = ("log", "simulated")
+SPLITS = ("even-odd", "none")
+#: a log whose increments are unknown for more than this fraction of its scans has no usable odometry
+NO_ODOMETRY_GAP_FRACTION = 0.5
+#: motion-model alphas ``(a1..a4)`` fitted (:func:`fit_odometry_alphas`) on the even-odd real odometry of intel,
+#: csail, aces, fhw, freiburg-079 and infinite-corridor pooled, 200 evenly spaced increments per log (in-sample
+#: for all six);
+#: the experiment's held-out figures use the leave-one-log-out fits instead (``results/localize_carmen.json``).
+LOG_ODOM_ALPHAS = (0.674, 0.0939, 0.0401, 0.1525)
 
 
 def _wrap(a):
@@ -113,6 +132,117 @@ def scan_edges(
 _noisy_odometry_jit = jax.jit(noisy_odometry)
 
 
+class LogOdometry(NamedTuple):
+    """The wheel odometry of a log, as increments (host-side numpy).
+
+    Fields:
+      increments: ``(T, 3)`` float32 ``(dx m, dy m, dtheta rad)`` from scan ``k-1`` to scan ``k`` in the robot
+        frame of ``k-1`` (row 0 zero); NaN rows where unknown.
+      known: ``(T,)`` bool (``known[0]`` True).
+    """
+
+    increments: np.ndarray
+    known: np.ndarray
+
+    @property
+    def gap_fraction(self) -> float:
+        """Share of the increments ``1 .. T-1`` that are unknown."""
+        return float(np.mean(~self.known[1:])) if len(self.known) > 1 else 0.0
+
+
+def log_odometry(log) -> LogOdometry:
+    """Real odometry increments of a re-anchored CARMEN log (see the data README and :mod:`floorjax.io.carmen`).
+
+    The first ``ODOM`` line after scan ``k`` is the reset to the corrected pose ``P_k``; the last one before scan
+    ``k+1`` is ``O = P_k (+) raw motion``, so ``u_(k+1) = P_k^-1 (+) O``
+    (:func:`floorjax.core.odometry.reanchored_increments`). Order is file order (timestamps are unusable in some
+    logs). A segment is a **gap** (increment unknown, NaN) when it has no ``ODOM`` line after the reset, or its
+    first ``ODOM`` line is not the reset (within 1 mm / 1 mrad: the anchor is unknown then).
+    """
+    from floorjax.core.odometry import reanchored_increments
+
+    if log.odom_count is None:
+        raise ValueError("log: expected a CarmenLog read by floorjax.io.read_carmen (odom_count/first/last), got None")
+    P = np.asarray(log.poses, np.float64)
+    first, last = np.asarray(log.odom_first), np.asarray(log.odom_last)
+    with np.errstate(invalid="ignore"):
+        anchored = (np.all(np.abs(first[:, :2] - P[:, :2]) < 1e-3, axis=1)
+                    & (np.abs(_wrap(first[:, 2] - P[:, 2])) < 1e-3))
+    seg_ok = anchored & (np.asarray(log.odom_count) >= 2)
+    known = np.concatenate([[True], seg_ok[:-1]])
+    ends = np.where(seg_ok[:, None], last, P)  # (float32 absolute poses of a <= 1 km map: < 0.1 mm per increment)
+    inc = np.asarray(reanchored_increments(Pose2(jnp.asarray(P, jnp.float32)), Pose2(jnp.asarray(ends, jnp.float32)),
+                                           jnp.asarray(known)).xyt)
+    return LogOdometry(inc.astype(np.float32), known)
+
+
+def split_indices(num_scans: int, split: str):
+    """``(map_scans, localization_scans)`` host int arrays: ``"even-odd"`` even / odd indices, ``"none"`` all / all."""
+    if split not in SPLITS:
+        raise ValueError(f"split: expected one of {SPLITS}, got {split!r}")
+    idx = np.arange(num_scans)
+    if split == "none":
+        return idx, idx
+    if num_scans < 4:
+        raise ValueError(f"split: 'even-odd' needs at least 4 scans, the log has {num_scans}")
+    return idx[0::2], idx[1::2]
+
+
+def subset(log, idx):
+    """The scans ``idx`` of a :class:`floorjax.io.CarmenLog` (per-scan arrays indexed; the odometry summary
+    fields are dropped because they describe segments of the full log)."""
+    idx = np.asarray(idx)
+    return log._replace(ranges=log.ranges[idx], poses=log.poses[idx], odom=log.odom[idx],
+                        timestamps=log.timestamps[idx], odom_count=None, odom_first=None, odom_last=None)
+
+
+def fit_odometry_alphas(measured, true, *, min_trans: float = 0.05, trim_z: float = 4.0, iters: int = 3):
+    """Maximum-likelihood alphas ``(a1..a4)`` of the odometry motion model (:mod:`floorjax.core.odometry`) from
+    pairs of measured and true increments ``(n, 3)`` (NaN rows skipped).
+
+    The model is read as the filter uses it: the true motion's ``(rot1, trans, rot2)`` is Gaussian around the
+    measured one with the standard deviations :func:`floorjax.core.odometry.motion_std` of the *measured* motion.
+    The negative log-likelihood (per-part residuals, rotations wrapped; rotation parts only where the true
+    translation exceeds ``min_trans`` metres, where ``rot1`` is defined) is minimised over ``log alphas``
+    (scipy L-BFGS); then pairs with any ``|z| > trim_z`` (reversals logged as forward motion, slips) are dropped and
+    the fit repeated (``iters`` rounds), so the alphas describe ordinary motion and recovery handles the rest.
+
+    Returns ``(alphas (4,) float64, kept fraction)``.
+    """
+    from scipy.optimize import minimize
+
+    from floorjax.core.odometry import decompose, noise_angles
+
+    m = np.asarray(measured, np.float64)
+    t = np.asarray(true, np.float64)
+    ok = np.all(np.isfinite(m), 1) & np.all(np.isfinite(t), 1)
+    m, t = m[ok], t[ok]
+    r1m, tm, r2m = (np.asarray(v, np.float64) for v in decompose(jnp.asarray(m, jnp.float32)))
+    r1t, tt, r2t = (np.asarray(v, np.float64) for v in decompose(jnp.asarray(t, jnp.float32)))
+    n1, _, n2 = (np.asarray(v, np.float64) for v in noise_angles(jnp.asarray(m, jnp.float32)))
+    e = np.stack([_wrap(r1t - r1m), tt - tm, _wrap(r2t - r2m)], -1)
+    rot_ok = (tt > min_trans) & (tm > min_trans)
+    feats = [np.stack([n1, tm], -1), np.stack([tm, n1 + n2], -1), np.stack([n2, tm], -1)]
+    use = [rot_ok, np.ones_like(rot_ok), rot_ok]
+    keep = np.ones(len(m), bool)
+
+    def stds(a):
+        return [np.maximum(feats[0] @ a[[0, 1]], 1e-3), np.maximum(feats[1] @ a[[2, 3]], 1e-3),
+                np.maximum(feats[2] @ a[[0, 1]], 1e-3)]
+
+    x = np.log(np.full(4, 0.05))
+    for _ in range(iters):
+        def nll(la):
+            a = np.exp(la)
+            return sum(np.sum((np.log(s) + 0.5 * (e[:, j] / s) ** 2)[use[j] & keep]) for j, s in enumerate(stds(a)))
+
+        x = minimize(nll, x, method="L-BFGS-B", bounds=[(-12, 1)] * 4).x
+        s = stds(np.exp(x))
+        z = np.stack([np.where(use[j], np.abs(e[:, j]) / s[j], 0.0) for j in range(3)], -1)
+        keep = np.all(z <= trim_z, axis=1)
+    return np.exp(x), float(keep.mean())
+
+
 class TrackErrors(NamedTuple):
     """Errors of an estimated trajectory against the truth (host-side numpy)."""
 
@@ -156,14 +286,17 @@ BOX_HALF_ANGLE = float(np.deg2rad(10.0))  #: radians
 class CarmenSequence(NamedTuple):
     """Everything a localization run on one log needs (arrays ready for :func:`localize_window`).
 
-    Pass it to jitted functions as an *argument* (``seq.device()`` drops the host-only timestamps): closing
-    over it embeds the map as a constant, which XLA:CPU runs about 2x slower.
+    Pass it to jitted functions as an *argument* (``seq.device()`` drops the host-only fields): closing over it
+    embeds the map as a constant, which XLA:CPU runs about 2x slower.
 
-    Fields:
+    Fields (``T`` = scans of the localization sequence: all scans, or the odd ones with ``split="even-odd"``):
       omap: the :class:`OccupancyMap`; field: its :class:`~floorjax.localize.distance_field.DistanceField`;
-      edges: :class:`EdgePoints` ``(T, e)``; odom: ``(T, 3)`` float32 noisy odometry (row 0 zero);
-      truth: ``(T, 3)`` float32 corrected poses; timestamps: ``(T,)`` float64 seconds (scan index where the
-      log's timestamps do not increase).
+      edges: :class:`EdgePoints` ``(T, e)``; odom: ``(T, 3)`` float32 odometry increments (row 0 zero; NaN rows
+      where unknown); truth: ``(T, 3)`` float32 corrected poses; timestamps: ``(T,)`` float64 seconds (scan index
+      where the log's timestamps do not increase); odom_known: ``(T,)`` bool (False: a gap, motion unknown);
+      free_xy: ``(m, 2)`` float32 free-space points of the map (global injection,
+      :func:`floorjax.localize.recovery.free_space_points`); scan_index: ``(T,)`` host int, each step's scan in the
+      log; odometry / split: the protocol (host strings).
     """
 
     omap: OccupancyMap
@@ -172,50 +305,97 @@ class CarmenSequence(NamedTuple):
     odom: jnp.ndarray
     truth: jnp.ndarray
     timestamps: np.ndarray | None
+    odom_known: jnp.ndarray | None = None
+    free_xy: jnp.ndarray | None = None
+    scan_index: np.ndarray | None = None
+    odometry: str | None = None
+    split: str | None = None
 
     def device(self) -> "CarmenSequence":
-        """The traced part (``timestamps`` set to None), to pass to ``jax.jit``-ed functions."""
-        return self._replace(timestamps=None)
+        """The traced part (host-only fields set to None), to pass to ``jax.jit``-ed functions."""
+        return self._replace(timestamps=None, scan_index=None, odometry=None, split=None)
 
 
-def prepare(log, *, odom_key, omap: OccupancyMap | None = None, resolution: float = 0.05,
-            odom_alphas=ODOM_ALPHAS) -> CarmenSequence:
-    """Map (built from the log unless given), distance field, edge observations and simulated odometry.
+def prepare(log, *, odom_key=None, omap: OccupancyMap | None = None, resolution: float = 0.05,
+            odom_alphas=ODOM_ALPHAS, odometry: str | None = None, split: str = "none") -> CarmenSequence:
+    """Map (built from the log's map scans unless given), distance field, edge observations and odometry.
 
     Args:
       log: :class:`floorjax.io.CarmenLog`.
-      odom_key: PRNG key of the odometry noise (:func:`floorjax.core.odometry.noisy_odometry` on the corrected
-        poses, ``odom_alphas``).
-      omap: the map (default :func:`build_map` at ``resolution``).
-    """
-    from floorjax.localize.distance_field import DistanceField
+      odom_key: PRNG key of the simulated odometry noise (``odometry="simulated"``).
+      omap: the map (default :func:`build_map` at ``resolution`` from the map scans of ``split``).
+      odometry: ``"log"`` (the wheel odometry, :func:`log_odometry`) or ``"simulated"``
+        (:func:`floorjax.core.odometry.noisy_odometry` on the corrected poses of the localization scans,
+        ``odom_alphas``, ``odom_key``: a simulation). Default: ``"simulated"`` when ``odom_key`` is given (the
+        issue-6 call), else ``"log"``.
+      split: ``"none"`` (all scans for map and localization) or ``"even-odd"`` (map from the even scans,
+        localization on the odd ones; see the module docstring).
 
+    Raises:
+      ValueError: unknown ``odometry`` / ``split``; ``odometry="simulated"`` without ``odom_key``;
+        ``odometry="log"`` on a log without odometry (more than ``NO_ODOMETRY_GAP_FRACTION`` of its increments
+        unknown, e.g. orebro, whose ODOM lines are only the resets).
+    """
+    from floorjax.core.odometry import subsequence_increments
+    from floorjax.localize.distance_field import DistanceField
+    from floorjax.localize.recovery import free_space_points
+
+    if odometry is None:
+        odometry = "simulated" if odom_key is not None else "log"
+    if odometry not in ODOMETRY_MODES:
+        raise ValueError(f"odometry: expected one of {ODOMETRY_MODES}, got {odometry!r}")
+    map_idx, loc_idx = split_indices(log.num_scans, split)
+    if odometry == "log":
+        lo = log_odometry(log)
+        if lo.gap_fraction > NO_ODOMETRY_GAP_FRACTION:
+            raise ValueError(
+                f"odometry: 'log' needs the log's wheel odometry, but {lo.gap_fraction:.0%} of its scan-to-scan "
+                "increments are unknown (its ODOM lines are only the resets to the corrected pose: no odometry); "
+                "use odometry 'simulated'")
+        odom = subsequence_increments(Pose2(jnp.asarray(lo.increments)), loc_idx).xyt
+    else:
+        if odom_key is None:
+            raise ValueError("odom_key: expected a PRNG key for odometry 'simulated', got None")
+        odom = _noisy_odometry_jit(odom_key, Pose2(jnp.asarray(log.poses[loc_idx], jnp.float32)),
+                                   jnp.asarray(odom_alphas, jnp.float32)).increments.xyt
+    loc = subset(log, loc_idx) if split != "none" else log
     if omap is None:
-        omap = build_map(log, resolution)
-    ts = np.asarray(log.timestamps, np.float64)
+        omap = build_map(subset(log, map_idx) if split != "none" else log, resolution)
+    ts = np.asarray(loc.timestamps, np.float64)
     if len(ts) > 1 and not np.all(np.diff(ts) > 0):
         ts = np.arange(len(ts), dtype=np.float64)
+    known = jnp.all(jnp.isfinite(odom), axis=-1)
     return CarmenSequence(
         omap=omap,
         field=DistanceField.from_map(omap),
-        edges=scan_edges(log),
-        odom=_noisy_odometry_jit(odom_key, Pose2(jnp.asarray(log.poses, jnp.float32)),
-                                 jnp.asarray(odom_alphas, jnp.float32)).increments.xyt,
-        truth=jnp.asarray(log.poses, jnp.float32),
+        edges=scan_edges(loc),
+        odom=jnp.asarray(odom, jnp.float32),
+        truth=jnp.asarray(loc.poses, jnp.float32),
         timestamps=ts,
+        odom_known=known,
+        free_xy=jnp.asarray(free_space_points(omap)),
+        scan_index=np.asarray(loc_idx),
+        odometry=odometry,
+        split=split,
     )
 
 
-def localize_window(key, start, seq: CarmenSequence, cfg, *, num_particles: int, num_updates: int, init: str = "track"):
-    """Run the filter on scans ``start .. start + num_updates - 1`` (traceable; ``vmap`` over ``key, start``).
+def localize_window(key, start, seq: CarmenSequence, cfg, *, num_particles: int, num_updates: int, init: str = "track",
+                    recovery=None):
+    """Run the filter on steps ``start .. start + num_updates - 1`` of the sequence (traceable; ``vmap`` over
+    ``key, start``).
 
-    ``init``: ``"track"`` Gaussian around the true pose of scan ``start`` (``TRACK_INIT_STD``), ``"box"`` uniform in
+    ``init``: ``"track"`` Gaussian around the true pose of step ``start`` (``TRACK_INIT_STD``), ``"box"`` uniform in
     ``+-BOX_HALF_SIZE`` metres and ``+-BOX_HALF_ANGLE`` around it, ``"global"`` uniform over the free cells. The
-    first step applies no motion (the particles are initialised at scan ``start``). ``start + num_updates`` must
-    not exceed the log length (the caller checks; slices are clamped under tracing).
+    first step applies no motion (the particles are initialised at step ``start``). ``start + num_updates`` must
+    not exceed the sequence length (the caller checks; slices are clamped under tracing).
+
+    ``recovery``: None runs the plain filter (:func:`floorjax.localize.particle_filter.run`) and returns its
+    ``PFInfo``; a :class:`floorjax.localize.recovery.RecoveryConfig` runs :func:`floorjax.localize.recovery.run`
+    (injection, self-assessment) over ``seq.free_xy`` and returns ``MCLInfo`` (its ``.pf`` is the ``PFInfo``).
 
     Returns:
-      ``(final PFState, PFInfo stacked over num_updates)``.
+      ``(final state, info stacked over num_updates)``.
     """
     from floorjax.localize import particle_filter as pf
 
@@ -232,4 +412,10 @@ def localize_window(key, start, seq: CarmenSequence, cfg, *, num_particles: int,
     sl = lambda x: jax.lax.dynamic_slice_in_dim(x, start, num_updates, axis=0)
     odom = sl(seq.odom).at[0].set(0.0)
     edges = EdgePoints(sl(seq.edges.xy), sl(seq.edges.valid))
-    return pf.run(k_run, state, odom, edges, seq.field, cfg)
+    if recovery is None:
+        return pf.run(k_run, state, odom, edges, seq.field, cfg)
+    from floorjax.localize import recovery as rec
+
+    if seq.free_xy is None:
+        raise ValueError("seq.free_xy: expected the free-space points of prepare(), got None")
+    return rec.run(k_run, rec.init(state), odom, edges, seq.field, cfg, recovery, seq.free_xy)

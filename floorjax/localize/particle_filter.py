@@ -79,6 +79,9 @@ class PFConfig(eqx.Module):
     Static:
       weight: ``"inverse" | "likelihood" | "robust"`` (see the module docstring).
       chunk: particles per chunk of the cost computation (bounded memory); ``p <= chunk`` is one chunk.
+      motion_noise: ``"book"`` (the motion model's noise terms as written) or ``"amcl"`` (backing up is not a
+        half-turn, a turn in place is not scattered by an undefined direction of travel;
+        :func:`floorjax.core.odometry.noise_angles`), the choice for real wheel odometry.
     Traced:
       alphas: ``(4,)`` odometry-model noise ``(a1, a2, a3, a4)``, standard-deviation coefficients
         (:mod:`floorjax.core.odometry`).
@@ -92,6 +95,7 @@ class PFConfig(eqx.Module):
 
     weight: str = eqx.field(static=True, default="robust")
     chunk: int = eqx.field(static=True, default=8192)
+    motion_noise: str = eqx.field(static=True, default="book")
     alphas: Float[Array, "4"] = eqx.field(converter=_f32, default=(0.05, 0.05, 0.05, 0.05))
     predict_noise: Float[Array, "3"] = eqx.field(converter=_f32, default=(0.03, 0.03, np.deg2rad(1.0)))
     sigma: Float[Array, ""] = eqx.field(converter=_f32, default=0.05)
@@ -121,6 +125,8 @@ def validate(cfg: PFConfig) -> PFConfig:
     """Boundary checks of a concrete config (ValueError naming the field)."""
     if cfg.weight not in WEIGHTS:
         raise ValueError(f"cfg.weight: expected one of {WEIGHTS}, got {cfg.weight!r}")
+    if cfg.motion_noise not in ("book", "amcl"):
+        raise ValueError(f"cfg.motion_noise: expected 'book' or 'amcl', got {cfg.motion_noise!r}")
     if not isinstance(cfg.chunk, int) or cfg.chunk < 1:
         raise ValueError(f"cfg.chunk: expected a positive int, got {cfg.chunk!r}")
     check_array("cfg.alphas", cfg.alphas, shape=(4,))
@@ -239,7 +245,7 @@ def predict(key: Key, poses: Float[Array, "p 3"], odom: Float[Array, "3"], cfg: 
     odom = jnp.where(odom_ok, odom, 0.0)
     k_model, k_fixed = jax.random.split(key)
     p = poses.shape[0]
-    local = sample_motion(k_model, odom, cfg.alphas, (p,))
+    local = sample_motion(k_model, odom, cfg.alphas, (p,), amcl=cfg.motion_noise == "amcl")
     local = local + cfg.predict_noise * jax.random.normal(k_fixed, (p, 3), jnp.float32)
     return Pose2(poses).compose(Pose2(local)).xyt, odom_ok
 
