@@ -15,6 +15,12 @@ Also: threshold tuning by gradient (soft F) vs the hard sweep for PCAM on the sa
 floor-truth masks).
 
     .venv/bin/python experiments/calibrate_real.py [--data ../shared/data] [--json]
+
+``--rgbd`` (issue 18) instead runs ``floorjax.calibrate.rgbd.calibrate_frames`` (label-free floor, pooled noise-weighted
+Cauchy solve) on all twelve real frames (pcl tiff x3, five_people, office1, home 1-5, desk 1-2) against the
+independent reference of ``tests/_calibrate_floor_regions.py`` (hand boxes + numpy SVD), and the same solve on the
+boxes' pixels only; writes ``results/calibrate_rgbd_real.json``. Nothing is tuned on these frames (FloorConfig
+defaults were set before the comparison), so the figures are held-out in that sense.
 """
 
 from __future__ import annotations
@@ -31,7 +37,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "experiments"))
-from _floor_truth import floor_truth, plane_error, real_frames  # noqa: E402
+from _floor_truth import PCL_DATASETS, floor_truth, plane_error, real_frames  # noqa: E402
 
 from floorjax import calibrate as C  # noqa: E402
 from floorjax.calibrate import soft  # noqa: E402
@@ -47,12 +53,50 @@ def cloud_of(depth, intr, stride):
     return xyz, valid
 
 
+def rgbd_table(data):
+    sys.path.insert(0, str(ROOT / "tests"))
+    import _calibrate_floor_regions as R
+    from _results import write
+
+    from floorjax.calibrate import rgbd as CR
+
+    cfg, rows = CR.FloorConfig(), []
+    keys = ("height_m", "pitch_deg", "roll_deg")
+    for name in R.FRAMES:
+        fr, _ = R.load(name, data)
+        mask = R.region_mask(name, np.asarray(fr.depth).shape)
+        n, d, k, trim = R.svd_floor(np.asarray(fr.depth), fr.intrinsics, mask)
+        ref = np.array(R.hpr(n, d))
+        cal, fp = CR.calibrate_frames(jax.random.key(0), [fr], cfg)
+        sub = jnp.asarray(mask[::cfg.stride, ::cfg.stride].reshape(1, -1)) & fp.valid
+        reg = CR._solve_jit(fp._replace(valid=sub), cfg=cfg)
+        s = CR.summary(cal)
+        free = np.array([s[k] for k in keys])
+        regv = np.array([reg.result.params.to_dict()[k] for k in keys])
+        row = {"frame": name, "ref": dict(zip(keys, ref.round(4).tolist())), "ref_points": k, "ref_trimmed": trim,
+               "label_free_err": dict(zip(keys, (free - ref).round(4).tolist())),
+               "region_err": dict(zip(keys, (regv - ref).round(4).tolist())),
+               "std": [s["height_std_m"], s["pitch_std_deg"], s["roll_std_deg"]], "status": s["status"],
+               "floor_points": s["floor_points"]}
+        row["label_free_within"] = bool(abs(row["label_free_err"]["height_m"]) < 0.01
+                                        and max(abs((free - ref)[1:])) < 0.3)
+        rows.append(row)
+        print(f"{name:12s} ref h {ref[0]:.4f} p {ref[1]:7.3f} r {ref[2]:7.3f} | label-free dh {100 * (free - ref)[0]:6.2f} cm "
+              f"dp {(free - ref)[1]:6.3f} dr {(free - ref)[2]:6.3f} | region dh {100 * (regv - ref)[0]:6.2f} cm "
+              f"dp {(regv - ref)[1]:6.3f} dr {(regv - ref)[2]:6.3f} | trim {trim:.3f} {s['status']}")
+    write("calibrate_rgbd_real", {"frames": rows, "within_target": sum(r["label_free_within"] for r in rows),
+                                  "note": "reference = hand boxes + numpy SVD (tests/_calibrate_floor_regions.py)"})
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", default=str(ROOT.parent / "shared" / "data"))
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--rgbd", action="store_true", help="issue 18: the RGB-D calibration table")
     args = ap.parse_args()
-    frames = real_frames(args.data)
+    if args.rgbd:
+        return rgbd_table(args.data)
+    frames = [f[1:] for f in real_frames(args.data, PCL_DATASETS)]
     find = jax.jit(lambda k, c: planes.find_floor(k, c, planes.SegmentConfig(), planes.ClassifyConfig()))
     solve = jax.jit(C.calibrate_plane_annealed)
     label_solve = jax.jit(lambda q, x, v: C.calibrate_plane(q, x, v, loss="huber", scale=0.02))

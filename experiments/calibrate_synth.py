@@ -15,7 +15,9 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
+import sys
 import time
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -89,9 +91,13 @@ def main():
                for cost in ("plane", "map")}
     for cost in ("plane", "map"):
         summary[cost]["all_converged"] = all(r[cost]["converged"] for r in rows)
-        summary[cost]["within_1cm_0.5deg"] = int(sum(abs(r[cost]["err_height_cm"]) < 1 and abs(r[cost]["err_pitch_deg"]) < 0.5
+        summary[cost]["within_1cm_half_deg"] = int(sum(abs(r[cost]["err_height_cm"]) < 1 and abs(r[cost]["err_pitch_deg"]) < 0.5
                                                   and abs(r[cost]["err_roll_deg"]) < 0.5 for r in rows))
     summary["cases"] = len(rows)
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from _results import write
+
+    write("calibrate_synth", {"worst": summary, "cases": rows})
     if args.json:
         print(json.dumps({"cases": rows, "worst": summary}))
     else:

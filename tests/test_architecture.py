@@ -170,7 +170,7 @@ ALLOWED = {
     "pcam": {"core"},
     "colour": {"core", "depth"},
     "localize": {"core", "depth", "io"},
-    "calibrate": {"core", "localize"},
+    "calibrate": {"core", "depth", "localize"},
     "synth": {"core", "io"},
     "sweep": {"core", "io", "depth", "pcam", "colour", "localize"},
 }
