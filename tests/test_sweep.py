@@ -185,7 +185,7 @@ def test_kill_and_resume_gives_the_uninterrupted_table(tmp_path, stage_fn, grid)
     parts = list((tmp_path / ".killed.csv.parts").glob("part-*.csv"))
     assert parts, "chunks finished before the kill must be journalled"
     if "scale" in grid:  # keyed: resuming with another key would mix two sweeps' random numbers
-        with pytest.raises(ValueError, match="same settings"):
+        with pytest.raises(ValueError, match=r"another sweep.*key: .*\[0, 3\]\] -> .*\[0, 99\]\]"):
             sweep.run_sweep(stage_fn(), frames, grid, out=out, resume=True, **{**kw, "key": jax.random.key(99)})
     res = sweep.run_sweep(stage_fn(), frames, grid, out=out, resume=True, **kw)
     assert out.read_bytes() == (tmp_path / "full.csv").read_bytes()
@@ -208,7 +208,7 @@ def test_resume_with_other_chunking_and_partial_parts(tmp_path):
     with pytest.raises(_Kill):
         sweep.run_sweep(threshold_stage(), _killing(frames, after=5), GRID2, out=out, configs_per_chunk=2,
                         frames_per_chunk=2, vmap_block=(2, 2), progress=False)
-    with pytest.raises(ValueError, match="same settings"):
+    with pytest.raises(ValueError, match=r"another sweep.*settings vmap_block: \[2, 2\] -> \[4, 2\]"):
         sweep.run_sweep(threshold_stage(), frames, GRID2, out=out, resume=True, vmap_block=(4, 2), progress=False)
     sweep.run_sweep(threshold_stage(), frames, GRID2, out=out, resume=True, configs_per_chunk=6,
                     frames_per_chunk=6, vmap_block=(2, 2), progress=False)
@@ -218,12 +218,22 @@ def test_resume_with_other_chunking_and_partial_parts(tmp_path):
 def test_resume_refuses_a_table_from_another_sweep(tmp_path):
     out = tmp_path / "t.csv"
     sweep.run_sweep(threshold_stage(), tiny_frames(n=3), {"threshold": [0.2]}, out=out, progress=False)
-    with pytest.raises(ValueError, match="columns"):
+    before = out.read_bytes()
+    with pytest.raises(ValueError, match=r"another sweep.*grid keys: \['threshold'\] -> \['gain'\]"):
         sweep.run_sweep(threshold_stage(), tiny_frames(n=3), {"gain": [1.0]}, out=out, resume=True,
                         progress=False)
-    with pytest.raises(ValueError, match="not part of this sweep"):
+    with pytest.raises(ValueError, match="another sweep.*grid: the configs' values differ"):
         sweep.run_sweep(threshold_stage(), tiny_frames(n=3), {"threshold": [0.3]}, out=out, resume=True,
                         progress=False)
+    assert out.read_bytes() == before
+    # a table without its fingerprint proves nothing: refused too
+    from floorjax.sweep.table import fingerprint_path
+
+    fingerprint_path(out).unlink()
+    with pytest.raises(ValueError, match="no fingerprint"):
+        sweep.run_sweep(threshold_stage(), tiny_frames(n=3), {"threshold": [0.2]}, out=out, resume=True,
+                        progress=False)
+    assert out.read_bytes() == before
 
 
 def test_subprocess_sigkill_then_resume(tmp_path):
@@ -592,7 +602,7 @@ def test_colour_stage_matches_direct_segmentation_and_sklearn():
 
     frames = _colour_frames()
     ds = sweep.Dataset(["a", "b", "c"], lambda i: frames[i])
-    cfg = S.SegmentConfig(k=2, stride=1, use_roi=False, obstacle_k=0, space="lab")
+    cfg = S.SegmentConfig(k=2, stride=1, use_roi=False, obstacle_k=0, space="lab", connected=False)  # per-pixel reference below
     key = jax.random.key(11)
     # hsv and lab: HSV distances are compared x10 (the paper's grids), LAB as they are
     points = [{"space": "hsv", "threshold": 30.0}, {"space": "lab", "threshold": 1.5},

@@ -19,7 +19,8 @@ import sys
 
 import numpy as np
 
-ENGINE_FLAGS = ("stage", "grid", "resume", "memory_budget", "devices", "figures", "independent")
+ENGINE_FLAGS = ("stage", "grid", "resume", "memory_budget", "devices", "figures", "independent", "coordinator",
+                "num_processes", "process_id", "parquet")
 
 
 def add_engine_arguments(p) -> None:
@@ -36,11 +37,22 @@ def add_engine_arguments(p) -> None:
                    help="pcam: detect every frame independently (no threshold carried from frame to frame)")
     p.add_argument("--figures", default=None, metavar="DIR", help="write summary figures (PR, metric vs key, heat maps)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--parquet", action="store_true",
+                   help="also write the table as Parquet (OUT with a .parquet suffix; needs pyarrow)")
+    g = p.add_argument_group("multi-host (jax.distributed; without these, JAX's cluster auto-detection, e.g. "
+                             "SLURM srun or mpirun, when it finds a multi-task job)")
+    g.add_argument("--coordinator", default=None, metavar="HOST:PORT", help="process 0's coordinator address")
+    g.add_argument("--num-processes", type=int, default=None, metavar="N", help="processes in the job")
+    g.add_argument("--process-id", type=int, default=None, metavar="I", help="this process's rank, 0..N-1")
+    p.add_argument("--localize-steps", type=int, default=None, metavar="T",
+                   help="localize: scans per CARMEN log (from scan 0; default the whole log)")
+    p.add_argument("--particles", type=int, default=None, help="localize: particles (a static grid key also works)")
 
 
 def wants_engine(args) -> bool:
     return bool(args.stage or args.grid or args.resume or args.memory_budget or args.devices or args.figures
-                or args.independent)
+                or args.independent or args.coordinator or args.num_processes or args.process_id is not None
+                or args.parquet)
 
 
 def parse_bytes(text: str) -> int:
@@ -186,9 +198,83 @@ def colour_setup(args):
     return stage, grid, dataset, jax.random.fold_in(root, 1), spaces
 
 
-def sweep_with_args(args, stage, dataset, grid, key=None):
-    """:func:`floorjax.sweep.run_sweep` with the engine options of ``args``; skipped frames are printed on
-    stderr (once each)."""
+LOCALIZE_GRID = {"num_particles": [200, 500], "pf.weight": ["inverse", "robust"],
+                 "pf.predict_noise": [np.asarray([0.03, 0.03, 0.0175]), np.asarray([0.06, 0.06, 0.035])]}
+
+
+def localize_setup(args) -> list:
+    """``[(log name, stage, grid, dataset)]`` of a localization sweep over CARMEN logs (the INPUTs): per log its
+    map and distance field (:func:`floorjax.sweep.datasets.carmen_dataset`; odometry from ``fold_in(key(seed),
+    i)``), the filter started around scan 0's true pose (``floorjax.localize.carmen.TRACK_INIT_STD``), ``--grid``
+    or else particles x weight x motion noise (:data:`LOCALIZE_GRID`)."""
+    import jax
+
+    from floorjax.localize import carmen
+    from floorjax.sweep.datasets import carmen_dataset, carmen_name
+    from floorjax.sweep.stages import localize_config, localize_stage
+
+    root = jax.random.key(args.seed)
+    names = [carmen_name(p) for p in args.inputs]
+    if len(set(names)) != len(names):
+        raise ValueError(f"INPUT: expected CARMEN logs with distinct names, got {names}")
+    out = []
+    for i, path in enumerate(args.inputs):
+        dataset, seq = carmen_dataset(path, odom_key=jax.random.fold_in(root, i), steps=args.localize_steps)
+        base = localize_config(seq.field, num_particles=args.particles or 500,
+                               start=np.asarray(seq.truth[0]), start_std=carmen.TRACK_INIT_STD, seed=args.seed)
+        stage = localize_stage(base)
+        grid = parse_grid_args(args.grid, stage.config, stage.choices) if args.grid else dict(LOCALIZE_GRID)
+        out.append((names[i], stage, grid, dataset))
+    return out
+
+
+def per_log_path(out, name: str):
+    """Where one log's table of a several-log localize sweep goes: ``<stem>-<log><suffix>`` beside ``out``."""
+    from pathlib import Path
+
+    out = Path(out)
+    return out.with_name(f"{out.stem}-{name}{out.suffix}")
+
+
+def _localize_sweeps(args):
+    """One sweep per log (its own table and fingerprint, resumable), merged into one tidy table at ``--out``."""
+    from types import SimpleNamespace
+
+    from floorjax.io import atomic_write_text
+    from floorjax.sweep.table import Table, write_parquet
+
+    runs = localize_setup(args)
+    results = []
+    for name, stage, grid, dataset in runs:
+        out = args.out if len(runs) == 1 else per_log_path(args.out, name)
+        results.append(sweep_with_args(args, stage, dataset, grid, None, out=out,
+                                       parquet=len(runs) == 1 and args.parquet))
+    first = results[0]
+    if len(runs) == 1 or jax_process_index() != 0:
+        return first
+    table = Table(first.table.columns, [r for res in results for r in res.table.rows])
+    atomic_write_text(args.out, table.to_csv_text())
+    if args.parquet:
+        from pathlib import Path
+
+        write_parquet(table, Path(args.out).with_suffix(".parquet"))
+    stats = dict(first.stats)
+    for k in ("seconds", "chunks_computed", "chunks_skipped", "items_computed", "compile_s"):
+        stats[k] = sum(r.stats[k] for r in results)
+    stats["items_per_s"] = stats["items_computed"] / stats["seconds"] if stats["seconds"] > 0 else float("nan")
+    return SimpleNamespace(table=table, grid=first.grid, stats=stats,
+                           skipped_frames=[s for r in results for s in r.skipped_frames])
+
+
+def jax_process_index() -> int:
+    import jax
+
+    return jax.process_index()
+
+
+def sweep_with_args(args, stage, dataset, grid, key=None, *, out=None, parquet=None):
+    """:func:`floorjax.sweep.run_sweep` with the engine options of ``args`` (``out``/``parquet`` override
+    ``--out``/``--parquet``); skipped frames are printed on stderr (once each)."""
     import warnings
 
     import jax
@@ -202,8 +288,10 @@ def sweep_with_args(args, stage, dataset, grid, key=None):
     budget = parse_bytes(args.memory_budget) if getattr(args, "memory_budget", None) else 2 * 1024**3
     with warnings.catch_warnings():  # skipped frames are reported once, below
         warnings.filterwarnings("ignore", message="sweep: skipping")
-        res = run_sweep(stage, dataset, grid, out=args.out, resume=getattr(args, "resume", False),
-                        memory_budget=budget, devices=devices, progress=not args.no_progress, key=key)
+        res = run_sweep(stage, dataset, grid, out=args.out if out is None else out,
+                        resume=getattr(args, "resume", False), memory_budget=budget, devices=devices,
+                        progress=not args.no_progress, key=key,
+                        parquet=getattr(args, "parquet", False) if parquet is None else parquet)
     for fid, reason in res.skipped_frames:
         print(f"floorjax sweep: skipped {fid}: {reason}", file=sys.stderr)
     return res
@@ -216,13 +304,14 @@ def run_engine(args) -> int:
     from floorjax.cli._common import emit_json
     from floorjax.sweep import best_configs, summary_figures
     from floorjax.sweep.datasets import pcam_dataset
+    from floorjax.sweep.distributed import initialize
     from floorjax.sweep.stages import pcam_stage
 
+    pid, _ = initialize(args.coordinator, args.num_processes, args.process_id)  # before any JAX backend use
     stage_name = args.stage or "colour"
     if stage_name == "localize":
-        raise ValueError("--stage localize: the CLI has no trajectory input yet; sweep the particle filter from "
-                         "Python with floorjax.sweep.stages.localize_stage (see floorjax localize for CARMEN logs)")
-    if stage_name == "pcam":
+        main_metric, along_default = "within_0_5m", "num_particles"
+    elif stage_name == "pcam":
         from floorjax.pcam import detector as pcam
 
         stage = pcam_stage(pcam.PcamConfig(), sequential=not args.independent)
@@ -235,7 +324,9 @@ def run_engine(args) -> int:
         stage, grid, dataset, key, _ = colour_setup(args)
         main_metric, along_default = "f", "threshold"
 
-    res = sweep_with_args(args, stage, dataset, grid, key)
+    res = _localize_sweeps(args) if stage_name == "localize" else sweep_with_args(args, stage, dataset, grid, key)
+    if pid != 0:  # process 0 writes the table and prints the summary
+        return 0
     table = res.table
     best = best_configs(table)
     figures = []
@@ -249,7 +340,8 @@ def run_engine(args) -> int:
         figures.append(_plot(table, args.plot, main_metric if main_metric in best else
                              next(iter(best), None), along, by))
     stats = {k: res.stats[k] for k in ("seconds", "items_per_s", "chunks_computed", "chunks_skipped",
-                                       "configs_per_chunk", "frames_per_chunk", "devices")}
+                                       "configs_per_chunk", "frames_per_chunk", "devices", "processes",
+                                       "compile_s")}
     summary = {"out": args.out, "stage": stage_name, "rows": len(table), "configs": len(res.grid),
                "frames": len(table.unique("frame")), "skipped_frames": [list(s) for s in res.skipped_frames],
                "best": best, "figures": figures, "stats": stats}
@@ -259,7 +351,8 @@ def run_engine(args) -> int:
         print(f"wrote {len(table)} rows ({len(res.grid)} configs x {summary['frames']} frames) to {args.out}")
         for m, b in best.items():
             print(f"  best {m}: {b['mean']:.4g} at {b['values']}")
-        print(f"  {stats['items_per_s']:.0f} config x frame items/s on {stats['devices']} device(s)", file=sys.stderr)
+        print(f"  {stats['items_per_s']:.0f} config x frame items/s on {stats['devices']} device(s), "
+              f"{stats['processes']} process(es); compiling took {stats['compile_s']:.1f} s", file=sys.stderr)
     return 1 if res.skipped_frames else 0
 
 

@@ -22,9 +22,19 @@ the thresholds as given.
 ``f``, ``precision``, ``recall`` and ``per_frame_f``; :func:`floorjax.sweep.best_along`) and ``plot`` when given.
 
 With any other sweep-engine option (``--stage pcam|colour|localize``, ``--grid KEY=V1,V2|KEY=LO:HI:N``,
-``--memory-budget``, ``--resume``, ``--devices``, ``--figures``, ``--independent``) the same engine runs with that
-stage and grid and prints the engine's summary instead (see :mod:`floorjax.cli._sweep_engine`): resumable after a
-kill, sharded over devices.
+``--memory-budget``, ``--resume``, ``--devices``, ``--figures``, ``--independent``, ``--parquet``, the multi-host
+``--coordinator HOST:PORT --num-processes N --process-id I``) the same engine runs with that stage and grid and
+prints the engine's summary instead (see :mod:`floorjax.cli._sweep_engine`): resumable after a kill (``--resume``
+refuses a table written by another sweep and says what changed), sharded over devices and hosts.
+
+``--stage localize`` takes CARMEN logs as INPUTs: the particle filter started at scan 0's true pose, over
+``--localize-steps`` scans of each log, swept over particles x weight x motion noise by default (``--grid``
+otherwise); metrics per scan include ``within_0_5m``, ``lost`` and ``false_confidence``. Several logs: one table
+per log (``OUT-<log>.csv``, each resumable) and their rows together in OUT.
+
+Multi-host: start the same command on every host with ``--coordinator HOST0:PORT --num-processes N
+--process-id I`` (or inside ``srun`` / ``mpirun`` without them: JAX detects the job); process 0 writes OUT and
+prints the summary (see :mod:`floorjax.sweep.distributed`).
 """
 
 from __future__ import annotations

@@ -10,8 +10,10 @@ Quick use::
     sweep.best_along(res.table, by="space", along="threshold", metric="f")  # per space, the best threshold
 
 Modules: :mod:`.grid` (validation, static/traced split), :mod:`.engine` (chunking, sharding, prefetch,
-resume), :mod:`.table` (the table and its journal), :mod:`.plots` (summaries), :mod:`.stages` (adapters for
-floorjax's stages: PCAM, colour segmentation, localization).
+resume), :mod:`.table` (the table, its journal, Parquet and :func:`read_table`), :mod:`.fingerprint` (what a
+resumed sweep must match), :mod:`.distributed` (multi-host on ``jax.distributed``), :mod:`.plots` (summaries),
+:mod:`.stages` (adapters for floorjax's stages: PCAM, colour segmentation, localization), :mod:`.datasets`
+(frames from files and CARMEN logs).
 """
 
 from floorjax.sweep.engine import Dataset as Dataset
@@ -32,9 +34,10 @@ from floorjax.sweep.plots import pr_curves as pr_curves
 from floorjax.sweep.plots import save_figure as save_figure
 from floorjax.sweep.plots import summary_figures as summary_figures
 from floorjax.sweep.table import Table as Table
+from floorjax.sweep.table import read_table as read_table
 
 __all__ = [
     "Dataset", "Stage", "SweepResult", "run_sweep", "Grid", "config_fields", "linspace_values", "make_grid",
     "best_along", "best_configs", "colour_figure", "f_vs_threshold", "frame_heatmap", "metric_vs", "pr_curves",
-    "save_figure", "summary_figures", "Table",
+    "save_figure", "summary_figures", "Table", "read_table",
 ]

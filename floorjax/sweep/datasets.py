@@ -94,3 +94,34 @@ def colour_dataset(inputs, cfg, *, key, frame: int = 0) -> Dataset:
         return colour_frame(jax.device_get(_sweep_inputs(fr, fp.floor, fp.walls, truth, cfg, floor_ok=fp.floor_ok)))
 
     return Dataset(frame_ids(inputs), load)
+
+
+def carmen_name(path) -> str:
+    """A CARMEN log's short name: ``intel`` for ``.../intel-corrected.log.gz``."""
+    name = Path(path).name
+    for suffix in (".gz", ".log", "-corrected"):
+        name = name.removesuffix(suffix)
+    return name
+
+
+def carmen_dataset(path, *, odom_key, steps: int | None = None, resolution: float = 0.05):
+    """``(Dataset, CarmenSequence)``: the scans ``0 .. steps - 1`` of a CARMEN log as localization sweep frames
+    (:func:`floorjax.sweep.stages.localize_frame`: odometry, ground-edge points, corrected pose as truth), from
+    :func:`floorjax.localize.carmen.prepare` (its map, distance field, edges and odometry from ``odom_key``).
+    Frame ids are ``<log>:<scan>``; frame 0 applies no motion (the filter starts at scan 0)."""
+    from floorjax.io import read_carmen
+    from floorjax.localize import carmen
+    from floorjax.sweep.stages import localize_frame
+
+    log = read_carmen(path)
+    seq = carmen.prepare(log, odom_key=odom_key, resolution=resolution)
+    n = int(np.shape(seq.truth)[0])
+    T = n if steps is None else int(steps)
+    if not 1 <= T <= n:
+        raise ValueError(f"steps: expected 1..{n} (scans in {Path(path).name}), got {steps}")
+    odom = np.array(seq.odom, np.float32)
+    odom[0] = 0.0
+    xy, valid, truth = (np.asarray(a) for a in (seq.edges.xy, seq.edges.valid, seq.truth))
+    frames = [localize_frame(odom[t], xy[t], valid[t], truth[t]) for t in range(T)]
+    name = carmen_name(path)
+    return Dataset([f"{name}:{t:05d}" for t in range(T)], lambda i: frames[i]), seq

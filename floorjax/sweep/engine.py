@@ -29,11 +29,19 @@ Execution model (see :func:`run_sweep`):
   ``Stage.params``. The only caches are of compiled chunks, keyed on the stage's function objects (held by the
   cache, so never reused ids), the config's structure and static values, and the argument shapes.
 
-Multi-host (``jax.distributed``) runs are not wired in: the engine builds its mesh from local devices.
+* The mesh has axes ``("hosts", "configs")``: one row of devices per process. In one process the hosts axis
+  has size 1. In a multi-host run (:mod:`floorjax.sweep.distributed`, after ``jax.distributed.initialize``) a
+  stateless stage splits the frames over hosts (each process loads only its share) and a sequential stage the
+  configs over every device; results reach process 0 by an all-gather and only process 0 writes ``out``. The table
+  is byte-identical to a one-process run.
+* Resume cannot mix sweeps: the journal keeps a fingerprint (:mod:`floorjax.sweep.fingerprint`: stage functions,
+  grid, every leaf of the base config and params, key, ``vmap_block``, frame ids and content hashes) beside the
+  table; a resumed run with any difference raises ``ValueError`` saying what changed, before writing anything.
 """
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 import queue
@@ -172,7 +180,9 @@ class SweepResult:
         skipped_frames: ``[(frame id, reason)]`` of unreadable frames.
         stats: timings and sizes for logs (never written into the table): ``traces``, ``chunks_computed``,
             ``chunks_skipped``, ``items_computed``, ``seconds``, ``items_per_s``, ``frames_per_chunk``,
-            ``configs_per_chunk`` (per group), ``chunk_bytes`` (per device, per group), ``devices``.
+            ``configs_per_chunk`` (per group), ``chunk_bytes`` (per device, per group), ``devices``,
+            ``processes``, ``trace_s`` (tracing + lowering the chunk functions) and ``compile_s`` (XLA
+            compilation, or loading from the persistent compilation cache; 0 when this process had them).
         path: the table file, or None.
     """
 
@@ -210,12 +220,15 @@ class _Kill:
 @dataclass
 class _Block:
     index: int
-    frames: Any            # device pytree (F, ...)
+    frames: Any            # device pytree (F, ...) (global: F frames of every process when frames are split)
     mask: Any              # device bool (F,)
     positions: Any         # device int32 (F,): each frame's position in the dataset (padding repeats the last)
-    ids: list              # ids of the valid frames, in order
+    ids: list              # ids of the valid frames, in order (this process's)
     first_source: int      # dataset position of the first source this block consumed
     next_source: int       # dataset position after the last source it consumed
+    hashes: list = field(default_factory=list)  # content sha256 of each valid frame (aligned with ids)
+    local_pos: Any = None  # positional blocks: (F_local,) int32 dataset positions, -1 = padding
+    local_ok: Any = None   # positional blocks: (F_local,) bool, loaded and valid
 
 
 def _spec(tree):
@@ -246,15 +259,21 @@ def _load_one(dataset: Dataset, i: int, spec_tree, skipped: list):
 
 
 class _Loader:
-    """Assembles blocks of ``F`` readable frames in a thread, ``prefetch`` blocks ahead, and puts them on the
-    devices (replicated)."""
+    """Assembles blocks of frames in a thread, ``prefetch`` blocks ahead, and puts them on the devices.
+
+    Compact mode (one process, or every process loading every frame): blocks of ``F`` readable frames,
+    replicated. Positional mode (``positions`` given: this process's share of a frame-split multi-host sweep):
+    block ``k`` holds ``positions[k F : (k + 1) F]`` as they are (an unreadable frame is masked and filled with
+    the first frame), ``num_blocks`` blocks on every process, assembled into global arrays over the hosts."""
 
     def __init__(self, dataset, start: int, first_frame, spec_tree, frames_per_chunk: int, prefetch: int,
-                 sharding, skipped: list):
+                 sharding, skipped: list, *, positions=None, num_blocks: int = 0, global_frames: int = 0):
         self.q: queue.Queue = queue.Queue(maxsize=max(1, prefetch))
         self.stop = threading.Event()
         self.args = (dataset, start, first_frame, spec_tree, frames_per_chunk, sharding, skipped)
-        self.thread = threading.Thread(target=self._run, name="floorjax-sweep-loader", daemon=True)
+        self.positional = (positions, num_blocks, global_frames)
+        target = self._run if positions is None else self._run_positional
+        self.thread = threading.Thread(target=target, name="floorjax-sweep-loader", daemon=True)
         self.thread.start()
 
     def _put(self, item) -> bool:
@@ -267,6 +286,9 @@ class _Loader:
         return False
 
     def _run(self):
+        from floorjax.sweep.distributed import put
+        from floorjax.sweep.fingerprint import frame_hash
+
         dataset, start, first, spec_tree, F, sharding, skipped = self.args
         try:
             pending = [] if first is None else [(start - 1, first)]
@@ -284,21 +306,53 @@ class _Loader:
                     break
                 ids = [dataset.ids[p[0]] for p in pending]
                 frames = [p[1] for p in pending]
+                hashes = [frame_hash(f) for f in frames]
                 mask = np.zeros(F, bool)
                 mask[: len(frames)] = True
                 pos = np.asarray([p[0] for p in pending] + [pending[-1][0]] * (F - len(frames)), np.int32)
                 frames = frames + [frames[-1]] * (F - len(frames))
                 stacked = jax.tree_util.tree_map(lambda *xs: np.stack(xs), *frames)
-                dev = jax.device_put(stacked, sharding)
-                devm = jax.device_put(mask, sharding)
-                devp = jax.device_put(pos, sharding)
-                if not self._put(_Block(b, dev, devm, devp, ids, block_first, i)):
+                dev = put(stacked, sharding)
+                devm = put(mask, sharding)
+                devp = put(pos, sharding)
+                if not self._put(_Block(b, dev, devm, devp, ids, block_first, i, hashes)):
                     return
                 b += 1
                 block_first = i
                 pending = []
                 if i >= n:
                     break
+            self._put(None)
+        except BaseException as e:  # noqa: BLE001 - forwarded to the caller's thread and re-raised there
+            self._put(_Kill(e))
+
+    def _run_positional(self):
+        from floorjax.sweep.distributed import put_local
+        from floorjax.sweep.fingerprint import frame_hash
+
+        dataset, _, first, spec_tree, F, sharding, skipped = self.args
+        positions, num_blocks, FG = self.positional
+        try:
+            for b in range(num_blocks):
+                sel = list(positions[b * F: (b + 1) * F])
+                frames, ok, ids, hashes = [], np.zeros(F, bool), [], []
+                lpos = np.full(F, -1, np.int32)
+                for j, i in enumerate(sel):
+                    fr = _load_one(dataset, i, spec_tree, skipped)
+                    lpos[j] = i
+                    if fr is not None:
+                        ok[j] = True
+                        ids.append(dataset.ids[i])
+                        hashes.append(frame_hash(fr))
+                    frames.append(first if fr is None else fr)
+                frames += [first] * (F - len(frames))
+                fill = int(sel[-1]) if sel else 0
+                pos = np.where(lpos >= 0, lpos, fill).astype(np.int32)
+                stacked = jax.tree_util.tree_map(lambda *xs: np.stack(xs), *frames)
+                blk = _Block(b, put_local(stacked, sharding, FG), put_local(ok, sharding, FG),
+                             put_local(pos, sharding, FG), ids, 0, 0, hashes, lpos, ok)
+                if not self._put(blk):
+                    return
             self._put(None)
         except BaseException as e:  # noqa: BLE001 - forwarded to the caller's thread and re-raised there
             self._put(_Kill(e))
@@ -334,7 +388,8 @@ class _Group:
     chunk_bytes: int = 0
 
 
-def _chunk_function(stage: Stage, traced_keys, counter: dict, mesh, b: int, fb: int, fused: bool, key_impl):
+def _chunk_function(stage: Stage, traced_keys, counter: dict, mesh, b: int, fb: int, fused: bool, key_impl,
+                    specs=None):
     """``f(tv, state, frames, fmask, fpos, key_data, cfg, params) -> (metrics {name: (C, F)}, state)`` for one
     static group (``cfg`` is the group's base config: its static values are part of the compiled function, its
     leaves arguments; ``fpos (F,)`` the frames' dataset positions; ``key_data`` the sweep key's raw data, of
@@ -345,6 +400,9 @@ def _chunk_function(stage: Stage, traced_keys, counter: dict, mesh, b: int, fb: 
     configs and ``fb`` frames and vmaps only inside one micro-batch, so the compiled arithmetic of every item is
     the same whatever the chunk size or the device count: the table does not depend on them (XLA picks different
     fusions, hence different float roundings, for different batch shapes).
+
+    ``specs``: ``(config spec, frame spec, metrics spec)`` over the mesh (default: configs over ``"configs"``,
+    frames replicated); a frame-split multi-host sweep shards frames over ``"hosts"``.
     """
     has_params = stage.params is not None
 
@@ -415,9 +473,10 @@ def _chunk_function(stage: Stage, traced_keys, counter: dict, mesh, b: int, fb: 
         return jax.tree_util.tree_map(merge, mets), jax.tree_util.tree_map(merge, st)
 
     rep = PartitionSpec()
-    sharded = jax.shard_map(local, mesh=mesh, in_specs=(PartitionSpec(AXIS), PartitionSpec(AXIS), rep, rep, rep,
+    cfg_spec, frame_spec, met_spec = specs or (PartitionSpec(AXIS), rep, PartitionSpec(AXIS))
+    sharded = jax.shard_map(local, mesh=mesh, in_specs=(cfg_spec, cfg_spec, frame_spec, frame_spec, frame_spec,
                                                          rep, rep, rep),
-                            out_specs=(PartitionSpec(AXIS), PartitionSpec(AXIS)), check_vma=False)
+                            out_specs=(met_spec, cfg_spec), check_vma=False)
 
     def chunk(tv, state, frames, fmask, fpos, key_data, cfg, params):
         counter["traces"] += 1
@@ -542,14 +601,18 @@ def run_sweep(stage: Stage, dataset: Dataset, grid, *, out=None, resume: bool = 
         grid: ``{key: [values]}`` (Cartesian product) or ``[{key: value}, ...]`` (explicit points) over the
             stage config's fields; validated before anything runs (``ValueError`` naming a bad key or value).
         out: path of the CSV table (written incrementally and atomically), or None to keep results in memory.
-        resume: continue a killed sweep into ``out``: rows already there (or in its part files) are skipped.
-            Without it an existing table is overwritten.
+        resume: continue a killed sweep into ``out``: rows already there (or in its part files) are skipped. The
+            sweep must be the same as the one that wrote ``out`` (its fingerprint, ``.<out>.sweep.json``: stage,
+            grid, every base-config and params leaf, key, ``vmap_block``, frame ids and each frame's content
+            hash); otherwise ``ValueError`` says what changed and nothing is written. Without ``resume`` an
+            existing table is replaced (by the header, at the start).
         memory_budget: bytes per device for one chunk (arguments, outputs, XLA temporaries) plus the prefetched
             frame blocks; sets the configs per chunk unless ``configs_per_chunk`` is given.
         configs_per_chunk: fixed configs per chunk (rounded up to a multiple of ``vmap_block[0]`` x devices).
         frames_per_chunk: frames per chunk (default: at most 32, blocks as even as possible; rounded up to a
             multiple of ``vmap_block[1]``).
-        devices: number of devices (the first N of ``jax.devices()``), a list of devices, or None for all.
+        devices: number of devices (the first N of ``jax.devices()``), a list of devices, or None for all (a
+            multi-process run always uses every process's devices).
         progress: show a tqdm progress bar (rate and ETA) on stderr.
         prefetch: frame blocks loaded ahead in the background thread.
         flush_seconds: rewrite the table from everything done at most this often while running.
@@ -583,20 +646,45 @@ def run_sweep(stage: Stage, dataset: Dataset, grid, *, out=None, resume: bool = 
     if memory_budget <= 0:
         raise ValueError(f"memory_budget: expected a positive number of bytes, got {memory_budget}")
 
-    # devices and mesh
+    # devices and mesh: ("hosts", "configs"); one row of devices per process
+    from floorjax.sweep import distributed as D
+
+    nproc, pid = jax.process_count(), jax.process_index()
     all_devs = jax.devices()
-    if devices is None:
-        devs = list(all_devs)
-    elif isinstance(devices, int):
-        if not 1 <= devices <= len(all_devs):
-            raise ValueError(f"devices: expected 1..{len(all_devs)} (available: {len(all_devs)}), got {devices}")
-        devs = list(all_devs[:devices])
+    if nproc > 1:
+        if devices is not None:
+            raise ValueError(f"devices: a multi-process sweep ({nproc} processes) uses every process's devices; "
+                             f"leave devices unset, got {devices!r}")
+        dev_grid = D.host_device_grid(all_devs)
     else:
-        devs = list(devices)
+        if devices is None:
+            devs = list(all_devs)
+        elif isinstance(devices, int):
+            if not 1 <= devices <= len(all_devs):
+                raise ValueError(f"devices: expected 1..{len(all_devs)} (available: {len(all_devs)}), got {devices}")
+            devs = list(all_devs[:devices])
+        else:
+            devs = list(devices)
+        dev_grid = np.array(devs, dtype=object)[None, :]
+    devs = list(dev_grid.ravel())
     ndev = len(devs)
-    mesh = Mesh(np.array(devs), (AXIS,))
-    shard_c = NamedSharding(mesh, PartitionSpec(AXIS))
+    nlocal = dev_grid.shape[1]
+    mesh = Mesh(dev_grid, ("hosts", AXIS))
+    split_frames = not stage.sequential  # frames over hosts (stateless); else configs over every device
+    cfg_spec = PartitionSpec(AXIS) if split_frames else PartitionSpec(("hosts", AXIS))
+    frame_spec = PartitionSpec("hosts") if split_frames else PartitionSpec()
+    met_spec = PartitionSpec(AXIS, "hosts") if split_frames else cfg_spec
+    ndev_cfg = nlocal if split_frames else ndev  # devices the config axis spans
+    shard_c = NamedSharding(mesh, cfg_spec)
+    frame_sh = NamedSharding(mesh, frame_spec)
+    met_sh = NamedSharding(mesh, met_spec)
     replicated = NamedSharding(mesh, PartitionSpec())
+    positional = nproc > 1 and split_frames
+    if positional:  # this process's contiguous share of the dataset
+        per = math.ceil(len(dataset) / nproc)
+        share = list(range(pid * per, min(len(dataset), (pid + 1) * per)))
+    else:
+        share = list(range(len(dataset)))
 
     # first readable frame: sets the frame spec
     skipped: list = []
@@ -607,6 +695,8 @@ def run_sweep(stage: Stage, dataset: Dataset, grid, *, out=None, resume: bool = 
         start += 1
     if first is None:
         raise ValueError(f"dataset: no readable frame among {len(dataset)} ({skipped[:3]} ...)")
+    if positional:
+        skipped.clear()  # each process reports the frames of its own share (loaded again there)
     spec_tree = (first, _spec(first))
     try:
         b, fb = (int(v) for v in vmap_block)
@@ -614,20 +704,23 @@ def run_sweep(stage: Stage, dataset: Dataset, grid, *, out=None, resume: bool = 
         raise ValueError(f"vmap_block: expected (configs, frames), got {vmap_block!r}") from None
     if b < 1 or fb < 1:
         raise ValueError(f"vmap_block: expected positive sizes, got {vmap_block!r}")
-    fb = min(fb, len(dataset))
+    n_local = math.ceil(len(dataset) / nproc) if positional else len(dataset)
+    fb = min(fb, n_local)
     if frames_per_chunk is None:  # at most 32 frames per chunk, the blocks as even as possible (least padding)
-        nblk = math.ceil(len(dataset) / 32)
-        F = math.ceil(len(dataset) / nblk)
+        nblk = math.ceil(n_local / 32)
+        F = math.ceil(n_local / nblk)
     else:
         F = int(frames_per_chunk)
     if F < 1:
         raise ValueError(f"frames_per_chunk: expected >= 1, got {F}")
-    F = math.ceil(F / fb) * fb
+    F = math.ceil(F / fb) * fb  # frames per chunk on this process
+    FG = F * nproc if positional else F  # frames per chunk, all processes
+    num_blocks = math.ceil(n_local / F) if positional else 0
 
     params = () if stage.params is None else stage.params
     params_abs = _abstract(params)
-    params_dev = jax.device_put(params, replicated)
-    key_dev = jax.device_put(key_data, replicated)
+    params_dev = D.put(params, replicated)
+    key_dev = D.put(key_data, replicated)
     base_groups = grid.static_groups()
 
     traced_keys = grid.traced_keys
@@ -639,6 +732,7 @@ def run_sweep(stage: Stage, dataset: Dataset, grid, *, out=None, resume: bool = 
 
     # groups: compile once each, sized by the budget
     counter = {"traces": 0}
+    timing = {"compile_s": 0.0, "trace_s": 0.0}
     frame_block_bytes = _nbytes(_abstract(first, F))
     groups: list[_Group] = []
     for gi, (static_vals, idx) in enumerate(base_groups):
@@ -646,33 +740,40 @@ def run_sweep(stage: Stage, dataset: Dataset, grid, *, out=None, resume: bool = 
         if stage.check is not None:
             stage.check(cfg_g, first)
         g = _Group(gi, static_vals, idx, cfg_g)
-        fn = _chunk_function(stage, traced_keys, counter, mesh, b, fb, fused, key_impl)
-        cfg_dev = jax.device_put(cfg_g, replicated)
-        g.cfg_dev = cfg_dev
+        fn = _chunk_function(stage, traced_keys, counter, mesh, b, fb, fused, key_impl,
+                             (cfg_spec, frame_spec, met_spec))
+        g.cfg_dev = D.put(cfg_g, replicated)
         tv_proto = {k: np.asarray(grid.points[idx[0]][k], dtype=grid.fields[k].dtype) for k in traced_keys}
         tv_proto["__config__"] = np.asarray(0, np.int32)
         st_proto = jax.eval_shape(stage.init, cfg_g) if stage.sequential else ()
-        jitted = jax.jit(fn, in_shardings=(shard_c, shard_c) + (replicated,) * 6, out_shardings=(shard_c, shard_c))
+        jitted = jax.jit(fn, in_shardings=(shard_c, shard_c, frame_sh, frame_sh, frame_sh) + (replicated,) * 3,
+                         out_shardings=(met_sh, shard_c))
+        frame_abs_block = _abstract(first, FG)
 
-        def compile_for(C, jitted=jitted, tv_proto=tv_proto, st_proto=st_proto, cfg_g=cfg_g):
+        def compile_for(C, jitted=jitted, tv_proto=tv_proto, st_proto=st_proto, cfg_g=cfg_g,
+                        frame_abs_block=frame_abs_block):
             args = (_abstract(tv_proto, C), _abstract(st_proto, C) if stage.sequential else (),
-                    frame_abs_block, jax.ShapeDtypeStruct((F,), np.bool_), jax.ShapeDtypeStruct((F,), np.int32),
+                    frame_abs_block, jax.ShapeDtypeStruct((FG,), np.bool_), jax.ShapeDtypeStruct((FG,), np.int32),
                     _abstract(key_data), _abstract(cfg_g), params_abs)
             key = None
             if cache:
                 key = (stage.evaluate, stage.step, stage.init, stage.prepare, stage.keyed, fused, str(key_impl),
-                       traced_keys, b, fb, tuple(d.id for d in devs), _spec_key(args))
+                       traced_keys, b, fb, tuple(d.id for d in devs), split_frames, _spec_key(args))
                 if key in _COMPILED:
                     return _COMPILED[key], args
-            comp = jitted.lower(*args).compile()
+            t0 = time.perf_counter()
+            lowered = jitted.lower(*args)
+            t1 = time.perf_counter()
+            comp = lowered.compile()  # served by the persistent compilation cache when it is on and warm
+            timing["trace_s"] += t1 - t0
+            timing["compile_s"] += time.perf_counter() - t1
             if key is not None:
                 _COMPILED[key] = comp
                 while len(_COMPILED) > _CACHE_SIZE:
                     _COMPILED.pop(next(iter(_COMPILED)))
             return comp, args
 
-        frame_abs_block = _abstract(first, F)
-        unit = b * ndev  # configs per chunk come in micro-batches of b per device
+        unit = b * ndev_cfg  # configs per chunk come in micro-batches of b per device
         need = math.ceil(len(idx) / unit)  # units to take the whole group in one chunk
         if configs_per_chunk is not None:
             units = max(1, min(math.ceil(int(configs_per_chunk) / unit), need))
@@ -684,6 +785,12 @@ def run_sweep(stage: Stage, dataset: Dataset, grid, *, out=None, resume: bool = 
 
             units, compiled, g.chunk_bytes = _size_by_budget(lambda u: compile_for(u * unit), ndev, need,
                                                              memory_budget, prefetch * frame_block_bytes, per_unit)
+            if nproc > 1:  # every process must run the same chunk shape
+                u0 = int(D.broadcast(np.asarray(units, np.int64)))
+                if u0 != units:
+                    units = u0
+                    compiled, args = compile_for(units * unit)
+                    g.chunk_bytes = _memory_of(compiled, args) // ndev
         g.C = units * unit
         g.compiled = compiled
         # config blocks, padded by repeating the last config
@@ -693,9 +800,9 @@ def run_sweep(stage: Stage, dataset: Dataset, grid, *, out=None, resume: bool = 
             tv = {k: np.stack([np.asarray(grid.points[i][k], dtype=grid.fields[k].dtype) for i in padded])
                   for k in traced_keys}
             tv["__config__"] = np.asarray(padded, np.int32)
-            g.blocks.append((blk, jax.device_put(tv, shard_c)))
+            g.blocks.append((blk, D.put(tv, shard_c)))
         if stage.sequential:
-            ikey = (stage.init, traced_keys, tuple(d.id for d in devs))
+            ikey = (stage.init, traced_keys, tuple(d.id for d in devs), split_frames)
             if ikey not in _INITS:
                 _INITS[ikey] = jax.jit(jax.vmap(lambda tv, cfg: stage.init(
                     with_traced(cfg, {k: tv[k] for k in traced_keys})), in_axes=(0, None)),
@@ -712,7 +819,7 @@ def run_sweep(stage: Stage, dataset: Dataset, grid, *, out=None, resume: bool = 
         met_abs = g.compiled.out_info[0]
         if not isinstance(met_abs, Mapping) or not met_abs:
             raise ValueError(f"stage {stage.name!r}: evaluate/step must return a non-empty dict of scalar metrics")
-        bad = {k: v.shape[2:] for k, v in met_abs.items() if v.shape != (g.C, F)}
+        bad = {k: v.shape[2:] for k, v in met_abs.items() if v.shape != (g.C, FG)}
         if bad:
             raise ValueError(f"stage {stage.name!r}: metrics must be scalars per frame and config, got shapes {bad}")
         names = [str(k) for k in met_abs]
@@ -721,19 +828,59 @@ def run_sweep(stage: Stage, dataset: Dataset, grid, *, out=None, resume: bool = 
                              f"others {metrics}")
         metrics = names
 
-    journal = Journal(out, grid.keys, fmt_cfg, dataset.ids, metrics, resume=resume,
-                      meta={"vmap_block": [b, fb], "stage": stage.name, **key_meta})
+    # the journal (process 0 only) and the fingerprint check of a resumed sweep
+    from floorjax.sweep.fingerprint import frame_hash, make_fingerprint
+
+    fp = make_fingerprint(stage, grid, fmt_cfg, dataset.ids, key_meta=key_meta, settings={"vmap_block": [b, fb]})
+    err = None
+    journal = None
+    try:
+        journal = Journal(out if pid == 0 else None, grid.keys, fmt_cfg, dataset.ids, metrics,
+                          resume=resume and pid == 0, fingerprint=fp)
+    except ValueError as e:
+        err = str(e)
+    if nproc > 1:
+        err = D.broadcast_text(err)
+    if err is not None:
+        raise ValueError(err)
+    full_mat = np.zeros((len(grid.points), len(dataset)), bool)  # (config, frame position) done, all metrics
+    if pid == 0 and journal.done:
+        counts = np.zeros(full_mat.shape, np.int32)
+        for ci, fi, _ in journal.done:
+            counts[ci, fi] += 1
+        full_mat = counts == len(metrics)
+    stored = json.dumps(journal.stored_hashes) if pid == 0 else None
+    if nproc > 1:
+        full_mat = D.broadcast(full_mat)
+        stored = D.broadcast_text(stored, size=max(1 << 16, 80 * len(dataset) + 64))
+    stored = json.loads(stored)
+    resumed = bool(full_mat.any()) or bool(stored)
+    if stored:  # a resumed sweep: the frames recorded must be the same (before anything runs or is written)
+        mine = set(share) if positional else set(range(len(dataset)))
+        bad = np.zeros(len(dataset), bool)
+        notes = {}
+        for i, fid in enumerate(dataset.ids):
+            if fid in stored and i in mine:
+                try:
+                    h = frame_hash(jax.tree_util.tree_map(np.asarray, dataset.load(i)))
+                except Exception as e:  # noqa: BLE001 - an unreadable frame differs from the recorded one
+                    h = f"unreadable ({type(e).__name__})"
+                if h != stored[fid]:
+                    bad[i] = True
+                    notes[i] = h
+        if nproc > 1:
+            bad = D.allgather_host(bad).any(axis=0)
+        if bad.any():
+            msg = [f"frame {dataset.ids[i]!r} content: sha256 {stored[dataset.ids[i]][:12]} -> "
+                   f"{notes[i][:12] if i in notes else '(another value, on another process)'}"
+                   for i in np.flatnonzero(bad)[:5]]
+            if bad.sum() > 5:
+                msg.append(f"... and {int(bad.sum()) - 5} more frames' content")
+            raise ValueError(f"resume: {out} holds another sweep, refusing to mix them (nothing was written); "
+                             f"what changed: {'; '.join(msg)}. Resume with the same frames, or write to another "
+                             "output path")
+    full: list[set] = [set(np.flatnonzero(r).tolist()) for r in full_mat]
     done = journal.done
-    resumed = bool(done)
-    # frame positions fully done per config (all metrics), for the resume checks
-    full: list[set] = [set() for _ in grid.points]
-    if done:
-        counts: dict[tuple[int, int], int] = {}
-        for ci, fi, _ in done:
-            counts[(ci, fi)] = counts.get((ci, fi), 0) + 1
-        for (ci, fi), c in counts.items():
-            if c == len(metrics):
-                full[ci].add(fi)
 
     # states of sequential stages, per (group, config block)
     states = {}
@@ -746,12 +893,13 @@ def run_sweep(stage: Stage, dataset: Dataset, grid, *, out=None, resume: bool = 
     n_done0 = sum(len(s) for s in full)
     from tqdm.auto import tqdm
 
-    bar = tqdm(total=total, initial=n_done0, unit="item", desc=f"sweep {stage.name}", disable=not progress,
-               smoothing=0.1, dynamic_ncols=True)
+    bar = tqdm(total=total, initial=n_done0, unit="item", desc=f"sweep {stage.name}",
+               disable=not progress or pid != 0, smoothing=0.1, dynamic_ncols=True)
+    bar.set_postfix_str(f"trace {timing['trace_s']:.1f}s + compile {timing['compile_s']:.1f}s", refresh=False)
     stats = {"chunks_computed": 0, "chunks_skipped": 0, "items_computed": 0, "frames_per_chunk": F,
-             "device_wait_s": 0.0,
+             "device_wait_s": 0.0, "compile_s": timing["compile_s"], "trace_s": timing["trace_s"],
              "configs_per_chunk": [g.C for g in groups], "chunk_bytes": [g.chunk_bytes for g in groups],
-             "devices": ndev, "groups": len(groups)}
+             "devices": ndev, "processes": nproc, "groups": len(groups)}
     last_flush = time.perf_counter()
 
     pending: list = []
@@ -759,13 +907,20 @@ def run_sweep(stage: Stage, dataset: Dataset, grid, *, out=None, resume: bool = 
     def drain(keep: int) -> None:
         nonlocal last_flush
         while len(pending) > keep:
-            blk_cfgs, pos, mets = pending.pop(0)
+            blk_cfgs, cols, pos, mets, hashes = pending.pop(0)
             na, nf = len(blk_cfgs), len(pos)
-            rows = []
-            check = resumed and any(fi in full[ci] for ci in blk_cfgs for fi in pos)
             t_wait = time.perf_counter()
-            host = [np.asarray(mets[m])[:na, :nf] for m in metrics]
+            host = D.gather(mets)  # collective in a multi-process sweep
             stats["device_wait_s"] += time.perf_counter() - t_wait
+            for ci in blk_cfgs:
+                full[ci].update(pos)
+            bar.update(na * nf)
+            if pid != 0:
+                continue
+            contiguous = cols == list(range(nf))
+            host = [host[m][:na, :nf] if contiguous else host[m][:na][:, cols] for m in metrics]
+            rows = []
+            check = resumed and any(fi in done_before[ci] for ci in blk_cfgs for fi in pos)
             for mi, m in enumerate(metrics):
                 texts = _format_array(host[mi])
                 for a, ci in enumerate(blk_cfgs):
@@ -774,22 +929,44 @@ def run_sweep(stage: Stage, dataset: Dataset, grid, *, out=None, resume: bool = 
                         rows += [(ci, fi, mi, t[f]) for f, fi in enumerate(pos) if (ci, fi, mi) not in done]
                     else:
                         rows += [(ci, fi, mi, t[f]) for f, fi in enumerate(pos)]
-            for ci in blk_cfgs:
-                full[ci].update(pos)
-            journal.add(rows)
-            bar.update(na * nf)
+            journal.add(rows, hashes)
             if out is not None and time.perf_counter() - last_flush > flush_seconds:
                 journal.flush()
                 last_flush = time.perf_counter()
 
-    loader = _Loader(dataset, start, first, spec_tree, F, prefetch, replicated, skipped)
+    done_before = [set(s) for s in full]
+    if positional:
+        loader = _Loader(dataset, start, first, spec_tree, F, prefetch, frame_sh, skipped, positions=share,
+                         num_blocks=num_blocks, global_frames=FG)
+    else:
+        loader = _Loader(dataset, start, first, spec_tree, F, prefetch, frame_sh, skipped)
     n_skipped_seen = 0
+    remote_skipped: list = []
     try:
         for block in loader:
-            pos = [frame_pos[fid] for fid in block.ids]
+            if positional:  # every process learns the block's global frames (a collective)
+                info = D.allgather_host({"pos": block.local_pos, "ok": block.local_ok,
+                                         "hash": np.frombuffer(b"".join(bytes.fromhex(h) if ok else b"\0" * 32
+                                                                        for h, ok in zip(_aligned(block), block.local_ok)),
+                                                               np.uint8).reshape(F, 32)})
+                gpos, gok = info["pos"].reshape(-1), info["ok"].reshape(-1)
+                cols = [int(c) for c in np.flatnonzero(gok)]
+                pos = [int(gpos[c]) for c in cols]
+                ghash = info["hash"].reshape(-1, 32)
+                hashes = {dataset.ids[int(gpos[c])]: ghash[c].tobytes().hex() for c in cols}
+                for c in np.flatnonzero((gpos >= 0) & ~gok):
+                    q = int(c) // F
+                    if q != pid:
+                        remote_skipped.append((dataset.ids[int(gpos[c])], f"unreadable (reported by process {q})"))
+                must = [int(gpos[c]) for c in np.flatnonzero(gpos >= 0)]  # unreadable ones too: never skip them
+            else:
+                pos = [frame_pos[fid] for fid in block.ids]
+                cols = list(range(len(pos)))
+                hashes = dict(zip(block.ids, block.hashes))
+                must = pos
             for g in groups:
                 for j, (blk_cfgs, tv) in enumerate(g.blocks):
-                    all_done = all(fi in full[ci] for ci in blk_cfgs for fi in pos)
+                    all_done = all(fi in full[ci] for ci in blk_cfgs for fi in must)
                     if all_done and stage.sequential:
                         bad = {frame_pos[s[0]] for s in skipped}
                         remaining = [fi for fi in range(block.first_source, len(dataset)) if fi not in bad]
@@ -802,9 +979,9 @@ def run_sweep(stage: Stage, dataset: Dataset, grid, *, out=None, resume: bool = 
                                           params_dev)
                     if stage.sequential:
                         states[(g.index, j)] = st
-                    pending.append((blk_cfgs, pos, mets))
+                    pending.append((blk_cfgs, cols, pos, mets, hashes))
                     stats["chunks_computed"] += 1
-                    stats["items_computed"] += len(blk_cfgs) * len(block.ids)
+                    stats["items_computed"] += len(blk_cfgs) * len(pos)
                     drain(keep=1)
             if len(skipped) > n_skipped_seen:
                 bar.update((len(skipped) - n_skipped_seen) * len(grid.points))
@@ -814,10 +991,15 @@ def run_sweep(stage: Stage, dataset: Dataset, grid, *, out=None, resume: bool = 
         loader.close()
         bar.close()
 
-    journal.flush()
-    journal.close()
-    result = SweepResult(grid=grid, skipped_frames=list(skipped), stats=stats, path=out, _journal=journal)
-    if parquet and out is not None:
+    skipped_all = list(skipped) + remote_skipped
+    if pid == 0:
+        journal.flush()
+        journal.close()
+    result = SweepResult(grid=grid, skipped_frames=skipped_all, stats=stats, path=out if pid == 0 else None,
+                         _journal=journal)
+    if pid != 0:
+        result._table = Table(journal.header, [])  # the rows live on process 0
+    if parquet and out is not None and pid == 0:
         from pathlib import Path
 
         from floorjax.sweep.table import write_parquet
@@ -828,6 +1010,12 @@ def run_sweep(stage: Stage, dataset: Dataset, grid, *, out=None, resume: bool = 
                  items_per_s=stats["items_computed"] / secs if secs > 0 else float("nan"))
     log.info("sweep %s: %s", stage.name, stats)
     return result
+
+
+def _aligned(block: _Block) -> list:
+    """A positional block's hashes aligned with its slots (empty text where a slot holds no valid frame)."""
+    it = iter(block.hashes)
+    return [next(it) if ok else "" for ok in block.local_ok]
 
 
 __all__ = ["Stage", "Dataset", "SweepResult", "run_sweep"]

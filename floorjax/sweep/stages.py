@@ -206,7 +206,7 @@ def _colour_prepare(frame, cfg, key):
     feats = colour.features(frame["rgb"], cfg.space)
     fit = S.fit_model(k_floor, feats, frame["train"], cfg)
     obs = S.fit_obstacles(k_obs, feats, frame["obstacle"], cfg)
-    dist = S.floor_distance(feats, fit.gaussians, frame["roi"], cfg, obs) * S.distance_scale(cfg.space)
+    dist = S.floor_distance(feats, fit.gaussians, frame["roi"], cfg, obs, frame["train"]) * S.distance_scale(cfg.space)
     return {"dist": dist, "truth": frame["truth"], "known": frame["known"],
             "model_ok": fit.ok, "num_train": jnp.sum(frame["train"]).astype(jnp.float32)}
 
@@ -276,7 +276,15 @@ def colour_grid(spaces=None, *, thresholds=None, steps: int | None = None) -> li
 
 # --------------------------------------------------------------------------------------------------- localize
 
-LOCALIZE_METRICS = ("position_error", "heading_error", "spread", "ess_fraction", "best_cost")
+LOCALIZE_METRICS = ("position_error", "heading_error", "spread", "ess_fraction", "best_cost", "within_0_5m", "lost",
+                    "false_confidence")
+#: metres: an estimate within this distance of the truth counts in ``within_0_5m``
+WITHIN_M = 0.5
+#: metres: an estimate farther than this from the truth is ``lost``
+LOST_M = 2.0
+#: metres: the filter "claims" to be localized when its weighted RMS spread is below this (the particle filter
+#: exposes no localized flag; this is :data:`floorjax.localize.carmen.CONVERGED_SPREAD_M`, issue 6's criterion)
+CONFIDENT_SPREAD_M = 0.5
 
 
 class LocalizeConfig(eqx.Module):
@@ -328,12 +336,21 @@ def _loc_step(state, frame, cfg):
     key = jax.random.fold_in(jax.random.key(cfg.seed), state["t"])
     st, info = pf.step(key, state["pf"], frame["odom"], EdgePoints(frame["xy"], frame["valid"]), cfg.field, cfg.pf)
     err = info.estimate - frame["truth"]
+    pos_err = jnp.sqrt(err[0] ** 2 + err[1] ** 2)
+    within = pos_err < WITHIN_M
+    known = jnp.all(jnp.isfinite(frame["truth"]))
+
+    def rate(flag):  # 1.0 / 0.0 per step, NaN without truth
+        return jnp.where(known, flag.astype(jnp.float32), jnp.nan)
     return {"pf": st, "t": state["t"] + 1}, {
-        "position_error": jnp.sqrt(err[0] ** 2 + err[1] ** 2),
+        "position_error": pos_err,
         "heading_error": jnp.abs(wrap_angle(err[2])),
         "spread": info.spread,
         "ess_fraction": info.ess / cfg.num_particles,
         "best_cost": info.best_cost,
+        "within_0_5m": rate(within),
+        "lost": rate(pos_err > LOST_M),
+        "false_confidence": rate((info.spread < CONFIDENT_SPREAD_M) & ~within),
     }
 
 
@@ -341,7 +358,11 @@ def localize_stage(config) -> Stage:
     """The particle filter (paper 002) as a sequential sweep stage: frames are the steps of one trajectory
     (:func:`localize_frame`), in order; ``config`` from :func:`localize_config`. Metrics per step:
     ``position_error`` (m) and ``heading_error`` (rad) of the weighted-mean estimate against the truth,
-    ``spread`` (m), ``ess_fraction``, ``best_cost``."""
+    ``spread`` (m), ``ess_fraction``, ``best_cost``, and (1.0 / 0.0 per step; their mean over frames is a rate)
+    ``within_0_5m`` (position error < :data:`WITHIN_M`), ``lost`` (position error > :data:`LOST_M`),
+    ``false_confidence`` (the filter looks localized, spread < :data:`CONFIDENT_SPREAD_M`, while the estimate
+    is not within :data:`WITHIN_M`: the particle filter has no "localized" flag, so its spread stands in for
+    one). Steps without truth (NaN) give NaN for all of these."""
     from floorjax.localize import particle_filter as pf
 
     def check(c, frame):

@@ -150,27 +150,91 @@ def parquet_available() -> bool:
     return True
 
 
+def arrow_schema(table: Table):
+    """The table's column types (``pyarrow.Schema``), the same for its CSV and its Parquet file: ``config``
+    int64, ``frame`` and ``metric`` string, ``value`` float64 (NaN where the metric is undefined), and each config
+    column int64 when every value is an integer, float64 when every value is a number, else string (static
+    choices, ``AxB`` tuples, vectors written ``a b c``, ``true``/``false``)."""
+    import pyarrow as pa
+
+    types = []
+    for i, c in enumerate(table.columns):
+        vals = [r[i] for r in table.rows]
+        if c == "config":
+            t = pa.int64()
+        elif c in ("frame", "metric"):
+            t = pa.string()
+        elif c == "value":
+            t = pa.float64()
+        elif vals and all(isinstance(v, int) and not isinstance(v, bool) for v in vals):
+            t = pa.int64()
+        elif vals and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in vals):
+            t = pa.float64()
+        else:
+            t = pa.string()
+        types.append(pa.field(c, t))
+    return pa.schema(types)
+
+
+def to_arrow(table: Table):
+    """The table as a ``pyarrow.Table`` with :func:`arrow_schema`."""
+    import pyarrow as pa
+
+    schema = arrow_schema(table)
+    cols = []
+    for i, f in enumerate(schema):
+        vals = [r[i] for r in table.rows]
+        if pa.types.is_string(f.type):
+            vals = [v if isinstance(v, str) else _fmt_any(v) for v in vals]
+        elif pa.types.is_floating(f.type):
+            vals = [float(v) for v in vals]
+        cols.append(pa.array(vals, type=f.type))
+    return pa.Table.from_arrays(cols, schema=schema)
+
+
 def write_parquet(table: Table, path) -> None:
-    """Write ``table`` as Parquet (atomically). Needs ``pyarrow`` (optional dependency)."""
+    """Write ``table`` as Parquet (atomically), typed by :func:`arrow_schema`. Needs ``pyarrow`` (the
+    ``parquet`` extra)."""
     try:
         import pyarrow as pa
         import pyarrow.parquet as pq
     except ImportError:
-        raise ValueError("parquet output needs pyarrow (pip install pyarrow); CSV needs nothing") from None
-    cols = {c: [r[i] for r in table.rows] for i, c in enumerate(table.columns)}
-    tbl = pa.table({c: pa.array([str(v) if not isinstance(v, (int, float)) else v for v in vs])
-                    for c, vs in cols.items()})
+        raise ValueError("parquet output needs pyarrow (pip install 'floorjax[parquet]'); CSV needs nothing") from None
     buf = pa.BufferOutputStream()
-    pq.write_table(tbl, buf)
+    pq.write_table(to_arrow(table), buf)
     atomic_write_bytes(path, buf.getvalue().to_pybytes())
 
 
+def read_table(path, *, as_pandas: bool | None = None):
+    """A sweep table (``.csv`` or ``.parquet``) as a pandas DataFrame (when pandas is installed, or
+    ``as_pandas=True``) else a ``pyarrow.Table``, with the same column types from either file
+    (:func:`arrow_schema`)."""
+    import pyarrow.parquet as pq
+
+    path = Path(path)
+    tbl = pq.read_table(path) if path.suffix == ".parquet" else to_arrow(Table.read_csv(path))
+    if as_pandas is None:
+        try:
+            import pandas  # noqa: F401
+        except ImportError:
+            as_pandas = False
+        else:
+            as_pandas = True
+    return tbl.to_pandas() if as_pandas else tbl
+
+
 class Journal:
-    """Rows done so far, backed by the table file and its part files (see the module docstring).
+    """Rows done so far, backed by the table file, its part files and its fingerprint (see the module docstring).
 
     Rows are keyed by integers ``(config index, frame position, metric position)`` of the current sweep; on disk a
     row is ``frame, <config values>, metric, value`` (parts) or ``config, frame, <config values>, metric, value``
     (the table), mapped back through the formatted config values, frame ids and metric names.
+
+    The sweep's fingerprint (:mod:`floorjax.sweep.fingerprint`) lives beside the table in ``.<table>.sweep.json``;
+    frame content hashes recorded while running go to ``hashes-*.json`` in the parts folder (each written before
+    the part that needs it) and into the fingerprint file at every flush. A fresh run (``resume=False``) replaces
+    the table by its header and writes the new fingerprint first, so the table only ever holds rows of the sweep
+    its fingerprint describes.
 
     Args:
         path: the table file (None: keep rows in memory only).
@@ -179,17 +243,20 @@ class Journal:
         frame_ids: the dataset's frame ids, in order.
         metrics: the stage's metric names, in order.
         resume: read the table and parts first (else start afresh, removing old parts).
-        meta: settings a resumed sweep must share (stored beside the parts, checked on resume).
+        fingerprint: the sweep's fingerprint; on resume, any difference from the stored one (or no stored one
+            beside an existing table) raises ``ValueError`` naming what changed, before anything is written.
     """
 
     def __init__(self, path, config_keys: Sequence[str], config_text: Sequence[tuple], frame_ids: Sequence[str],
-                 metrics: Sequence[str], *, resume: bool, meta: dict | None = None):
+                 metrics: Sequence[str], *, resume: bool, fingerprint: dict | None = None):
         self.config_keys = tuple(config_keys)
         self.header = FIXED_LEFT + self.config_keys + FIXED_RIGHT
         self.done: dict[tuple[int, int, int], str] = {}
         self.run = 1
         self.seq = 0
-        self.meta = dict(meta or {})
+        self.fingerprint = json.loads(json.dumps(fingerprint or {}))
+        self.fingerprint.setdefault("frames", {}).setdefault("hashes", {})
+        self.stored_hashes: dict[str, str] = {}
         self._cfg = [tuple(c) for c in config_text]
         self._cfg_cells = [",".join(_csv_cell(v) for v in c) for c in self._cfg]
         self._frames = list(frame_ids)
@@ -203,18 +270,38 @@ class Journal:
         if self.path is None:  # in memory only
             return
         self.parts = self.path.parent / f".{self.path.name}.parts"
-        if not resume:
-            if self.parts.exists():
-                shutil.rmtree(self.parts)
+        self.fp_path = fingerprint_path(self.path)
+        if resume and (self.path.exists() or self.parts.exists()):
+            self._resume()
             return
+        if self.parts.exists():
+            shutil.rmtree(self.parts)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(self.path, ",".join(_csv_cell(h) for h in self.header) + "\n")
+        self._write_fingerprint()
+
+    def _resume(self) -> None:
+        from floorjax.sweep.fingerprint import differences
+
+        if not self.fp_path.exists():
+            raise ValueError(f"resume: {self.path} has no fingerprint ({self.fp_path.name}): it was not written by "
+                             "this version's sweep engine, so nothing proves it is this sweep; refusing to append "
+                             "to it (write to another output path, or run without --resume to replace it)")
+        old = json.loads(self.fp_path.read_text())
+        hashes = dict((old.get("frames") or {}).get("hashes") or {})
+        if self.parts.is_dir():
+            for p in sorted(self.parts.glob("hashes-*.json")):
+                hashes.update(json.loads(p.read_text()))
+        old.setdefault("frames", {})["hashes"] = hashes
+        diffs = differences(old, self.fingerprint, check_hashes=False)
+        if diffs:
+            raise ValueError(f"resume: {self.path} holds another sweep, refusing to mix them (nothing was written); "
+                             f"what changed: {'; '.join(diffs)}. Resume with the same stage, grid, base config, "
+                             "settings, key and frames, or write to another output path")
+        self.stored_hashes = hashes
+        self.fingerprint["frames"]["hashes"] = dict(hashes)
         if self.path.exists():
             self._read(self.path, has_config=True)
-        meta_path = self.parts / "meta.json"
-        if meta_path.exists():
-            old = json.loads(meta_path.read_text())
-            if old != self.meta:
-                raise ValueError(f"resume: the killed sweep ran with {old}, this one with {self.meta}; "
-                                 "resume with the same settings (the table's float roundings depend on them)")
         if self.parts.is_dir():
             runs = []
             for p in sorted(self.parts.glob("part-*.csv")):
@@ -223,6 +310,20 @@ class Journal:
                     runs.append(int(m.group(1)))
                     self._read(p, has_config=False)
             self.run = max(runs, default=0) + 1
+
+    def check_frames(self, hashes: dict) -> None:
+        """Raise ``ValueError`` if a frame's content hash differs from the one recorded by the resumed sweep."""
+        from floorjax.sweep.fingerprint import differences
+
+        diffs = differences({"frames": {"hashes": self.stored_hashes}}, {"frames": {"hashes": hashes}})
+        if diffs:
+            raise ValueError(f"resume: {self.path} holds another sweep, refusing to mix them (nothing was written); "
+                             f"what changed: {'; '.join(diffs)}. Resume with the same frames, or write to another "
+                             "output path")
+
+    def _write_fingerprint(self) -> None:
+        if self.path is not None:
+            atomic_write_text(self.fp_path, json.dumps(self.fingerprint, sort_keys=True, indent=1) + "\n")
 
     def _read(self, path: Path, *, has_config: bool) -> None:
         want = self.header if has_config else self.header[1:]
@@ -248,16 +349,22 @@ class Journal:
                                      "(different grid, frames or stage); use another output path")
                 self.done[(ci, fi, mi)] = row[-1]
 
-    def add(self, rows: list[tuple[int, int, int, str]]) -> None:
+    def add(self, rows: list[tuple[int, int, int, str]], hashes: dict | None = None) -> None:
         """Record rows ``[(config, frame position, metric position, formatted value)]`` durably (one new part
-        file, atomic)."""
+        file, atomic), and ``hashes`` ``{frame id: content sha256}`` of frames not recorded yet (a
+        ``hashes-*.json`` file written before the part)."""
         for ci, fi, mi, val in rows:
             self.done[(ci, fi, mi)] = val
-        if self.path is None or not rows:
+        known = self.fingerprint["frames"]["hashes"]
+        new = {k: v for k, v in (hashes or {}).items() if known.get(k) != v}
+        known.update(new)
+        if self.path is None or not (rows or new):
             return
         self.seq += 1
-        if not (self.parts / "meta.json").exists():
-            atomic_write_text(self.parts / "meta.json", json.dumps(self.meta, sort_keys=True))
+        if new:
+            atomic_write_text(self.parts / f"hashes-{self.run:04d}-{self.seq:06d}.json", json.dumps(new))
+        if not rows:
+            return
         fc, cc, mc = self._frame_cells, self._cfg_cells, self._metric_cells
         lines = [",".join(_csv_cell(h) for h in self.header[1:])]
         sep = "," if self.config_keys else ""
@@ -286,6 +393,7 @@ class Journal:
 
     def flush(self, text: str | None = None) -> None:
         if self.path is not None:
+            self._write_fingerprint()  # first: its frame hashes cover every row the table gets
             atomic_write_text(self.path, self.render() if text is None else text)
 
     def close(self) -> None:
@@ -293,6 +401,12 @@ class Journal:
         if self.path is not None and self.parts.exists():
             shutil.rmtree(self.parts)
         self.seq = 0
+
+
+def fingerprint_path(path) -> Path:
+    """Where the fingerprint of the sweep whose table is ``path`` lives: ``.<name>.sweep.json`` beside it."""
+    path = Path(path)
+    return path.parent / f".{path.name}.sweep.json"
 
 
 def ensure_dir(path) -> None:
