@@ -9,10 +9,18 @@ thresholds, precision / recall / F against a reference floor on the pixels with 
   thresholds compared at once). Peer: a per-frame loop with
   ``cv2.cvtColor`` (float32), a Cholesky factor and a triangular solve per Gaussian (numpy/scipy) and a loop
   over thresholds.
-* ``fit+label``: the whole sweep including k-means on the floor pixels (every 2nd pixel) -> Gaussians.
+* ``fit+label``, two variants, both sides fitting on the same pixels:
+  - ``sampled`` (floorjax's default, ``SegmentConfig.fit_samples = 4096``): k-means on 4,096 of the training
+    pixels (every 2nd pixel of the floor mask), then every training pixel assigned to its nearest centre for the
+    Gaussians. The peer runs scikit-learn's ``KMeans(n_clusters=3, n_init=1, max_iter=30)`` on *the same 4,096
+    pixels* (drawn with floorjax's :func:`floorjax.colour.gaussians.sample_points` and the sweep's per-frame key,
+    outside the timed loop), then the same assignment and Gaussians in numpy.
+  - ``full`` (``fit_samples = 0``): k-means on every training pixel on both sides.
   floorjax: the sweep engine (:func:`floorjax.sweep.run_sweep` with :func:`floorjax.sweep.stages.colour_stage` over
-  the paper's grids, k-means++ and Lloyd in JAX; timed warm, compiled chunks reused); peer: the same loop with
-  scikit-learn's ``KMeans(n_clusters=3, n_init=1, max_iter=30)``.
+  the paper's grids, k-means++ and Lloyd in JAX; timed warm, compiled chunks reused), configured as the paper's
+  labelling (no obstacle model, ROI or connectivity: ``connected=False``, the work the peer does).
+  Outputs compared per variant (on the real frames, each space, the middle threshold 3.5 Mahalanobis units): the
+  fraction of pixels with depth where the two models' labels agree and both sides' mean F against the floor truth.
 * the paper's whole experiment: 45 frames x 10 thresholds x 3 spaces with floorjax, time and peak memory.
 
 Frames: the five real frames of ../shared/data/pcl (repeated to the batch size) with their floor truth as the
@@ -21,6 +29,7 @@ training mask and reference. ``python experiments/bench_colour.py [--frames 8] [
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 from pathlib import Path
 
@@ -32,7 +41,7 @@ sys.path.insert(0, str(ROOT / "experiments"))
 import cv2  # noqa: E402
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
-from _bench import Row, parser, peak_rss_mb, report, timeit  # noqa: E402
+from _bench import Row, parser, peak_rss_mb, report, start_row, timeit  # noqa: E402
 from scipy.linalg import solve_triangular  # noqa: E402
 from sklearn.cluster import KMeans  # noqa: E402
 
@@ -80,15 +89,22 @@ def np_scores(dist, thresholds, truth, known):
     return out
 
 
-def np_fit(feats, train, seed):
-    pts = feats[::2, ::2][train[::2, ::2]].astype(np.float64)
-    km = KMeans(3, n_init=1, max_iter=30, tol=1e-4, random_state=seed).fit(pts)
+def np_gaussians(pts, labels, k=3, reg=1.0):
     means, covs = [], []
-    for i in range(3):
-        p = pts[km.labels_ == i]
+    for i in range(k):
+        p = pts[labels == i]
         means.append(p.mean(0))
-        covs.append(np.cov(p.T, bias=True) + np.eye(3))
+        covs.append(np.cov(p.T, bias=True) + reg * np.eye(3))
     return means, covs
+
+
+def np_fit(feats, train, seed, sample=None):
+    """scikit-learn k-means on the training pixels (every 2nd pixel; ``sample``: indices into the stride-2 grid,
+    k-means on those only), every training pixel to its nearest centre -> Gaussians."""
+    flat = feats[::2, ::2].reshape(-1, 3).astype(np.float64)
+    pts = flat[train[::2, ::2].reshape(-1)]
+    km = KMeans(3, n_init=1, max_iter=30, tol=1e-4, random_state=seed).fit(pts if sample is None else flat[sample])
+    return np_gaussians(pts, km.labels_ if sample is None else km.predict(pts))
 
 
 def peer_label(frames, models, thresholds):
@@ -100,14 +116,51 @@ def peer_label(frames, models, thresholds):
     return res
 
 
-def peer_fit_label(frames, thresholds):
+def peer_fit_label(frames, thresholds, samples=None):
     res = []
     for j, (rgb, train, truth, known) in enumerate(frames):
         for i, sp in enumerate(SPACES):
             f = np_features(rgb, sp)
-            means, covs = np_fit(f, train, j)
+            means, covs = np_fit(f, train, j, None if samples is None else samples[j])
             res.append(np_scores(np_min_mahalanobis(f, means, covs), thresholds[i], truth, known))
     return res
+
+
+def floorjax_samples(key, trains, m=4096):
+    """The stride-2 pixel indices floorjax's sweep fits k-means on for frame ``i`` (key ``fold_in(key, i)`` ->
+    ``split`` -> floor key -> ``split`` -> sample key, as in ``colour_stage`` / ``fit_sampled``)."""
+    out = []
+    for i, train in enumerate(trains):
+        k_floor = jax.random.split(jax.random.fold_in(key, i))[0]
+        k_sample = jax.random.split(k_floor)[0]
+        w = jnp.asarray(train[::2, ::2].reshape(-1), jnp.float32)
+        idx, ok = G.sample_points(k_sample, w, m)
+        out.append(np.asarray(idx)[np.asarray(ok)])
+    return out
+
+
+def compare_models(real, key, cfg, fit, samples, th=3.5):
+    """floorjax's and the peer's fitted models on the same pixels: label agreement (pixels with depth) and mean F
+    of each against the truth, per space, at threshold ``th`` (Mahalanobis units, the middle of the paper's grids)."""
+    out = {}
+    for i, sp in enumerate(SPACES):
+        agree, f_fj, f_np = [], [], []
+        c = dataclasses_replace(cfg, sp)
+        for j, (rgb, train, truth, known) in enumerate(real):
+            feats = np_features(rgb, sp)
+            k_floor = jax.random.split(jax.random.fold_in(key, j))[0]
+            g = fit(k_floor, colour.features(jnp.asarray(rgb), sp), jnp.asarray(train), c).gaussians
+            ok = np.asarray(g.valid)
+            d_fj = np_min_mahalanobis(feats, np.asarray(g.mean, np.float64)[ok], np.asarray(g.cov, np.float64)[ok])
+            d_np = np_min_mahalanobis(feats, *np_fit(feats, train, j, None if samples is None else samples[j]))
+            t = th
+            a, b = d_fj < t, d_np < t
+            agree.append(float(np.mean(a[known] == b[known])))
+            f_fj.append(np_scores(d_fj, [t], truth, known)[0][2])
+            f_np.append(np_scores(d_np, [t], truth, known)[0][2])
+        out[sp] = {"label_agreement": round(float(np.mean(agree)), 4), "f_floorjax": round(float(np.mean(f_fj)), 4),
+                   "f_peer": round(float(np.mean(f_np)), 4)}
+    return out
 
 
 def fj_label(rgb, models: G.Gaussians, thresholds, truth, known):
@@ -130,17 +183,20 @@ def main() -> int:
     p.add_argument("--paper-frames", type=int, default=45, help="frames of the whole-experiment run (default 45)")
     p.add_argument("--data", default=str(ROOT.parent / "shared" / "data"))
     args = p.parse_args()
-    from _floor_truth import floor_truth, real_frames
+    from _floor_truth import PCL_DATASETS, floor_truth, real_frames
 
     real = []
-    for name, rgb, depth, intr in real_frames(args.data):
+    for _, name, rgb, depth, intr in real_frames(args.data, PCL_DATASETS):
         _, mask = floor_truth(name, rgb, depth, intr)
         real.append((rgb, mask, mask, np.isfinite(depth)))
     frames = [real[i % len(real)] for i in range(args.frames)]
     # the paper's grids in Mahalanobis units (HSV's 20..50 / 10): 2..5 in every space
     thresholds = np.stack([np.linspace(*S.PAPER_THRESHOLDS[sp][:2], S.PAPER_THRESHOLDS[sp][2]) / S.distance_scale(sp)
                            for sp in SPACES]).astype(np.float32)
-    cfg = S.SegmentConfig(obstacle_k=0, min_mass_fraction=0.0, erode=0, use_roi=False, compare="mahalanobis")
+    # the paper's labelling, the work the peer does: no obstacle model, no ROI, no connectivity (floorjax's region
+    # growing, ``connected=True`` by default, is extra work the peer does not do)
+    cfg = S.SegmentConfig(obstacle_k=0, min_mass_fraction=0.0, erode=0, use_roi=False, compare="mahalanobis",
+                          connected=False)
 
     # shared models for the labelling benchmark (fitted by floorjax once)
     fit = jax.jit(S.fit_model)
@@ -167,18 +223,14 @@ def main() -> int:
     pr = peer_label(frames[:2], np_models[:2], thresholds)
     agree = max(abs(float(fj.f[0, i, j]) - pr[i][j][2]) for i in range(3) for j in range(10))
 
+    start_row()
     t_fj = timeit(label_fn, rgb_b, mdl, th, truth_b, known_b, repeat=3)
     t_np = timeit(lambda: peer_label(frames, np_models, thresholds), repeat=1, warmup=0)
     rows = [Row(f"label {args.frames}x640x480, 3 spaces x 10 th", t_fj, "numpy/cv2 loop", t_np,
                 {"max |F_floorjax - F_peer|": round(agree, 6)})]
 
-    # fit + label: the whole sweep, through the sweep engine (tidy table in memory)
+    # fit + label: the whole sweep, through the sweep engine (tidy table in memory), both sides on the same pixels
     grid = stages.colour_grid(SPACES)
-    stage = stages.colour_stage(cfg)
-
-    def engine_sweep(batch, key):
-        ds = sweep.Dataset.from_arrays(batch)
-        return sweep.run_sweep(stage, ds, grid, progress=False, key=key).stats["items_computed"]
 
     def frames_of(rgb, train, truth, known):
         n, h, w = truth.shape
@@ -186,26 +238,51 @@ def main() -> int:
                 "truth": np.asarray(truth), "known": np.asarray(known), "obstacle": np.zeros((n, h, w), bool)}
 
     batch = frames_of(rgb_b, truth_b, truth_b, known_b)
-    t_fj2 = timeit(engine_sweep, batch, jax.random.key(0), repeat=3)
-    t_np2 = timeit(lambda: peer_fit_label(frames, thresholds), repeat=1, warmup=0)
-    rows.append(Row(f"fit+label {args.frames}x640x480, 3 spaces x 10 th", t_fj2, "sklearn KMeans + numpy loop", t_np2))
+    key = jax.random.key(0)
+    trains = [f[1] for f in frames]
+    for variant, fit_samples in (("sampled 4096 px", 4096), ("full", 0)):
+        vcfg = dataclasses.replace(cfg, fit_samples=fit_samples)
+        stage = stages.colour_stage(vcfg)
+
+        def engine_sweep(batch, key, stage=stage):
+            ds = sweep.Dataset.from_arrays(batch)
+            return sweep.run_sweep(stage, ds, grid, progress=False, key=key).stats["items_computed"]
+
+        samples = floorjax_samples(key, trains, fit_samples) if fit_samples else None
+        start_row()
+        t_fj2 = timeit(engine_sweep, batch, key, repeat=3)
+        t_np2 = timeit(lambda s_=samples: peer_fit_label(frames, thresholds, s_), repeat=1, warmup=0)
+        kmeans_px = [len(s_) for s_ in samples] if samples else [int(t[::2, ::2].sum()) for t in trains]
+        cmp = compare_models(real, key, vcfg, fit, None if samples is None else floorjax_samples(
+            key, [r[1] for r in real], fit_samples))
+        rows.append(Row(f"fit+label {args.frames}x640x480, 3 spaces x 10 th, k-means {variant}", t_fj2,
+                        "sklearn KMeans (same pixels) + numpy loop", t_np2,
+                        {"kmeans_pixels_per_frame": int(np.median(kmeans_px)),
+                         "outputs_at_3.5 (real frames)": cmp}))
+        if fit_samples:
+            t_fit_label = t_fj2
 
     # the paper's whole experiment size with floorjax (time and peak memory of this process)
     n = args.paper_frames
     big = [real[i % len(real)] for i in range(n)]
     batch_b = frames_of(np.stack([f[0] for f in big]), np.stack([f[1] for f in big]), np.stack([f[2] for f in big]),
                         np.stack([f[3] for f in big]))
+    start_row()
     rss0 = peak_rss_mb()
+    stage = stages.colour_stage(cfg)
+
+    def engine_sweep(batch, key):
+        ds = sweep.Dataset.from_arrays(batch)
+        return sweep.run_sweep(stage, ds, grid, progress=False, key=key).stats["items_computed"]
+
     t_paper = timeit(engine_sweep, batch_b, jax.random.key(1), repeat=1)
     rows.append(Row(f"paper experiment {n} frames x 10 th x 3 spaces (fit+label)", t_paper, "-", None,
                     {"peak_rss_mb_before": round(rss0), "peak_rss_mb_after": round(peak_rss_mb())}))
-    report(rows, as_json=args.json, extra={"frames_per_second_fit_label": round(args.frames / t_fj2, 2)})
+    report(rows, as_json=args.json, extra={"frames_per_second_fit_label": round(args.frames / t_fit_label, 2)})
     return 0
 
 
 def dataclasses_replace(cfg, space):
-    import dataclasses
-
     return dataclasses.replace(cfg, space=space)
 
 

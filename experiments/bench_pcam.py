@@ -1,19 +1,36 @@
 """PCAM throughput: 256 real 640x480 BGR frames through the whole pipeline (grey, INTER_AREA resize, grid means,
-PCAM, FM, threshold update), floorjax against an OpenCV per-frame loop doing the same work.
+PCAM, FM, threshold update), floorjax against an OpenCV per-frame loop doing the same work, for both methods.
 
 Frames: the five real colour images of ``../shared/data/pcl`` (three tiffs, five_people, office1), tiled to 256 and
 jittered (a random shift of up to 8 pixels and a brightness offset of up to +-10 grey levels per frame).
 
-* peer (``opencv_loop``): per frame ``cv2.cvtColor(BGR2GRAY)`` + ``cv2.resize(INTER_AREA)`` to 535x300 + numpy
-  cell means over the bottom half (``np.add.reduceat``) + PCAM + FM + Algorithm 1's update, in Python.
-* floorjax, the same method (``PcamConfig.paper()``): the stack in chunks of ``--chunk`` frames (bounded memory),
-  one jitted call (``pcam.run_chunked``: an outer scan over chunks computes each chunk's fused resize + cell means,
-  an inner ``lax.scan`` carries the threshold); frames are passed as BGR (``order="bgr"``, no copy). The stack is
-  a jax array made once (``floorjax_s``); ``floorjax_s_from_numpy`` includes the numpy -> jax copy of the stack,
-  ``floorjax_s_from_numpy_dlpack`` hands the numpy memory over without a copy (``jnp.from_dlpack``).
-* floorjax, the default (improved) configuration, same chunks (chroma + region growing): reported as a second row.
+Each row divides by the peer doing the same work:
 
-    .venv/bin/python experiments/bench_pcam.py [--json] [--chunk 64]
+* the paper's method (``PcamConfig.paper()``), peer ``opencv_loop``: per frame ``cv2.cvtColor(BGR2GRAY)`` +
+  ``cv2.resize(INTER_AREA)`` to 535x300 + numpy cell means over the bottom half (``np.add.reduceat``) + PCAM + FM +
+  Algorithm 1's update, in Python.
+* the default method (``PcamConfig()``: grey + chroma PCAM, consensus sample, region growing), peer
+  ``opencv_default_loop``: the same method written here from ``floorjax/pcam/detector.py``'s docstring — per frame
+  ``cv2.resize(INTER_AREA)`` of the colour image, numpy colour cell means, chromaticity, the consensus sample
+  (pairwise PCAM of the bottom candidate cells), combined PCAM, region growing (a breadth-first fill over the
+  cells with the neighbour links) and Algorithm 1's update.
+* floorjax: the stack in chunks of ``--chunk`` frames (bounded memory), one jitted call (``pcam.run_chunked``: an
+  outer scan over chunks computes each chunk's fused resize + cell means, an inner ``lax.scan`` carries the
+  threshold); frames are passed as BGR (``order="bgr"``, no channel copy). Three inputs per method: the stack as
+  a jax array made once (``device-resident``), the numpy stack (``from numpy``: the numpy -> device copy a user
+  pays is inside the timing), the numpy stack handed over by ``jnp.from_dlpack`` and the same stack in a
+  64-byte-aligned buffer passed through ``jax.device_put`` (zero-copy on CPU: what a reader that decodes into an
+  aligned buffer gets).
+* the numpy -> device copy alone is a row of its own (``jnp.asarray`` of the stack), against ``np.copy`` of the
+  same bytes (the memory-bandwidth reference).
+
+Outputs compared before timing: the fraction of FM cells and the largest threshold difference between floorjax
+and each peer, each carrying its own threshold (the OpenCV pipelines round to uint8 after the resize, floorjax does
+not, so one frame whose FM variance lands on the other side of ``ref_variance`` makes the thresholds part for the
+rest of the stack: ``first_frame_threshold_differs``), and the FM agreement with the peer run at floorjax's
+threshold on every frame (``fm_cell_agreement_same_threshold``: the detectors themselves).
+
+    .venv/bin/python experiments/bench_pcam.py [--json] [--chunk 64] [--frames 256]
 """
 
 from __future__ import annotations
@@ -26,7 +43,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import cv2  # noqa: E402
 import jax  # noqa: E402
-from _bench import Row, block, parser, peak_rss_mb, report, timeit  # noqa: E402
+from _bench import Row, block, parser, peak_rss_mb, report, start_row, timeit  # noqa: E402
 
 from floorjax.pcam import detector as pcam  # noqa: E402
 
@@ -35,9 +52,9 @@ DATA = ROOT.parent / "shared" / "data" / "pcl"
 
 
 def real_bgr_images():
-    from _floor_truth import real_frames
+    from _floor_truth import PCL_DATASETS, real_frames
 
-    return [np.ascontiguousarray(rgb[..., ::-1]) for _, rgb, _, _ in real_frames(DATA.parent)]
+    return [np.ascontiguousarray(f.rgb[..., ::-1]) for f in real_frames(DATA.parent, PCL_DATASETS)]
 
 
 def make_stack(n=256, seed=0):
@@ -52,7 +69,7 @@ def make_stack(n=256, seed=0):
     return out
 
 
-def opencv_loop(frames_bgr, cfg: pcam.PcamConfig):
+def opencv_loop(frames_bgr, cfg: pcam.PcamConfig, forced_t=None):
     size, grid = cfg.size, cfg.grid
     t, v = float(cfg.threshold), float(cfg.ref_variance)
     top = size[0] // 2
@@ -63,6 +80,8 @@ def opencv_loop(frames_bgr, cfg: pcam.PcamConfig):
     out = np.empty((len(frames_bgr),) + tuple(grid), np.int8)
     ts = np.empty(len(frames_bgr))
     for k, f in enumerate(frames_bgr):
+        if forced_t is not None:  # the output check: each frame at floorjax's threshold
+            t = float(forced_t[k])
         g = cv2.cvtColor(f, cv2.COLOR_BGR2GRAY)
         r = cv2.resize(g, (size[1], size[0]), interpolation=cv2.INTER_AREA)[top:].astype(np.float64)
         sums = np.add.reduceat(np.add.reduceat(r, e0[:-1], axis=0), e1[:-1], axis=1)
@@ -75,6 +94,107 @@ def opencv_loop(frames_bgr, cfg: pcam.PcamConfig):
         if fm.var() <= v:
             t = min(max(t * 1.1, float(cfg.t_min)), float(cfg.t_max))
     return out, ts
+
+
+NEIGHBOURS = ((1, 0), (-1, 0), (0, 1), (0, -1))
+
+
+def _rel(a, s, floor):
+    return np.abs(a - s) / np.maximum(s, floor) * 100.0
+
+
+def opencv_default_loop(frames_bgr, cfg: pcam.PcamConfig, forced_t=None):
+    """The default (improved) method per frame in OpenCV + numpy, from the detector's docstring: colour cell means of
+    the INTER_AREA-resized bottom half, grey = OpenCV weights of the colour means, chromaticity ``(R, G) / (R+G+B)``,
+    the sample value: the fixed sample block's mean (median) grey and chromaticity, or with
+    ``sample_mode="consensus"`` the consensus sample (the bottom ``sample_rows`` rows of cells: the candidate
+    matched by the most others, less ``centre_penalty`` per column off the middle, ties nearest the bottom middle;
+    its matching cells are the sample group, their mean the sample value; fewer than ``min_support`` -> nothing is
+    floor); the combined PCAM
+    ``max(p_grey, chroma_weight * p_chroma)``, ``t > p``, region growing from the block's / group's floor cells (a cell joins
+    from a floor neighbour it matches within ``local_threshold``, or from any floor neighbour when its PCAM is below
+    ``core_fraction * t``), FM = not floor, Algorithm 1's update. ``forced_t`` ``(T,)``: each frame's threshold
+    given (the output check) instead of carried."""
+    size, (rows, cols) = cfg.size, cfg.grid
+    t, v = float(cfg.threshold), float(cfg.ref_variance)
+    growth, t_min, t_max = float(cfg.growth), float(cfg.t_min), float(cfg.t_max)
+    w_c, ms, lt = float(cfg.chroma_weight), float(cfg.min_sample), float(cfg.local_threshold)
+    core_f, agree_t = float(cfg.core_fraction), float(cfg.agree_threshold)
+    min_support, penalty = float(cfg.min_support), float(cfg.centre_penalty)
+    consensus = cfg.sample_mode == "consensus"
+    k = min(cfg.sample_rows, rows)
+    r0, r1, c0, c1 = cfg.sample_block()
+    reduce = np.median if cfg.sample_reduce == "median" else np.mean
+    top = size[0] // 2
+    e0 = pcam.cell_edges(size[0] - top, rows)
+    e1 = pcam.cell_edges(size[1], cols)
+    area = np.outer(np.diff(e0), np.diff(e1)).astype(np.float64)[..., None]
+    gw = np.array(pcam.GRAY_WEIGHTS)
+    rr, cc = np.meshgrid(np.arange(rows - k, rows), np.arange(cols), indexing="ij")
+    off = np.abs(cc - (cols - 1) / 2.0).reshape(-1)
+    tie = (off + (rows - 1 - rr).reshape(-1)) * 1e-3
+
+    def combined(g, gs, ch, cs):
+        p = _rel(g, gs, ms)
+        return np.maximum(p, w_c * _rel(ch, cs, 1e-3).max(-1)) if w_c > 0 else p
+
+    out = np.empty((len(frames_bgr), rows, cols), np.int8)
+    ts = np.empty(len(frames_bgr))
+    for n, f in enumerate(frames_bgr):
+        if forced_t is not None:
+            t = float(forced_t[n])
+        r = cv2.resize(f, (size[1], size[0]), interpolation=cv2.INTER_AREA)[top:].astype(np.float64)
+        sums = np.add.reduceat(np.add.reduceat(r, e0[:-1], axis=0), e1[:-1], axis=1)
+        rgb = (sums / area)[..., ::-1]
+        gray = rgb @ gw
+        tot = rgb.sum(-1, keepdims=True)
+        chroma = np.where(tot > 1e-3, rgb[..., :2] / np.maximum(tot, 1e-3), 1.0 / 3.0)
+        group = np.zeros((rows, cols), bool)
+        if consensus:  # consensus sample over the bottom k rows
+            g, ch = gray[rows - k:].reshape(-1), chroma[rows - k:].reshape(-1, 2)
+            agree = combined(g[None, :], g[:, None], ch[None, :, :], ch[:, None, :]) < agree_t
+            best = int(np.argmax(agree.sum(1) - penalty * off - tie))
+            sel = agree[best]
+            group[rows - k:] = sel.reshape(k, cols)
+            s_gray, s_chroma = g[sel].mean(), ch[sel].mean(0)
+            sample_ok = sel.sum() >= min_support
+        else:  # the fixed sample block
+            group[r0:r1, c0:c1] = True
+            s_gray = reduce(gray[r0:r1, c0:c1])
+            s_chroma = reduce(chroma[r0:r1, c0:c1].reshape(-1, 2), axis=0)
+            sample_ok = True
+        p = combined(gray, s_gray, chroma, s_chroma)
+        floor = t > p
+        core = t * core_f > p
+        # region growing (cfg.connect): breadth-first from the block's / group's floor cells
+        grown = group & floor if cfg.connect else floor.copy()
+        queue = list(zip(*np.nonzero(grown))) if cfg.connect else []
+        while queue:
+            i, j = queue.pop()
+            for di, dj in NEIGHBOURS:  # cell (a, b) enters from (i, j) = (a + di, b + dj)
+                a, b = i - di, j - dj
+                if (0 <= a < rows and 0 <= b < cols and floor[a, b] and not grown[a, b]
+                        and (core[a, b] or combined(gray[a, b], gray[i, j], chroma[a, b], chroma[i, j]) < lt)):
+                    grown[a, b] = True
+                    queue.append((a, b))
+        if not sample_ok:
+            grown[:] = False
+        fm = (~grown).astype(np.int8)
+        out[n] = fm
+        ts[n] = t
+        if fm.var() <= v:
+            t = t * (1.0 + growth)
+        t = min(max(t, t_min), t_max)
+    return out, ts
+
+
+def aligned_copy(a: np.ndarray, align: int = 64) -> np.ndarray:
+    """``a`` copied into a ``align``-byte-aligned buffer (where ``jax.device_put`` / ``from_dlpack`` alias on CPU)."""
+    buf = np.empty(a.nbytes + align, np.uint8)
+    start = (-buf.ctypes.data) % align
+    out = buf[start:start + a.nbytes].view(a.dtype).reshape(a.shape)
+    out[...] = a
+    return out
 
 
 def make_floorjax(cfg, chunk):
@@ -96,30 +216,54 @@ def main(argv=None):
     frames = make_stack(args.frames)
     rss_input = peak_rss_mb()
 
-    paper = pcam.PcamConfig.paper()
-    fj = make_floorjax(paper, args.chunk)
-    # same output first (the transcriptions must agree before their times mean anything)
     frames_dev = jax.device_put(frames)  # the stack as a jax array (host memory on CPU), made once
-    ref_fm, ref_t = opencv_loop(frames, paper)
-    fms, ts = fj(frames_dev)
-    agree = float(np.mean(np.asarray(fms) == ref_fm))
-    t_max_diff = float(np.max(np.abs(np.asarray(ts) - ref_t)))
-
-    t_peer = timeit(opencv_loop, frames, paper, repeat=3)
-    t_fj = timeit(fj, frames_dev, repeat=5)
-    t_fj_numpy = timeit(fj, frames, repeat=3)  # including the numpy -> jax copy of the stack
-    t_fj_dlpack = timeit(lambda f: fj(jax.numpy.from_dlpack(f)), frames, repeat=3)  # numpy memory, no copy
-    t_def = timeit(make_floorjax(pcam.PcamConfig(), args.chunk), frames_dev, repeat=5)
+    frames_aligned = aligned_copy(frames)  # the same stack where a reader put it into an aligned buffer
     n = len(frames)
-    rows = [
-        Row(f"pcam paper pipeline {n} frames 640x480", t_fj, "opencv_loop", t_peer,
-            {"frames_per_s": n / t_fj, "peer_frames_per_s": n / t_peer, "fm_cell_agreement": agree,
-             "threshold_max_diff": t_max_diff, "chunk": args.chunk,
-             "floorjax_s_from_numpy": t_fj_numpy, "ratio_from_numpy": t_peer / t_fj_numpy,
-             "floorjax_s_from_numpy_dlpack": t_fj_dlpack, "ratio_from_numpy_dlpack": t_peer / t_fj_dlpack}),
-        Row(f"pcam default (chroma+growing) {n} frames", t_def, "opencv_loop (paper method)", t_peer,
-            {"frames_per_s": n / t_def}),
-    ]
+    rows = []
+    for method, cfg, peer_name, peer_fn in (
+        ("paper", pcam.PcamConfig.paper(), "opencv_loop (paper method)", opencv_loop),
+        ("default", pcam.PcamConfig(), "opencv_default_loop (default method)", opencv_default_loop),
+    ):
+        fj = make_floorjax(cfg, args.chunk)
+        # same output first (the transcriptions must agree before their times mean anything)
+        ref_fm, ref_t = peer_fn(frames, cfg)
+        fms, ts = fj(frames_dev)
+        fms, ts = np.asarray(fms), np.asarray(ts)
+        forced_fm, _ = peer_fn(frames, cfg, forced_t=ts)
+        t_diff = np.abs(ts - ref_t)
+        diverged = np.nonzero(t_diff > 1e-3 * np.maximum(np.abs(ref_t), 1.0))[0]
+        check = {"fm_cell_agreement": float(np.mean(fms == ref_fm)),
+                 "threshold_max_diff": float(np.max(t_diff)),
+                 "first_frame_threshold_differs": int(diverged[0]) if len(diverged) else None,
+                 "fm_cell_agreement_same_threshold": float(np.mean(fms == forced_fm)),
+                 "frames_identical_same_threshold": float(np.mean(np.all(fms == forced_fm, axis=(1, 2)))),
+                 "chunk": args.chunk}
+        start_row()
+        t_peer = timeit(peer_fn, frames, cfg, repeat=3)
+        t_fj = timeit(fj, frames_dev, repeat=5)
+        rows.append(Row(f"pcam {method} {n} frames 640x480, device-resident", t_fj, peer_name, t_peer,
+                        {"frames_per_s": n / t_fj, "peer_frames_per_s": n / t_peer, **check}))
+        start_row()
+        t_np = timeit(fj, frames, repeat=3)  # the numpy -> device copy of the stack inside the timing
+        rows.append(Row(f"pcam {method} {n} frames 640x480, from numpy (copy incl.)", t_np, peer_name, t_peer,
+                        {"frames_per_s": n / t_np}))
+        start_row()
+        t_dl = timeit(lambda f, fj=fj: fj(jax.numpy.from_dlpack(f)), frames, repeat=3)  # numpy memory, no copy if aligned
+        rows.append(Row(f"pcam {method} {n} frames 640x480, from numpy (dlpack)", t_dl, peer_name, t_peer,
+                        {"frames_per_s": n / t_dl}))
+        start_row()
+        t_al = timeit(lambda f, fj=fj: fj(jax.device_put(f)), frames_aligned, repeat=3)
+        rows.append(Row(f"pcam {method} {n} frames 640x480, from 64-byte-aligned numpy (device_put)", t_al,
+                        peer_name, t_peer, {"frames_per_s": n / t_al}))
+    start_row()
+    t_copy = timeit(lambda f: jax.numpy.asarray(f), frames, repeat=5)
+    t_npcopy = timeit(lambda f: f.copy(), frames, repeat=5)
+    rows.append(Row(f"numpy -> device copy of the {frames.nbytes / 2**20:.0f} MiB stack (jnp.asarray)", t_copy,
+                    "np.copy (same bytes)", t_npcopy,
+                    {"aligned_64": frames.ctypes.data % 64 == 0, "GB_per_s": frames.nbytes / t_copy / 1e9}))
+    t_put = timeit(lambda f: jax.device_put(f), frames_aligned, repeat=5)
+    rows.append(Row("numpy -> device of the 64-byte-aligned stack (jax.device_put: zero-copy on CPU)", t_put,
+                    "np.copy (same bytes)", t_npcopy))
     report(rows, as_json=args.json, extra={"input_stack_mb": frames.nbytes / 2**20, "rss_after_input_mb": rss_input})
     return 0
 

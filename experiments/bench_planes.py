@@ -1,12 +1,19 @@
 """floorjax voxel grid and RANSAC against Open3D on the real Kinect clouds (five_people, office1).
 
-Same input, same process: Open3D's ``voxel_down_sample(0.03)`` vs ``floorjax.depth.voxel.voxel_down_sample`` (Open3D's
-grid), and Open3D's ``segment_plane(distance, 3, iterations, probability=1.0)`` (probability 1 disables its early
-exit, so both run exactly ``iterations`` hypotheses) vs ``floorjax.depth.ransac.fit_plane`` with the same threshold and
-number of hypotheses (fixed threshold, MSAC selection), on the voxelized clouds (3 cm; floorjax's voxel cloud cut to
-``num_voxels`` rounded up to 4096 rows) and on the full clouds. Ratios are peer_s / floorjax_s (> 1: floorjax
-faster). Without Open3D (``pip install open3d``; it needs the system library libusb-1.0) the peer is a numpy
-transcription of the same RANSAC (chunked distance matrix) and the voxel peer ``np.unique``.
+Same input, same process, both sides timed alike (``_bench.timeit``: one warm-up call, then the median of
+``--repeat`` calls, wall and CPU time; the target is the CPU-time ratio):
+
+* voxel grid, 3 cm: Open3D's ``voxel_down_sample`` on the valid points *with their colours* (floorjax averages
+  colours too) vs ``floorjax.depth.voxel.voxel_down_sample`` (Open3D's grid) on (a) the organized cloud as loaded
+  (640x480 rows, invalid rows masked: what a user passes) and (b) the valid points only (the same rows Open3D
+  gets). Outputs compared: voxel counts and, matched voxel by voxel, the largest centroid difference.
+* RANSAC: Open3D's ``segment_plane(distance, 3, iterations, probability=1.0)`` (probability 1 disables its early
+  exit, so both run exactly ``iterations`` hypotheses) vs ``floorjax.depth.ransac.fit_plane`` with the same
+  threshold and number of hypotheses (fixed threshold, MSAC selection), on the voxelized clouds (floorjax's voxel
+  cloud cut to ``num_voxels`` rounded up to 4096 rows; Open3D's own voxel cloud) and on the full clouds.
+
+Ratios: peer / floorjax (> 1: floorjax faster). Without Open3D (``pip install open3d``, the ``bench`` extra; it needs
+the system library libusb-1.0) the peer rows say so and are skipped: there is no substitute peer.
 
     .venv/bin/python experiments/bench_planes.py [--json] [--iterations 1000] [--distance 0.02] [--repeat 5]
 """
@@ -20,7 +27,7 @@ import jax
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _bench import Row, parser, report, timeit  # noqa: E402
+from _bench import Row, parser, report, start_row, timeit  # noqa: E402
 
 from floorjax.depth import ransac as R  # noqa: E402
 from floorjax.depth import voxel as V  # noqa: E402
@@ -29,28 +36,29 @@ from floorjax.io import load_pcd_cloud  # noqa: E402
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "pcl"
 
 
-def numpy_voxel(p, leaf):
-    k = np.floor((p - (p.min(0) - leaf / 2)) / leaf).astype(np.int64)
-    _, inv, cnt = np.unique(k, axis=0, return_inverse=True, return_counts=True)
-    cen = np.zeros((len(cnt), 3))
-    np.add.at(cen, inv.ravel(), p)
-    return cen / cnt[:, None]
+def import_open3d():
+    """``(open3d module, peer name)`` or ``(None, why)``."""
+    try:
+        import open3d as o3d
+
+        return o3d, f"open3d {o3d.__version__}"
+    except Exception as e:  # noqa: BLE001 - missing package or missing libusb
+        return None, f"open3d unavailable ({type(e).__name__}: {e}); peer skipped"
 
 
-def numpy_ransac(p, distance, iterations, seed=0):
-    rng = np.random.default_rng(seed)
-    s = rng.integers(0, len(p), size=(iterations, 3))
-    a, b, c = p[s[:, 0]], p[s[:, 1]], p[s[:, 2]]
-    n = np.cross(b - a, c - a)
-    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
-    d = -np.sum(n * a, 1)
-    best = (-1, None)
-    for i in range(0, iterations, 64):
-        cnt = (np.abs(p @ n[i:i + 64].T + d[i:i + 64]) <= distance).sum(0)
-        j = int(cnt.argmax())
-        if cnt[j] > best[0]:
-            best = (int(cnt[j]), np.r_[n[i + j], d[i + j]])
-    return best
+def centroid_diff(fj_xyz, o3d_xyz, pts, leaf):
+    """Largest |floorjax centroid - Open3D centroid| (m) over voxels matched by their grid index (a centroid lies in
+    its voxel), and the number of voxels present on one side only."""
+    vmin = pts.min(0) - leaf * 0.5
+
+    def keyed(c):
+        k = np.floor((c.astype(np.float64) - vmin) / leaf).astype(np.int64)
+        return {tuple(r): c[i] for i, r in enumerate(k)}
+
+    a, b = keyed(fj_xyz), keyed(o3d_xyz)
+    common = a.keys() & b.keys()
+    diff = max((float(np.abs(a[k].astype(np.float64) - b[k]).max()) for k in common), default=0.0)
+    return diff, len(a.keys() ^ b.keys())
 
 
 def main(argv=None) -> int:
@@ -59,58 +67,63 @@ def main(argv=None) -> int:
     ap.add_argument("--distance", type=float, default=0.02)
     ap.add_argument("--leaf", type=float, default=0.03)
     ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--repeat-full", type=int, default=3, help="timed calls of the full-cloud RANSAC (both sides)")
     ap.add_argument("--data", default=str(DATA))
     args = ap.parse_args(argv)
-    try:
-        import open3d as o3d
-
-        peer = f"open3d {o3d.__version__}"
-    except Exception:  # noqa: BLE001 - missing package or missing libusb
-        o3d = None
-        peer = "numpy"
+    o3d, peer = import_open3d()
+    if o3d is None:
+        print(peer, file=sys.stderr)
     vox = jax.jit(V.voxel_down_sample)
     fit = jax.jit(R.fit_plane)
     vcfg = V.VoxelConfig(args.leaf)
     rcfg = R.RansacConfig(distance=args.distance, num_hypotheses=args.iterations)
     rows = []
     for name in ("five_people", "office1"):
-        cloud = load_pcd_cloud(Path(args.data) / f"{name}.pcd")
+        path = Path(args.data) / f"{name}.pcd"
+        cloud = load_pcd_cloud(path)
         pts = cloud.to_numpy().astype(np.float64)
+        cols = np.asarray(cloud.rgb)[np.asarray(cloud.valid)].astype(np.float64)
+        compact = load_pcd_cloud(path, capacity=len(pts))  # the valid points only, the rows Open3D gets
         grid = vox(cloud, vcfg)
         nv = int(grid.num_voxels)
+        fj_cen = np.asarray(grid.cloud.xyz)[:nv]
         small = V.shrink(grid.cloud, V.round_capacity(nv))
-        t_fj = timeit(vox, cloud, vcfg, repeat=args.repeat)
+        pc = down = None
         if o3d is not None:
             pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+            pc.colors = o3d.utility.Vector3dVector(cols)
             down = pc.voxel_down_sample(args.leaf)
-            t_peer = timeit(lambda: pc.voxel_down_sample(args.leaf), repeat=args.repeat)
-            n_peer = len(down.points)
-        else:
-            t_peer = timeit(lambda: numpy_voxel(pts, args.leaf), repeat=args.repeat)
-            n_peer = len(numpy_voxel(pts, args.leaf))
-            down = None
-        rows.append(Row(f"voxel {name} {args.leaf * 100:g} cm", t_fj, peer, t_peer,
-                        {"points": len(pts), "voxels_floorjax": nv, "voxels_peer": n_peer}))
-        key = jax.random.key(0)
-        for label, c_fj, p_np, o3d_cloud in (
-            ("voxelized", small, np.asarray(small.xyz)[np.asarray(small.valid)].astype(np.float64), down),
-            ("full", cloud, pts, None if o3d is None else pc),
-        ):
-            t_fj = timeit(fit, key, c_fj, rcfg, repeat=args.repeat if label == "voxelized" else 3)
-            res = fit(key, c_fj, rcfg)
+        for label, c_in in (("organized", cloud), ("valid points", compact)):
+            start_row()
+            t_fj = timeit(vox, c_in, vcfg, repeat=args.repeat)
+            g = vox(c_in, vcfg)
+            extra = {"points": len(pts), "rows_floorjax": c_in.capacity, "voxels_floorjax": int(g.num_voxels)}
+            t_peer = None
             if o3d is not None:
-                rep = args.repeat if label == "voxelized" else 1
-                t_peer = timeit(lambda: o3d_cloud.segment_plane(args.distance, 3, args.iterations, probability=1.0),
-                                repeat=rep, warmup=0 if label == "full" else 1)
-                model, inl = o3d_cloud.segment_plane(args.distance, 3, args.iterations, probability=1.0)
-                peer_inliers = len(inl)
-            else:
-                t_peer = timeit(lambda: numpy_ransac(p_np, args.distance, args.iterations), repeat=1, warmup=0)
-                peer_inliers = numpy_ransac(p_np, args.distance, args.iterations)[0]
-            rows.append(Row(f"ransac {name} {label} ({len(p_np)} pts, {args.iterations} hyp)", t_fj, peer, t_peer,
-                            {"inliers_floorjax": int(res.num_inliers), "inliers_peer": int(peer_inliers),
-                             "capacity_floorjax": c_fj.capacity}))
-    report(rows, as_json=args.json, extra={"distance_m": args.distance, "iterations": args.iterations})
+                t_peer = timeit(lambda pc=pc: pc.voxel_down_sample(args.leaf), repeat=args.repeat)
+                diff, unmatched = centroid_diff(fj_cen, np.asarray(down.points), pts, args.leaf)
+                extra.update(voxels_peer=len(down.points), voxels_one_side_only=unmatched,
+                             max_centroid_diff_m=diff)
+            rows.append(Row(f"voxel {name} {args.leaf * 100:g} cm ({label})", t_fj, peer, t_peer, extra))
+        key = jax.random.key(0)
+        for label, c_fj, o3d_cloud, n_pts, rep in (
+            ("voxelized", small, down, nv, args.repeat),
+            ("full", cloud, pc, len(pts), args.repeat_full),
+        ):
+            start_row()
+            t_fj = timeit(fit, key, c_fj, rcfg, repeat=rep)
+            res = fit(key, c_fj, rcfg)
+            extra = {"inliers_floorjax": int(res.num_inliers), "capacity_floorjax": c_fj.capacity}
+            t_peer = None
+            if o3d is not None:
+                t_peer = timeit(lambda c=o3d_cloud: c.segment_plane(args.distance, 3, args.iterations,
+                                                                    probability=1.0), repeat=rep)
+                _, inl = o3d_cloud.segment_plane(args.distance, 3, args.iterations, probability=1.0)
+                extra.update(inliers_peer=len(inl), points_peer=len(o3d_cloud.points))
+            rows.append(Row(f"ransac {name} {label} ({n_pts} pts, {args.iterations} hyp)", t_fj, peer, t_peer,
+                            extra))
+    report(rows, as_json=args.json, extra={"distance_m": args.distance, "iterations": args.iterations,
+                                           "leaf_m": args.leaf, "peer": peer})
     return 0
 
 

@@ -147,3 +147,43 @@ def test_boundary_validation():
     with pytest.raises(ValueError, match="cloud"):
         V.voxel_down_sample_checked(np.zeros((5, 3)), V.VoxelConfig(0.1))
     assert V.round_capacity(1) == 4096 and V.round_capacity(4097) == 8192
+
+
+def _open3d():
+    try:
+        import open3d as o3d
+    except Exception as e:  # noqa: BLE001 - not installed (the bench extra) or libusb missing
+        pytest.skip(f"open3d unavailable: {e}")
+    return o3d
+
+
+@pytest.mark.parametrize("name", ["five_people", "office1"])
+def test_counts_and_centroids_match_open3d(real_clouds, name):
+    """The Open3D convention against Open3D itself (a real peer, skipped without the bench extra): the same voxels
+    (``voxel_down_sample_and_trace`` gives each voxel's points, so its count), centroids and colours."""
+    o3d = _open3d()
+    cloud = real_clouds[name]
+    grid = voxel_jit(cloud, V.VoxelConfig(0.03))
+    valid = np.asarray(cloud.valid)
+    pts = np.asarray(cloud.xyz)[valid].astype(np.float64)
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+    pc.colors = o3d.utility.Vector3dVector(np.asarray(cloud.rgb)[valid].astype(np.float64))
+    # the traced variant takes the grid's corner itself: Open3D's voxel_down_sample uses min_bound - leaf / 2
+    down, _, members = pc.voxel_down_sample_and_trace(0.03, pc.get_min_bound() - 0.015, pc.get_max_bound() + 0.015)
+    assert len(down.points) == len(pc.voxel_down_sample(0.03).points)
+    nv = int(grid.num_voxels)
+    assert nv == len(down.points)
+    vmin = pts.min(0) - 0.015
+
+    def keyed(c):
+        return np.floor((np.asarray(c, np.float64) - vmin) / 0.03).astype(np.int64)
+
+    def order(k):
+        return np.lexsort(k.T[::-1])
+
+    k_fj, k_o3 = keyed(np.asarray(grid.cloud.xyz)[:nv]), keyed(down.points)
+    a, b = order(k_fj), order(k_o3)
+    np.testing.assert_array_equal(k_fj[a], k_o3[b])
+    np.testing.assert_array_equal(np.asarray(grid.counts)[:nv][a], np.array([len(m) for m in members])[b])
+    np.testing.assert_allclose(np.asarray(grid.cloud.xyz)[:nv][a], np.asarray(down.points)[b], atol=1e-5, rtol=0)
+    np.testing.assert_allclose(np.asarray(grid.cloud.rgb)[:nv][a], np.asarray(down.colors)[b], atol=1e-5)
