@@ -7,7 +7,10 @@ OUT    ?= out/demo
 # the demo includes the real frames when the shared data folder sits beside the repository
 DATA   ?= $(wildcard ../shared/data)
 
-.PHONY: demo test bench install clean
+.PHONY: demo test bench figures install clean
+
+# the accuracy experiments behind the README's figures (each writes results/<name>.json)
+FIGURES := pcam_accuracy colour_spaces planes_accuracy localize_carmen calibrate_real calibrate_synth
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -28,6 +31,9 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(PY) -m pip install --quiet -e ".[test,bench]" || echo "open3d unavailable: Open3D peers will be skipped"
 	@for b in experiments/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
+
+figures: $(STAMP)
+	@for e in $(FIGURES); do echo "== experiments/$$e.py"; $(PY) experiments/$$e.py || exit 1; done
 
 clean:
 	rm -rf $(VENV) out results *.egg-info
