@@ -148,6 +148,15 @@ def test_localize_cli_json_and_trajectory(shared_data, tmp_path, capsys):
     assert out["updates"] == 6 and out["particles"] == 300 and isinstance(out["converged"], bool)
     assert out["max_error_m"] >= out["ate_rmse_m"] >= 0
     assert len(read_tum_trajectory(traj)) == 6
+    # the figures, recomputed from the written trajectory and the raw log (even-odd split: step k is scan 2k + 1)
+    from floorjax.io import read_carmen
+
+    truth = read_carmen(log).poses[2 * np.arange(10, 16) + 1]
+    est = np.asarray(read_tum_trajectory(traj).xyt(), np.float64)
+    err = np.hypot(*(est[:, :2] - truth[:, :2]).T)
+    assert abs(np.sqrt(np.mean(err**2)) - out["ate_rmse_m"]) < 1e-4, (err, out)
+    assert abs(err[-1] - out["final_error_m"]) < 1e-4 and abs(err.max() - out["max_error_m"]) < 1e-4
+    assert out["within_0_5m"] == float(np.mean(err < 0.5)) and out["lost"] == bool(err[-1] > 1.0)
     # bad input: one clear line and exit status 2
     assert main(["localize", log, "--odometry", "simulated", "--start", "100000"]) == 2
     assert main(["localize", log, "--odometry", "simulated", "--updates", "0"]) == 2

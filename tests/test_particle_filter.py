@@ -268,3 +268,25 @@ def test_bad_input(room):
     with pytest.raises(ValueError, match="xy"):
         EdgePoints.create(jnp.zeros((5, 3)))
     pf.validate(pf.PFConfig.paper())
+
+
+@pytest.mark.parametrize("weight, want", [
+    # d = (0.01, 0.2, 0.5) m, the last point invalid: n = 2 valid points, eq.-2 cost C = 0.21 m
+    # robust: clip = sigma (ln(1 - eps) - ln eps) = 0.05 (ln 0.9 - ln 0.1) = 0.109861 m;
+    #         ll = -gain / (n sigma) * (0.01 + min(0.2, clip)) = -8 / 0.1 * 0.119861 = -9.58889
+    ("robust", -9.58889),
+    # likelihood: ll = -C / (n sigma) = -0.21 / 0.1
+    ("likelihood", -2.1),
+    # inverse (the paper's 1 / C weight): ll = -ln(C + eps) = -ln(0.211)
+    ("inverse", 1.555897),
+])
+def test_weights_match_their_formulas_on_a_hand_computed_case(weight, want):
+    cfg = pf.PFConfig(weight=weight, sigma=0.05, outlier_prob=0.1, gain=8.0, inverse_eps=1e-3)
+    d = jnp.array([[0.01, 0.2, 0.5]], jnp.float32)
+    valid = jnp.array([True, True, False])
+    ll, cost = pf._loglik_from_distances(d, valid, cfg)
+    assert abs(float(cost[0]) - 0.21) < 1e-6
+    assert abs(float(ll[0]) - want) < 1e-4, (weight, float(ll[0]), want)
+    # a point farther than the clip costs the robust weight no more than the clip: outliers are bounded
+    far = pf._loglik_from_distances(jnp.array([[0.01, 5.0, 0.5]], jnp.float32), valid, cfg)[0]
+    assert (abs(float(far[0]) - want) < 1e-4) == (weight == "robust")

@@ -53,8 +53,7 @@ def test_cell_edges_cover_every_pixel_once():
 def real_bgr(shared_data):
     path = shared_data / "pcl" / "frame_20121214T142255.814212_rgb.tiff"
     img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if img is None:
-        pytest.skip(f"cannot read {path}")
+    assert img is not None, f"OpenCV cannot read {path}: the shared data is there but unreadable"
     return img
 
 

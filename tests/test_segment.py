@@ -53,7 +53,8 @@ def test_metrics_match_sklearn(rng):
     sb = metrics.scores_by_threshold(jnp.asarray(d), jnp.asarray(ths), jnp.asarray(t), jnp.asarray(m))
     for i, th in enumerate(ths):
         one = metrics.scores(jnp.asarray(d < th), jnp.asarray(t), jnp.asarray(m))
-        assert_close(sb.f[i], one.f, rtol=1e-6) and assert_close(sb.precision[i], one.precision, rtol=1e-6)
+        assert_close(sb.f[i], one.f, rtol=1e-6)  # assert_close returns None: one call per check
+        assert_close(sb.precision[i], one.precision, rtol=1e-6)
 
 
 def test_metrics_empty_cases_are_zero_not_nan():

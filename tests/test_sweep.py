@@ -435,8 +435,9 @@ def test_table_format_is_deterministic():
     from floorjax.sweep.table import format_metric
 
     assert format_metric(np.float32(1 / 3)) == "0.333333343"
-    assert float(format_metric(np.float32(1 / 3))) == float(np.float32(1 / 3)) or \
-        np.float32(float(format_metric(np.float32(1 / 3)))) == np.float32(1 / 3)
+    # '%.9g' round-trips every float32 exactly (9 significant digits suffice); no fallback condition
+    vals = np.random.default_rng(0).standard_normal(2000).astype(np.float32) * np.float32(1e3)
+    assert all(np.float32(float(format_metric(v))) == v for v in vals)
     assert format_metric(np.float32("nan")) == "nan" and format_metric(np.int32(7)) == "7"
 
 
@@ -763,7 +764,8 @@ def test_tour_notebook_executes(tmp_path, monkeypatch):
         assert (tmp_path / name).stat().st_size > 0, name
     table = sweep.Table.read_csv(tmp_path / "pcam_sweep.csv")
     acc = [v for v in table.where(metric="cell_accuracy").column("value") if np.isfinite(v)]
-    assert acc and max(acc) > 0.5
+    # chance is ~0.5 and an all-floor answer scores the floor-cell fraction: a working sweep's best is far above
+    assert acc and max(acc) > 0.85
 
 
 def test_cli_pcam_sweep_resume_and_bad_input(tmp_path, capsys):
