@@ -354,6 +354,15 @@ def test_commands_give_the_same_json_from_a_bag(full_bags, shared_data, capsys):
     assert got == want
     tail = _json(capsys, ["pcam", str(full_bags["ros1"]), "--frames", "1:", "--chunk", "2", "--json"])["frames"]
     assert [(r["frame"], r["path"]) for r in tail] == [(1, str(full_bags["ros1"])), (2, str(full_bags["ros1"]))]
+    # sweep: the bag's frame 0 gives the tiff's rows (frame ids aside)
+    tables = []
+    for src, extra in ((tiffs[0], []), (str(full_bags["ros1"]), ["--frame", "0"])):
+        out = full_bags["ros1"].parent / f"sweep_{len(tables)}.csv"
+        _json(capsys, ["sweep", "--stage", "pcam", src, *extra, "--grid", "threshold=30,40", "--out", str(out),
+                       "--json", "--no-progress"])
+        rows = [ln.split(",") for ln in out.read_text().splitlines()]
+        tables.append([r[:1] + r[2:] for r in rows])  # drop the frame column
+    assert tables[0] == tables[1] and len(tables[0]) > 2
     # calibrate: the bag's frame 1 gives the mount the tiff gives
     want = _json(capsys, ["calibrate", tiffs[1], "--json"])
     got = _json(capsys, ["calibrate", str(full_bags["ros1"]), "--frames", "1", "--json"])

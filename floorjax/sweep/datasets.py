@@ -19,7 +19,7 @@ import numpy as np
 
 from floorjax.colour import segment as S
 from floorjax.depth import planes as P
-from floorjax.io import load_rgbd
+from floorjax.io import is_bag, load_rgbd
 from floorjax.sweep.engine import Dataset
 from floorjax.sweep.stages import colour_frame, pcam_frame
 
@@ -30,11 +30,12 @@ _sweep_inputs = jax.jit(S.sweep_inputs)
 
 
 def expand_images(inputs) -> list[Path]:
-    """Files as given; a folder becomes its images (sorted; ``*_depth*`` files left out)."""
+    """Files as given; a folder becomes its images (sorted; ``*_depth*`` files left out); a ROS bag (a ROS 2 bag
+    is a folder too) stays one input (its frame ``frame`` is used)."""
     out = []
     for s in inputs:
         p = Path(s)
-        if p.is_dir():
+        if p.is_dir() and not is_bag(p):
             imgs = sorted(q for q in p.iterdir() if q.suffix.lower() in IMAGE_EXT and "_depth" not in q.stem)
             if not imgs:
                 raise ValueError(f"{p}: no images ({', '.join(IMAGE_EXT)}) in this folder")
@@ -70,7 +71,8 @@ def pcam_dataset(inputs, *, key, frame: int = 0) -> Dataset:
         p = paths[i]
         if not p.exists():
             raise FileNotFoundError(f"{p}: no such file")
-        is_rgbd = p.suffix.lower() == ".pcd" or p.name.endswith("_rgb.tiff") or p.name.endswith("_rgb.tif")
+        is_rgbd = (p.suffix.lower() == ".pcd" or p.name.endswith("_rgb.tiff") or p.name.endswith("_rgb.tif")
+                   or is_bag(p))
         if is_rgbd:
             fr, _ = load_rgbd(p, frame=frame)
             _, truth = depth_truth(fr, jax.random.fold_in(key, i))
