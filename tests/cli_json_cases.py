@@ -59,5 +59,7 @@ if __name__ == "__main__":  # write the pins: python tests/cli_json_cases.py OUT
             with contextlib.redirect_stdout(buf):
                 rc = main(fill(case["argv"], data, tmp))
             assert rc == 0, (name, rc)
-            (out / f"{name}.json").write_text(json.dumps(json.loads(buf.getvalue()), indent=1, sort_keys=True) + "\n")
+            text = json.dumps(json.loads(buf.getvalue()), indent=1, sort_keys=True) + "\n"
+            text = text.replace(str(data), "{data}").replace(str(tmp), "{tmp}")  # portable pins (test_cli_json)
+            (out / f"{name}.json").write_text(text)
             print(name, "ok", file=sys.stderr)

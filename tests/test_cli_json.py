@@ -49,6 +49,18 @@ def scratch(tmp_path_factory):
     return tmp_path_factory.mktemp("cli_json")
 
 
+def _portable(obj, data, tmp):
+    """Paths under the shared data folder and the scratch folder written as ``{data}`` / ``{tmp}``, so a pin
+    does not depend on where the repository and ../shared sit."""
+    if isinstance(obj, dict):
+        return {k: _portable(v, data, tmp) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_portable(v, data, tmp) for v in obj]
+    if isinstance(obj, str):
+        return obj.replace(str(data), "{data}").replace(str(tmp), "{tmp}")
+    return obj
+
+
 def _run(argv, capsys) -> dict:
     capsys.readouterr()
     rc = main(argv)
@@ -63,7 +75,7 @@ def test_json_matches_pin(name, shared_data, scratch, capsys):
     if "after" in case and not (scratch / f".{case['after']}.done").exists():
         _run(fill(CASES[case["after"]]["argv"], shared_data, scratch), capsys)
         (scratch / f".{case['after']}.done").touch()
-    got = _run(fill(case["argv"], shared_data, scratch), capsys)
+    got = _portable(_run(fill(case["argv"], shared_data, scratch), capsys), shared_data, scratch)
     if name in [c.get("after") for c in CASES.values()]:
         (scratch / f".{name}.done").touch()
     want = json.loads((PINS / f"{name}.json").read_text())
