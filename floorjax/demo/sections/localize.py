@@ -98,7 +98,7 @@ def section_localize(rep: Report, ctx: Context) -> None:
 
         t0 = time.perf_counter()
         log = read_carmen(ctx.data_dir / "carmen" / "intel-corrected.log.gz")
-        seq = carmen.prepare(log)
+        seq = carmen.prepare(log, odometry="log", split="none")  # explicit: real odometry, in-sample map
         t_prep = time.perf_counter() - t0
         T = int(min(log.num_scans, 150 if ctx.quick else 400))
         ccfg = pf.PFConfig.for_weight("robust")
@@ -118,7 +118,9 @@ def section_localize(rep: Report, ctx: Context) -> None:
         bconv = float(np.mean(carmen.converged(be.position, be.heading, np.asarray(binf.spread))))
         rep.text(f"Real laser data, CARMEN `intel` log ({log.num_scans} scans; map built from the scans at their "
                  f"corrected poses, 0.05 m, {t_prep:.1f} s; edge points = laser end points within the camera's field "
-                 f"of view and floor range; noisy odometry from the corrected poses): tracking over the first {T} "
+                 f"of view and floor range; the log's real wheel odometry, re-anchored increments; the map comes from "
+                 f"the same scans here, no even-odd split: `experiments/localize_carmen.py` runs the held-out "
+                 f"protocol): tracking over the first {T} "
                  f"scans with {n_part} particles, and {len(starts)} box starts (4 x 4 m, +-10 degrees, {upd} updates).")
         rep.table(["run", "ATE RMSE (m)", "max error (m)", "within 0.5 m", "converged fraction", "s (jit)", "scans/s"], [
             ["tracking", float(cerr.ate_rmse if hasattr(cerr, "ate_rmse") else np.sqrt(np.mean(cerr.position ** 2))),
