@@ -164,3 +164,16 @@ def test_localize_cli_json_and_trajectory(shared_data, tmp_path, capsys):
     bad.write_text("not a carmen log\n")
     assert main(["localize", str(bad)]) == 2
     assert "bad.log" in capsys.readouterr().err
+
+
+def test_filter_config_per_odometry():
+    from floorjax.localize import particle_filter as pf
+
+    real = carmen.filter_config("robust", "log")
+    np.testing.assert_allclose(np.asarray(real.alphas), carmen.LOG_ODOM_ALPHAS, rtol=1e-6)
+    assert real.motion_noise == "amcl" and real.weight == "robust"
+    sim = carmen.filter_config("inverse", "simulated")
+    assert sim.weight == "inverse" and sim.motion_noise == pf.PFConfig.for_weight("inverse").motion_noise
+    np.testing.assert_allclose(np.asarray(sim.alphas), np.asarray(pf.PFConfig.for_weight("inverse").alphas))
+    with pytest.raises(ValueError, match="odometry"):
+        carmen.filter_config("robust", "wheels")

@@ -204,23 +204,21 @@ LOCALIZE_GRID = {"num_particles": [200, 500], "pf.weight": ["inverse", "robust"]
 
 def localize_setup(args) -> list:
     """``[(log name, stage, grid, dataset)]`` of a localization sweep over CARMEN logs (the INPUTs): per log its
-    map and distance field (:func:`floorjax.sweep.datasets.carmen_dataset`; odometry from ``fold_in(key(seed),
-    i)``), the filter started around scan 0's true pose (``floorjax.localize.carmen.TRACK_INIT_STD``), ``--grid``
-    or else particles x weight x motion noise (:data:`LOCALIZE_GRID`)."""
-    import jax
-
+    map and distance field (:func:`floorjax.sweep.datasets.carmen_dataset`: the log's real wheel odometry, even-odd
+    split), the filter configured for real odometry (:func:`floorjax.localize.carmen.filter_config`) and started
+    around step 0's true pose (``floorjax.localize.carmen.TRACK_INIT_STD``), ``--grid`` or else particles x weight x
+    motion noise (:data:`LOCALIZE_GRID`)."""
     from floorjax.localize import carmen
     from floorjax.sweep.datasets import carmen_dataset, carmen_name
     from floorjax.sweep.stages import localize_config, localize_stage
 
-    root = jax.random.key(args.seed)
     names = [carmen_name(p) for p in args.inputs]
     if len(set(names)) != len(names):
         raise ValueError(f"INPUT: expected CARMEN logs with distinct names, got {names}")
     out = []
     for i, path in enumerate(args.inputs):
-        dataset, seq = carmen_dataset(path, odom_key=jax.random.fold_in(root, i), steps=args.localize_steps)
-        base = localize_config(seq.field, num_particles=args.particles or 500,
+        dataset, seq = carmen_dataset(path, steps=args.localize_steps)
+        base = localize_config(seq.field, pf=carmen.filter_config("robust", "log"), num_particles=args.particles or 500,
                                start=np.asarray(seq.truth[0]), start_std=carmen.TRACK_INIT_STD, seed=args.seed)
         stage = localize_stage(base)
         grid = parse_grid_args(args.grid, stage.config, stage.choices) if args.grid else dict(LOCALIZE_GRID)

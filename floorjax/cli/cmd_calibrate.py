@@ -270,7 +270,6 @@ def _run_frames(args) -> int:
     import sys
 
     import jax
-    import numpy as np
 
     from floorjax.calibrate import rgbd as CR
     from floorjax.cli._common import emit_json

@@ -68,28 +68,6 @@ def add_arguments(parser) -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
 
 
-def config_for(weight: str, odometry: str = "simulated"):
-    """The filter configuration for each ``--weight`` (:meth:`PFConfig.for_weight`); with ``odometry="log"`` the
-    motion-model alphas are those fitted on real odometry (:data:`floorjax.localize.carmen.LOG_ODOM_ALPHAS`)."""
-    from floorjax.localize import carmen
-    from floorjax.localize import particle_filter as pf
-
-    cfg = pf.PFConfig.for_weight(weight)
-    if odometry == "log":
-        import jax.numpy as jnp
-
-        cfg = eqx_replace(cfg, alphas=jnp.asarray(carmen.LOG_ODOM_ALPHAS, jnp.float32))
-        cfg = type(cfg)(**{**{f: getattr(cfg, f) for f in cfg.__dataclass_fields__}, "motion_noise": "amcl"})
-    return cfg
-
-
-def eqx_replace(cfg, **kw):
-    """A copy of an equinox module with some fields replaced."""
-    import equinox as eqx
-
-    return eqx.tree_at(lambda c: [getattr(c, k) for k in kw], cfg, list(kw.values()))
-
-
 def run(args) -> int:
     import jax
 
@@ -117,7 +95,7 @@ def run(args) -> int:
     if not 1 <= n <= T - args.start:
         raise ValueError(f"--updates: expected 1..{T - args.start} ({T} steps with split {split}, start {args.start}), "
                          f"got {n}")
-    cfg = pf.validate(config_for(args.weight, args.odometry))
+    cfg = pf.validate(carmen.filter_config(args.weight, args.odometry))
     rc = None if args.no_recovery else recovery.validate(recovery.RecoveryConfig())
 
     fn = jax.jit(lambda key, start, s, c, q: carmen.localize_window(key, start, s, c, num_particles=args.particles,
@@ -136,13 +114,15 @@ def _run_folder(args, path: Path) -> int:
     """The folder branch: the RGB-D pipeline of :mod:`floorjax.localize.sequence`, then the same report."""
     import jax
 
+    from floorjax.localize import carmen
     from floorjax.localize import particle_filter as pf
     from floorjax.localize.sequence import localize_folder
 
     if args.map:
         raise ValueError(f"--map: a sequence folder brings its own map (map.yaml); got --map {args.map} with {path}")
     r = localize_folder(path, key=jax.random.key(args.seed), particles=args.particles, init=args.init,
-                        start=args.start, updates=args.updates, pf_cfg=pf.validate(config_for(args.weight)),
+                        start=args.start, updates=args.updates,
+                        pf_cfg=pf.validate(carmen.filter_config(args.weight, "simulated")),  # the folder's own model
                         require_calibration=args.require_calibration)
     n = r.num_updates
     lines = [f"{path.name}: {n} frames from frame {args.start}, {args.particles} particles, init {args.init}, "

@@ -316,6 +316,22 @@ class CarmenSequence(NamedTuple):
         return self._replace(timestamps=None, scan_index=None, odometry=None, split=None)
 
 
+def filter_config(weight: str = "robust", odometry: str = "log"):
+    """The particle filter's configuration for each weight (:meth:`PFConfig.for_weight`) and odometry: with
+    ``odometry="log"`` the motion model's alphas are those fitted on real wheel odometry (:data:`LOG_ODOM_ALPHAS`)
+    with AMCL's noise angles (``motion_noise="amcl"``); ``"simulated"`` keeps the simulation's own model."""
+    import dataclasses
+
+    from floorjax.localize import particle_filter as pf
+
+    if odometry not in ODOMETRY_MODES:
+        raise ValueError(f"odometry: expected one of {ODOMETRY_MODES}, got {odometry!r}")
+    cfg = pf.PFConfig.for_weight(weight)
+    if odometry == "log":
+        cfg = dataclasses.replace(cfg, alphas=jnp.asarray(LOG_ODOM_ALPHAS, jnp.float32), motion_noise="amcl")
+    return cfg
+
+
 def prepare(log, *, odom_key=None, omap: OccupancyMap | None = None, resolution: float = 0.05,
             odom_alphas=ODOM_ALPHAS, odometry: str | None = None, split: str = "none") -> CarmenSequence:
     """Map (built from the log's map scans unless given), distance field, edge observations and odometry.

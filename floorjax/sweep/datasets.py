@@ -106,21 +106,24 @@ def carmen_name(path) -> str:
     return name
 
 
-def carmen_dataset(path, *, odom_key, steps: int | None = None, resolution: float = 0.05):
-    """``(Dataset, CarmenSequence)``: the scans ``0 .. steps - 1`` of a CARMEN log as localization sweep frames
+def carmen_dataset(path, *, odometry: str = "log", split: str = "even-odd", odom_key=None, steps: int | None = None,
+                   resolution: float = 0.05):
+    """``(Dataset, CarmenSequence)``: the first ``steps`` localization steps of a CARMEN log as sweep frames
     (:func:`floorjax.sweep.stages.localize_frame`: odometry, ground-edge points, corrected pose as truth), from
-    :func:`floorjax.localize.carmen.prepare` (its map, distance field, edges and odometry from ``odom_key``).
-    Frame ids are ``<log>:<scan>``; frame 0 applies no motion (the filter starts at scan 0)."""
+    :func:`floorjax.localize.carmen.prepare`: by default the log's real wheel odometry with the even-odd split (map
+    from the even scans, localization on the odd ones); ``odometry="simulated"`` (with ``odom_key``) is the
+    simulation. Frame ids are ``<log>:<step>`` in the localization sequence; frame 0 applies no motion (the filter
+    starts at step 0)."""
     from floorjax.io import read_carmen
     from floorjax.localize import carmen
     from floorjax.sweep.stages import localize_frame
 
     log = read_carmen(path)
-    seq = carmen.prepare(log, odom_key=odom_key, resolution=resolution)
+    seq = carmen.prepare(log, odometry=odometry, split=split, odom_key=odom_key, resolution=resolution)
     n = int(np.shape(seq.truth)[0])
     T = n if steps is None else int(steps)
     if not 1 <= T <= n:
-        raise ValueError(f"steps: expected 1..{n} (scans in {Path(path).name}), got {steps}")
+        raise ValueError(f"steps: expected 1..{n} (localization steps in {Path(path).name}, split {split}), got {steps}")
     odom = np.array(seq.odom, np.float32)
     odom[0] = 0.0
     xy, valid, truth = (np.asarray(a) for a in (seq.edges.xy, seq.edges.valid, seq.truth))

@@ -101,7 +101,7 @@ def section_localize(rep: Report, ctx: Context) -> None:
         seq = carmen.prepare(log, odometry="log", split="none")  # explicit: real odometry, in-sample map
         t_prep = time.perf_counter() - t0
         T = int(min(log.num_scans, 150 if ctx.quick else 400))
-        ccfg = pf.PFConfig.for_weight("robust")
+        ccfg = carmen.filter_config("robust", "log")  # the motion model fitted on real odometry
         tr = jit_once("carmen_track", lambda k, q, c: carmen.localize_window(k, 0, q, c, num_particles=n_part,
                                                                          num_updates=T, init="track")[1])
         t_track, info = timed(lambda q: tr(jax.random.key(ctx.seed), q, ccfg), seq.device(), repeat=1)
