@@ -1,4 +1,18 @@
-"""Plane-cost calibration on the five real RGB-D frames of ../shared/data (issue 7's real-data accuracy check).
+"""Calibrating a real camera (height, pitch, roll) on the real RGB-D frames of ../shared/data (issues 18, 16).
+
+The default run (issue 18; ``--rgbd`` kept as an alias) is the accuracy figure:
+``floorjax.calibrate.rgbd`` (floor found without labels, pooled noise-weighted Cauchy solve with the floor noise
+estimated from the residuals, tile-clustered sandwich standard deviations) on all 13 real frames against the
+**frozen truth planes** of ``tests/data/truth`` (``_floor_truth.load_truth``: a numpy TLS fit of the truth's floor
+pixels, made once; floorjax's RANSAC takes no part). The Cauchy scale is the only setting chosen here, among
+:data:`GRID`, **leave-one-dataset-out** (chosen on the other five datasets; the held-out errors are the headline,
+``within_target``); the in-sample choice (the shipped ``FloorConfig`` default) and the old default (fixed 4 mm
+floor noise, one solve) are reported beside it. Calibration of the standard deviations: the fraction of
+(frame, parameter) errors within 2 std (``coverage_2std``; target about 0.95), for several tile sizes. Writes
+``results/calibrate_rgbd_real.json``; ``--smoke`` runs one frame and one setting and exits 1 when it misses.
+
+``--consistency`` runs the older table (the plane-cost solves against floorjax's own RANSAC floor): a
+consistency check, not an accuracy figure (issue 16):
 
 For each frame: the floor found by RANSAC (``floorjax.depth.planes.find_floor`` on every 4th pixel) is the reference
 (where RANSAC finds none, office1, the careful ground truth of ``experiments/_floor_truth.py`` is, flagged); the
@@ -14,13 +28,7 @@ Each result is compared with the reference and with the ground truth (angle, off
 Also: threshold tuning by gradient (soft F) vs the hard sweep for PCAM on the same frames (cell truth from the
 floor-truth masks).
 
-    .venv/bin/python experiments/calibrate_real.py [--data ../shared/data] [--json]
-
-``--rgbd`` (issue 18) instead runs ``floorjax.calibrate.rgbd.calibrate_frames`` (label-free floor, pooled noise-weighted
-Cauchy solve) on all twelve real frames (pcl tiff x3, five_people, office1, home 1-5, desk 1-2) against the
-independent reference of ``tests/_calibrate_floor_regions.py`` (hand boxes + numpy SVD), and the same solve on the
-boxes' pixels only; writes ``results/calibrate_rgbd_real.json``. Nothing is tuned on these frames (FloorConfig
-defaults were set before the comparison), so the figures are held-out in that sense.
+    .venv/bin/python experiments/calibrate_real.py [--data ../shared/data] [--smoke] [--consistency [--json]]
 """
 
 from __future__ import annotations
@@ -37,7 +45,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "experiments"))
-from _floor_truth import PCL_DATASETS, floor_truth, plane_error, real_frames  # noqa: E402
+from _floor_truth import ALL_DATASETS, PCL_DATASETS, floor_truth, plane_error, real_frames  # noqa: E402
 
 from floorjax import calibrate as C  # noqa: E402
 from floorjax.calibrate import soft  # noqa: E402
@@ -53,49 +61,164 @@ def cloud_of(depth, intr, stride):
     return xyz, valid
 
 
-def rgbd_table(data):
-    sys.path.insert(0, str(ROOT / "tests"))
-    import _calibrate_floor_regions as R
+#: the solve settings the table chooses among, leave-one-dataset-out (FloorConfig fields; everything else default)
+GRID = tuple({"cauchy_scale": c} for c in (1.5, 2.0, 2.5, 3.0))
+#: the old default (fixed 4 mm floor noise, one solve), for the "what each change did" rows
+BASELINE = {"auto_sigma": False, "refine_rounds": 0, "floor_sigma": 0.004, "cauchy_scale": 3.0}
+H_TOL, ANG_TOL = 0.01, 0.3
+TILES = (16, 32, 64, 128)
+
+
+def _norm_err(e):
+    """Error in units of the target (> 1 misses): max(|dh| / 1 cm, |dpitch| / 0.3, |droll| / 0.3)."""
+    e = np.asarray(e, np.float64)
+    return np.maximum(np.abs(e[..., 0]) / H_TOL, np.abs(e[..., 1:]).max(-1) / ANG_TOL)
+
+
+def _score(norm, datasets, use):
+    """Selection score of each setting on the frames ``use``: mean over datasets of the fraction within target,
+    ties broken by the mean over datasets of the mean normalised error (higher is better)."""
+    ds = sorted({datasets[i] for i in use})
+    within = np.mean([np.mean(norm[:, [i for i in use if datasets[i] == d]] < 1, 1) for d in ds], 0)
+    mean = np.mean([np.mean(norm[:, [i for i in use if datasets[i] == d]], 1) for d in ds], 0)
+    return within - 1e-3 * mean
+
+
+def rgbd_table(data, smoke=False):
+    """Issue 18: the label-free RGB-D calibration on every real frame against the frozen truth planes."""
+    from _floor_truth import load_truth, real_frames
     from _results import write
 
     from floorjax.calibrate import rgbd as CR
+    from floorjax.calibrate.params import floor_plane
+    from floorjax.core.camera import RGBDFrame
+    from floorjax.depth import noise
 
-    cfg, rows = CR.FloorConfig(), []
+    sys.path.insert(0, str(ROOT / "tests"))
+    from _calibrate_floor_regions import hpr
+
+    frames = real_frames(data, ("pcl_seq",) if smoke else ALL_DATASETS)[:1 if smoke else None]
+    base = CR.FloorConfig()
+    grid = ({"cauchy_scale": base.cauchy_scale},) if smoke else GRID
+    tiles = jnp.stack([jnp.asarray(CR.pixel_tiles(480, 640, base.stride, t)) for t in TILES])
+
+    @jax.jit
+    def stds_by_tile(cal, fp, scale):  # the sandwich std of the final solve for each tile size
+        pts = fp.points[0]
+        sig = noise.plane_tolerance(pts, floor_plane(cal.result.params).normal, 0.0, 1.0)
+        a = CR._WArgs(pts, cal.used[0], sig, cal.floor_sigma, scale)
+        return jax.vmap(lambda t: CR.sandwich_std(cal.result.params, a, t))(tiles)
+
+    names, datasets, refs, fps = [], [], [], []
+    for f in frames:
+        t = load_truth(f.dataset, f.name)
+        names.append(f"{f.dataset}/{f.name}")
+        datasets.append(f.dataset)
+        refs.append(np.array(hpr(t.plane[:3], t.plane[3])))
+        if f.depth.shape != (480, 640):
+            raise ValueError(f"{names[-1]}: expected a 480x640 frame, got {f.depth.shape}")
+        fr = RGBDFrame(jnp.asarray(f.rgb), jnp.asarray(f.depth), f.intr)
+        fps.append(CR._frame_points_jit(jax.random.split(jax.random.key(0), 1), fr.depth[None], fr.rgb[None],
+                                        f.intr, cfg=base))
     keys = ("height_m", "pitch_deg", "roll_deg")
-    for name in R.FRAMES:
-        fr, _ = R.load(name, data)
-        mask = R.region_mask(name, np.asarray(fr.depth).shape)
-        n, d, k, trim = R.svd_floor(np.asarray(fr.depth), fr.intrinsics, mask)
-        ref = np.array(R.hpr(n, d))
-        cal, fp = CR.calibrate_frames(jax.random.key(0), [fr], cfg)
-        sub = jnp.asarray(mask[::cfg.stride, ::cfg.stride].reshape(1, -1)) & fp.valid
-        reg = CR._solve_jit(fp._replace(valid=sub), cfg=cfg)
-        s = CR.summary(cal)
-        free = np.array([s[k] for k in keys])
-        regv = np.array([reg.result.params.to_dict()[k] for k in keys])
-        row = {"frame": name, "ref": dict(zip(keys, ref.round(4).tolist())), "ref_points": k, "ref_trimmed": trim,
-               "label_free_err": dict(zip(keys, (free - ref).round(4).tolist())),
-               "region_err": dict(zip(keys, (regv - ref).round(4).tolist())),
-               "std": [s["height_std_m"], s["pitch_std_deg"], s["roll_std_deg"]], "status": s["status"],
-               "floor_points": s["floor_points"]}
-        row["label_free_within"] = bool(abs(row["label_free_err"]["height_m"]) < 0.01
-                                        and max(abs((free - ref)[1:])) < 0.3)
-        rows.append(row)
-        print(f"{name:12s} ref h {ref[0]:.4f} p {ref[1]:7.3f} r {ref[2]:7.3f} | label-free dh {100 * (free - ref)[0]:6.2f} cm "
-              f"dp {(free - ref)[1]:6.3f} dr {(free - ref)[2]:6.3f} | region dh {100 * (regv - ref)[0]:6.2f} cm "
-              f"dp {(regv - ref)[1]:6.3f} dr {(regv - ref)[2]:6.3f} | trim {trim:.3f} {s['status']}")
-    write("calibrate_rgbd_real", {"frames": rows, "within_target": sum(r["label_free_within"] for r in rows),
-                                  "note": "reference = hand boxes + numpy SVD (tests/_calibrate_floor_regions.py)"})
+
+    def run(setting):
+        cfg = base._replace(**setting)
+        out = []
+        for fp, ref in zip(fps, refs):
+            cal = CR._solve_jit(fp, cfg=cfg)
+            s = CR.summary(cal)
+            st = np.asarray(stds_by_tile(cal, fp, jnp.float32(cfg.cauchy_scale)), np.float64)
+            st[:, 1:] = np.degrees(st[:, 1:])
+            out.append({"err": (np.array([s[k] for k in keys]) - ref), "std": np.array([s[k] for k in
+                        ("height_std_m", "pitch_std_deg", "roll_std_deg")]), "iid": np.array(
+                        [s["iid_std"][k] for k in keys]), "tiles": st, "status": s["status"],
+                        "floor_sigma_m": s["floor_sigma_m"], "points": s["floor_points"]})
+        return out
+
+    runs = [run(g) for g in grid]
+    base_run = None if smoke else run(BASELINE)
+    err = np.array([[r["err"] for r in rr] for rr in runs])  # (g, f, 3)
+    norm = _norm_err(err)
+    allf = list(range(len(frames)))
+    chosen_all = int(np.argmax(_score(norm, datasets, allf)))
+    held = {}
+    for d in sorted(set(datasets)):
+        train = [i for i in allf if datasets[i] != d] or allf  # smoke: one dataset, in-sample
+        g = int(np.argmax(_score(norm, datasets, train)))
+        for i in allf:
+            if datasets[i] == d:
+                held[i] = g
+
+    def frame_row(i, g, label):
+        r = runs[g][i] if g is not None else base_run[i]
+        e, s = r["err"], r["std"]
+        return {"frame": names[i], "dataset": datasets[i], "setting": grid[g] if g is not None else BASELINE,
+                "selection": label, "truth": dict(zip(keys, refs[i].round(5).tolist())),
+                "err": dict(zip(keys, e.round(5).tolist())), "std": dict(zip(keys, s.round(5).tolist())),
+                "iid_std": dict(zip(keys, r["iid"].round(6).tolist())),
+                "within_target": bool(_norm_err(e) < 1), "within_2std": (np.abs(e) < 2 * s).tolist(),
+                "floor_sigma_m": r["floor_sigma_m"], "floor_points": r["points"], "status": r["status"]}
+
+    held_rows = [frame_row(i, held[i], "held-out (leave-one-dataset-out)") for i in allf]
+    ins_rows = [frame_row(i, chosen_all, "in-sample (chosen on all frames: the shipped default)") for i in allf]
+    base_rows = [] if smoke else [frame_row(i, None, "old default (fixed 4 mm, one solve; not tuned here)") for i in allf]
+    inside = np.array([[np.abs(runs[held[i]][i]["err"]) < 2 * runs[held[i]][i]["tiles"][k] for i in allf]
+                       for k in range(len(TILES))])  # (tiles, f, 3)
+    cover = {str(t): float(inside[k].mean()) for k, t in enumerate(TILES)}
+    # the tile size, chosen leave-one-dataset-out too: the one whose coverage on the other datasets is nearest 95 %
+    tile_held, inside_held = {}, []
+    for d in sorted(set(datasets)):
+        train = [i for i in allf if datasets[i] != d] or allf
+        k = int(np.argmin([abs(inside[k][train].mean() - 0.95) for k in range(len(TILES))]))
+        tile_held[d] = TILES[k]
+        inside_held += [inside[k][i] for i in allf if datasets[i] == d]
+    cover_held = float(np.mean(inside_held))
+    tile_in_sample = TILES[int(np.argmin([abs(inside[k].mean() - 0.95) for k in range(len(TILES))]))]
+    cover_iid = float(np.mean([np.abs(runs[held[i]][i]["err"]) < 2 * runs[held[i]][i]["iid"] for i in allf]))
+    for rows, title in ((held_rows, "HELD-OUT"), (ins_rows, "IN-SAMPLE"), (base_rows, "OLD DEFAULT")):
+        print(f"-- {title}: {sum(r['within_target'] for r in rows)}/{len(rows)} within 1 cm / 0.3 deg")
+        for r in rows:
+            e, s = r["err"], r["std"]
+            print(f"  {r['frame'][:30]:30s} dh {100 * e['height_m']:6.2f} cm dp {e['pitch_deg']:6.3f} dr "
+                  f"{e['roll_deg']:6.3f} | std {100 * s['height_m']:5.2f} cm {s['pitch_deg']:.3f} {s['roll_deg']:.3f} "
+                  f"| {'ok' if r['within_target'] else 'MISS'} {r['setting']} {r['status']}")
+    print(f"2-std coverage (held-out settings): sandwich by tile {cover}, iid Jacobian {cover_iid:.3f}; tile chosen "
+          f"leave-one-dataset-out {tile_held}: {cover_held:.3f}; in-sample tile {tile_in_sample}")
+    within = sum(r["within_target"] for r in held_rows)
+    write("calibrate_rgbd_real", {
+        "frames": held_rows, "in_sample_frames": ins_rows, "old_default_frames": base_rows,
+        "within_target": within, "num_frames": len(held_rows),
+        "within_target_in_sample": sum(r["within_target"] for r in ins_rows),
+        "within_target_old_default": sum(r["within_target"] for r in base_rows),
+        "coverage_2std": cover[str(base.tile_px)], "coverage_2std_by_tile_px": cover, "coverage_2std_iid": cover_iid,
+        "coverage_2std_tile_held_out": cover_held, "tile_px_held_out": tile_held, "tile_px_in_sample": tile_in_sample,
+        "tile_px_default": base.tile_px,
+        "grid": list(grid), "chosen_in_sample": grid[chosen_all], "smoke": smoke,
+        "note": "truth = frozen planes of tests/data/truth (experiments/_floor_truth.py load_truth); settings chosen "
+                "leave-one-dataset-out; coverage = fraction of (frame, parameter) errors within 2 std"})
+    if smoke and within < len(held_rows):
+        print("smoke: the frame missed the target", file=sys.stderr)
+        return 1
+    return 0
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", default=str(ROOT.parent / "shared" / "data"))
-    ap.add_argument("--json", action="store_true")
-    ap.add_argument("--rgbd", action="store_true", help="issue 18: the RGB-D calibration table")
+    ap.add_argument("--json", action="store_true", help="--consistency: print the rows as JSON")
+    ap.add_argument("--smoke", action="store_true", help="smallest setting: one frame, one setting (a few seconds)")
+    ap.add_argument("--rgbd", action="store_true", help="the RGB-D calibration table against the truth (the default)")
+    ap.add_argument("--consistency", action="store_true",
+                    help="the older consistency check against floorjax's own RANSAC floor (not an independent truth)")
     args = ap.parse_args()
-    if args.rgbd:
-        return rgbd_table(args.data)
+    if not args.consistency:
+        return rgbd_table(args.data, smoke=args.smoke)
+    return consistency(args)
+
+
+def consistency(args):
+    """The plane-cost solves against floorjax's own RANSAC floor: a consistency check, not an accuracy figure."""
     frames = [f[1:] for f in real_frames(args.data, PCL_DATASETS)]
     find = jax.jit(lambda k, c: planes.find_floor(k, c, planes.SegmentConfig(), planes.ClassifyConfig()))
     solve = jax.jit(C.calibrate_plane_annealed)
@@ -186,4 +309,4 @@ def main():
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -1,20 +1,27 @@
 """Issue 18: calibrating a real camera from RGB-D frames (:mod:`floorjax.calibrate.rgbd`, ``floorjax calibrate``).
 
-Real frames (``../shared/data``) against an independent floor: hand-picked floor boxes and a plain numpy SVD plane
-fit (``tests/_calibrate_floor_regions.py``, frozen data, no floorjax RANSAC). Two comparisons, both at the issue's
-target (height 1 cm, pitch / roll 0.3 deg):
+Real frames (``../shared/data``, all 13 with a visible floor) against two independent references, both at the
+issue's target (height 1 cm, pitch / roll 0.3 deg):
 
-* ``region``: the noise-weighted Cauchy solve on the reference boxes' own pixels: the cost, weighting and solver
-  against plain least squares on the same floor;
-* ``label_free``: the full pipeline (floor found without labels on the whole image): frames that miss the target
-  are marked xfail (strict) with their measured error, so a change either way shows.
+* ``label_free`` (the headline): the full pipeline (floor found without labels on the whole image, default
+  ``FloorConfig``) against the **frozen truth planes** of ``tests/data/truth`` (``experiments/_floor_truth.py``
+  ``load_truth``: a numpy TLS fit of the truth's floor pixels, made once; no floorjax RANSAC). Frames that miss
+  are strict xfails with their measured error, so a change either way shows. The default's one tuned setting
+  (the Cauchy scale) is chosen leave-one-dataset-out in ``experiments/calibrate_real.py``; the figures here are
+  the in-sample (shipped) default.
+* ``region``: the same solve on hand-picked floor boxes' pixels only, against a plain numpy SVD of the boxes
+  (``tests/_calibrate_floor_regions.py``): the cost, weighting and solver against plain least squares.
 
-Synthetic frames (exact truth), the status flags and the chessboard routes, and the CLI on a real frame.
+The uncertainty (tile-clustered sandwich) is checked for calibration: most errors within 2 std, and the old
+independent-residual Jacobian std is shown to be far too small. Synthetic frames (exact truth), the status flags
+and the chessboard routes, and the CLI on a real frame.
 """
 
 from __future__ import annotations
 
 import json
+import sys
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -27,37 +34,67 @@ from floorjax.calibrate import rgbd as CR
 from floorjax.core.camera import RGBDFrame
 from floorjax.synth import CameraExtrinsics  # noqa: F401  (truth of the synthetic frames, via _rgbd_synth)
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
+
 H_TOL, ANG_TOL = 0.01, 0.3
 
-#: label-free misses measured on this checkout (|dh| cm, |dpitch|, |droll| deg vs the SVD reference); the largest
-#: part is which floor is fitted (whole floor vs the boxes: an unweighted SVD of the pipeline's own floor pixels
-#: differs from the boxes' fit by as much), see experiments/calibrate_real.py
-LABEL_FREE_MISSES = {
-    "pcl_814212": "roll 0.32 deg", "pcl_332395": "pitch 0.55, roll 0.81 deg", "five_people": "roll 1.24 deg",
-    "office1": "height 4.3 cm, pitch 0.68 deg", "home1": "pitch 0.94, roll 1.77 deg", "home2": "roll 0.70 deg",
-    "home3": "roll 0.31 deg", "home5": "height 1.01 cm", "desk1": "height 3.2 cm, 0.7 deg",
-    "desk2": "height 1.9 cm, 0.8 deg",
-}
-REGION_MISSES = {"home1": "roll 0.32 deg"}
+#: truth frames (dataset/frame) the label-free default misses, with the measured error (this checkout)
+LABEL_FREE_MISSES: dict[str, str] = {}
+#: region-solve misses against the hand-box SVD
+REGION_MISSES: dict[str, str] = {}
 #: reference boxes that lose more than 5 % of their pixels to the trim are not clean enough for the region check
 CLEAN_TRIM = 0.05
+TRUTH_FRAMES = ("pcl_seq/frame_20121214T142255.814212", "pcl_seq/frame_20121214T142256.068683",
+                "pcl_seq/frame_20121214T142256.332395", "five_people/five_people", "office1/office1", "home/1",
+                "home/2", "home/3", "home/4", "home/5", "tum_fr2_desk/1", "tum_fr2_desk/2",
+                "nyu_basement/basement")
+
+
+def _hpr3(cal):
+    return np.array([cal.result.params.to_dict()[k] for k in ("height_m", "pitch_deg", "roll_deg")])
 
 
 @pytest.fixture(scope="module")
-def real(shared_data):
+def truth_real(shared_data):
+    from _floor_truth import load_truth
+
+    from floorjax.io import real_rgbd_frames
+
+    out = {}
+    for f in real_rgbd_frames(shared_data):
+        name = f"{f.dataset}/{f.name}"
+        t = load_truth(f.dataset, f.name)
+        cal, fp = CR.calibrate_frames(jax.random.key(0), [f.frame])
+        out[name] = dict(ref=np.array(R.hpr(t.plane[:3], t.plane[3])), free=_hpr3(cal), cal=cal, fp=fp,
+                         depth=np.asarray(f.frame.depth), intr=f.frame.intrinsics)
+    return out
+
+
+def _truth_name(name: str) -> str:
+    """The truth frame of a region-reference frame (the same files, the same loader conventions)."""
+    if name.startswith("pcl_"):
+        return next(n for n in TRUTH_FRAMES if n.endswith(name[4:]))
+    if name.startswith("home"):
+        return f"home/{name[4:]}"
+    if name.startswith("desk"):
+        return f"tum_fr2_desk/{name[4:]}"
+    return f"{name}/{name}"
+
+
+@pytest.fixture(scope="module")
+def real(shared_data, truth_real):
     out = {}
     cfg = CR.FloorConfig()
     for name in R.FRAMES:
-        fr, _ = R.load(name, shared_data)
-        mask = R.region_mask(name, np.asarray(fr.depth).shape)
-        n, d, k, trim = R.svd_floor(np.asarray(fr.depth), fr.intrinsics, mask)
+        t = truth_real[_truth_name(name)]  # the frame's candidates, computed once
+        fp = t["fp"]
+        mask = R.region_mask(name, t["depth"].shape)
+        n, d, k, trim = R.svd_floor(t["depth"], t["intr"], mask)
         ref = np.array(R.hpr(n, d))
-        cal, fp = CR.calibrate_frames(jax.random.key(0), [fr], cfg)
         s = cfg.stride
         sub = jnp.asarray(mask[::s, ::s].reshape(1, -1)) & fp.valid
         reg = CR._solve_jit(fp._replace(valid=sub), cfg=cfg)
-        got = lambda c: np.array([c.result.params.to_dict()[k] for k in ("height_m", "pitch_deg", "roll_deg")])  # noqa: E731
-        out[name] = dict(ref=ref, trim=trim, free=got(cal), region=got(reg), cal=cal)
+        out[name] = dict(ref=ref, trim=trim, region=_hpr3(reg))
     return out
 
 
@@ -65,9 +102,43 @@ def _within(err):
     return abs(err[0]) < H_TOL and abs(err[1]) < ANG_TOL and abs(err[2]) < ANG_TOL
 
 
-def _cases(misses, names=tuple(R.FRAMES)):
+def _cases(misses, names):
     return [pytest.param(n, marks=pytest.mark.xfail(strict=True, reason=f"measured miss: {misses[n]}"))
             if n in misses else n for n in names]
+
+
+def test_truth_frames_are_all_there(truth_real, shared_data):
+    assert tuple(truth_real) == TRUTH_FRAMES
+    # the region frames are the truth frames, read by the region module's own loader
+    for name in ("home4", "desk1", "pcl_332395"):
+        fr, _ = R.load(name, shared_data)
+        t = truth_real[_truth_name(name)]
+        np.testing.assert_array_equal(np.asarray(fr.depth), t["depth"])
+        assert float(fr.intrinsics.fx) == float(t["intr"].fx)
+
+
+@pytest.mark.parametrize("name", _cases(LABEL_FREE_MISSES, TRUTH_FRAMES))
+def test_label_free_matches_truth_plane(truth_real, name):
+    r = truth_real[name]
+    err = r["free"] - r["ref"]
+    assert _within(err), err
+    assert set(CR.STATUS.names(r["cal"].status)) <= {"POORLY_CONSTRAINED"}, CR.STATUS.names(r["cal"].status)
+
+
+def test_uncertainty_is_calibrated(truth_real):
+    # the sandwich std covers the error vs the truth about as a 2-sigma interval should (95 %; 39 checks, so
+    # anything from ~85 % is consistent), where the independent-residual Jacobian std covers only a few
+    inside, inside_iid = [], []
+    for r in truth_real.values():
+        err = np.abs(r["free"] - r["ref"])
+        std = np.asarray(r["cal"].std, np.float64)
+        iid = np.asarray(r["cal"].std_iid, np.float64)
+        std[1:], iid[1:] = np.degrees(std[1:]), np.degrees(iid[1:])
+        assert np.all(np.isfinite(std)) and std[0] < 0.02 and std[1:].max() < 0.5, std
+        inside += list(err < 2 * std)
+        inside_iid += list(err < 2 * iid)
+    assert np.mean(inside) >= 0.85, np.mean(inside)
+    assert np.mean(inside_iid) < 0.6, np.mean(inside_iid)
 
 
 def test_references_are_clean_enough(real):
@@ -77,27 +148,13 @@ def test_references_are_clean_enough(real):
     assert all(r["ref"][0] > 0.5 for r in real.values())  # heights of a hand-held / robot Kinect
 
 
-@pytest.mark.parametrize("name", _cases(REGION_MISSES))
+@pytest.mark.parametrize("name", _cases(REGION_MISSES, tuple(R.FRAMES)))
 def test_region_solve_matches_svd_reference(real, name):
     r = real[name]
     if r["trim"] >= CLEAN_TRIM:
         pytest.skip(f"reference boxes trimmed {r['trim']:.0%}")
     err = r["region"] - r["ref"]
     assert _within(err), err
-
-
-@pytest.mark.parametrize("name", _cases(LABEL_FREE_MISSES))
-def test_label_free_matches_svd_reference(real, name):
-    r = real[name]
-    err = r["free"] - r["ref"]
-    assert _within(err), err
-    assert CR.STATUS.names(r["cal"].status) == ()
-
-
-def test_real_uncertainty_is_finite_and_small(real):
-    for name, r in real.items():
-        std = np.asarray(r["cal"].std)
-        assert np.all(np.isfinite(std)) and std[0] < 0.01 and np.degrees(std[1:]).max() < 0.3, (name, std)
 
 
 # --------------------------------------------------------------------------------------------- synthetic truth

@@ -6,7 +6,8 @@ Any RGB-D input (the ``planes`` / ``segment`` conventions, :func:`floorjax.io.lo
 (``meta.json``), or ``--rgb FILE --depth FILE --intrinsics fx,fy,cx,cy [--depth-scale S]``. Several inputs and
 frames are pooled into one robust solve (:func:`floorjax.calibrate.rgbd.calibrate_frames`: floor found per frame
 without labels by :func:`floorjax.depth.planes.detect_planes`, one noise-weighted Cauchy solve of the candidates
-of all frames, Jacobian uncertainty, per-frame agreement check). ``--board COLSxROWS --square M`` adds the
+of all frames with the floor noise estimated from the residuals, tile-clustered sandwich uncertainty, per-frame
+agreement check). ``--board COLSxROWS --square M`` adds the
 chessboard routes of :func:`floorjax.localize.floorcal.calibrate_floor` (corner depths' plane; PnP), reported
 beside the plane route.
 
@@ -32,11 +33,14 @@ HELP = ("Calibrate the camera mount (height, pitch, roll; with --cost map also y
 CONVENTIONS = (
     "Conventions: height_m is the camera centre above the floor (m); pitch_deg > 0 looks down (optical axis below "
     "the horizontal); roll_deg > 0 dips the image-right side towards the floor (clockwise seen from behind the "
-    "camera); camera frame x right, y down, z forward. *_std_m / *_std_deg: one-sigma statistical uncertainty from "
-    "the Jacobian at the solution (depth-sensor bias not included). status: flag names, [] = ok.")
+    "camera); camera frame x right, y down, z forward. *_std_m / *_std_deg: one-sigma uncertainty, a sandwich "
+    "covariance with the residuals of each 64-pixel image tile taken as correlated (iid_std: the same if every "
+    "point were independent, far too small on real depth; a depth-scale bias common to the whole image is in "
+    "neither). floor_sigma_m: the floor noise beside the Kinect model, estimated from the residuals. status: flag "
+    "names, [] = ok.")
 
-FRAME_KEYS = ("height_std_m", "pitch_std_deg", "roll_std_deg", "floor_points", "floor_median_range_m",
-              "floor_spread_m", "status")
+FRAME_KEYS = ("height_std_m", "pitch_std_deg", "roll_std_deg", "iid_std", "floor_sigma_m", "floor_points",
+              "floor_median_range_m", "floor_spread_m", "status")
 
 JSON_KEYS = ("height_m", "pitch_deg", "roll_deg", "yaw_deg", "x_m", "y_m", "cost", "iterations", "converged")
 
