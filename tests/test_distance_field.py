@@ -1,4 +1,5 @@
-"""Distance field: cv2 distance transform vs scipy EDT, bilinear lookup vs scipy map_coordinates, gradients."""
+"""Distance field: cv2 distance transform vs scipy EDT, bilinear lookup vs scipy map_coordinates, nearest lookup vs
+numpy cell indexing, gradients."""
 
 import jax
 import jax.numpy as jnp
@@ -13,6 +14,7 @@ from floorjax.localize.distance_field import (
     DistanceField,
     edge_cost,
     lookup,
+    lookup_nearest,
     point_distances,
 )
 
@@ -134,3 +136,40 @@ def test_jit_eager_and_vmap_loop(field_and_map, rng):
     ref = np.stack([c[:, None] * xy[:, 0] - s[:, None] * xy[:, 1] + poses[:, :1],
                     s[:, None] * xy[:, 0] + c[:, None] * xy[:, 1] + poses[:, 1:2]], -1)
     assert_close(Pose2(poses).apply_many(xy), ref, atol=1e-5)
+
+
+def test_nearest_lookup_reads_the_containing_cell(field_and_map, rng):
+    """``lookup_nearest`` == numpy ``distance[floor(v), floor(u)]`` of the cell containing the point; off-map and
+    non-finite points cost max_distance; at cell centres it equals the bilinear lookup; its gradient is 0."""
+    field, omap = field_and_map
+    h, w = field.shape
+    d = np.asarray(field.distance)
+    xy = np.stack([rng.uniform(ORIGIN[0] - 0.3, ORIGIN[0] + w * RES + 0.3, 400),
+                   rng.uniform(ORIGIN[1] - 0.3, ORIGIN[1] + h * RES + 0.3, 400)], -1)
+    ix = np.floor((xy[:, 0] - ORIGIN[0]) / RES).astype(int)
+    iy = np.floor((xy[:, 1] - ORIGIN[1]) / RES).astype(int)
+    inside = (ix >= 0) & (ix < w) & (iy >= 0) & (iy < h)
+    assert 0 < inside.sum() < len(xy)  # both cases exercised
+    ref = np.where(inside, d[np.clip(iy, 0, h - 1), np.clip(ix, 0, w - 1)], float(field.max_distance))
+    # keep the points away from cell boundaries (float32 rounding may pick either cell there)
+    frac = np.stack([(xy[:, 0] - ORIGIN[0]) / RES % 1, (xy[:, 1] - ORIGIN[1]) / RES % 1], -1)
+    ok = np.all((frac > 1e-3) & (frac < 1 - 1e-3), axis=1)
+    got = np.asarray(lookup_nearest(field, jnp.asarray(xy, jnp.float32)))
+    np.testing.assert_array_equal(got[ok], ref[ok].astype(np.float32))
+    bad = jnp.array([[jnp.nan, 0.0], [jnp.inf, 1.0]], jnp.float32)
+    assert_close(lookup_nearest(field, bad), np.full(2, float(field.max_distance)))
+    iy, ix = rng.integers(0, h, 20), rng.integers(0, w, 20)
+    centres = omap.cell_to_world(jnp.stack([ix, iy], -1))
+    assert_close(lookup_nearest(field, centres), lookup(field, centres), atol=1e-5)
+    g = jax.grad(lambda p: jnp.sum(lookup_nearest(field, p)))(jnp.asarray(xy[:5], jnp.float32))
+    assert np.all(np.asarray(g) == 0.0)
+    # within the 1-Lipschitz bound of the bilinear value
+    both = np.abs(got - np.asarray(lookup(field, jnp.asarray(xy, jnp.float32))))[inside]
+    assert both.max() <= RES * np.sqrt(2) + 1e-5
+    # through point_distances
+    pose = jnp.array([0.4, 1.2, 0.3])
+    pts = jnp.asarray(rng.uniform(-0.5, 0.5, (6, 2)), jnp.float32)
+    assert_close(point_distances(field, pose, pts, interpolation="nearest"),
+                 lookup_nearest(field, Pose2(pose).apply_many(pts)))
+    with pytest.raises(ValueError, match="interpolation"):
+        point_distances(field, pose, pts, interpolation="cubic")

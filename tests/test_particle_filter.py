@@ -290,3 +290,53 @@ def test_weights_match_their_formulas_on_a_hand_computed_case(weight, want):
     # a point farther than the clip costs the robust weight no more than the clip: outliers are bounded
     far = pf._loglik_from_distances(jnp.array([[0.01, 5.0, 0.5]], jnp.float32), valid, cfg)[0]
     assert (abs(float(far[0]) - want) < 1e-4) == (weight == "robust")
+
+
+def _hand_field():
+    """A 4 x 5 field (0.1 m cells, origin (0, 0)) with hand-set values; ``max_distance`` 1.0 m."""
+    d = np.full((4, 5), 0.5, np.float32)
+    d[1, 1], d[2, 3], d[0, 2], d[0, 3] = 0.02, 0.3, 0.04, 0.08
+    return DistanceField(jnp.asarray(d), jnp.asarray(0.1, jnp.float32), jnp.zeros(2, jnp.float32),
+                         jnp.asarray(1.0, jnp.float32), jnp.asarray(True))
+
+
+# world points: the centre of cell (ix 1, iy 1) -> 0.02; the centre of (3, 2) -> 0.3; a quarter of the way from the
+# centre of (2, 0) to the centre of (3, 0) -> bilinear 0.75 * 0.04 + 0.25 * 0.08 = 0.05 (nearest: cell (2, 0),
+# 0.04); off the map -> max_distance 1.0; an invalid point (not counted). n = 4 valid points.
+_HAND_WORLD = np.array([[0.15, 0.15], [0.35, 0.25], [0.275, 0.05], [0.7, 0.2], [0.15, 0.15]], np.float32)
+_HAND_VALID = np.array([True, True, True, True, False])
+
+
+@pytest.mark.parametrize("interpolation, weight, want", [
+    # bilinear: C = 0.02 + 0.3 + 0.05 + 1.0 = 1.37 m
+    # robust: clip = 0.05 (ln 0.9 - ln 0.1) = 0.1098612 m; ll = -8 / (4 * 0.05) * (0.02 + clip + 0.05 + clip)
+    ("bilinear", "robust", -11.5888983),
+    ("bilinear", "likelihood", -1.37 / 0.2),  # -C / (n sigma)
+    ("bilinear", "inverse", -np.log(1.371)),  # -ln(C + eps)
+    # nearest: the third point reads 0.04: C = 1.36 m
+    ("nearest", "robust", -40 * (0.02 + 0.1098612 + 0.04 + 0.1098612)),
+    ("nearest", "likelihood", -1.36 / 0.2),
+    ("nearest", "inverse", -np.log(1.361)),
+])
+def test_log_likelihood_matches_its_formula_through_the_field(interpolation, weight, want):
+    """Issue 16: the weights of a whole ``log_likelihood`` call (pose -> world points -> field lookup -> weight)
+    against hand-computed values, for a rotated pose (robot-frame points chosen to land on the world points)."""
+    field = _hand_field()
+    pose = np.array([0.25, 0.15, np.pi / 2], np.float32)  # world = (x0 - py, y0 + px)
+    local = np.stack([_HAND_WORLD[:, 1] - pose[1], pose[0] - _HAND_WORLD[:, 0]], -1)
+    edges = EdgePoints(jnp.asarray(local), jnp.asarray(_HAND_VALID))
+    cfg = pf.PFConfig(weight=weight, interpolation=interpolation, sigma=0.05, outlier_prob=0.1, gain=8.0,
+                      inverse_eps=1e-3)
+    ll, cost = pf.log_likelihood(field, jnp.asarray(pose[None]), edges, cfg)
+    assert abs(float(cost[0]) - (1.37 if interpolation == "bilinear" else 1.36)) < 1e-5
+    assert abs(float(ll[0]) - want) < 1e-4, (interpolation, weight, float(ll[0]), want)
+
+
+def test_balanced_chunk_bounds_memory_and_padding():
+    for num, chunk, want in [(10000, 8192, 5000), (100000, 8192, 7693), (8192, 8192, 8192), (5, 8192, 5),
+                             (1000, 300, 250), (1001, 1000, 501)]:
+        got = pf.balanced_chunk(num, chunk)
+        assert got == want and got <= chunk
+        assert -(-num // got) == -(-num // chunk)  # as many chunks as the bound needs
+    with pytest.raises(ValueError, match="cfg.interpolation"):
+        pf.validate(pf.PFConfig(interpolation="cubic"))

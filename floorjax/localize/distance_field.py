@@ -9,13 +9,19 @@ coordinates ``u = (x - ox) / res - 0.5``, ``v = (y - oy) / res - 0.5`` (integers
 :class:`~floorjax.core.occupancy.OccupancyMap`), then bilinear interpolation of the four surrounding cell centres.
 Inside the map extent but beyond the outermost centres the edge value is used (``scipy.ndimage.map_coordinates``
 ``order=1, mode="nearest"``); points outside the map extent (and non-finite points) cost ``max_distance``.
+
+Speed (issue 12/14, measured on the csail map, 2.8 M cells, with ``experiments/bench_localize.py``): the four
+corners are read as four scalar gathers from the flattened field at ``i, i + 1, i + w, i + w + 1`` (``i = iv * w +
+iu``) instead of one ``(2, 2)`` patch gather: XLA:CPU fuses scalar gathers into the surrounding elementwise loop
+but runs a slice gather as a separate generic loop, and the flat form is 3-5x faster with bit-identical values.
+:func:`lookup_nearest` reads one cell (the cell containing the point, no interpolation, not differentiable in the
+point) for callers that need neither the gradient nor sub-cell accuracy (about 3x cheaper again).
 """
 
 from __future__ import annotations
 
 import cv2
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
@@ -23,8 +29,6 @@ from jaxtyping import Array, Bool, Float
 from floorjax.core._checks import check_array, check_range
 from floorjax.core.occupancy import OCCUPIED, OccupancyMap
 from floorjax.core.pose import Pose2
-
-_PATCH_DIMS = jax.lax.GatherDimensionNumbers(offset_dims=(1, 2), collapsed_slice_dims=(), start_index_map=(0, 1))
 
 
 class DistanceField(eqx.Module):
@@ -94,10 +98,10 @@ class DistanceField(eqx.Module):
 def lookup(field: DistanceField, xy: Float[Array, "*n 2"]) -> Float[Array, "*n"]:
     """Bilinear distance (metres) at world points ``xy (*n, 2)``; off-map or non-finite points -> ``max_distance``.
 
-    Differentiable in ``xy`` (piecewise bilinear; gradient 0 off the map). One ``(2, 2)`` patch gather per point.
+    Differentiable in ``xy`` (piecewise bilinear; gradient 0 off the map). Four scalar gathers per point from the
+    flattened field (module docstring: fused by XLA, unlike a ``(2, 2)`` patch gather).
     """
     h, w = field.distance.shape
-    batch = xy.shape[:-1]
     u = (xy[..., 0] - field.origin[0]) / field.resolution - 0.5
     v = (xy[..., 1] - field.origin[1]) / field.resolution - 0.5
     inside = (u >= -0.5) & (u <= w - 0.5) & (v >= -0.5) & (v <= h - 0.5)  # False for NaN too
@@ -107,19 +111,49 @@ def lookup(field: DistanceField, xy: Float[Array, "*n 2"]) -> Float[Array, "*n"]
     iv = jnp.clip(jnp.floor(v), 0, h - 2)
     fu = jnp.clip(u - iu, 0.0, 1.0)
     fv = jnp.clip(v - iv, 0.0, 1.0)
-    idx = jnp.stack([iv.astype(jnp.int32), iu.astype(jnp.int32)], axis=-1).reshape(-1, 2)
-    patch = jax.lax.gather(field.distance, idx, _PATCH_DIMS, slice_sizes=(2, 2), mode="promise_in_bounds")
-    patch = patch.reshape(*batch, 2, 2)
-    top = patch[..., 0, 0] * (1 - fu) + patch[..., 0, 1] * fu  # row iv
-    bot = patch[..., 1, 0] * (1 - fu) + patch[..., 1, 1] * fu  # row iv + 1
+    flat = field.distance.reshape(-1)
+    i = iv.astype(jnp.int32) * w + iu.astype(jnp.int32)  # 0 <= i and i + w + 1 < h * w (clipped above)
+
+    def at(j):
+        return flat.at[j].get(mode="promise_in_bounds")
+
+    top = at(i) * (1 - fu) + at(i + 1) * fu  # row iv
+    bot = at(i + w) * (1 - fu) + at(i + w + 1) * fu  # row iv + 1
     val = top * (1 - fv) + bot * fv
     return jnp.where(inside, val, field.max_distance)
 
 
-def point_distances(field: DistanceField, poses: Float[Array, "*p 3"], xy: Float[Array, "e 2"]) -> Float[Array, "*p e"]:
+def lookup_nearest(field: DistanceField, xy: Float[Array, "*n 2"]) -> Float[Array, "*n"]:
+    """Distance (metres) of the cell containing each world point ``xy (*n, 2)`` (no interpolation); off-map or
+    non-finite points -> ``max_distance``.
+
+    The cell is ``(floor((x - ox) / res), floor((y - oy) / res))``, so at cell centres this equals :func:`lookup`
+    and elsewhere differs from it by at most the field's change across one cell (``<= resolution * sqrt(2)``, the
+    distance field being 1-Lipschitz). Piecewise constant: its gradient in ``xy`` is 0 (use :func:`lookup` to
+    optimise a pose). One scalar gather per point.
+    """
+    h, w = field.distance.shape
+    u = jnp.floor((xy[..., 0] - field.origin[0]) / field.resolution)
+    v = jnp.floor((xy[..., 1] - field.origin[1]) / field.resolution)
+    inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)  # False for NaN too
+    i = jnp.where(inside, v, 0.0).astype(jnp.int32) * w + jnp.where(inside, u, 0.0).astype(jnp.int32)
+    val = field.distance.reshape(-1).at[i].get(mode="promise_in_bounds")
+    return jnp.where(inside, val, field.max_distance)
+
+
+def point_distances(field: DistanceField, poses: Float[Array, "*p 3"], xy: Float[Array, "e 2"], *,
+                    interpolation: str = "bilinear") -> Float[Array, "*p e"]:
     """``D(P_i^{pose})`` for every pose and point (metres): the per-point terms of eq. 2 (paper 002); robot-frame
-    points ``xy (e, 2)`` go to the world through :meth:`floorjax.core.pose.Pose2.apply_many`."""
-    return lookup(field, Pose2(poses).apply_many(xy))
+    points ``xy (e, 2)`` go to the world through :meth:`floorjax.core.pose.Pose2.apply_many`.
+
+    ``interpolation`` (static): ``"bilinear"`` (:func:`lookup`, the default) or ``"nearest"``
+    (:func:`lookup_nearest`)."""
+    world = Pose2(poses).apply_many(xy)
+    if interpolation == "bilinear":
+        return lookup(field, world)
+    if interpolation == "nearest":
+        return lookup_nearest(field, world)
+    raise ValueError(f"interpolation: expected 'bilinear' or 'nearest', got {interpolation!r}")
 
 
 def edge_cost(field: DistanceField, pose: Float[Array, "3"], xy: Float[Array, "e 2"], valid: Bool[Array, " e"]) -> Float[Array, ""]:

@@ -26,7 +26,14 @@ State: ``p`` SE(2) particles ``(x, y, theta)`` (metres, radians, map frame) with
 The estimate is the weighted mean (circular mean for theta) of the updated particles, with its covariance
 (theta residuals wrapped) and the weighted RMS position spread. Costs are computed over particles in chunks of
 ``cfg.chunk`` (:func:`floorjax.core.chunks.chunked_map`), so memory is ``O(chunk * e)`` for the lookups plus
-``O(p)`` for the state.
+``O(p)`` for the state; the chunks are balanced (:func:`balanced_chunk`: 10,000 particles are two chunks of 5,000,
+not two of 8,192 with 6,384 padding rows).
+
+Speed (``experiments/bench_localize.py``, real-odometry csail steps, issue 12/14): the eq.-2 lookups dominate
+(~75 % of a step before, ~60 % after the flat-index gathers of :func:`floorjax.localize.distance_field.lookup`);
+then the predict step's normals (``jax.random.normal``, threefry, whose CPU lowering is a rolled loop) and its
+sin/cos; the estimate and systematic resampling (histogram + cumsum, ``O(p)``) are a few percent.
+``cfg.interpolation = "nearest"`` reads one cell per point instead of four.
 
 Status (:data:`STATUS`, :class:`floorjax.core.status.StatusFlags`): ``PFInfo.status`` ORs ``STATUS_NO_EDGES``,
 ``STATUS_BAD_ODOMETRY`` and ``STATUS_COLLAPSED``.
@@ -82,6 +89,9 @@ class PFConfig(eqx.Module):
       motion_noise: ``"book"`` (the motion model's noise terms as written) or ``"amcl"`` (backing up is not a
         half-turn, a turn in place is not scattered by an undefined direction of travel;
         :func:`floorjax.core.odometry.noise_angles`), the choice for real wheel odometry.
+      interpolation: ``"bilinear"`` (the default, :func:`floorjax.localize.distance_field.lookup`) or
+        ``"nearest"`` (one cell per point, :func:`floorjax.localize.distance_field.lookup_nearest`: about 3x
+        cheaper lookups, distances off by at most one cell's change of the field, ``<= resolution * sqrt(2)``).
     Traced:
       alphas: ``(4,)`` odometry-model noise ``(a1, a2, a3, a4)``, standard-deviation coefficients
         (:mod:`floorjax.core.odometry`).
@@ -96,6 +106,7 @@ class PFConfig(eqx.Module):
     weight: str = eqx.field(static=True, default="robust")
     chunk: int = eqx.field(static=True, default=8192)
     motion_noise: str = eqx.field(static=True, default="book")
+    interpolation: str = eqx.field(static=True, default="bilinear")
     alphas: Float[Array, "4"] = eqx.field(converter=_f32, default=(0.05, 0.05, 0.05, 0.05))
     predict_noise: Float[Array, "3"] = eqx.field(converter=_f32, default=(0.03, 0.03, np.deg2rad(1.0)))
     sigma: Float[Array, ""] = eqx.field(converter=_f32, default=0.05)
@@ -127,6 +138,8 @@ def validate(cfg: PFConfig) -> PFConfig:
         raise ValueError(f"cfg.weight: expected one of {WEIGHTS}, got {cfg.weight!r}")
     if cfg.motion_noise not in ("book", "amcl"):
         raise ValueError(f"cfg.motion_noise: expected 'book' or 'amcl', got {cfg.motion_noise!r}")
+    if cfg.interpolation not in ("bilinear", "nearest"):
+        raise ValueError(f"cfg.interpolation: expected 'bilinear' or 'nearest', got {cfg.interpolation!r}")
     if not isinstance(cfg.chunk, int) or cfg.chunk < 1:
         raise ValueError(f"cfg.chunk: expected a positive int, got {cfg.chunk!r}")
     check_array("cfg.alphas", cfg.alphas, shape=(4,))
@@ -271,10 +284,20 @@ def log_likelihood(field: DistanceField, poses: Float[Array, "p 3"], edges: Edge
 
     Chunked over particles (:func:`floorjax.core.chunks.chunked_map`) when ``p > cfg.chunk`` (memory
     ``O(chunk * e)``)."""
-    def one(pose):
-        return _loglik_from_distances(point_distances(field, pose, edges.xy), edges.valid, cfg)
+    def batch(pose):
+        d = point_distances(field, pose, edges.xy, interpolation=cfg.interpolation)
+        return _loglik_from_distances(d, edges.valid, cfg)
 
-    return chunked_map(jax.vmap(one), poses, cfg.chunk)
+    return chunked_map(batch, poses, balanced_chunk(poses.shape[0], cfg.chunk))
+
+
+def balanced_chunk(num: int, chunk: int) -> int:
+    """The chunk size that splits ``num`` items into ``ceil(num / chunk)`` nearly equal chunks (``<= chunk``, so
+    the memory bound holds): ``chunked_map`` pads to a multiple of the chunk, and 10,000 particles in chunks of
+    8,192 would score 16,384 (64 % padding); balanced chunks of 5,000 pad nothing. Per-particle results are
+    unchanged (every particle is scored independently)."""
+    n_chunks = -(-num // chunk)
+    return -(-num // n_chunks)
 
 
 def effective_sample_size(log_w: Float[Array, " p"]) -> Float[Array, ""]:
