@@ -9,11 +9,20 @@ Protocol (every log in ../shared/data/carmen; :func:`floorjax.localize.carmen.pr
   odd scans with the odometry composed between consecutive odd scans (``none``: all scans for both).
 * **motion model**: alphas fitted by maximum likelihood (:func:`floorjax.localize.carmen.fit_odometry_alphas`) on
   (odometry, true) increment pairs of the *other* logs (leave-one-log-out, 200 evenly spaced pairs per log so each
-  log weighs the same): the held-out figures. The library default ``LOG_ODOM_ALPHAS`` is the pooled fit of all six.
-* **filter**: robust weights (``PFConfig()``), augmented-MCL injection and self-assessment
-  (:class:`floorjax.localize.recovery.RecoveryConfig()`; ``--no-recovery`` for the plain filter). Recovery and
-  self-assessment thresholds were set by hand looking at intel and fhw tracking runs (so those two logs are
-  in-sample for them); the other logs were not looked at before these settings were frozen.
+  log weighs the same), then scaled by ``carmen.LOG_ODOM_ALPHA_SCALE`` (``carmen.filter_alphas``): the held-out
+  figures. The library default ``LOG_ODOM_ALPHAS`` is the pooled fit of all six.
+* **filter**: ``carmen.filter_config`` (robust weights, gain ``carmen.LOG_FILTER_GAIN``), augmented-MCL injection
+  and self-assessment (:class:`floorjax.localize.recovery.RecoveryConfig()`; ``--no-recovery`` for the plain filter).
+  The alpha scale (0.5 on the rotation terms) and the gain (12) were chosen leave-one-log-out on tracking ATE (the
+  geometric mean over the other five logs, fhw excluded: lost everywhere) among 12 settings (alpha scale 1 / 0.7 /
+  0.5 overall or on the rotation terms, gain 8 / 12 / 24, predict noise default / halved); every held-out log chose
+  the same setting (issue 12's report).
+* **self-assessment** (``recovery.assess``: spread, ESS fraction, recent fit): its thresholds never feed back into
+  the filter, so for each log they are chosen on the *other* logs' runs (:func:`choose_thresholds`: the largest mean
+  declared-localized fraction with false confidence <= ``ASSESS_MAX_FALSE`` on every other log's tracking run and <=
+  ``ASSESS_MAX_FALSE_KIDNAPPED`` on their kidnapped runs, ``KIDNAP_OFFSETS``) and the held-out log's verdict is
+  recomputed with them: ``localized_fraction`` / ``false_confidence`` are held out; the library defaults' figures
+  (chosen on all six, in-sample) are kept as ``*_library_thresholds``; ``self_assessment`` records the choices.
 * **tracking**: ``--track-particles`` (3000) Gaussian around the true pose of the first odd scan, to the end: ATE
   RMSE, ``within_0_5m``, ``lost`` (final error > 1 m), first step with error > 1 m, ``localized_fraction`` and
   ``false_confidence`` (declared localized while error > 1 m).
@@ -28,25 +37,35 @@ trajectories under ``--out``. Run: ``.venv/bin/python experiments/localize_carme
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import itertools
 import json
+import os
+import sys
 import time
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from _results import RESULTS, write
+from _results import RESULTS, RESULTS_ENV, write
 
 from floorjax.core import odometry
 from floorjax.core.pose import Pose2
 from floorjax.io import read_carmen, write_tum_trajectory
 from floorjax.localize import carmen
 from floorjax.localize import recovery as rec
-from floorjax.localize.particle_filter import PFConfig
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "carmen"
 LOGS = ("intel", "csail", "aces", "fhw", "freiburg-079", "infinite-corridor", "orebro")
 FIT_PAIRS_PER_LOG = 200
+#: ``--smoke``: one log, a few steps, few particles (same code path; the pooled library alphas, in-sample)
+SMOKE = {"logs": ["aces"], "max_steps": 12, "track_particles": 300, "box_particles": 500, "starts": 2, "updates": 4}
+
+
+def results_dir() -> Path:
+    """``results/`` or ``$FLOORJAX_RESULTS_DIR`` (the smoke test's temporary folder)."""
+    return Path(os.environ.get(RESULTS_ENV) or RESULTS)
 
 
 def fit_pairs(seq):
@@ -117,14 +136,20 @@ def main(argv=None):
     ap.add_argument("--max-steps", type=int, default=None, help="cap the tracking length (a documented subset)")
     ap.add_argument("--out", default="/tmp/floorjax_localize", help="folder for TUM trajectories")
     ap.add_argument("--name", default="localize_carmen", help="results/<name>.json")
+    ap.add_argument("--smoke", action="store_true",
+                    help=f"smallest setting ({SMOKE}; library alphas instead of leave-one-log-out); exits 1 when its "
+                         "checks fail")
     args = ap.parse_args(argv)
+    if args.smoke:
+        for k, v in SMOKE.items():
+            setattr(args, k, v)
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
     rc = None if args.no_recovery else rec.validate(rec.RecoveryConfig())
 
     # sequences of every usable log first (the leave-one-log-out alphas need the others' pairs)
     seqs, results = {}, {}
-    for name in LOGS if args.odometry == "log" else args.logs:
+    for name in LOGS if args.odometry == "log" and not args.smoke else args.logs:
         log = read_carmen(DATA / f"{name}-corrected.log.gz")
         try:
             seqs[name] = carmen.prepare(log, odometry=args.odometry, split=args.split,
@@ -132,40 +157,44 @@ def main(argv=None):
         except ValueError as e:
             if name in args.logs:
                 results[name] = {"refused": str(e)}
-    pairs = {n: fit_pairs(s) for n, s in seqs.items()} if args.odometry == "log" else {}
+    pairs = {n: fit_pairs(s) for n, s in seqs.items()} if args.odometry == "log" and not args.smoke else {}
+    failures, traces = [], {}
 
     for name in args.logs:
         if name not in seqs:
             continue
         seq = seqs[name]
-        if args.odometry == "log":
+        if args.odometry == "log" and args.smoke:
+            alphas, kept = np.asarray(carmen.LOG_ODOM_ALPHAS), 1.0
+        elif args.odometry == "log":
             others = [n for n in pairs if n != name]
             alphas, kept = carmen.fit_odometry_alphas(np.concatenate([pairs[n][0] for n in others]),
                                                       np.concatenate([pairs[n][1] for n in others]))
         else:
             alphas, kept = np.asarray(carmen.ODOM_ALPHAS), 1.0
-        cfg = PFConfig.for_weight(args.weight)
-        cfg = type(cfg)(**{**{f: getattr(cfg, f) for f in cfg.__dataclass_fields__}, "alphas": alphas,
-                             "motion_noise": "amcl" if args.odometry == "log" else "book"})
+        cfg = carmen.filter_config(args.weight, args.odometry)
+        if args.odometry == "log":
+            cfg = dataclasses.replace(cfg, alphas=jnp.asarray(carmen.filter_alphas(alphas), jnp.float32))
+        else:
+            cfg = dataclasses.replace(cfg, alphas=jnp.asarray(alphas, jnp.float32))
         T = int(seq.truth.shape[0]) if args.max_steps is None else min(args.max_steps, int(seq.truth.shape[0]))
         r = {"odometry": args.odometry, "split": args.split, "steps": int(seq.truth.shape[0]),
-             "alphas": [float(a) for a in alphas], "alphas_fit": "leave-one-log-out" if pairs else "simulation",
+             "alphas_fitted": [float(a) for a in alphas], "alphas": [float(a) for a in np.asarray(cfg.alphas)],
+             "alphas_fit": "leave-one-log-out" if pairs else ("library (smoke)" if args.smoke else "simulation"),
              "alphas_fit_kept_fraction": kept, "few_edges_fraction": float(np.mean(np.asarray(seq.edges.num_valid) < 8))}
         t0, c0 = time.time(), time.process_time()
         fn = jax.jit(lambda k, s, c, q: carmen.localize_window(k, 0, s, c, num_particles=args.track_particles,
                                                                num_updates=T, init="track", recovery=q)[1])
         info = jax.tree.map(np.asarray, fn(jax.random.key(args.seed), seq.device(), cfg, rc))
-        est, err, loc, tr = summarize(info, np.asarray(seq.truth[:T], np.float64), args.track_particles)
+        est, err, _, tr = summarize(info, np.asarray(seq.truth[:T], np.float64), args.track_particles)
         tr.update(steps=T, seconds=time.time() - t0, cpu_seconds=time.process_time() - c0)
         traj = out_dir / f"{name}_track.txt"
         write_tum_trajectory(traj, seq.timestamps[:T], est)
         tr["trajectory"] = str(traj)
         r["track"] = tr
-        fig = RESULTS / "localize_carmen" / f"{name}.png"
-        figure(fig, seq._replace(truth=seq.truth[:T], odom=seq.odom[:T], odom_known=seq.odom_known[:T]), est, loc,
-               f"{name}: {args.odometry} odometry, split {args.split}, {args.track_particles} particles; "
-               f"ATE {tr['ate_rmse_m']:.2f} m, lost {tr['lost']}, false conf. {tr['false_confidence']:.3f}")
-        r["figure"] = str(fig)
+        if rc is not None:
+            traces[name] = {"track": _trace(info, err.position, args.track_particles), "est": est, "T": T,
+                            "kidnapped": _kidnapped(seq, cfg, rc, args)}
         if not args.no_box:
             t0, c0 = time.time(), time.process_time()
             n_seq = int(seq.truth.shape[0])
@@ -183,18 +212,156 @@ def main(argv=None):
             conv = carmen.converged(e.position, e.heading, pfi.spread)
             locb = np.asarray(binfo.localized) if rc is not None else pfi.spread < 0.3
             r["box"] = dict(converged=int(conv.sum()), starts=len(starts), start_steps=starts.tolist(),
-                            final_error_m=e.position.round(3).tolist(), declared_localized=locb.tolist(),
+                            final_error_m=e.position.round(3).tolist(),
+                            final_heading_error_deg=np.rad2deg(e.heading).round(2).tolist(),
+                            final_spread_m=np.asarray(pfi.spread).round(3).tolist(), declared_localized=locb.tolist(),
+                            false_confidence=float(np.mean(locb & (e.position > 1.0))),
                             particles=args.box_particles, updates=args.updates, seconds=time.time() - t0,
                             cpu_seconds=time.process_time() - c0)
+            if rc is not None:
+                traces[name]["box"] = _trace(binfo, e.position, args.box_particles)
         results[name] = r
+        failures += _check(name, r)
         print(name, json.dumps({k: v for k, v in r.items() if k in ("track", "box")}, default=float), flush=True)
-        write(args.name, {"logs": {**_old_logs(args.name), **results}, "device": str(jax.devices()[0])})
+
+    # the self-assessment's thresholds, chosen for each log on the other logs' tracking runs (held out)
+    assessment = _assess_held_out(results, traces) if traces else None
+    for name, t in traces.items():
+        seq, tr = seqs[name], results[name]["track"]
+        fig = results_dir() / "localize_carmen" / f"{name}.png"
+        T = t["T"]
+        figure(fig, seq._replace(truth=seq.truth[:T], odom=seq.odom[:T], odom_known=seq.odom_known[:T]), t["est"],
+               t["track"]["localized"],
+               f"{name}: {args.odometry} odometry, split {args.split}, {args.track_particles} particles; "
+               f"ATE {tr['ate_rmse_m']:.2f} m, lost {tr['lost']}, false conf. {tr['false_confidence']:.3f}")
+        results[name]["figure"] = str(fig)
+    figs = {"logs": {**_old_logs(args.name), **results}, "device": str(jax.devices()[0])}
+    if assessment is not None:
+        figs["self_assessment"] = assessment
+    write(args.name, figs)
+    if failures:
+        print("checks failed:", *failures, sep="\n  ", file=sys.stderr)
+        return 1
+    return 0
+
+
+#: the self-assessment thresholds tried (``recovery.assess``): spread (m), ESS fraction, recent fit
+ASSESS_GRID = ((0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5, 0.7), (0.0, 0.002, 0.005, 0.01, 0.03),
+               (0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9))
+#: the largest false confidence allowed on any training log when choosing them (the target is 0.05)
+ASSESS_MAX_FALSE = 0.01
+
+
+def _trace(info, position_error, particles):
+    """What the self-assessment reads from a run (numpy), with the run's errors and its own verdict."""
+    return {"spread": np.asarray(info.pf.spread), "ess_frac": np.asarray(info.pf.ess) / particles,
+            "fit_ema": np.asarray(info.fit_ema), "pos": np.asarray(position_error),
+            "localized": np.asarray(info.localized)}
+
+
+#: kidnapped starts per log (training data for the thresholds: runs that begin lost): robot-frame offsets
+#: ``(m, m, rad)`` of the initial pose, each run for ``KIDNAP_STEPS`` steps from evenly spread starts
+KIDNAP_OFFSETS = ((2.0, 0.0, 0.5), (-1.5, 1.5, -0.5))
+KIDNAP_STEPS = 100
+#: the largest false confidence allowed on the training logs' kidnapped runs (pooled)
+ASSESS_MAX_FALSE_KIDNAPPED = 0.05
+
+
+def _kidnapped(seq, cfg, rc, args):
+    """Tracking runs started away from the truth (:data:`KIDNAP_OFFSETS`): traces of a filter that begins lost
+    (or a short run on smoke). They only train the self-assessment thresholds of the *other* logs."""
+    T = int(seq.truth.shape[0])
+    n = min(KIDNAP_STEPS, T, args.max_steps or T)
+    starts = np.round(np.linspace(0, T - n, len(KIDNAP_OFFSETS))).astype(int)
+    fn = jax.jit(lambda k, st, s, c, q: carmen.localize_window(k, st, s, c, num_particles=args.track_particles,
+                                                               num_updates=n, init="track", recovery=q)[1])
+    out = []
+    for i, (st, off) in enumerate(zip(starts, KIDNAP_OFFSETS)):
+        wrong = Pose2(seq.truth[st]).compose(Pose2(jnp.asarray(off, jnp.float32))).xyt
+        s = seq.device()._replace(truth=seq.truth.at[st].set(wrong))  # the initial pose only; errors use the truth
+        info = jax.tree.map(np.asarray, fn(jax.random.key(args.seed + 100 + i), jnp.asarray(st), s, cfg, rc))
+        e = carmen.trajectory_errors(info.pf.estimate, np.asarray(seq.truth[st:st + n], np.float64))
+        out.append(_trace(info, e.position, args.track_particles))
+    return {k: np.concatenate([o[k] for o in out]) for k in out[0]}
+
+
+def choose_thresholds(traces, kidnapped=()):
+    """``(spread, ess_frac, fit)`` of :data:`ASSESS_GRID` that maximise the mean declared-localized fraction over
+    ``traces`` (a list of :func:`_trace` dicts of tracking runs) while every trace's false confidence (declared
+    localized with error > 1 m) stays <= :data:`ASSESS_MAX_FALSE` and that of the ``kidnapped`` runs (pooled)
+    <= :data:`ASSESS_MAX_FALSE_KIDNAPPED`; the strictest corner when nothing qualifies."""
+    best, best_f = None, -1.0
+    kid = {k: np.concatenate([t[k] for t in kidnapped]) for k in ("spread", "ess_frac", "fit_ema", "pos")} \
+        if kidnapped else None
+    for thr in itertools.product(*ASSESS_GRID):
+        v = [rec.assess(t["spread"], t["ess_frac"], t["fit_ema"], *thr) for t in traces]
+        if max(float(np.mean(x & (t["pos"] > 1.0))) for x, t in zip(v, traces)) > ASSESS_MAX_FALSE:
+            continue
+        if kid is not None:
+            vk = rec.assess(kid["spread"], kid["ess_frac"], kid["fit_ema"], *thr)
+            if float(np.mean(vk & (kid["pos"] > 1.0))) > ASSESS_MAX_FALSE_KIDNAPPED:
+                continue
+        f = float(np.mean([np.mean(x) for x in v]))
+        if f > best_f:
+            best, best_f = thr, f
+    return best if best is not None else (ASSESS_GRID[0][0], ASSESS_GRID[1][-1], ASSESS_GRID[2][-1])
+
+
+def _assess_held_out(results, traces):
+    """Replace each log's ``localized_fraction`` / ``false_confidence`` (track) and ``declared_localized`` (box) by
+    the verdict under thresholds chosen on the *other* logs' tracking runs (:func:`choose_thresholds`); the
+    library defaults' figures stay as ``*_library_thresholds`` (in-sample: chosen on all six logs). With a single
+    log there is nothing to hold out: the library defaults are reported and labelled so."""
+    rc0 = rec.RecoveryConfig()
+    lib = (float(rc0.loc_spread_m), float(rc0.loc_ess_frac), float(rc0.loc_fit))
+    out = {"max_false_on_training_logs": ASSESS_MAX_FALSE, "max_false_on_kidnapped_runs": ASSESS_MAX_FALSE_KIDNAPPED,
+           "kidnap_offsets": KIDNAP_OFFSETS, "kidnap_steps": KIDNAP_STEPS, "library_thresholds": lib,
+           "held_out": {}}
+    if len(traces) > 1:  # what the library default should be: the same rule on every log (in-sample for all)
+        out["all_logs"] = [float(x) for x in choose_thresholds([t["track"] for t in traces.values()],
+                                                               [t["kidnapped"] for t in traces.values()])]
+    for name, t in traces.items():
+        k = t["kidnapped"]
+        vk = rec.assess(k["spread"], k["ess_frac"], k["fit_ema"], *lib)
+        results[name]["kidnapped"] = {"steps": len(k["pos"]), "error_over_1m_fraction": float(np.mean(k["pos"] > 1.0)),
+                                      "false_confidence_library_thresholds": float(np.mean(vk & (k["pos"] > 1.0)))}
+    for name, t in traces.items():
+        others = [traces[n]["track"] for n in traces if n != name]
+        thr = choose_thresholds(others, [traces[n]["kidnapped"] for n in traces if n != name]) if others else lib
+        out["held_out"][name] = {"thresholds": [float(x) for x in thr], "chosen_on": [n for n in traces if n != name]}
+        tr = results[name]["track"]
+        tr["localized_fraction_library_thresholds"] = tr["localized_fraction"]
+        tr["false_confidence_library_thresholds"] = tr["false_confidence"]
+        v = rec.assess(t["track"]["spread"], t["track"]["ess_frac"], t["track"]["fit_ema"], *thr)
+        t["track"]["localized"] = v
+        tr["localized_fraction"] = float(np.mean(v))
+        tr["false_confidence"] = float(np.mean(v & (t["track"]["pos"] > 1.0)))
+        tr["assessment"] = "held out (thresholds chosen on the other logs)" if others else "library thresholds (in-sample)"
+        if "box" in t:
+            b, bx = results[name]["box"], t["box"]
+            vb = rec.assess(bx["spread"], bx["ess_frac"], bx["fit_ema"], *thr)
+            b["declared_localized_library_thresholds"] = b["declared_localized"]
+            b["declared_localized"] = vb.tolist()
+            b["false_confidence"] = float(np.mean(vb & (bx["pos"] > 1.0)))
+    return out
+
+
+def _check(name, r):
+    """The run's own sanity checks (figures finite and in range): a list of failure lines."""
+    t, bad = r["track"], []
+    if not np.isfinite(t["ate_rmse_m"]) or t["ate_rmse_m"] < 0:
+        bad.append(f"{name}: track ATE {t['ate_rmse_m']}")
+    if not 0 <= t["false_confidence"] <= t["localized_fraction"] <= 1 or not 0 <= t["within_0_5m"] <= 1:
+        bad.append(f"{name}: track fractions out of range {t}")
+    if "box" in r and not 0 <= r["box"]["converged"] <= r["box"]["starts"]:
+        bad.append(f"{name}: box converged {r['box']['converged']} of {r['box']['starts']}")
+    return bad
 
 
 def _old_logs(name):
-    p = RESULTS / f"{name}.json"
+    p = results_dir() / f"{name}.json"
     return json.loads(p.read_text()).get("logs", {}) if p.is_file() else {}
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

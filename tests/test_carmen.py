@@ -157,6 +157,23 @@ def test_localize_cli_json_and_trajectory(shared_data, tmp_path, capsys):
     assert abs(np.sqrt(np.mean(err**2)) - out["ate_rmse_m"]) < 1e-4, (err, out)
     assert abs(err[-1] - out["final_error_m"]) < 1e-4 and abs(err.max() - out["max_error_m"]) < 1e-4
     assert out["within_0_5m"] == float(np.mean(err < 0.5)) and out["lost"] == bool(err[-1] > 1.0)
+    # the same run through the library on the same inputs (issue 16): the CLI's seeds, protocol and config
+    from floorjax.localize import recovery
+
+    k_filter, k_odom = jax.random.split(jax.random.key(4))
+    seq = carmen.prepare(read_carmen(log), odom_key=k_odom, odometry="simulated", split="even-odd")
+    _, info = carmen.localize_window(k_filter, 10, seq.device(), carmen.filter_config("robust", "simulated"),
+                                     num_particles=300, num_updates=6, init="box",
+                                     recovery=recovery.RecoveryConfig())
+    lib_est = np.asarray(info.pf.estimate, np.float64)
+    assert_close(est, lib_est, atol=1e-5)  # (the TUM file's precision)
+    lib_err = carmen.trajectory_errors(lib_est, truth)
+    assert out["final_spread_m"] == pytest.approx(float(info.pf.spread[-1]), abs=1e-6)
+    assert out["final_heading_error_deg"] == pytest.approx(float(np.rad2deg(lib_err.heading[-1])), abs=1e-3)
+    assert out["converged"] == bool(carmen.converged(lib_err.position[-1], lib_err.heading[-1], info.pf.spread[-1]))
+    loc = np.asarray(info.localized)
+    assert out["localized_fraction"] == pytest.approx(float(loc.mean()))
+    assert out["false_confidence"] == pytest.approx(float(np.mean(loc & (lib_err.position > 1.0))))
     # bad input: one clear line and exit status 2
     assert main(["localize", log, "--odometry", "simulated", "--start", "100000"]) == 2
     assert main(["localize", log, "--odometry", "simulated", "--updates", "0"]) == 2
@@ -170,10 +187,26 @@ def test_filter_config_per_odometry():
     from floorjax.localize import particle_filter as pf
 
     real = carmen.filter_config("robust", "log")
-    np.testing.assert_allclose(np.asarray(real.alphas), carmen.LOG_ODOM_ALPHAS, rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(real.alphas), np.multiply(carmen.LOG_ODOM_ALPHAS, carmen.LOG_ODOM_ALPHA_SCALE),
+                               rtol=1e-6)
     assert real.motion_noise == "amcl" and real.weight == "robust"
     sim = carmen.filter_config("inverse", "simulated")
     assert sim.weight == "inverse" and sim.motion_noise == pf.PFConfig.for_weight("inverse").motion_noise
     np.testing.assert_allclose(np.asarray(sim.alphas), np.asarray(pf.PFConfig.for_weight("inverse").alphas))
     with pytest.raises(ValueError, match="odometry"):
         carmen.filter_config("robust", "wheels")
+
+
+def test_filter_alphas_and_assess():
+    from floorjax.localize import recovery
+
+    a = carmen.filter_alphas([0.4, 0.2, 0.1, 0.3])
+    np.testing.assert_allclose(a, np.array([0.4, 0.2, 0.1, 0.3]) * np.array(carmen.LOG_ODOM_ALPHA_SCALE))
+    with pytest.raises(ValueError, match="fitted"):
+        carmen.filter_alphas([0.1, 0.2])
+    # the verdict: all three conditions, strict on spread, inclusive on the ESS fraction and the fit
+    spread = np.array([0.1, 0.5, 0.1, 0.1, 0.5])
+    ess = np.array([0.5, 0.5, 0.001, 0.5, 0.01])
+    fit = np.array([0.9, 0.9, 0.9, 0.7, 0.8])
+    assert recovery.assess(spread, ess, fit, 0.5, 0.01, 0.8).tolist() == [True, False, False, False, False]
+    assert recovery.assess(spread, ess, fit, 0.6, 0.01, 0.8).tolist() == [True, True, False, False, True]

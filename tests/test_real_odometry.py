@@ -150,9 +150,9 @@ def test_injection_and_self_assessment():
     assert abs(float(info.injected) - 0.1) < 4 * np.sqrt(0.1 * 0.9 / 4000)
     assert float(s1.w_fast) == pytest.approx(0.45) and float(s1.w_slow) == pytest.approx(0.9 - 0.05 * 0.9)
     assert_close(jax.scipy.special.logsumexp(s1.pf.log_w), 0.0, atol=1e-5)
-    # a good fit: no injection, and after a few steps the filter says it is localized
+    # a good fit: no injection, and after a few steps the filter says it is localized (fit_ema 1 - 0.7^5 = 0.83)
     s = rec.init(st)
-    for k in range(4):
+    for k in range(5):
         s, info = _rec_step(jax.random.key(10 + k), s, jnp.zeros(3), EdgePoints(wall, valid), field, cfg, rc, free)
     assert float(info.fit) == 1.0 and float(info.injected) == 0.0 and bool(info.localized)
     # seeing nothing: the recent fit decays and the filter stops claiming it is localized

@@ -11,10 +11,11 @@ Runs the ground-edge particle filter on a CARMEN log with the protocols of :mod:
   localization on the odd-indexed scans with the odometry composed between them; ``--split none`` (default with
   ``--map``): all scans. ``--start K`` / ``--updates N`` count steps of the localization sequence.
 
-Edge observations = laser end points within +-28.5 degrees and 0.6-3.5 m (at most 64). The filter: motion-model
-alphas ``LOG_ODOM_ALPHAS`` fitted on real odometry (log) or the simulation's 0.05 (simulated), ``--weight``,
-and augmented-MCL recovery with self-assessment (:mod:`floorjax.localize.recovery`; ``--no-recovery`` for the plain
-filter, then "localized" is spread < 0.3 m). ``--start K`` begins at step K (track: Gaussian around the true pose,
+Edge observations = laser end points within +-28.5 degrees and 0.6-3.5 m (at most 64). The filter
+(:func:`floorjax.localize.carmen.filter_config`): motion-model alphas ``LOG_ODOM_ALPHAS`` fitted on real odometry
+scaled by ``LOG_ODOM_ALPHA_SCALE`` and robust gain ``LOG_FILTER_GAIN`` (log), or the simulation's 0.05 (simulated),
+``--weight``, and augmented-MCL recovery with self-assessment (:mod:`floorjax.localize.recovery`, its default
+thresholds; ``--no-recovery`` for the plain filter, then "localized" is spread < 0.3 m). ``--start K`` begins at step K (track: Gaussian around the true pose,
 box: uniform 4 x 4 m and +-10 degrees around it, global: uniform over free space); ``--updates N`` stops after N.
 
 JSON: ``{"ate_rmse_m", "max_error_m", "final_error_m", "final_heading_error_deg", "final_spread_m", "converged",

@@ -49,6 +49,21 @@ NO_ODOMETRY_GAP_FRACTION = 0.5
 #: for all six);
 #: the experiment's held-out figures use the leave-one-log-out fits instead (``results/localize_carmen.json``).
 LOG_ODOM_ALPHAS = (0.674, 0.0939, 0.0401, 0.1525)
+#: multipliers of the fitted alphas in the filter (``filter_alphas``): the maximum-likelihood fit describes one
+#: step's odometry error, but the filter tracks better with less heading noise than that (its measurement update
+#: corrects the heading every step); chosen leave-one-log-out on tracking ATE (``experiments/localize_carmen.py``
+#: docstring, issue 12), the same choice on every held-out log
+LOG_ODOM_ALPHA_SCALE = (0.5, 0.5, 1.0, 1.0)
+#: the robust weight's gain on real odometry (``PFConfig.gain``; chosen with ``LOG_ODOM_ALPHA_SCALE``)
+LOG_FILTER_GAIN = 12.0
+
+
+def filter_alphas(fitted) -> np.ndarray:
+    """The motion-model alphas the filter runs with on real odometry: ``fitted (4,) * LOG_ODOM_ALPHA_SCALE``."""
+    a = np.asarray(fitted, np.float64)
+    if a.shape != (4,):
+        raise ValueError(f"fitted: expected 4 alphas, got shape {a.shape}")
+    return a * np.asarray(LOG_ODOM_ALPHA_SCALE)
 
 
 def _wrap(a):
@@ -318,8 +333,9 @@ class CarmenSequence(NamedTuple):
 
 def filter_config(weight: str = "robust", odometry: str = "log"):
     """The particle filter's configuration for each weight (:meth:`PFConfig.for_weight`) and odometry: with
-    ``odometry="log"`` the motion model's alphas are those fitted on real wheel odometry (:data:`LOG_ODOM_ALPHAS`)
-    with AMCL's noise angles (``motion_noise="amcl"``); ``"simulated"`` keeps the simulation's own model."""
+    ``odometry="log"`` the motion model's alphas are those fitted on real wheel odometry (:data:`LOG_ODOM_ALPHAS`,
+    scaled by :func:`filter_alphas`) with AMCL's noise angles (``motion_noise="amcl"``); ``"simulated"`` keeps the
+    simulation's own model."""
     import dataclasses
 
     from floorjax.localize import particle_filter as pf
@@ -328,7 +344,8 @@ def filter_config(weight: str = "robust", odometry: str = "log"):
         raise ValueError(f"odometry: expected one of {ODOMETRY_MODES}, got {odometry!r}")
     cfg = pf.PFConfig.for_weight(weight)
     if odometry == "log":
-        cfg = dataclasses.replace(cfg, alphas=jnp.asarray(LOG_ODOM_ALPHAS, jnp.float32), motion_noise="amcl")
+        cfg = dataclasses.replace(cfg, alphas=jnp.asarray(filter_alphas(LOG_ODOM_ALPHAS), jnp.float32),
+                                  motion_noise="amcl", gain=jnp.asarray(LOG_FILTER_GAIN, jnp.float32))
     return cfg
 
 

@@ -59,9 +59,13 @@ class RecoveryConfig(eqx.Module):
     inlier_m: Float[Array, ""] = eqx.field(converter=_f32, default=0.1)
     min_points: Float[Array, ""] = eqx.field(converter=_f32, default=8.0)
     fit_rate: Float[Array, ""] = eqx.field(converter=_f32, default=0.3)
-    loc_spread_m: Float[Array, ""] = eqx.field(converter=_f32, default=0.3)
-    loc_ess_frac: Float[Array, ""] = eqx.field(converter=_f32, default=0.01)
-    loc_fit: Float[Array, ""] = eqx.field(converter=_f32, default=0.5)
+    # self-assessment thresholds: the choose_thresholds rule (experiments/localize_carmen.py) on tracking runs of all
+    # six CARMEN logs with real odometry in which freiburg-079 was tracked (in-sample for all six). Runs where the
+    # filter locks onto an aliased pose after a reversal (freiburg-079) defeat any thresholds on these three signals:
+    # the experiment then chooses the strictest corner (issue 12's report)
+    loc_spread_m: Float[Array, ""] = eqx.field(converter=_f32, default=0.7)
+    loc_ess_frac: Float[Array, ""] = eqx.field(converter=_f32, default=0.002)
+    loc_fit: Float[Array, ""] = eqx.field(converter=_f32, default=0.8)
 
 
 def validate(rc: RecoveryConfig) -> RecoveryConfig:
@@ -127,6 +131,15 @@ def fit_at(field: DistanceField, pose: Float[Array, "3"], edges: EdgePoints, inl
     return inl / jnp.maximum(n, 1).astype(jnp.float32), n
 
 
+def assess(spread, ess_frac, fit_ema, loc_spread_m, loc_ess_frac, loc_fit):
+    """The self-assessment (broadcasting; jax or numpy arrays): localized when ``spread < loc_spread_m`` (metres),
+    ``ess_frac >= loc_ess_frac`` (effective sample size over the particle count) and ``fit_ema >= loc_fit``.
+
+    :func:`step` uses it; it never feeds back into the filter, so a run's verdict under other thresholds can be
+    recomputed from its ``MCLInfo`` (the experiment chooses thresholds that way, leave-one-log-out)."""
+    return (spread < loc_spread_m) & (ess_frac >= loc_ess_frac) & (fit_ema >= loc_fit)
+
+
 def step(key: Key, state: MCLState, odom, edges: EdgePoints, field: DistanceField, cfg: pf.PFConfig,
          rc: RecoveryConfig, free_xy: Float[Array, "m 2"]):
     """One filter step with injection and self-assessment (module docstring).
@@ -168,7 +181,7 @@ def step(key: Key, state: MCLState, odom, edges: EdgePoints, field: DistanceFiel
     injected = jnp.mean(mask.astype(jnp.float32))
 
     fit_ema = state.fit_ema + rc.fit_rate * (jnp.where(seen, fit, 0.0) - state.fit_ema)
-    localized = (info.spread < rc.loc_spread_m) & (info.ess >= rc.loc_ess_frac * p) & (fit_ema >= rc.loc_fit)
+    localized = assess(info.spread, info.ess / p, fit_ema, rc.loc_spread_m, rc.loc_ess_frac, rc.loc_fit)
     new = MCLState(pf.PFState(poses.astype(jnp.float32), log_w.astype(jnp.float32)), w_slow, w_fast, fit_ema)
     return new, MCLInfo(info, jnp.where(seen, fit, 0.0), seen, fit_ema, injected, localized)
 
