@@ -24,7 +24,13 @@ thresholds, precision / recall / F against a reference floor on the pixels with 
 * the paper's whole experiment: 45 frames x 10 thresholds x 3 spaces with floorjax, time and peak memory.
 
 Frames: the five real frames of ../shared/data/pcl (repeated to the batch size) with their floor truth as the
-training mask and reference. ``python experiments/bench_colour.py [--frames 8] [--json]``.
+training mask and reference. ``python experiments/bench_colour.py [--frames 8] [--json] [--smoke]``.
+
+``--smoke``: 2 frames, the sampled variant only, a 3-frame whole-experiment row, one timed call each; writes
+``results/bench_colour_smoke.json``. Every run exits 1 when its own checks fail: floorjax's and the peer's F on the
+same models differ by more than ``F_TOL``, the histogram scores differ from the per-threshold comparison
+(:func:`floorjax.core.metrics.scores_by_threshold`), or the fitted models' labels agree on less than
+``AGREE_MIN`` of the pixels (LAB, RGB).
 """
 
 from __future__ import annotations
@@ -38,25 +44,29 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "experiments"))
 
-import cv2  # noqa: E402
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-from _bench import Row, parser, peak_rss_mb, report, start_row, timeit  # noqa: E402
-from scipy.linalg import solve_triangular  # noqa: E402
-from sklearn.cluster import KMeans  # noqa: E402
+import cv2
+import jax
+import jax.numpy as jnp
+from _bench import Row, parser, peak_rss_mb, report, start_row, timeit
+from scipy.linalg import solve_triangular
+from sklearn.cluster import KMeans
 
-from floorjax import sweep  # noqa: E402
-from floorjax.colour import gaussians as G  # noqa: E402
-from floorjax.colour import segment as S  # noqa: E402
-from floorjax.colour import spaces as colour  # noqa: E402
-from floorjax.core import metrics  # noqa: E402
-from floorjax.sweep import stages  # noqa: E402
+from floorjax import sweep
+from floorjax.colour import gaussians as G
+from floorjax.colour import segment as S
+from floorjax.colour import spaces as colour
+from floorjax.core import metrics
+from floorjax.sweep import stages
 
 SPACES = ("rgb", "hsv", "lab")
 CV_CODES = {"hsv": cv2.COLOR_RGB2HSV, "lab": cv2.COLOR_RGB2Lab}
 SCALE = {"rgb": np.array([255.0, 255, 255], np.float32), "hsv": np.array([0.5, 255, 255], np.float32),
          "lab": np.array([2.55, 1, 1], np.float32)}
 OFFSET = {"rgb": np.zeros(3, np.float32), "hsv": np.zeros(3, np.float32), "lab": np.array([0, 128, 128], np.float32)}
+
+
+F_TOL = 0.01  # |F_floorjax - F_peer| on the same models: OpenCV's float Lab/HSV tables differ from the formulas
+AGREE_MIN = 0.98  # label agreement of the two fitted models (LAB, RGB; HSV's hue wrap makes k-means less stable)
 
 
 def np_features(rgb_u8, space):
@@ -164,31 +174,40 @@ def compare_models(real, key, cfg, fit, samples, th=3.5):
 
 
 def fj_label(rgb, models: G.Gaussians, thresholds, truth, known):
-    """Batched labelling sweep: rgb (b, h, w, 3); models per (b, s) Gaussians; thresholds (s, t)."""
+    """Batched labelling sweep: rgb (b, h, w, 3); models per (b, s) Gaussians; thresholds (s, t). Per space the
+    features once (uint8 sRGB table, unrolled 3x3 product, vectorised cube root), the minimum Mahalanobis distance
+    once (whitening maps precomputed per mixture) and every threshold's counts from one histogram
+    (:func:`floorjax.colour.segment.threshold_scores`)."""
 
     def one(img, mdl, t, k):
         out = []
         for i, sp in enumerate(SPACES):
-            g = jax.tree_util.tree_map(lambda a: a[i], mdl)
+            g = jax.tree_util.tree_map(lambda a, i=i: a[i], mdl)
             d = G.min_mahalanobis(colour.features(img, sp), g).distance
-            out.append(metrics.scores_by_threshold(d, thresholds[i], t, k))
+            out.append(S.threshold_scores(d, thresholds[i], t, k))
         return jax.tree_util.tree_map(lambda *a: jnp.stack(a), *out)
 
     return jax.vmap(one)(rgb, models, truth, known)
 
 
-def main() -> int:
+def main(argv=None) -> int:
     p = parser(__doc__.splitlines()[0])
     p.add_argument("--frames", type=int, default=8, help="frames in the timed batch (default 8)")
     p.add_argument("--paper-frames", type=int, default=45, help="frames of the whole-experiment run (default 45)")
     p.add_argument("--data", default=str(ROOT.parent / "shared" / "data"))
-    args = p.parse_args()
+    p.add_argument("--smoke", action="store_true", help="smallest setting, same code path (a few seconds of work)")
+    args = p.parse_args(argv)
+    if args.smoke:
+        args.frames, args.paper_frames = 2, 3
+    repeat = 1 if args.smoke else 3
     from _floor_truth import PCL_DATASETS, floor_truth, real_frames
 
     real = []
     for _, name, rgb, depth, intr in real_frames(args.data, PCL_DATASETS):
         _, mask = floor_truth(name, rgb, depth, intr)
         real.append((rgb, mask, mask, np.isfinite(depth)))
+        if args.smoke and len(real) == 2:
+            break
     frames = [real[i % len(real)] for i in range(args.frames)]
     # the paper's grids in Mahalanobis units (HSV's 20..50 / 10): 2..5 in every space
     thresholds = np.stack([np.linspace(*S.PAPER_THRESHOLDS[sp][:2], S.PAPER_THRESHOLDS[sp][2]) / S.distance_scale(sp)
@@ -197,6 +216,7 @@ def main() -> int:
     # growing, ``connected=True`` by default, is extra work the peer does not do)
     cfg = S.SegmentConfig(obstacle_k=0, min_mass_fraction=0.0, erode=0, use_roi=False, compare="mahalanobis",
                           connected=False)
+    failures = []
 
     # shared models for the labelling benchmark (fitted by floorjax once)
     fit = jax.jit(S.fit_model)
@@ -218,16 +238,30 @@ def main() -> int:
     th = jnp.asarray(thresholds)
     label_fn = jax.jit(fj_label)
 
-    # agreement check: floorjax and the peer give the same F (same models)
+    # agreement checks: floorjax and the peer give the same F (same models); the histogram counts are the
+    # per-threshold comparison's
     fj = label_fn(rgb_b, mdl, th, truth_b, known_b)
-    pr = peer_label(frames[:2], np_models[:2], thresholds)
-    agree = max(abs(float(fj.f[0, i, j]) - pr[i][j][2]) for i in range(3) for j in range(10))
+    n_cmp = min(2, len(frames))
+    pr = peer_label(frames[:n_cmp], np_models[:n_cmp], thresholds)
+    agree = max(abs(float(fj.f[b, i, j]) - pr[b * 3 + i][j][2]) for b in range(n_cmp) for i in range(3)
+                for j in range(10))
+    if not agree <= F_TOL:
+        failures.append(f"label: max |F_floorjax - F_peer| = {agree:.4g} > {F_TOL}")
+    d0 = G.min_mahalanobis(colour.features(rgb_b[0], "lab"), jax.tree_util.tree_map(lambda a: a[0, 2], mdl)).distance
+    ref = metrics.scores_by_threshold(d0, th[2], truth_b[0], known_b[0])
+    hist = S.threshold_scores(d0, th[2], truth_b[0], known_b[0])
+    if not (np.array_equal(np.asarray(ref.tp), np.asarray(hist.tp)) and np.array_equal(np.asarray(ref.fp),
+                                                                                         np.asarray(hist.fp))):
+        failures.append("label: histogram counts differ from metrics.scores_by_threshold")
 
     start_row()
-    t_fj = timeit(label_fn, rgb_b, mdl, th, truth_b, known_b, repeat=3)
-    t_np = timeit(lambda: peer_label(frames, np_models, thresholds), repeat=1, warmup=0)
+    t_fj = timeit(label_fn, rgb_b, mdl, th, truth_b, known_b, repeat=max(repeat, 5))
+    fj_rss = peak_rss_mb()
+    start_row()
+    t_np = timeit(lambda: peer_label(frames, np_models, thresholds), repeat=repeat, warmup=0)
     rows = [Row(f"label {args.frames}x640x480, 3 spaces x 10 th", t_fj, "numpy/cv2 loop", t_np,
-                {"max |F_floorjax - F_peer|": round(agree, 6)})]
+                {"max |F_floorjax - F_peer|": round(agree, 6), "floorjax_peak_rss_mb": round(fj_rss),
+                 "peer_peak_rss_mb": round(peak_rss_mb())})]
 
     # fit + label: the whole sweep, through the sweep engine (tidy table in memory), both sides on the same pixels
     grid = stages.colour_grid(SPACES)
@@ -240,7 +274,8 @@ def main() -> int:
     batch = frames_of(rgb_b, truth_b, truth_b, known_b)
     key = jax.random.key(0)
     trains = [f[1] for f in frames]
-    for variant, fit_samples in (("sampled 4096 px", 4096), ("full", 0)):
+    fit_variants = (("sampled 4096 px", 4096),) if args.smoke else (("sampled 4096 px", 4096), ("full", 0))
+    for variant, fit_samples in fit_variants:
         vcfg = dataclasses.replace(cfg, fit_samples=fit_samples)
         stage = stages.colour_stage(vcfg)
 
@@ -250,11 +285,14 @@ def main() -> int:
 
         samples = floorjax_samples(key, trains, fit_samples) if fit_samples else None
         start_row()
-        t_fj2 = timeit(engine_sweep, batch, key, repeat=3)
+        t_fj2 = timeit(engine_sweep, batch, key, repeat=repeat)
         t_np2 = timeit(lambda s_=samples: peer_fit_label(frames, thresholds, s_), repeat=1, warmup=0)
         kmeans_px = [len(s_) for s_ in samples] if samples else [int(t[::2, ::2].sum()) for t in trains]
         cmp = compare_models(real, key, vcfg, fit, None if samples is None else floorjax_samples(
             key, [r[1] for r in real], fit_samples))
+        for sp in ("rgb", "lab"):
+            if not cmp[sp]["label_agreement"] >= AGREE_MIN:
+                failures.append(f"fit {variant} {sp}: label agreement {cmp[sp]['label_agreement']} < {AGREE_MIN}")
         rows.append(Row(f"fit+label {args.frames}x640x480, 3 spaces x 10 th, k-means {variant}", t_fj2,
                         "sklearn KMeans (same pixels) + numpy loop", t_np2,
                         {"kmeans_pixels_per_frame": int(np.median(kmeans_px)),
@@ -278,8 +316,12 @@ def main() -> int:
     t_paper = timeit(engine_sweep, batch_b, jax.random.key(1), repeat=1)
     rows.append(Row(f"paper experiment {n} frames x 10 th x 3 spaces (fit+label)", t_paper, "-", None,
                     {"peak_rss_mb_before": round(rss0), "peak_rss_mb_after": round(peak_rss_mb())}))
-    report(rows, as_json=args.json, extra={"frames_per_second_fit_label": round(args.frames / t_fit_label, 2)})
-    return 0
+    report(rows, as_json=args.json, extra={"frames_per_second_fit_label": round(args.frames / t_fit_label, 2),
+                                           "smoke": args.smoke, "checks_failed": failures},
+           name="bench_colour_smoke" if args.smoke else None)
+    for f in failures:
+        print(f"CHECK FAILED: {f}", file=sys.stderr)
+    return 1 if failures else 0
 
 
 def dataclasses_replace(cfg, space):

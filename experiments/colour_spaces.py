@@ -18,8 +18,11 @@ Protocol:
   shown beside it, labelled as such.
 * Variants: the configurations of the fixes, each scored with the same protocol (before/after table).
 
-Writes ``results/colour_spaces.json`` (:func:`_results.write`) and overlays ``results/colour_spaces/overlays/``.
-Usage: ``python experiments/colour_spaces.py [--data DIR] [--variants a,b] [--synth] [--overlays]``.
+Writes ``results/colour_spaces.json`` (:func:`_results.write`) and overlays ``<--out>/overlays/`` (default
+``results/colour_spaces/overlays/``). Usage: ``python experiments/colour_spaces.py [--data DIR] [--variants a,b]
+[--synth] [--overlays] [--out DIR] [--smoke]``. ``--smoke`` (two datasets, LAB, the shipped variant, one synthetic
+corridor) writes ``results/colour_spaces_smoke.json``. Every run exits 1 when its own checks fail
+(:func:`check_results`, :func:`check_f_table`, the synthetic corridors' F >= ``SYNTH_F_MIN``).
 """
 
 from __future__ import annotations
@@ -35,13 +38,13 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "experiments"))
 
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
+import jax
+import jax.numpy as jnp
 
-from floorjax.colour import segment as S  # noqa: E402
-from floorjax.colour.floormap import FloorMapConfig  # noqa: E402
-from floorjax.core.camera import RGBDFrame  # noqa: E402
-from floorjax.depth import planes as P  # noqa: E402
+from floorjax.colour import segment as S
+from floorjax.colour.floormap import FloorMapConfig
+from floorjax.core.camera import RGBDFrame
+from floorjax.depth import planes as P
 
 OUT = ROOT / "results" / "colour_spaces"
 SPACES = ("rgb", "hsv", "lab")
@@ -62,6 +65,13 @@ def variants() -> dict:
     r = dataclasses.replace
     return {
         "shipped": base,
+        # the trainer's rule of the last session, next to the frozen truth's (1.5 cm + 3 sigma): its untrained pixels
+        # are a different (smaller) set, so compare its F-untrained with care
+        "train_1.5cm_3sigma": r(base, floor_tolerance=0.015, noise_sigmas=3.0),
+        "train_1cm_1sigma": r(base, floor_tolerance=0.010, noise_sigmas=1.0),
+        "train_1.5cm": r(base, floor_tolerance=0.015, noise_sigmas=0.0),
+        # obstacle teachers only clearly above the plane (5 cm + 3 sigma, nothing under it)
+        "obstacles_clear": r(base, obstacle_sigmas=3.0, obstacle_below=False),
         "before_fixes": r(base, connected=False, obstacle_erode=0),
         "no_connectivity": r(base, connected=False),
         "no_obstacle_erode": r(base, obstacle_erode=0),
@@ -92,11 +102,11 @@ def f_table(dist, truth_floor, known, train):
     return out, pr
 
 
-def load(data_dir):
+def load(data_dir, datasets=DATASETS):
     from _floor_truth import load_truth, real_frames
 
     frames = []
-    for i, rf in enumerate(real_frames(data_dir)):
+    for i, rf in enumerate(real_frames(data_dir, datasets)):
         tr = load_truth(rf.dataset, rf.name)
         fr = RGBDFrame(jnp.asarray(rf.rgb), jnp.asarray(rf.depth), rf.intr)
         fp = DETECT(jax.random.fold_in(jax.random.key(0), i), fr)
@@ -104,11 +114,11 @@ def load(data_dir):
     return frames
 
 
-def score_variant(frames, cfg, key, overlays_dir=None):
+def score_variant(frames, cfg, key, overlays_dir=None, spaces=SPACES):
     """Per frame and space: F tables (2, T) and the training pixel count."""
     res = {}
     for i, (ds, name, fr, fp, floor, known) in enumerate(frames):
-        for sp in SPACES:
+        for sp in spaces:
             c = dataclasses.replace(cfg, space=sp)
             seg = SEG(jax.random.fold_in(key, i), fr, fp.floor, fp.walls, c, floor_ok=fp.floor_ok)
             f, pr = f_table(seg.distance, floor, known, seg.train)
@@ -146,13 +156,13 @@ def per_dataset(res, sp, what="f"):
     return out
 
 
-def lodo(res):
+def lodo(res, spaces=SPACES):
     """Leave-one-dataset-out: per space and joint (space, threshold). Returns a JSON-ready dict."""
-    per = {sp: per_dataset(res, sp) for sp in SPACES}
-    prs = {sp: per_dataset(res, sp, "pr") for sp in SPACES}
-    dss = [d for d in DATASETS if d in per[SPACES[0]]]
+    per = {sp: per_dataset(res, sp) for sp in spaces}
+    prs = {sp: per_dataset(res, sp, "pr") for sp in spaces}
+    dss = [d for d in DATASETS if d in per[spaces[0]]]
     out = {"per_space": {}, "joint": {}}
-    for sp in SPACES:
+    for sp in spaces:
         rows = {}
         for d in dss:
             others = np.mean([per[sp][o][0] for o in dss if o != d], axis=0)
@@ -174,7 +184,7 @@ def lodo(res):
         }
     rows = {}
     for d in dss:
-        best = max(((sp, j) for sp in SPACES for j in range(len(THRESHOLDS))),
+        best = max(((sp, j) for sp in spaces for j in range(len(THRESHOLDS))),
                    key=lambda p: np.mean([per[p[0]][o][0, p[1]] for o in dss if o != d]))
         rows[d] = {"space": best[0], "threshold": float(THRESHOLDS[best[1]]),
                    "f_all": float(per[best[0]][d][0, best[1]]), "f_untrained": float(per[best[0]][d][1, best[1]])}
@@ -196,13 +206,13 @@ def _print(name, summ):
     print(f"  joint: LODO mean F {j['lodo_mean_f_all']:.3f} (untrained {j['lodo_mean_f_untrained']:.3f}) | {cells}")
 
 
-def synth_corridors(cfg, key):
+def synth_corridors(cfg, key, seeds=(0, 1, 2)):
     """Synthetic corridors (reported apart; exact truth from the renderer, on every pixel with depth)."""
     from floorjax import synth
 
     intr = synth.kinect_intrinsics(320, 240)
     out = {}
-    for seed in range(3):
+    for seed in seeds:
         scene = synth.make_scene("corridor", seed)
         seq = synth.make_sequence(jax.random.key(seed), scene, 1, intrinsics=intr, step_m=0.5)
         f = jax.tree_util.tree_map(lambda a: jnp.asarray(np.asarray(a)[0]), seq.frames)
@@ -217,39 +227,92 @@ def synth_corridors(cfg, key):
     return out
 
 
+#: the experiment's own checks (a failure exits 1): the trainer's pixels are floor by the frozen truth, every F is
+#: a number in [0, 1], the numpy F table equals the library's histogram scores, the synthetic corridors are found
+TRAIN_PRECISION_MIN = 0.98
+SYNTH_F_MIN = 0.90
+
+
+def check_f_table(frames, cfg, key) -> list[str]:
+    """The numpy :func:`f_table` against :func:`floorjax.colour.segment.threshold_scores` (an independent
+    implementation: one histogram in JAX) on the first frame, every threshold."""
+    ds, name, fr, fp, floor, known = frames[0]
+    seg = SEG(jax.random.fold_in(key, 0), fr, fp.floor, fp.walls, cfg, floor_ok=fp.floor_ok)
+    f, _ = f_table(seg.distance, floor, known, seg.train)
+    got = np.asarray(S.threshold_scores(seg.distance, jnp.asarray(THRESHOLDS, jnp.float32), jnp.asarray(floor),
+                                        jnp.asarray(known)).f)
+    err = float(np.max(np.abs(got - f[0])))
+    return [] if err <= 1e-6 else [f"f_table differs from segment.threshold_scores on {ds}/{name} by {err:.3g}"]
+
+
+def check_results(summ, res) -> list[str]:
+    bad = []
+    for (d, n, sp), v in res.items():
+        if not (np.all(np.isfinite(v["f"])) and np.all((v["f"] >= 0) & (v["f"] <= 1))):
+            bad.append(f"{d}/{n}/{sp}: F outside [0, 1] or not finite")
+        if sp == "lab" and not v["train_in_truth_floor"] >= TRAIN_PRECISION_MIN:
+            bad.append(f"{d}/{n}: training pixels on the truth floor {v['train_in_truth_floor']:.3f} < "
+                       f"{TRAIN_PRECISION_MIN}")
+    for sp, v in summ["per_space"].items():
+        for k in ("lodo_mean_f_all", "lodo_mean_f_untrained"):
+            if not 0.0 <= v[k] <= 1.0:
+                bad.append(f"{sp} {k} = {v[k]}")
+    return bad
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", default=str(ROOT.parent / "shared" / "data"))
     ap.add_argument("--variants", default=None, help="comma-separated subset of the variants (default all)")
     ap.add_argument("--synth", action="store_true", help="also score the synthetic corridors (reported apart)")
     ap.add_argument("--overlays", action="store_true", help="write LAB overlays of the shipped variant")
+    ap.add_argument("--out", default=str(OUT), help="folder of the overlays (default results/colour_spaces)")
+    ap.add_argument("--smoke", action="store_true",
+                    help="smallest setting, same code path: office1 + five_people, LAB, the shipped variant, one "
+                         "synthetic corridor; writes results/colour_spaces_smoke.json")
     args = ap.parse_args(argv)
     from _results import write
 
     t0 = time.time()
     key = jax.random.key(0)
-    frames = load(args.data)
+    datasets, spaces, seeds = DATASETS, SPACES, (0, 1, 2)
+    if args.smoke:
+        datasets, spaces, seeds = ("five_people", "office1"), ("lab",), (0,)
+        args.variants, args.synth = args.variants or "shipped", True
+    frames = load(args.data, datasets)
     vs = variants()
     if args.variants:
         vs = {k: v for k, v in vs.items() if k in args.variants.split(",")}
     figures = {"protocol": __doc__.split("Protocol:")[1].split("Writes")[0].strip(),
                "thresholds_mahalanobis": THRESHOLDS.tolist(), "hsv_scale": S.distance_scale("hsv"),
-               "frames": [f"{d}/{n}" for d, n, *_ in frames], "variants": {}}
+               "frames": [f"{d}/{n}" for d, n, *_ in frames], "spaces": list(spaces), "smoke": args.smoke,
+               "variants": {}}
+    failures = check_f_table(frames, vs.get("shipped", _base()), key)
+    out_dir = Path(args.out)
     for name, cfg in vs.items():
-        res = score_variant(frames, cfg, key, OUT / "overlays" if (args.overlays and name == "shipped") else None)
-        summ = lodo(res)
+        res = score_variant(frames, cfg, key, out_dir / "overlays" if (args.overlays and name == "shipped") else None,
+                            spaces=spaces)
+        summ = lodo(res, spaces)
         summ["per_frame_train_pixels"] = {f"{d}/{n}/{s}": v["train"] for (d, n, s), v in res.items() if s == "lab"}
         summ["per_frame_train_precision"] = {f"{d}/{n}": round(v["train_in_truth_floor"], 4)
                                              for (d, n, s), v in res.items() if s == "lab"}
+        summ["per_frame_status"] = {f"{d}/{n}/{s}": v["status"] for (d, n, s), v in res.items()}
         figures["variants"][name] = summ
+        failures += [f"{name}: {b}" for b in check_results(summ, res)]
         _print(name, summ)
     if args.synth and "shipped" in vs:
-        figures["synthetic_corridors_shipped"] = synth_corridors(vs["shipped"], key)
-        print("synthetic:", figures["synthetic_corridors_shipped"])
+        syn = synth_corridors(dataclasses.replace(vs["shipped"], space="lab"), key, seeds)
+        figures["synthetic_corridors_shipped"] = syn
+        print("synthetic:", syn)
+        failures += [f"synthetic {k}: F {v['f_all']:.3f} < {SYNTH_F_MIN}" for k, v in syn.items()
+                     if not v["f_all"] >= SYNTH_F_MIN]
     figures["seconds"] = round(time.time() - t0, 1)
-    path = write("colour_spaces", figures)
+    figures["checks_failed"] = failures
+    path = write("colour_spaces_smoke" if args.smoke else "colour_spaces", figures)
     print(f"wrote {path} in {figures['seconds']} s")
-    return 0
+    for f in failures:
+        print(f"CHECK FAILED: {f}", file=sys.stderr)
+    return 1 if failures else 0
 
 
 if __name__ == "__main__":

@@ -102,3 +102,20 @@ def test_bad_input():
         colour.convert_uint8(np.zeros((2, 2, 3), np.float32), "hsv")
     with pytest.raises(ValueError, match="rgb"):
         colour.rgb_to_hsv(np.zeros((2, 3), np.int32))
+
+
+def test_fast_cbrt_and_srgb_table():
+    import jax.numpy as jnp
+
+    t = np.geomspace(1e-3, 1e3, 20001).astype(np.float32)
+    got = np.asarray(jax.jit(colour.fast_cbrt)(jnp.asarray(t))).astype(np.float64)
+    assert np.max(np.abs(got / np.cbrt(t.astype(np.float64)) - 1.0)) < 2.5e-7  # about 2 float32 ulps
+    # the uint8 table is the sRGB curve at the 256 levels (float64, rounded once)
+    c = np.arange(256) / 255.0
+    ref = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+    assert np.max(np.abs(colour._SRGB_LUT - ref)) <= 6e-8
+    # uint8 (table) and float (curve) paths of the features agree
+    u = np.random.default_rng(3).integers(0, 256, (40, 50, 3), dtype=np.uint8)
+    a = np.asarray(colour.features(u, "lab"))
+    b = np.asarray(colour.features(u.astype(np.float32) / 255.0, "lab"))
+    assert np.max(np.abs(a - b)) < 2e-4

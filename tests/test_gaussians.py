@@ -153,7 +153,7 @@ def test_model_update_merge_replace_decay(data):
     assert not np.any(np.all(np.isclose(np.asarray(s4.gaussians.mean), [250.0, 0, 0]), axis=1))  # 25 was lightest
     # run == loop of steps
     news = jax.tree_util.tree_map(lambda *a: jnp.stack(a), g, g, g)
-    sr, ir = jax.jit(G.model_run)(s0, news, cfg)
+    sr, _ = jax.jit(G.model_run)(s0, news, cfg)
     sl = s0
     for _ in range(3):
         sl, _ = step(sl, g, cfg)

@@ -11,7 +11,12 @@ from helpers import assert_close
 from sklearn.metrics import f1_score, jaccard_score, precision_score, recall_score
 
 from floorjax.colour import segment as S
-from floorjax.colour.floormap import FloorMapConfig, cell_centres, floor_map, pixels_to_plane
+from floorjax.colour.floormap import (
+    FloorMapConfig,
+    cell_centres,
+    floor_map,
+    pixels_to_plane,
+)
 from floorjax.colour.roi import (
     ROI_NO_FLOOR,
     ROI_NO_WALLS,
@@ -388,7 +393,42 @@ def test_engine_colour_sweep_matches_segment_frame(scene, getkey):
             assert_close(got["f"], direct.f, rtol=1e-5, atol=1e-6)
             assert_close(got["precision"], direct.precision, rtol=1e-5, atol=1e-6)
     best = sweep.best_along(res.table)
-    assert set(best) == {"hsv", "lab"} and all(0.0 <= b["f"] <= 1.0 for b in best.values())
+    assert set(best) == {"hsv", "lab"}
+    # the selection picks the threshold with the best mean F over the frames, recomputed here from the table rows
+    cols = res.table.columns
+    isp, ith, im, iv = (cols.index(c) for c in ("space", "threshold", "metric", "value"))
+    mean_f: dict = {}
+    for r in res.table.rows:
+        if r[im] == "f":
+            mean_f.setdefault(r[isp], {}).setdefault(float(r[ith]), []).append(float(r[iv]))
+    for sp, by_th in mean_f.items():
+        means = {t: float(np.mean(v)) for t, v in by_th.items()}
+        assert len(means) == 4 and len({round(m, 6) for m in means.values()}) > 1  # a choice to get wrong
+        th_best = max(means, key=lambda t: (means[t], -list(means).index(t)))
+        assert float(best[sp]["threshold"]) == th_best
+        assert abs(best[sp]["f"] - means[th_best]) < 1e-6 and best[sp]["f"] >= max(means.values()) - 1e-9
+
+
+def test_threshold_scores_equal_per_threshold_comparison(rng):
+    """The histogram scores == one comparison per threshold, unsorted and repeated thresholds, inf/NaN, vmap."""
+    d = (rng.random((3, 17, 23)) * 6).astype(np.float32)
+    d[0, 0, :4] = [np.inf, np.nan, 2.0, 3.5]  # exactly on thresholds below
+    t = rng.random((3, 17, 23)) < 0.4
+    m = rng.random((3, 17, 23)) < 0.85
+    ths = np.array([3.5, 0.5, 2.0, 5.0, 2.0, 7.0], np.float32)
+    got = jax.jit(jax.vmap(S.threshold_scores, in_axes=(0, None, 0, 0)))(jnp.asarray(d), jnp.asarray(ths),
+                                                                        jnp.asarray(t), jnp.asarray(m))
+    for b in range(3):
+        for i, th in enumerate(ths):
+            pred = d[b] < th  # NaN < th is False
+            tp = np.sum(pred & t[b] & m[b])
+            fp = np.sum(pred & ~t[b] & m[b])
+            fn = np.sum(~pred & t[b] & m[b])
+            assert (float(got.tp[b, i]), float(got.fp[b, i]), float(got.fn[b, i])) == (tp, fp, fn)
+            assert float(got.tn[b, i]) == np.sum(~pred & ~t[b] & m[b])
+            assert_close(got.f[b, i], 2 * tp / max(2 * tp + fp + fn, 1), rtol=1e-6)
+    ref = metrics.scores_by_threshold(jnp.asarray(d[1]), jnp.asarray(ths), jnp.asarray(t[1]), jnp.asarray(m[1]))
+    assert np.array_equal(np.asarray(ref.f), np.asarray(got.f[1]))
 
 
 def test_sequence_learning(scene, getkey):
@@ -397,7 +437,7 @@ def test_sequence_learning(scene, getkey):
     floors = jax.tree_util.tree_map(lambda x: jnp.stack([x, x, x]), floor)
     from floorjax.colour.gaussians import ModelConfig
 
-    st, info = jax.jit(S.segment_sequence)(getkey(), frames, floors, walls, CFG, ModelConfig(capacity=6))
+    _, info = jax.jit(S.segment_sequence)(getkey(), frames, floors, walls, CFG, ModelConfig(capacity=6))
     assert info.labels.shape == (3,) + truth.shape
     assert np.all(np.asarray(info.status) == S.OK)
     assert int(info.update.num_valid[-1]) >= 1
@@ -561,3 +601,26 @@ def test_connectivity_drops_floor_coloured_regions_off_the_floor(getkey):
     rest = floor & np.isfinite(depth) & right
     assert rest.sum() > 300
     assert np.asarray(on.labels)[rest].mean() >= np.asarray(off.labels)[rest].mean() - 0.01 > 0.9
+
+
+def test_obstacle_pixels_are_clearly_above_the_floor():
+    """Obstacle teachers: above the plane by more than height + k sigma_perp(z); points under the plane only with
+    ``below``; ``below=True, num_sigmas=0`` is :func:`above_floor`."""
+    from floorjax.core.camera import Intrinsics
+
+    intr = Intrinsics(50.0, 50.0, 2.5, 0.5, 6, 2)
+    # a "floor" facing the camera: the plane z = 4 m (normal (0, 0, -1), offset 4: the camera side is up), so a
+    # point at depth z stands 4 - z above it and sigma_perp = 1.425e-3 z |n . p| = 1.425e-3 z^2 on every pixel
+    floor = Plane.from_coefficients(jnp.asarray([0.0, 0.0, -1.0, 4.0]))
+    z = np.array([[3.97, 3.90, 3.80, 4.08, 4.20, np.nan], [1.0, 3.94, 3.5, 3.0, 4.5, 2.0]], np.float32)
+    d = jnp.asarray(z)
+    height = 4.0 - z.astype(np.float64)
+    sigma = 1.425e-3 * z.astype(np.float64) ** 2
+    got = np.asarray(S.clearly_above_floor(d, intr, floor, 0.05, 3.0))
+    want = np.nan_to_num(height, nan=-1.0) > 0.05 + 3.0 * np.nan_to_num(sigma)
+    assert np.array_equal(got, want) and want.sum() >= 3 and not want[0, 1]  # 10 cm at 3.9 m is within the noise
+    fixed = np.asarray(S.clearly_above_floor(d, intr, floor, 0.05, 0.0))
+    assert fixed[0, 1] and not fixed[0, 3] and not fixed[0, 4]  # under the plane: never, whatever its distance
+    unsigned = np.asarray(S.clearly_above_floor(d, intr, floor, 0.05, 0.0, below=True))
+    assert np.array_equal(unsigned, np.asarray(S.above_floor(d, intr, floor, 0.05)))
+    assert unsigned[0, 3] and unsigned[0, 4] and not unsigned[0, 5]  # |4 - z| > 5 cm; NaN depth never

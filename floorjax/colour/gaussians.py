@@ -4,8 +4,9 @@ Seed 001 sections 2.4 and 2.6: k-means clusters of floor colours become Gaussian
 eq. 4 (the population, 1/n, form) plus a small regulariser ``reg * I``; mass = number of points, Table 2). A pixel
 is floor when its minimum Mahalanobis distance (eq. 5) over the mixture is below a threshold.
 
-Mahalanobis distances are computed by forward substitution with the Cholesky factor ``L`` of each covariance
-(``y = L^-1 (x - mu)`` solved row by row, ``M = |y|``); no inverse is ever formed. A Gaussian whose factor is
+Mahalanobis distances use the Cholesky factor ``L`` of each covariance: ``y = L^-1 (x - mu)``, ``M = |y|``. The
+triangular inverse ``W = L^-1`` (a whitening map, :func:`whitening`) is solved once per mixture, so each pixel
+costs six multiply-adds per Gaussian and no division; the covariance itself is never inverted. A Gaussian whose factor is
 not finite (a covariance that is not positive definite even after the regulariser) is marked invalid and
 ignored; a pixel with no valid Gaussian has distance ``+inf`` and is never floor (labels are never NaN).
 
@@ -21,6 +22,7 @@ from typing import NamedTuple
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import jax.scipy.linalg
 from jaxtyping import Array, Bool, Float, Int, Key
 
 from floorjax.colour.kmeans import KMeansConfig, KMeansResult, cluster
@@ -170,8 +172,37 @@ def _forward_solve_sq(L: Float[Array, "k d d"], r: Float[Array, "*p k d"]) -> Fl
     return acc
 
 
+def whitening(g: Gaussians) -> tuple[Float[Array, "k d d"], Float[Array, "k d"], Bool[Array, " k"]]:
+    """Per Gaussian the whitening map ``y = W x + c`` with ``W = L^-1`` (lower triangular, from the Cholesky
+    factor ``L`` of the covariance, :func:`cholesky`) and ``c = -W mu``, so ``|y|^2`` is the squared Mahalanobis
+    distance; and ``ok`` (the factor is usable). Computed once per mixture (``k`` 3x3 triangular solves) so the
+    per-pixel work is ``d (d + 1) / 2`` multiply-adds per Gaussian, no division."""
+    L, ok = cholesky(g)
+    d = g.mean.shape[-1]
+    eye = jnp.broadcast_to(jnp.eye(d, dtype=jnp.float32), L.shape)
+    W = jax.scipy.linalg.solve_triangular(L.astype(jnp.float32), eye, lower=True)
+    W = jnp.tril(W)
+    c = -jnp.einsum("kij,kj->ki", W, g.mean.astype(jnp.float32))
+    return W, c, ok
+
+
+def _whitened_sq(W: Float[Array, "k d d"], c: Float[Array, "k d"], x: Float[Array, "*p d"]) -> Float[Array, "*p k"]:
+    """``|W x + c|^2`` per Gaussian, the lower-triangular products unrolled element-wise (XLA fuses them)."""
+    d = W.shape[-1]
+    xs = [x[..., None, j] for j in range(d)]  # (..., 1) each, broadcast over k
+    acc = None
+    for i in range(d):
+        y = c[:, i]
+        for j in range(i + 1):
+            y = y + W[:, i, j] * xs[j]
+        acc = y * y if acc is None else acc + y * y
+    return acc
+
+
 def mahalanobis_sq(x: Float[Array, "*p d"], g: Gaussians) -> Float[Array, "*p k"]:
     """Squared Mahalanobis distance (eq. 5 squared) of every ``x`` to every Gaussian; ``+inf`` for invalid ones.
+
+    Computed with each Gaussian's whitening map (:func:`whitening`, ``W = L^-1`` precomputed once per mixture).
 
     Args:
       x: ``(..., d)`` features (e.g. an ``(h, w, 3)`` image); g: a mixture of ``k``.
@@ -179,9 +210,8 @@ def mahalanobis_sq(x: Float[Array, "*p d"], g: Gaussians) -> Float[Array, "*p k"
     Returns:
       ``(..., k)`` float32.
     """
-    L, ok = cholesky(g)
-    r = jnp.asarray(x, jnp.float32)[..., None, :] - g.mean  # (..., k, d)
-    m2 = _forward_solve_sq(L, r)
+    W, c, ok = whitening(g)
+    m2 = _whitened_sq(W, c, jnp.asarray(x, jnp.float32))
     return jnp.where(ok, m2, jnp.inf)
 
 

@@ -56,7 +56,7 @@ def kmeans_plusplus(key: Key, points: Float[Array, "n d"], weights: Float[Array,
     Degenerate inputs are defined: with no weighted point every centre is the origin; when all weighted points
     coincide (D = 0 everywhere) the next centres are drawn ∝ weight again (duplicates).
     """
-    n, d = points.shape
+    _, d = points.shape
     w = jnp.maximum(jnp.asarray(weights, jnp.float32), 0.0)
     keys = jax.random.split(key, k)
     logw = jnp.where(w > 0, jnp.log(jnp.where(w > 0, w, 1.0)), -jnp.inf)

@@ -77,13 +77,22 @@ class SegmentConfig(eqx.Module):
     ``obstacle_erode`` (pixels: obstacle pixels this close to a depth floor pixel do not teach the obstacle model:
     the object's foot, its depth edge smeared onto the floor in the colour image and its shadow have the floor's
     colour, and an obstacle model that learns them takes the floor next to every object); ``seed_erode`` (pixels: only training pixels whose ``(2 seed_erode + 1)^2`` window is all training pixels seed
-    the region, so a stray training pixel on a desk does not); the map size in ``map``.
+    the region, so a stray training pixel on a desk does not); ``obstacle_below`` (points *under* the floor plane,
+    mirror images in shiny floors and multipath, also teach the obstacle model; False: only points above it do,
+    :func:`clearly_above_floor`); the map size in ``map``.
 
     Array leaves (sweepable): ``threshold`` (Mahalanobis units), ``reg`` (covariance regulariser, feature units
     squared), ``floor_tolerance`` (metres) and ``noise_sigmas`` (sigmas of the Kinect depth noise added to it,
-    :func:`floorjax.depth.noise.plane_tolerance`), ``min_points`` per Gaussian, ``min_mass_fraction`` (Gaussians lighter than this
+    :func:`floorjax.depth.noise.plane_tolerance`; default a constant 1 cm band, no noise term: the trainer takes
+    only floor it is sure of, a rule of another form than a depth-noise band such as the frozen truth's
+    1.5 cm + 3 sigma and stricter everywhere, so colour must find the rest, far noisy floor included; chosen as a
+    protocol decision, not by score: any F on depth-made truth rewards a trainer whose rule is the truth's;
+    ``experiments/colour_spaces.py``), ``min_points`` per Gaussian, ``min_mass_fraction`` (Gaussians lighter than this
     fraction of the model do not label: the paper's bright-patch failure), ``tol`` (k-means),
-    ``obstacle_height`` (metres).
+    ``obstacle_height`` (metres) and ``obstacle_sigmas`` (sigmas of depth noise added to it, so only points clearly
+    off the floor teach the obstacle model; default 0 with ``obstacle_below``: the plain 5 cm band, which scored
+    better held out than 3 sigma above the plane only, ``experiments/colour_spaces.py`` variant
+    ``obstacles_clear``).
     """
 
     space: str = eqx.field(static=True, default="lab")
@@ -98,14 +107,16 @@ class SegmentConfig(eqx.Module):
     connected: bool = eqx.field(static=True, default=True)
     obstacle_erode: int = eqx.field(static=True, default=6)
     seed_erode: int = eqx.field(static=True, default=2)
+    obstacle_below: bool = eqx.field(static=True, default=True)
     threshold: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=8.0)
     reg: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=1.0)
-    floor_tolerance: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=0.015)
+    floor_tolerance: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=0.010)
     min_points: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=8.0)
     min_mass_fraction: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=0.1)
     tol: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=1e-4)
     obstacle_height: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=0.05)
-    noise_sigmas: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=3.0)
+    noise_sigmas: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=0.0)
+    obstacle_sigmas: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=0.0)
     roi: RoiConfig = RoiConfig()
     map: FloorMapConfig = FloorMapConfig()
 
@@ -136,6 +147,7 @@ def validate(cfg: SegmentConfig) -> SegmentConfig:
     check_range("reg", cfg.reg, 0.0, lo_open=True)
     check_range("floor_tolerance", cfg.floor_tolerance, 0.0, lo_open=True)
     check_range("noise_sigmas", cfg.noise_sigmas, 0.0)
+    check_range("obstacle_sigmas", cfg.obstacle_sigmas, 0.0)
     return cfg
 
 
@@ -176,7 +188,7 @@ def above_floor(depth, intr: Intrinsics, floor: Plane, height) -> Bool[Array, "h
     return valid & (jnp.abs(xyz @ floor.normal + floor.offset) > height) & floor.is_valid()
 
 
-def training_pixels(depth, intr: Intrinsics, floor: Plane, cfg: "SegmentConfig", floor_ok) -> Bool[Array, "h w"]:
+def training_pixels(depth, intr: Intrinsics, floor: Plane, cfg: SegmentConfig, floor_ok) -> Bool[Array, "h w"]:
     """Depth floor pixels that teach the colour model: :func:`floor_pixels` minus a ``cfg.erode``-pixel band
     around anything standing ``cfg.obstacle_height`` off the floor (feet, box and wall bottoms lie within the
     floor tolerance but have their object's colour). Holes without depth do not erode the mask."""
@@ -184,13 +196,32 @@ def training_pixels(depth, intr: Intrinsics, floor: Plane, cfg: "SegmentConfig",
     return on & ~dilate_mask(above_floor(depth, intr, floor, cfg.obstacle_height), cfg.erode)
 
 
-def obstacle_pixels(depth, intr: Intrinsics, floor: Plane, roi_mask, cfg: "SegmentConfig") -> Bool[Array, "h w"]:
-    """Pixels inside the ROI whose depth point is more than ``cfg.obstacle_height`` from the floor plane: they
-    teach the obstacle colour model, except within ``cfg.obstacle_erode`` pixels of a depth floor pixel
-    (:func:`floor_pixels`). Never used as labels themselves."""
+def clearly_above_floor(depth, intr: Intrinsics, floor: Plane, height, num_sigmas, *,
+                        below: bool = False) -> Bool[Array, "h w"]:
+    """Pixels with depth whose point stands clearly *above* the floor plane: signed distance (up, towards the
+    camera) more than ``height`` metres plus ``num_sigmas`` sigma of the Kinect depth noise on the normal
+    (:func:`floorjax.depth.noise.plane_tolerance` with base ``height``). Points under the plane (mirror images in
+    shiny floors, multipath) are not obstacles unless ``below`` (static; then the distance is unsigned), and far
+    floor whose noise exceeds a fixed height is not one either. ``num_sigmas = 0, below = True`` is
+    :func:`above_floor`."""
+    xyz, valid = depth_to_points(depth, intr)
+    n = floor.normal
+    up = jnp.where(floor.offset >= 0, 1.0, -1.0)  # orient the normal towards the camera (origin above the floor)
+    dist = up * (xyz @ n + floor.offset)
+    dist = jnp.abs(dist) if below else dist
+    tol = noise.plane_tolerance(xyz, n, height, num_sigmas)
+    return valid & (dist > tol) & floor.is_valid()
+
+
+def obstacle_pixels(depth, intr: Intrinsics, floor: Plane, roi_mask, cfg: SegmentConfig) -> Bool[Array, "h w"]:
+    """Pixels inside the ROI whose depth point stands clearly above the floor (:func:`clearly_above_floor`: more
+    than ``cfg.obstacle_height`` plus ``cfg.obstacle_sigmas`` sigma of depth noise): they teach the obstacle colour
+    model, except within ``cfg.obstacle_erode`` pixels of a depth floor pixel (:func:`floor_pixels`). Never used
+    as labels themselves."""
     near_floor = dilate_mask(floor_pixels(depth, intr, floor, cfg.floor_tolerance, cfg.noise_sigmas), cfg.obstacle_erode)
     keep = ~near_floor if cfg.obstacle_erode > 0 else True
-    return above_floor(depth, intr, floor, cfg.obstacle_height) & roi_mask & keep
+    return clearly_above_floor(depth, intr, floor, cfg.obstacle_height, cfg.obstacle_sigmas,
+                               below=cfg.obstacle_below) & roi_mask & keep
 
 
 def _subsample(x: Float[Array, "h w d"], m: Bool[Array, "h w"], stride: int):
@@ -278,7 +309,7 @@ def connected_distance(dist: Float[Array, "h w"], seeds: Bool[Array, "h w"], max
         return jnp.maximum(d, jnp.minimum(D, m))
 
     def cond(c):
-        i, D, changed = c
+        i, _, changed = c
         return changed & (i < max_rounds)
 
     def body(c):
@@ -295,7 +326,7 @@ def seed_pixels(train: Bool[Array, "h w"], erode: int) -> Bool[Array, "h w"]:
 
 
 def floor_distance(feats: Float[Array, "h w 3"], model: G.Gaussians, roi_mask: Bool[Array, "h w"],
-                   cfg: "SegmentConfig", obstacles: G.Gaussians | None = None,
+                   cfg: SegmentConfig, obstacles: G.Gaussians | None = None,
                    seeds: Bool[Array, "h w"] | None = None) -> Float[Array, "h w"]:
     """The labelling distance: the minimum Mahalanobis distance to the floor model (eq. 5) inside the ROI,
     ``+inf`` outside it and, with an obstacle model, ``+inf`` where an obstacle Gaussian explains the colour
@@ -412,14 +443,16 @@ def segment_sequence(key: Key, frames: RGBDFrame, floors: Plane, walls: Walls, c
 
 
 # -------------------------------------------------------------------------------------------------- sweeps
-DEFAULT_THRESHOLDS = {"rgb": 10.75, "hsv": 8.75, "lab": 8.0}
+DEFAULT_THRESHOLDS = {"rgb": 12.0, "hsv": 7.5, "lab": 8.25}
 """Default thresholds per space, Mahalanobis units (HSV not x10), of :class:`SegmentConfig` with its other defaults
-(connectivity on): the best mean F over the six real datasets' frozen truth (``experiments/colour_spaces.py``,
-``results/colour_spaces.json``); leave-one-dataset-out picks the same value for 4-5 of the 6 held-out datasets, and
-the held-out mean F is the figure to quote (without connectivity the best threshold is near 4.75-5)."""
+(connectivity and the obstacle model on): the best mean F over the six real datasets' frozen truth
+(``experiments/colour_spaces.py``, ``results/colour_spaces.json``, in-sample); leave-one-dataset-out picks the same
+LAB value for 4 of the 6 held-out datasets, and the held-out mean F is the figure to quote. Above about 4 the F
+hardly moves with the threshold (the floor/obstacle likelihood comparison decides), which is why RGB's best sits at
+the grid's end (12); without connectivity and the obstacle model the best threshold is near 4.75-5."""
 
 
-def default_config(space: str = "lab", **kw) -> "SegmentConfig":
+def default_config(space: str = "lab", **kw) -> SegmentConfig:
     """:class:`SegmentConfig` for ``space`` at its :data:`DEFAULT_THRESHOLDS` (other fields from ``kw``)."""
     colour._check_space(space)
     return SegmentConfig(space=space, threshold=kw.pop("threshold", DEFAULT_THRESHOLDS[space]), **kw)
@@ -442,6 +475,41 @@ def distance_scale(space: str) -> float:
     if space not in colour.SPACES:
         raise ValueError(f"space: expected one of {colour.SPACES}, got {space!r}")
     return HSV_DISTANCE_SCALE if space == "hsv" else 1.0
+
+
+def threshold_scores(distance: Float[Array, "*s"], thresholds: Float[Array, " t"], truth: Bool[Array, "*s"],
+                     mask: Bool[Array, "*s"]) -> metrics.Scores:
+    """:func:`floorjax.core.metrics.scores_by_threshold` (the prediction ``distance < th`` for every threshold,
+    each field ``(t,)``) by a histogram instead of ``t`` full-image comparisons and reductions.
+
+    Each evaluated pixel gets its bucket ``k = #{sorted thresholds <= distance}`` (``k <= r`` exactly when
+    ``distance < s_r``, duplicates included) and one integer histogram over (bucket, truth) is taken
+    (``jnp.bincount``, a scatter-add); the counts at each threshold are prefix sums of it. Counts are int32 (exact),
+    so the scores equal the per-threshold comparison's. NaN distances count as ``+inf`` (never floor), as ``NaN <
+    th`` is False. Thresholds need not be sorted (they are sorted inside and the result is put back in their
+    order). Works under ``vmap``.
+
+    Args:
+      distance: any shape; thresholds ``(t,)``; truth, mask: bool, distance's shape (mask: evaluated pixels).
+    """
+    d = jnp.reshape(jnp.asarray(distance, jnp.float32), (-1,))
+    t = jnp.reshape(truth, (-1,))
+    m = jnp.reshape(mask, (-1,))
+    th = jnp.asarray(thresholds, jnp.float32)
+    nt = th.shape[0]
+    order = jnp.argsort(th)
+    s = th[order]
+    d = jnp.where(jnp.isnan(d), jnp.inf, d)
+    k = jnp.sum(d[:, None] >= s[None, :], axis=1, dtype=jnp.int32)  # 0..nt
+    nb = nt + 1
+    code = jnp.where(m, k + nb * t.astype(jnp.int32), 2 * nb)
+    h = jnp.bincount(code, length=2 * nb + 1)
+    cf, ct = jnp.cumsum(h[:nb]), jnp.cumsum(h[nb:2 * nb])
+    inv = jnp.argsort(order)
+    f32 = jnp.float32
+    tp, fp = ct[:nt][inv].astype(f32), cf[:nt][inv].astype(f32)
+    npos, nneg = ct[nt].astype(f32), cf[nt].astype(f32)
+    return metrics.from_counts(tp, fp, npos - tp, nneg - fp)
 
 
 class SweepInputs(NamedTuple):

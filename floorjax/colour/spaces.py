@@ -20,7 +20,9 @@ sweep over spaces stays inside one jit (index the leading axis).
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float, UInt8
 
 from floorjax.core._checks import check_array
@@ -80,18 +82,58 @@ def _srgb_to_linear(c):
     return jnp.where(c <= 0.04045, c / 12.92, ((jnp.maximum(c, 0.04045) + 0.055) / 1.055) ** 2.4)
 
 
+def _srgb_table() -> np.ndarray:
+    """The sRGB -> linear curve at the 256 levels of uint8 input, evaluated in float64 and rounded once to
+    float32 (so a lookup is the curve to within half an ulp for uint8 input; the float32 ``pow`` path is within
+    a few ulps)."""
+    c = np.arange(256, dtype=np.float64) / 255.0
+    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4).astype(np.float32)
+
+
+_SRGB_LUT = _srgb_table()
+
+
+def _linear_rgb(rgb) -> Float[Array, "*b 3"]:
+    """Linear RGB in [0, 1]: a 256-entry table lookup (gather) for uint8 input, the sRGB curve for float input."""
+    rgb = jnp.asarray(rgb)
+    if rgb.dtype == jnp.uint8:
+        if rgb.shape[-1:] != (3,):
+            raise ValueError(f"rgb: expected shape (..., 3), got {tuple(rgb.shape)}")
+        return jnp.asarray(_SRGB_LUT)[rgb.astype(jnp.int32)]
+    return _srgb_to_linear(_as_unit_float(rgb))
+
+
+def fast_cbrt(t: Float[Array, "*b"]) -> Float[Array, "*b"]:
+    """Cube root of positive float32 ``t`` (callers clamp to ``t >= 0.008856``): a bit-level first guess
+    (the float's exponent divided by 3, within ~5 %) and three Newton steps ``y -= (y^3 - t) / (3 y^2)``, all
+    element-wise so XLA fuses and vectorises it (``jnp.cbrt`` is a scalar libm call per element on XLA:CPU).
+    Relative error <= 2 float32 ulps for ``t`` in [1e-3, 1e3] (``tests/test_colour.py``)."""
+    t = jnp.asarray(t, jnp.float32)
+    i = jax.lax.bitcast_convert_type(t, jnp.int32)
+    y = jax.lax.bitcast_convert_type(i // 3 + 709921077, jnp.float32)
+    for _ in range(3):
+        y2 = y * y
+        y = y - (y2 * y - t) / (3.0 * y2)
+    return y
+
+
 def _lab_f(t):
-    return jnp.where(t > _LAB_T, jnp.cbrt(jnp.maximum(t, _LAB_T)), 7.787 * t + 16.0 / 116.0)
+    return jnp.where(t > _LAB_T, fast_cbrt(jnp.maximum(t, _LAB_T)), 7.787 * t + 16.0 / 116.0)
 
 
 def rgb_to_lab(rgb: Float[Array, "*b 3"]) -> Float[Array, "*b 3"]:
-    """Float RGB in [0, 1] -> CIELAB (D65, sRGB gamma) as OpenCV's float32 ``COLOR_RGB2Lab``: L in [0, 100]."""
-    rgb = _as_unit_float(rgb)
-    lin = _srgb_to_linear(rgb)
-    m = jnp.asarray(_RGB2XYZ, jnp.float32)
-    xyz = lin @ m.T / jnp.asarray(_WHITE_D65, jnp.float32)
-    fx, fy, fz = _lab_f(xyz[..., 0]), _lab_f(xyz[..., 1]), _lab_f(xyz[..., 2])
-    y = xyz[..., 1]
+    """Float RGB in [0, 1] (or uint8 in [0, 255]) -> CIELAB (D65, sRGB gamma) as OpenCV's float32
+    ``COLOR_RGB2Lab``: L in [0, 100].
+
+    uint8 input takes the sRGB curve from a 256-entry table (:func:`_srgb_table`); the 3x3 product with the
+    sRGB -> XYZ matrix (white point folded in) is unrolled into element-wise multiply-adds."""
+    lin = _linear_rgb(rgb)
+    r, g, b = lin[..., 0], lin[..., 1], lin[..., 2]
+    xyz = [
+        (m[0] / wp) * r + (m[1] / wp) * g + (m[2] / wp) * b for m, wp in zip(_RGB2XYZ, _WHITE_D65)
+    ]
+    fx, fy, fz = _lab_f(xyz[0]), _lab_f(xyz[1]), _lab_f(xyz[2])
+    y = xyz[1]
     L = jnp.where(y > _LAB_T, 116.0 * fy - 16.0, 903.3 * y)
     a = 500.0 * (fx - fy)
     b = 200.0 * (fy - fz)
@@ -115,7 +157,7 @@ def features(rgb, space: str) -> Float[Array, "*b 3"]:
     if space == "hsv":
         hsv = rgb_to_hsv(x)
         return hsv * jnp.asarray([0.5, 255.0, 255.0], jnp.float32)
-    lab = rgb_to_lab(x)
+    lab = rgb_to_lab(rgb if jnp.asarray(rgb).dtype == jnp.uint8 else x)
     return lab * jnp.asarray([255.0 / 100.0, 1.0, 1.0], jnp.float32) + jnp.asarray([0.0, 128.0, 128.0], jnp.float32)
 
 
