@@ -14,7 +14,7 @@ from helpers import assert_close
 
 from floorjax.pcam import detector as pcam
 
-SMALL = dict(size=(40, 60), grid=(6, 4))  # small shapes: fast compiles
+SMALL = {"size": (40, 60), "grid": (6, 4)}  # small shapes: fast compiles
 
 
 def _cv_grid_means(bgr, size, grid, *, float_path=False):
@@ -243,7 +243,7 @@ def test_baseline_variance_filter_matches_numpy(rng):
     cfg = pcam.PcamConfig.paper(**SMALL)
     img = rng.integers(0, 256, (40, 60, 3), dtype=np.uint8)
     img[20:] = np.clip(img[20:] // 8 + 100, 0, 255)  # a smooth floor
-    mean, var = pcam.cell_moments(img, cfg)
+    _, var = pcam.cell_moments(img, cfg)
     g = cv2.cvtColor(img.astype(np.float32), cv2.COLOR_RGB2GRAY).astype(np.float64)[20:]  # size == input: no resize
     e0, e1 = pcam.cell_edges(20, 6), pcam.cell_edges(60, 4)
     rv = np.array([[g[e0[i] : e0[i + 1], e1[j] : e1[j + 1]].var() for j in range(4)] for i in range(6)])
@@ -313,19 +313,29 @@ def test_cli_json_overlay_and_bad_file(tmp_path, rng, capsys):
 # ------------------------------------------------------------------------------------------ default method
 def _np_default_method(cm, t, cfg):
     """Plain-numpy transcription of the default method from the colour cell means ``(R, C, 3)`` (issue 16):
-    consensus sample over the bottom ``sample_rows`` rows, grey/chroma PCAM, region growing with core cells.
+    consensus sample over the bottom ``sample_rows`` rows (or the fixed bottom-middle cell), grey PCAM combined with
+    the chroma PCAM faded linearly under ``chroma_dark`` grey levels, region growing with core cells (with
+    ``core_chroma``: grey within ``core_fraction * t`` of the sample and the chroma term under ``local_threshold``).
     Loops and Python sets on purpose: an independent reading of the docstrings, not of the JAX code."""
     f32 = np.float32
     cm = np.asarray(cm, f32)
     g = (cm * np.asarray(pcam.GRAY_WEIGHTS, f32)).sum(-1)
     tot = cm.sum(-1)
     ch = np.where(tot[..., None] > 1e-3, cm[..., :2] / np.maximum(tot, 1e-3)[..., None], f32(1 / 3))
-    w, ms = float(cfg.chroma_weight), float(cfg.min_sample)
+    w, ms, dark = float(cfg.chroma_weight), float(cfg.min_sample), float(cfg.chroma_dark)
+
+    def parts(ga, gr, ca, cr):  # (grey PCAM, chroma PCAM weighted and faded under chroma_dark), percent
+        p = abs(ga - gr) / max(gr, ms) * 100
+        q = max(abs(ca[k] - cr[k]) / max(cr[k], 1e-3) * 100 for k in range(2))
+        trust = 1.0 if dark <= 0 else min(max(min(ga, gr) / dark, 0.0), 1.0)
+        return p, w * trust * q
+
+    def combine(ga, gr, ca, cr):
+        p, q = parts(ga, gr, ca, cr)
+        return max(p, q) if w > 0 else p
 
     def change(a, ref):  # PCAM of cell a against reference cell ref (percent)
-        p = abs(g[a] - g[ref]) / max(g[ref], ms) * 100
-        q = max(abs(ch[a][k] - ch[ref][k]) / max(ch[ref][k], 1e-3) * 100 for k in range(2))
-        return max(p, w * q) if w > 0 else p
+        return combine(g[a], g[ref], ch[a], ch[ref])
 
     R, C = g.shape
     mid = (C - 1) / 2
@@ -346,13 +356,16 @@ def _np_default_method(cm, t, cfg):
     if cfg.sample_mode != "fixed" and len(group) < float(cfg.min_support):
         return np.ones((R, C), np.int8)
     p_all = np.zeros((R, C))
+    core = np.zeros((R, C), bool)
     for r in range(R):
         for c in range(C):
-            p = abs(g[r, c] - s_g) / max(s_g, ms) * 100
-            q = max(abs(ch[r, c][k] - s_c[k]) / max(s_c[k], 1e-3) * 100 for k in range(2))
-            p_all[r, c] = max(p, w * q) if w > 0 else p
+            p_all[r, c] = combine(g[r, c], s_g, ch[r, c], s_c)
+            pg, pq = parts(g[r, c], s_g, ch[r, c], s_c)
+            if cfg.core_chroma:  # grey close to the sample and the chroma term under the neighbour threshold
+                core[r, c] = t * float(cfg.core_fraction) > pg and (w <= 0 or pq < float(cfg.local_threshold))
+            else:
+                core[r, c] = t * float(cfg.core_fraction) > p_all[r, c]
     floor = t > p_all
-    core = t * float(cfg.core_fraction) > p_all
     grown = {j for j in group if floor[j]}
     frontier = list(grown)
     while frontier:
@@ -373,12 +386,15 @@ _DETECT_MEANS = jax.jit(jax.vmap(pcam.detect_means, in_axes=(0, None, None)))
 _DETECT = jax.jit(pcam.detect)
 
 
-@pytest.mark.parametrize("which", ["default", "consensus"])
+@pytest.mark.parametrize("which", ["default", "fixed_sample"])
 def test_default_method_matches_numpy_transcription(shared_data, rng, which):
     from floorjax.io import datasets as D
 
-    cfg = pcam.PcamConfig() if which == "default" else pcam.PcamConfig.consensus()
-    assert cfg.connect and cfg.sample_mode == ("fixed" if which == "default" else "consensus")
+    cfg = pcam.PcamConfig() if which == "default" else pcam.PcamConfig.fixed_sample()
+    assert cfg.connect and cfg.sample_mode == ("consensus" if which == "default" else "fixed")
+    if which == "default":  # the transcription must exercise every term of the default
+        assert float(cfg.chroma_weight) > 0 and float(cfg.chroma_dark) > 0 and float(cfg.core_fraction) > 0
+        assert cfg.core_chroma
     pcl = shared_data / "pcl"
     frames = [D.load_pcl_frame(pcl / "frame_20121214T142255.814212_rgb.tiff", pcl / "frame_20121214T142255.814212_depth.tiff"),
               D.load_pcd_frame(pcl / "office1.pcd"), D.load_home_frame(shared_data / "rgbd" / "home", 4),
@@ -424,3 +440,38 @@ def test_consensus_sample_skips_a_border_and_refuses_without_agreement():
         pcam.validate(dataclasses.replace(cfg, sample_mode="median"))
     with pytest.raises(ValueError, match="sample_rows"):
         pcam.validate(dataclasses.replace(cfg, sample_rows=0))
+
+
+def test_chroma_term_fades_in_dark_cells():
+    # hand-computed: grey 30 vs 60 (reference), chroma (0.5, 0.25) vs (0.4, 0.3): p_grey = 30 / max(60, 25) = 50 %,
+    # p_chroma = max(0.1 / 0.4, 0.05 / 0.3) = 25 %; trust = min(30, 60) / 120 = 0.25
+    cfg = pcam.PcamConfig(chroma_weight=4.0, chroma_dark=120.0, min_sample=25.0)
+    g, gr = jnp.float32(30.0), jnp.float32(60.0)
+    c, cr = jnp.array([0.5, 0.25], jnp.float32), jnp.array([0.4, 0.3], jnp.float32)
+    assert_close(pcam.combined_change(g, c, gr, cr, cfg), max(50.0, 4.0 * 0.25 * 25.0), atol=1e-3)  # 50: grey wins
+    bright = pcam.combined_change(jnp.float32(130.0), c, jnp.float32(125.0), cr, cfg)  # trust 1: 4 * 25 = 100
+    assert_close(bright, 100.0, atol=1e-3)
+    full = dataclasses.replace(cfg, chroma_dark=0.0)  # 0: full weight however dark
+    assert_close(pcam.combined_change(g, c, gr, cr, full), 100.0, atol=1e-3)
+    grey_only = dataclasses.replace(cfg, chroma_weight=0.0)
+    assert_close(pcam.combined_change(g, c, gr, cr, grey_only), 50.0, atol=1e-3)
+    with pytest.raises(ValueError, match="cfg.chroma_dark"):
+        pcam.validate(dataclasses.replace(cfg, chroma_dark=-1.0))
+
+
+def test_grey_box_on_tinted_floor_is_not_a_core_cell():
+    # a pink floor and a grey box of nearly the same grey level: only the chromaticity tells them apart
+    # (grey 172.0 vs 165, chroma 0.385 vs 0.333: 2 x 15.6 % = 31 % < t = 80 but > the 10 % neighbour threshold)
+    cfg = pcam.PcamConfig(size=(48, 64), grid=(12, 8))
+    img = np.zeros((48, 64, 3), np.uint8)
+    img[:] = (200, 160, 160)
+    img[24:32, 24:40] = 165  # the box: cell rows 0-3 (2 pixels each), columns 3-4 (8 pixels each)
+    det = _DETECT(img, float(cfg.threshold), cfg)
+    fm = np.asarray(det.filtered)
+    assert not int(det.status) & pcam.NO_SAMPLE
+    assert fm[:4, 3:5].min() == 1 and fm[:, [0, 1, 2, 5, 6, 7]].max() == 0 and fm[4:].max() == 0  # box / floor
+    # the grey-only core test lets the box in (31 % < 0.3 t = 24 % is false, so raise core_fraction to show it)
+    loose = dataclasses.replace(cfg, core_chroma=False, core_fraction=0.5)
+    assert np.asarray(_DETECT(img, float(cfg.threshold), loose).filtered).max() == 0
+    strict = dataclasses.replace(cfg, core_fraction=0.5)
+    assert np.asarray(_DETECT(img, float(cfg.threshold), strict).filtered)[:4, 3:5].min() == 1

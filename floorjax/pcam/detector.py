@@ -38,12 +38,16 @@ Choices where the paper is vague (each is tested):
 
 Options beyond the paper (off in :meth:`PcamConfig.paper`, the plain transcription):
 
-* ``chroma_weight``: a cell's PCAM becomes ``max(p_gray, chroma_weight * p_chroma)`` where ``p_chroma`` is the
-  PCAM of the cell's mean chromaticity ``(R, G) / (R + G + B)`` (larger of the two); 0 = the paper.
+* ``chroma_weight``: a cell's PCAM becomes ``max(p_gray, chroma_weight * r * p_chroma)`` where ``p_chroma`` is the
+  PCAM of the cell's mean chromaticity ``(R, G) / (R + G + B)`` (larger of the two); 0 = the paper. ``r`` is the
+  chroma's reliability, ``clip(min(g, g_ref) / chroma_dark, 0, 1)`` of the two grey levels compared: chromaticity
+  is a ratio of small noisy numbers in dark cells (the red chromaticity of home's dark carpet goes from 0.5 to 0.77
+  along the floor), so the term fades out there (``chroma_dark = 0``: full weight everywhere). Used for the
+  sample, the cells and the region-growing links alike (:func:`combined_change`).
 * ``sample``: a block of cells ``(row0, row1, col0, col1)`` (half-open, negative rows count from the bottom)
   whose per-channel median (``sample_reduce="median"``) or mean is the sample value; default the paper's single
   bottom-middle cell.
-* ``sample_mode="consensus"`` (:meth:`PcamConfig.consensus`): the sample segment is not assumed to be floor. The candidate cells
+* ``sample_mode="consensus"`` (the default): the sample segment is not assumed to be floor. The candidate cells
   are the bottom ``sample_rows`` rows (all columns; the very bottom rows of a registered or undistorted image are
   often a border, and the floor need not be under the middle column); each candidate counts the candidates that
   match it (combined grey/chroma PCAM below ``agree_threshold``); the one with the most support, less
@@ -99,11 +103,15 @@ def _leaf(v):
 class PcamConfig(eqx.Module):
     """PCAM configuration.
 
-    The defaults are the improved method (grey + 6 x chroma PCAM, region growing from the paper's sample cell with
-    a 20 % neighbour threshold, cells below half the threshold always join, initial ``t = 60``, Algorithm 1's
-    update), chosen on the five PCL frames. ``experiments/pcam_accuracy.py`` scores them on all six real datasets
-    against the frozen truth (in-sample there: they were not chosen leave-one-dataset-out) and searches the
-    consensus-sample variant (:meth:`consensus`) leave-one-dataset-out. :meth:`paper` gives the plain transcription.
+    The defaults are the improved method: consensus sample over the bottom 8 cell rows (the sample segment is not
+    assumed floor; ``NO_SAMPLE`` when fewer than 4 cells agree within 20 %), grey PCAM combined with 2 x the
+    chromaticity PCAM faded in cells darker than grey level 120, region growing from the sample group with a 10 %
+    neighbour threshold, cells whose grey is within 0.3 t of the sample and whose chroma term is within the
+    neighbour threshold always join, initial ``t = 80``, Algorithm 1's update. They are the choice
+    of ``experiments/pcam_accuracy.py`` on all six real datasets (rule: every dataset at least the paper's method,
+    then the best worst dataset); that experiment's headline is the same rule applied leave-one-dataset-out. In-sample
+    cell accuracy of these values over the six datasets: 0.85 (paper 0.67). :meth:`paper` gives the plain
+    transcription, :meth:`fixed_sample` the earlier default (tuned on the PCL frames).
 
     Static fields set shapes or Python branches (changing them recompiles); numeric knobs
     are float32 array leaves (sweepable with ``vmap``).
@@ -127,10 +135,16 @@ class PcamConfig(eqx.Module):
       min_sample: floor of the PCAM denominator (grey levels), see the module docstring (1 in :meth:`paper`; 25 by
         default, so a few grey levels of noise on a dark carpet is not a large percentage change).
       chroma_weight: weight of the chromaticity PCAM (0 = the paper's grey-only method).
+      chroma_dark: grey level (0..255) under which the chroma term fades linearly to 0 (the darker of the two
+        cells compared sets it: chromaticity is noise in dark cells); 0 = the chroma term at full weight.
       local_threshold: with ``connect``, the largest PCAM (percent) between a cell and the neighbour it is reached
         from (region growing); 1e9 means plain connectivity.
       core_fraction: with ``connect``, cells whose PCAM is below ``core_fraction * t`` join from any floor
         neighbour whatever the local change (a textured floor never cuts the growth); 0 = off.
+      core_chroma: the core test on the grey PCAM alone, and a core cell's weighted chroma term against the sample
+        must also be under ``local_threshold`` (static; off in :meth:`fixed_sample`): grout lines and texture change
+        the grey level, not the chromaticity, while a grey box on a tinted floor differs in chromaticity only, so it
+        cannot slip in as a core cell.
       agree_threshold: consensus sample: the PCAM (percent, grey/chroma combined) under which two candidate
         cells match.
       min_support: consensus sample: the fewest cells the sample group must hold, else ``NO_SAMPLE``.
@@ -142,41 +156,54 @@ class PcamConfig(eqx.Module):
     grid: tuple[int, int] = eqx.field(static=True, default=(37, 5))
     sample: tuple[int, int, int, int] | None = eqx.field(static=True, default=None)
     sample_reduce: str = eqx.field(static=True, default="mean")
-    sample_mode: str = eqx.field(static=True, default="fixed")
+    sample_mode: str = eqx.field(static=True, default="consensus")
     sample_rows: int = eqx.field(static=True, default=8)
     rule: str = eqx.field(static=True, default="algorithm")
     connect: bool = eqx.field(static=True, default=True)
-    threshold: Float[Array, ""] = eqx.field(converter=_leaf, default=60.0)
+    core_chroma: bool = eqx.field(static=True, default=True)
+    threshold: Float[Array, ""] = eqx.field(converter=_leaf, default=80.0)
     ref_variance: Float[Array, ""] = eqx.field(converter=_leaf, default=0.05)
     growth: Float[Array, ""] = eqx.field(converter=_leaf, default=0.1)
     step_size: Float[Array, ""] = eqx.field(converter=_leaf, default=1.0)
     t_min: Float[Array, ""] = eqx.field(converter=_leaf, default=5.0)
     t_max: Float[Array, ""] = eqx.field(converter=_leaf, default=150.0)
-    min_sample: Float[Array, ""] = eqx.field(converter=_leaf, default=1.0)
-    chroma_weight: Float[Array, ""] = eqx.field(converter=_leaf, default=6.0)
-    local_threshold: Float[Array, ""] = eqx.field(converter=_leaf, default=20.0)
-    core_fraction: Float[Array, ""] = eqx.field(converter=_leaf, default=0.5)
-    agree_threshold: Float[Array, ""] = eqx.field(converter=_leaf, default=10.0)
+    min_sample: Float[Array, ""] = eqx.field(converter=_leaf, default=25.0)
+    chroma_weight: Float[Array, ""] = eqx.field(converter=_leaf, default=2.0)
+    chroma_dark: Float[Array, ""] = eqx.field(converter=_leaf, default=120.0)
+    local_threshold: Float[Array, ""] = eqx.field(converter=_leaf, default=10.0)
+    core_fraction: Float[Array, ""] = eqx.field(converter=_leaf, default=0.3)
+    agree_threshold: Float[Array, ""] = eqx.field(converter=_leaf, default=20.0)
     min_support: Float[Array, ""] = eqx.field(converter=_leaf, default=4.0)
-    centre_penalty: Float[Array, ""] = eqx.field(converter=_leaf, default=0.0)
+    centre_penalty: Float[Array, ""] = eqx.field(converter=_leaf, default=1.0)
 
     @classmethod
-    def paper(cls, **kw) -> "PcamConfig":
+    def paper(cls, **kw) -> PcamConfig:
         """The plain transcription of paper 000: grey only, single bottom-middle sample cell, no connectivity,
         Algorithm 1's update. Keyword arguments override fields."""
-        base = dict(sample=None, sample_reduce="mean", sample_mode="fixed", connect=False, chroma_weight=0.0, min_sample=1.0,
-                    rule="algorithm", threshold=40.0, local_threshold=1e9, core_fraction=0.0)
+        base = {"sample": None, "sample_reduce": "mean", "sample_mode": "fixed", "connect": False, "chroma_weight": 0.0,
+                "min_sample": 1.0, "chroma_dark": 0.0, "rule": "algorithm", "threshold": 40.0, "local_threshold": 1e9,
+                "core_fraction": 0.0}
         base.update(kw)
         return cls(**base)
 
     @classmethod
-    def consensus(cls, **kw) -> "PcamConfig":
-        """The consensus-sample variant: the all-six-datasets choice of ``experiments/pcam_accuracy.py``'s grid
-        (leave-one-dataset-out mean cell accuracy of that search: 0.73; these values in-sample: 0.86). Not the
-        default: grey only, it calls a grey-ish box in the demo's synthetic approach floor (25 % darker than the
-        floor, under ``t = 60``), which the default's chroma term catches. Keyword arguments override fields."""
-        base = dict(sample_mode="consensus", sample_rows=8, threshold=60.0, local_threshold=10.0, chroma_weight=0.0,
-                    core_fraction=0.3, min_sample=25.0, agree_threshold=10.0, centre_penalty=0.0, min_support=4.0)
+    def consensus(cls, **kw) -> PcamConfig:
+        """A grey-only consensus-sample variant (an earlier all-six-datasets choice by mean accuracy: t = 60,
+        10 % agreement and neighbour thresholds, no chroma term, no centre penalty). Kept for comparison: without
+        the chroma term it cannot see a grey box on a grey-ish floor. Keyword arguments override fields."""
+        base = {"sample_mode": "consensus", "sample_rows": 8, "threshold": 60.0, "local_threshold": 10.0,
+                "chroma_weight": 0.0, "chroma_dark": 0.0, "core_fraction": 0.3, "min_sample": 25.0,
+                "agree_threshold": 10.0, "centre_penalty": 0.0, "min_support": 4.0, "core_chroma": False}
+        base.update(kw)
+        return cls(**base)
+
+    @classmethod
+    def fixed_sample(cls, **kw) -> PcamConfig:
+        """The earlier default (chosen on the five PCL frames): the paper's fixed bottom-middle sample cell, grey +
+        6 x chroma PCAM at full weight, region growing with a 20 % neighbour threshold, cells below 0.5 t always
+        join, ``t = 60``. Keyword arguments override fields."""
+        base = {"sample_mode": "fixed", "threshold": 60.0, "min_sample": 1.0, "chroma_weight": 6.0, "chroma_dark": 0.0,
+                "local_threshold": 20.0, "core_fraction": 0.5, "core_chroma": False}
         base.update(kw)
         return cls(**base)
 
@@ -218,6 +245,7 @@ def validate(cfg: PcamConfig) -> PcamConfig:
     check_range("cfg.t_max", cfg.t_max, 0.0, lo_open=True)
     check_range("cfg.min_sample", cfg.min_sample, 0.0, lo_open=True)
     check_range("cfg.chroma_weight", cfg.chroma_weight, 0.0)
+    check_range("cfg.chroma_dark", cfg.chroma_dark, 0.0)
     check_range("cfg.ref_variance", cfg.ref_variance, 0.0)
     return cfg
 
@@ -438,13 +466,27 @@ def _shift(x, dr: int, dc: int, fill):
 _NEIGHBOURS = ((1, 0), (-1, 0), (0, 1), (0, -1))
 
 
+def chroma_term(gray, chroma, ref_gray, ref_chroma, cfg: PcamConfig):
+    """The weighted chroma part of :func:`combined_change`: ``chroma_weight * r * p_chroma`` (percent)."""
+    pc = jnp.max(_relative_change(chroma, ref_chroma, 1e-3), axis=-1)
+    dark = jnp.maximum(cfg.chroma_dark, 1e-3)
+    rel = jnp.where(cfg.chroma_dark > 0, jnp.clip(jnp.minimum(gray, ref_gray) / dark, 0.0, 1.0), 1.0)
+    return cfg.chroma_weight * rel * pc
+
+
+def combined_change(gray, chroma, ref_gray, ref_chroma, cfg: PcamConfig):
+    """The combined PCAM (percent) of cells ``(gray (...), chroma (..., 2))`` against references (broadcast):
+    ``max(p_gray, chroma_weight * r * p_chroma)``; ``p_chroma`` is the larger channel's relative change of the
+    chromaticity, ``r = clip(min(gray, ref_gray) / chroma_dark, 0, 1)`` its reliability (chromaticity is a ratio
+    of small, noisy numbers in dark cells; ``r = 1`` when ``chroma_dark`` is 0). ``chroma_weight = 0``: grey only
+    (the paper)."""
+    p = _relative_change(gray, ref_gray, cfg.min_sample)
+    return jnp.where(cfg.chroma_weight > 0, jnp.maximum(p, chroma_term(gray, chroma, ref_gray, ref_chroma, cfg)), p)
+
+
 def _local_change(gray, chroma, dr, dc, cfg: PcamConfig):
     """PCAM of each cell against its neighbour at ``(+dr, +dc)`` (the neighbour's value is the reference)."""
-    g_n = _shift(gray, dr, dc, 1.0)
-    c_n = _shift(chroma, dr, dc, 1.0 / 3.0)
-    p = _relative_change(gray, g_n, cfg.min_sample)
-    pc = jnp.max(_relative_change(chroma, c_n, 1e-3), axis=-1)
-    return jnp.where(cfg.chroma_weight > 0, jnp.maximum(p, cfg.chroma_weight * pc), p)
+    return combined_change(gray, chroma, _shift(gray, dr, dc, 1.0), _shift(chroma, dr, dc, 1.0 / 3.0), cfg)
 
 
 def consensus_sample(gray: Float[Array, "R C"], chroma: Float[Array, "R C 2"], cfg: PcamConfig):
@@ -455,9 +497,7 @@ def consensus_sample(gray: Float[Array, "R C"], chroma: Float[Array, "R C 2"], c
     g = gray[rows - k:].reshape(-1)
     ch = chroma[rows - k:].reshape(-1, 2)
     # p[i, j]: candidate j against reference i (the same combined PCAM the detector uses)
-    pg = _relative_change(g[None, :], g[:, None], cfg.min_sample)
-    pc = jnp.max(_relative_change(ch[None, :, :], ch[:, None, :], 1e-3), axis=-1)
-    p = jnp.where(cfg.chroma_weight > 0, jnp.maximum(pg, cfg.chroma_weight * pc), pg)
+    p = combined_change(g[None, :], ch[None, :, :], g[:, None], ch[:, None, :], cfg)
     agree = p < cfg.agree_threshold
     rr, cc = np.meshgrid(np.arange(rows - k, rows), np.arange(cols), indexing="ij")
     off = np.abs(cc - (cols - 1) / 2.0).reshape(-1)
@@ -524,12 +564,16 @@ def detect_means(colour_means: Float[Array, "R C 3"], threshold, cfg: PcamConfig
         s_gray = _sample_value(gray[..., None], cfg)[0]
         s_chroma = _sample_value(chroma, cfg)
         sample_ok = jnp.bool_(True)
-    p = _relative_change(gray, s_gray, cfg.min_sample)
-    p_chroma = jnp.max(_relative_change(chroma, s_chroma, 1e-3), axis=-1)
-    p = jnp.where(cfg.chroma_weight > 0, jnp.maximum(p, cfg.chroma_weight * p_chroma), p)
+    p = combined_change(gray, chroma, s_gray, s_chroma, cfg)
     floor = jnp.asarray(threshold, jnp.float32) > p
     if cfg.connect:
-        core = jnp.asarray(threshold, jnp.float32) * cfg.core_fraction > p
+        core_lim = jnp.asarray(threshold, jnp.float32) * cfg.core_fraction
+        if cfg.core_chroma:  # core: grey near the sample and chroma within the neighbour threshold of it
+            chroma_ok = jnp.where(cfg.chroma_weight > 0,
+                                  chroma_term(gray, chroma, s_gray, s_chroma, cfg) < cfg.local_threshold, True)
+            core = (core_lim > _relative_change(gray, s_gray, cfg.min_sample)) & chroma_ok
+        else:
+            core = core_lim > p
         floor = connect_to_sample(floor, cfg, gray, chroma, core, seed_cells=block)
     floor = floor & sample_ok
     filtered = (~floor).astype(jnp.int8)
@@ -586,7 +630,7 @@ class Info(NamedTuple):
 
 
 def init(cfg: PcamConfig, threshold=None) -> ThresholdState:
-    """Initial state: ``threshold`` (default ``cfg.threshold``, the paper's 40)."""
+    """Initial state: ``threshold`` (default ``cfg.threshold``: 80 by default, 40 in :meth:`PcamConfig.paper`)."""
     t = cfg.threshold if threshold is None else threshold
     return ThresholdState(jnp.asarray(t, jnp.float32))
 
