@@ -21,16 +21,23 @@ Each row divides by the peer doing the same work:
   pays is inside the timing), the numpy stack handed over by ``jnp.from_dlpack`` and the same stack in a
   64-byte-aligned buffer passed through ``jax.device_put`` (zero-copy on CPU: what a reader that decodes into an
   aligned buffer gets).
+* two library paths for a numpy stack (``floorjax.io.image_stream``): ``device_frames`` (the stack copied once
+  into a fresh 64-byte-aligned buffer, which ``jax.device_put`` then aliases; an aligned stack is not copied at
+  all) before the same jitted call, and ``map_stack`` (chunks of ``--chunk`` frames copied into two reusable
+  aligned buffers, each chunk's jitted cell means + threshold scan dispatched without waiting, so the copy of chunk
+  ``i + 1`` overlaps the device work on chunk ``i``). numpy's large arrays start 16 bytes past a 64-byte boundary,
+  so a user's stack is normally misaligned and ``jnp.asarray`` / a jitted call copies it through XLA's slower path.
 * the numpy -> device copy alone is a row of its own (``jnp.asarray`` of the stack), against ``np.copy`` of the
-  same bytes (the memory-bandwidth reference).
+  same bytes (the memory-bandwidth reference), beside ``device_frames`` of the same stack.
 
 Outputs compared before timing: the fraction of FM cells and the largest threshold difference between floorjax
 and each peer, each carrying its own threshold (the OpenCV pipelines round to uint8 after the resize, floorjax does
 not, so one frame whose FM variance lands on the other side of ``ref_variance`` makes the thresholds part for the
 rest of the stack: ``first_frame_threshold_differs``), and the FM agreement with the peer run at floorjax's
-threshold on every frame (``fm_cell_agreement_same_threshold``: the detectors themselves).
+threshold on every frame (``fm_cell_agreement_same_threshold``: the detectors themselves). The ``device_frames``
+path must give floorjax's result exactly and ``map_stack`` its filtered matrices exactly (else the run exits 1).
 
-    .venv/bin/python experiments/bench_pcam.py [--json] [--chunk 64] [--frames 256]
+    .venv/bin/python experiments/bench_pcam.py [--json] [--chunk 64] [--frames 256] [--smoke]
 """
 
 from __future__ import annotations
@@ -41,11 +48,12 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import cv2  # noqa: E402
-import jax  # noqa: E402
-from _bench import Row, block, parser, peak_rss_mb, report, start_row, timeit  # noqa: E402
+import cv2
+import jax
+from _bench import Row, block, parser, peak_rss_mb, report, start_row, timeit
 
-from floorjax.pcam import detector as pcam  # noqa: E402
+from floorjax.io.image_stream import device_frames, map_stack, run_chunks
+from floorjax.pcam import detector as pcam
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT.parent / "shared" / "data" / "pcl"
@@ -111,9 +119,10 @@ def opencv_default_loop(frames_bgr, cfg: pcam.PcamConfig, forced_t=None):
     matched by the most others, less ``centre_penalty`` per column off the middle, ties nearest the bottom middle;
     its matching cells are the sample group, their mean the sample value; fewer than ``min_support`` -> nothing is
     floor); the combined PCAM
-    ``max(p_grey, chroma_weight * p_chroma)``, ``t > p``, region growing from the block's / group's floor cells (a cell joins
-    from a floor neighbour it matches within ``local_threshold``, or from any floor neighbour when its PCAM is below
-    ``core_fraction * t``), FM = not floor, Algorithm 1's update. ``forced_t`` ``(T,)``: each frame's threshold
+    ``max(p_grey, chroma_weight * clip(min(g, g_ref) / chroma_dark, 0, 1) * p_chroma)``, ``t > p``, region
+    growing from the block's / group's floor cells (a cell joins from a floor neighbour it matches within
+    ``local_threshold``, or from any floor neighbour when its PCAM is below ``core_fraction * t``; with
+    ``core_chroma`` its grey PCAM, and its weighted chroma term under ``local_threshold``), FM = not floor, Algorithm 1's update. ``forced_t`` ``(T,)``: each frame's threshold
     given (the output check) instead of carried."""
     size, (rows, cols) = cfg.size, cfg.grid
     t, v = float(cfg.threshold), float(cfg.ref_variance)
@@ -134,9 +143,12 @@ def opencv_default_loop(frames_bgr, cfg: pcam.PcamConfig, forced_t=None):
     off = np.abs(cc - (cols - 1) / 2.0).reshape(-1)
     tie = (off + (rows - 1 - rr).reshape(-1)) * 1e-3
 
+    dark = float(cfg.chroma_dark)  # the chroma term fades linearly under this grey level (0: full weight)
+
     def combined(g, gs, ch, cs):
         p = _rel(g, gs, ms)
-        return np.maximum(p, w_c * _rel(ch, cs, 1e-3).max(-1)) if w_c > 0 else p
+        trust = np.clip(np.minimum(g, gs) / dark, 0.0, 1.0) if dark > 0 else 1.0
+        return np.maximum(p, w_c * trust * _rel(ch, cs, 1e-3).max(-1)) if w_c > 0 else p
 
     out = np.empty((len(frames_bgr), rows, cols), np.int8)
     ts = np.empty(len(frames_bgr))
@@ -166,6 +178,10 @@ def opencv_default_loop(frames_bgr, cfg: pcam.PcamConfig, forced_t=None):
         p = combined(gray, s_gray, chroma, s_chroma)
         floor = t > p
         core = t * core_f > p
+        if cfg.core_chroma:  # core: grey near the sample and the weighted chroma term within the neighbour threshold
+            trust = np.clip(np.minimum(gray, s_gray) / dark, 0.0, 1.0) if dark > 0 else 1.0
+            chroma_ok = w_c * trust * _rel(chroma, s_chroma, 1e-3).max(-1) < lt if w_c > 0 else True
+            core = (t * core_f > _rel(gray, s_gray, ms)) & chroma_ok
         # region growing (cfg.connect): breadth-first from the block's / group's floor cells
         grown = group & floor if cfg.connect else floor.copy()
         queue = list(zip(*np.nonzero(grown))) if cfg.connect else []
@@ -208,22 +224,41 @@ def make_floorjax(cfg, chunk):
     return run_all
 
 
+def make_streamed(cfg, chunk):
+    """The numpy stack through ``map_stack``: per chunk one jitted call (cell means + threshold scan), the threshold
+    carried from chunk to chunk, chunks copied into reusable aligned buffers overlapped with the device work."""
+    step = jax.jit(lambda s, x: pcam.run_means(s, pcam.colour_grid_means(x, cfg, order="bgr"), cfg))
+
+    def run_all(frames_bgr):
+        _, outs = run_chunks(map_stack(step, frames_bgr, chunk=chunk, state=pcam.init(cfg)))
+        return block((jax.numpy.concatenate([o.filtered for _, o in outs]),
+                      jax.numpy.concatenate([o.threshold for _, o in outs])))
+
+    return run_all
+
+
 def main(argv=None):
     ap = parser(__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=256)
     ap.add_argument("--chunk", type=int, default=64)
+    ap.add_argument("--smoke", action="store_true", help="16 frames in chunks of 8, the paper method, fewer timed runs")
     args = ap.parse_args(argv)
+    if args.smoke:
+        args.frames, args.chunk = 16, 8
+    rep_fj, rep_peer = (2, 1) if args.smoke else (5, 3)
     frames = make_stack(args.frames)
     rss_input = peak_rss_mb()
 
     frames_dev = jax.device_put(frames)  # the stack as a jax array (host memory on CPU), made once
     frames_aligned = aligned_copy(frames)  # the same stack where a reader put it into an aligned buffer
+    is_al = frames.ctypes.data % 64 == 0
     n = len(frames)
-    rows = []
-    for method, cfg, peer_name, peer_fn in (
+    rows, failures = [], []
+    methods = (
         ("paper", pcam.PcamConfig.paper(), "opencv_loop (paper method)", opencv_loop),
         ("default", pcam.PcamConfig(), "opencv_default_loop (default method)", opencv_default_loop),
-    ):
+    )
+    for method, cfg, peer_name, peer_fn in methods[:1] if args.smoke else methods:
         fj = make_floorjax(cfg, args.chunk)
         # same output first (the transcriptions must agree before their times mean anything)
         ref_fm, ref_t = peer_fn(frames, cfg)
@@ -238,34 +273,58 @@ def main(argv=None):
                  "fm_cell_agreement_same_threshold": float(np.mean(fms == forced_fm)),
                  "frames_identical_same_threshold": float(np.mean(np.all(fms == forced_fm, axis=(1, 2)))),
                  "chunk": args.chunk}
+        streamed = make_streamed(cfg, args.chunk)
+        via_df = [np.asarray(a) for a in fj(device_frames(frames))]
+        via_st = [np.asarray(a) for a in streamed(frames)]
+        check["device_frames_identical"] = bool(np.array_equal(via_df[0], fms) and np.array_equal(via_df[1], ts))
+        check["map_stack_filtered_identical"] = bool(np.array_equal(via_st[0], fms))
+        check["map_stack_threshold_max_diff"] = float(np.max(np.abs(via_st[1] - ts)))
+        for key in ("device_frames_identical", "map_stack_filtered_identical"):
+            if not check[key]:
+                failures.append(f"{method}: {key} is False")
         start_row()
-        t_peer = timeit(peer_fn, frames, cfg, repeat=3)
-        t_fj = timeit(fj, frames_dev, repeat=5)
+        t_peer = timeit(peer_fn, frames, cfg, repeat=rep_peer)
+        t_fj = timeit(fj, frames_dev, repeat=rep_fj)
         rows.append(Row(f"pcam {method} {n} frames 640x480, device-resident", t_fj, peer_name, t_peer,
                         {"frames_per_s": n / t_fj, "peer_frames_per_s": n / t_peer, **check}))
         start_row()
-        t_np = timeit(fj, frames, repeat=3)  # the numpy -> device copy of the stack inside the timing
+        t_np = timeit(fj, frames, repeat=rep_fj)  # the numpy -> device copy of the stack inside the timing
         rows.append(Row(f"pcam {method} {n} frames 640x480, from numpy (copy incl.)", t_np, peer_name, t_peer,
                         {"frames_per_s": n / t_np}))
         start_row()
-        t_dl = timeit(lambda f, fj=fj: fj(jax.numpy.from_dlpack(f)), frames, repeat=3)  # numpy memory, no copy if aligned
+        t_dl = timeit(lambda f, fj=fj: fj(jax.numpy.from_dlpack(f)), frames, repeat=rep_fj)  # no copy if aligned
         rows.append(Row(f"pcam {method} {n} frames 640x480, from numpy (dlpack)", t_dl, peer_name, t_peer,
                         {"frames_per_s": n / t_dl}))
         start_row()
-        t_al = timeit(lambda f, fj=fj: fj(jax.device_put(f)), frames_aligned, repeat=3)
+        t_al = timeit(lambda f, fj=fj: fj(jax.device_put(f)), frames_aligned, repeat=rep_fj)
         rows.append(Row(f"pcam {method} {n} frames 640x480, from 64-byte-aligned numpy (device_put)", t_al,
                         peer_name, t_peer, {"frames_per_s": n / t_al}))
+        start_row()
+        t_df = timeit(lambda f, fj=fj: fj(device_frames(f)), frames, repeat=rep_fj)
+        rows.append(Row(f"pcam {method} {n} frames 640x480, from numpy (device_frames: one aligned copy)", t_df,
+                        peer_name, t_peer, {"frames_per_s": n / t_df, "input_aligned_64": is_al}))
+        start_row()
+        t_st = timeit(streamed, frames, repeat=rep_fj)
+        rows.append(Row(f"pcam {method} {n} frames 640x480, from numpy (map_stack: aligned chunk buffers)", t_st,
+                        peer_name, t_peer, {"frames_per_s": n / t_st, "input_aligned_64": is_al}))
     start_row()
-    t_copy = timeit(lambda f: jax.numpy.asarray(f), frames, repeat=5)
-    t_npcopy = timeit(lambda f: f.copy(), frames, repeat=5)
+    t_copy = timeit(lambda f: jax.numpy.asarray(f), frames, repeat=rep_fj)
+    t_npcopy = timeit(lambda f: f.copy(), frames, repeat=rep_fj)
     rows.append(Row(f"numpy -> device copy of the {frames.nbytes / 2**20:.0f} MiB stack (jnp.asarray)", t_copy,
                     "np.copy (same bytes)", t_npcopy,
-                    {"aligned_64": frames.ctypes.data % 64 == 0, "GB_per_s": frames.nbytes / t_copy / 1e9}))
-    t_put = timeit(lambda f: jax.device_put(f), frames_aligned, repeat=5)
+                    {"aligned_64": is_al, "GB_per_s": frames.nbytes / t_copy / 1e9}))
+    t_dfc = timeit(device_frames, frames, repeat=rep_fj)
+    rows.append(Row(f"numpy -> device of the {frames.nbytes / 2**20:.0f} MiB stack (io.image_stream.device_frames)",
+                    t_dfc, "np.copy (same bytes)", t_npcopy,
+                    {"aligned_64": is_al, "GB_per_s": frames.nbytes / t_dfc / 1e9}))
+    t_put = timeit(lambda f: jax.device_put(f), frames_aligned, repeat=rep_fj)
     rows.append(Row("numpy -> device of the 64-byte-aligned stack (jax.device_put: zero-copy on CPU)", t_put,
                     "np.copy (same bytes)", t_npcopy))
-    report(rows, as_json=args.json, extra={"input_stack_mb": frames.nbytes / 2**20, "rss_after_input_mb": rss_input})
-    return 0
+    report(rows, as_json=args.json, extra={"input_stack_mb": frames.nbytes / 2**20, "rss_after_input_mb": rss_input,
+                                           "failures": failures, "smoke": args.smoke})
+    for f in failures:
+        print(f"FAILED: {f}", file=sys.stderr)
+    return 1 if failures else 0
 
 
 if __name__ == "__main__":

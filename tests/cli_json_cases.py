@@ -16,7 +16,7 @@ PCL_RGB = "{data}/pcl/frame_20121214T142255.814212_rgb.tiff"
 
 CASES = {
     "info": {"argv": ["info", "{data}/pcl/five_people.pcd", "--json"]},
-    "pcam": {"argv": ["pcam", PCL_RGB, "--json"]},
+    "pcam": {"argv": ["pcam", PCL_RGB, "--json"], "volatile": ["stream"]},
     "planes": {"argv": ["planes", PCL_RGB, "--json"]},
     "segment": {"argv": ["segment", PCL_RGB, "--json"]},
     "sweep": {"argv": ["sweep", "--stage", "pcam", PCL_RGB, "--grid", "threshold=30,40", "--out", "{tmp}/sweep.csv",

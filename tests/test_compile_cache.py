@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -29,7 +30,7 @@ def test_second_run_is_served_from_the_cache(tmp_path):
     entries = sorted(p.name for p in cache.rglob("*") if p.is_file())
     assert entries, "the first run wrote nothing into the cache"
     second = _pcam(tmp_path, cache)
-    assert second == first
+    assert json.loads(second)["frames"] == json.loads(first)["frames"]  # ("stream" holds this run's timings)
     assert sorted(p.name for p in cache.rglob("*") if p.is_file()) == entries  # every program was a cache hit
     # --no-cache leaves the folder alone
     other = tmp_path / "other"

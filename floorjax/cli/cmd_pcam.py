@@ -1,6 +1,6 @@
 """``floorjax pcam IMAGE_OR_DIR_OR_BAG... [--size 300x535] [--grid 37x5] [--threshold T] [--rule algorithm|text]
-[--overlay OUT_DIR] [--rgb-topic T] [--frames A:B] [--json]``: PCAM floor detection (paper 000) over a sequence of
-colour images.
+[--overlay OUT_DIR] [--rgb-topic T] [--frames A:B] [--workers N] [--json]``: PCAM floor detection (paper 000)
+over a sequence of colour images.
 
 Images are read with OpenCV (BGR files; converted to RGB for floorjax). The files form one sequence in the order
 given (directories expand to their image files, sorted by name): the adaptive threshold is carried from frame to
@@ -19,11 +19,19 @@ bar on stderr when it is a terminal; ``--overlay`` walks the bag a second time).
 from __future__ import annotations
 
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
 
-from floorjax.cli._common import add_bag_arguments, atomic_write_image, emit_json, flag_error, parse_range, parse_size
+from floorjax.cli._common import (
+    add_bag_arguments,
+    atomic_write_image,
+    emit_json,
+    flag_error,
+    parse_range,
+    parse_size,
+)
 
 NAME = "pcam"
 HELP = "PCAM monocular floor detection with adaptive threshold and avoidance commands (paper 000)"
@@ -37,7 +45,7 @@ def add_arguments(p) -> None:
     p.add_argument("--size", default="300x535", help="area-resize size ROWSxCOLS (default 300x535, the paper's)")
     p.add_argument("--grid", default="37x5", help="cells over the bottom half, ROWSxCOLS (default 37x5)")
     p.add_argument("--threshold", type=float, default=None,
-                   help="initial threshold t in percent (default: 60 for the default method, 40 for --method paper)")
+                   help="initial threshold t in percent (default: 80 for the default method, 40 for --method paper)")
     p.add_argument("--rule", choices=["algorithm", "text", "fixed"], default="algorithm",
                    help="threshold update: Algorithm 1 (t *= 1.1 when var(FM) <= v), the text's +/-1, or fixed")
     p.add_argument("--method", choices=["default", "paper"], default="default",
@@ -45,6 +53,8 @@ def add_arguments(p) -> None:
     p.add_argument("--overlay", metavar="OUT_DIR", default=None,
                    help="write each image with its grid tinted (floor green, not floor red) to OUT_DIR")
     p.add_argument("--chunk", type=int, default=64, help="frames per stacked computation (bounds memory)")
+    p.add_argument("--workers", type=int, default=None,
+                   help="image decoding threads, overlapped with the device work (default: the CPU count, at most 8)")
     add_bag_arguments(p, depth=False)
     p.add_argument("--frames", default=None, metavar="START:STOP",
                    help="bag inputs: the frames START <= i < STOP of the colour topic (default all)")
@@ -147,7 +157,9 @@ def run(args) -> int:
     grid = parse_size(args.grid, "--grid")
     if args.chunk <= 0:
         raise ValueError(f"--chunk: expected a positive number of frames, got {args.chunk}")
-    kw = dict(size=size, grid=grid, rule=args.rule)
+    if args.workers is not None and args.workers <= 0:
+        raise ValueError(f"--workers: expected a positive number of threads, got {args.workers}")
+    kw = {"size": size, "grid": grid, "rule": args.rule}
     if args.threshold is not None:
         kw["threshold"] = args.threshold
     cfg = pcam.PcamConfig.paper(**kw) if args.method == "paper" else pcam.PcamConfig(**kw)
@@ -159,47 +171,58 @@ def run(args) -> int:
     if args.frames is not None and not any(kind == "bag" for _, kind in items):
         raise ValueError(f"--frames: selects frames of a bag input, and no input is a bag ({' '.join(args.inputs)})")
 
-    # cell means in chunks of consecutive same-size images (one compile per size and chunk length); images are
-    # kept only for --overlay of files (a bag is walked again for that)
+    # cell means in chunks of consecutive same-size images (one compile per size and chunk length), the files
+    # decoded by --workers threads ahead of the device work (floorjax.io.image_stream); images are kept only for
+    # --overlay of files (a bag is walked again for that)
+    from floorjax.io.image_stream import StreamStats, decode_images, map_chunks
+
     means_fn = jax.jit(pcam.colour_grid_means)
-    means, records, kept, pending = [], [], {}, []
-
-    def flush():
-        if pending:
-            m = np.asarray(means_fn(np.stack([im for _, im in pending]), cfg))
-            for (r, _), mi in zip(pending, m):
-                means[r] = mi
-            pending.clear()
-
-    def add(rec, rgb):
-        if pending and (len(pending) >= args.chunk or pending[0][1].shape != rgb.shape):
-            flush()
-        records.append(rec)
-        means.append(None)
-        pending.append((len(records) - 1, rgb))
-        if args.overlay and "frame" not in rec:
-            kept[len(records) - 1] = rgb
-
+    records, kept = [], {}
     failed = 0
     bags = []
-    for path, explicit in items:
-        if explicit == "bag":
-            seq, idx = _bag_frames(path, args, start, stop)
-            bags.append((seq, idx, len(records)))
-            for i, rgb in _progress(seq.images(idx), len(idx), f"pcam {path.name}", args.no_progress):
-                add({"path": str(path), "frame": int(i), "topic": seq.topic,
-                     "timestamp": float(seq.timestamps[i])}, rgb)
-            continue
-        rgb, problem, skip = _read_rgb(path)
-        if rgb is None:
-            if skip and not explicit:
-                print(f"floorjax pcam: skipping {path}: {problem}", file=sys.stderr)
+    stats = StreamStats()
+
+    def frames():
+        """``(record index, rgb)`` of every readable input image, in order (problems reported as they come)."""
+        nonlocal failed
+        k = 0
+        while k < len(items):
+            path, explicit = items[k]
+            if explicit == "bag":
+                seq, idx = _bag_frames(path, args, start, stop)
+                bags.append((seq, idx, len(records)))
+                for i, rgb in _progress(seq.images(idx), len(idx), f"pcam {path.name}", args.no_progress):
+                    records.append({"path": str(path), "frame": int(i), "topic": seq.topic,
+                                    "timestamp": float(seq.timestamps[i])})
+                    yield len(records) - 1, rgb
+                k += 1
                 continue
-            print(f"floorjax pcam: error: {path}: {problem}", file=sys.stderr)
-            failed += 1
-            continue
-        add({"path": str(path)}, rgb)
-    flush()
+            run_end = k
+            while run_end < len(items) and items[run_end][1] != "bag":
+                run_end += 1
+            group = items[k:run_end]
+            for j, path, res in decode_images([p for p, _ in group], _read_rgb, workers=args.workers,
+                                              errors="return", stats=stats):
+                explicit = group[j][1]
+                rgb, problem, skip = (None, str(res), False) if isinstance(res, Exception) else res
+                if rgb is None:
+                    if skip and not explicit:
+                        print(f"floorjax pcam: skipping {path}: {problem}", file=sys.stderr)
+                        continue
+                    print(f"floorjax pcam: error: {path}: {problem}", file=sys.stderr)
+                    failed += 1
+                    continue
+                records.append({"path": str(path)})
+                if args.overlay:
+                    kept[len(records) - 1] = rgb
+                yield len(records) - 1, rgb
+            k = run_end
+
+    means = []  # in record order: records are made in the order their frames are yielded
+    t_wall = time.perf_counter()
+    for _, m in map_chunks(lambda x: means_fn(x, cfg), frames(), chunk=args.chunk, stats=stats):
+        means.extend(np.asarray(m))
+    t_wall = time.perf_counter() - t_wall
     if not records:
         print("floorjax pcam: error: no readable colour images", file=sys.stderr)
         return 1
@@ -226,7 +249,7 @@ def run(args) -> int:
                 out = Path(args.overlay) / f"{Path(seq.path).stem}_{i:06d}_pcam.png"
                 atomic_write_image(out, _overlay(rgb, info.filtered[r0 + j], cfg))
     if args.json:
-        emit_json({"frames": records})
+        emit_json({"frames": records, "stream": {**stats.as_dict(), "wall_s": t_wall}})
     else:
         for rec, f in zip(records, info.filtered):
             where = rec["path"] + (f"#{rec['frame']}" if "frame" in rec else "")
