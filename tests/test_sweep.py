@@ -182,7 +182,7 @@ def test_kill_and_resume_gives_the_uninterrupted_table(tmp_path, stage_fn, grid)
     with pytest.raises(_Kill):
         # frame blocks of 4: dies while loading the third block, with earlier chunks journalled
         sweep.run_sweep(stage_fn(), _killing(frames, after=9), grid, out=out, **kw)
-    parts = list((tmp_path / ".killed.csv.parts").glob("part-*.csv"))
+    parts = list((tmp_path / ".killed.csv.parts").glob("part-*"))
     assert parts, "chunks finished before the kill must be journalled"
     if "scale" in grid:  # keyed: resuming with another key would mix two sweeps' random numbers
         with pytest.raises(ValueError, match=r"another sweep.*key: .*\[0, 3\]\] -> .*\[0, 99\]\]"):
@@ -263,7 +263,7 @@ print("finished")
     parts = tmp_path / ".k.csv.parts"
     deadline = time.time() + 60
     while time.time() < deadline and proc.poll() is None:
-        if parts.is_dir() and len(list(parts.glob("part-*.csv"))) >= 4:
+        if parts.is_dir() and len(list(parts.glob("part-*"))) >= 4:
             break
         time.sleep(0.05)
     if proc.poll() is None:
@@ -762,6 +762,14 @@ def test_tour_notebook_executes(tmp_path, monkeypatch):
     for name in ("frames.png", "pcam_fm.png", "colour_pr_f.png", "localization.png", "pcam_sweep.png",
                  "colour_sweep.csv", "pcam_sweep.csv"):
         assert (tmp_path / name).stat().st_size > 0, name
+    # the notebook shows (not only writes) the sweeps' figures, and ends on the table read back as a frame
+    cells = [c for c in nb.cells if c.cell_type == "code"]
+    for fig in ("colour_pr_f.png", "pcam_sweep.png"):
+        cell = next(c for c in cells if f'show(OUT / "{fig}")' in c.source)
+        assert any("image/png" in o.get("data", {}) for o in cell.outputs), f"{fig} is not displayed"
+    table_cell = next(c for c in cells if "sweep.read_table" in c.source)
+    shown = [o for o in table_cell.outputs if o.get("output_type") == "execute_result"]
+    assert shown and "text/plain" in shown[-1]["data"], "the table cell displays the table"
     table = sweep.Table.read_csv(tmp_path / "pcam_sweep.csv")
     acc = [v for v in table.where(metric="cell_accuracy").column("value") if np.isfinite(v)]
     # chance is ~0.5 and an all-floor answer scores the floor-cell fraction: a working sweep's best is far above

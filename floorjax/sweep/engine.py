@@ -427,7 +427,10 @@ def _chunk_function(stage: Stage, traced_keys, counter: dict, mesh, b: int, fb: 
             return prep(x[0], x[1], key, cfg) if fused else x
 
         F = fmask.shape[0]
-        xs = jax.tree_util.tree_map(lambda x: split(x, fb), (frames, fpos))
+        pad = -F % fb  # a sequential chunk's frames need not fill whole micro-batches: the last one is padded
+        # (repeating the last frame) for prepare only, and the scan runs over the F frames alone
+        xs = jax.tree_util.tree_map(
+            lambda x: split(jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)]) if pad else x, fb), (frames, fpos))
         if fused:
             feats = xs
         else:
@@ -448,7 +451,7 @@ def _chunk_function(stage: Stage, traced_keys, counter: dict, mesh, b: int, fb: 
             mets = jax.lax.map(cfg_block, tv_mb)  # (C/b, b, F)
             return jax.tree_util.tree_map(lambda o: o.reshape((-1, F)), mets), state
 
-        flat = jax.tree_util.tree_map(lambda x: x.reshape((F,) + x.shape[2:]), feats)
+        flat = jax.tree_util.tree_map(lambda x: x.reshape((F + pad,) + x.shape[2:])[:F], feats)
         st_mb = jax.tree_util.tree_map(lambda x: split(x, b), state)
 
         def cfg_block(args):
@@ -513,14 +516,6 @@ def _key_parts(stage: Stage, key):
 def _spec_key(tree):
     leaves, treedef = jax.tree_util.tree_flatten(tree)
     return treedef, tuple((tuple(x.shape), np.dtype(x.dtype).str) for x in leaves)
-
-
-def _format_array(a: np.ndarray) -> list[list[str]]:
-    """Rows of :func:`~floorjax.sweep.table.format_metric` texts of a 2-D array (vectorised enough for 1e5
-    values: one list comprehension per row)."""
-    if a.dtype.kind in "iub":
-        return [[str(v) for v in row] for row in a.astype(np.int64).tolist()]
-    return [["%.9g" % v for v in row] for row in a.astype(np.float64).tolist()]
 
 
 def _nbytes(tree) -> int:
@@ -609,8 +604,9 @@ def run_sweep(stage: Stage, dataset: Dataset, grid, *, out=None, resume: bool = 
         memory_budget: bytes per device for one chunk (arguments, outputs, XLA temporaries) plus the prefetched
             frame blocks; sets the configs per chunk unless ``configs_per_chunk`` is given.
         configs_per_chunk: fixed configs per chunk (rounded up to a multiple of ``vmap_block[0]`` x devices).
-        frames_per_chunk: frames per chunk (default: at most 32, blocks as even as possible; rounded up to a
-            multiple of ``vmap_block[1]``).
+        frames_per_chunk: frames per chunk (default: at most 32, blocks as even as possible; for a stateless
+            stage rounded up to a multiple of ``vmap_block[1]``; a sequential stage scans exactly these frames and
+            pads only its ``prepare`` micro-batches).
         devices: number of devices (the first N of ``jax.devices()``), a list of devices, or None for all (a
             multi-process run always uses every process's devices).
         progress: show a tqdm progress bar (rate and ETA) on stderr.
@@ -713,7 +709,8 @@ def run_sweep(stage: Stage, dataset: Dataset, grid, *, out=None, resume: bool = 
         F = int(frames_per_chunk)
     if F < 1:
         raise ValueError(f"frames_per_chunk: expected >= 1, got {F}")
-    F = math.ceil(F / fb) * fb  # frames per chunk on this process
+    if not stage.sequential:  # a stateless chunk vmaps whole micro-batches of fb frames
+        F = math.ceil(F / fb) * fb  # frames per chunk on this process
     FG = F * nproc if positional else F  # frames per chunk, all processes
     num_blocks = math.ceil(n_local / F) if positional else 0
 
@@ -827,6 +824,7 @@ def run_sweep(stage: Stage, dataset: Dataset, grid, *, out=None, resume: bool = 
             raise ValueError(f"stage {stage.name!r}: static group {g.static} returns metrics {names}, "
                              f"others {metrics}")
         metrics = names
+    int_metrics = [str(k) for k, v in groups[0].compiled.out_info[0].items() if np.dtype(v.dtype).kind in "biu"]
 
     # the journal (process 0 only) and the fingerprint check of a resumed sweep
     from floorjax.sweep.fingerprint import frame_hash, make_fingerprint
@@ -836,7 +834,7 @@ def run_sweep(stage: Stage, dataset: Dataset, grid, *, out=None, resume: bool = 
     journal = None
     try:
         journal = Journal(out if pid == 0 else None, grid.keys, fmt_cfg, dataset.ids, metrics,
-                          resume=resume and pid == 0, fingerprint=fp)
+                          resume=resume and pid == 0, fingerprint=fp, int_metrics=int_metrics)
     except ValueError as e:
         err = str(e)
     if nproc > 1:
@@ -844,11 +842,8 @@ def run_sweep(stage: Stage, dataset: Dataset, grid, *, out=None, resume: bool = 
     if err is not None:
         raise ValueError(err)
     full_mat = np.zeros((len(grid.points), len(dataset)), bool)  # (config, frame position) done, all metrics
-    if pid == 0 and journal.done:
-        counts = np.zeros(full_mat.shape, np.int32)
-        for ci, fi, _ in journal.done:
-            counts[ci, fi] += 1
-        full_mat = counts == len(metrics)
+    if pid == 0:
+        full_mat = journal.have.all(axis=2)
     stored = json.dumps(journal.stored_hashes) if pid == 0 else None
     if nproc > 1:
         full_mat = D.broadcast(full_mat)
@@ -880,7 +875,6 @@ def run_sweep(stage: Stage, dataset: Dataset, grid, *, out=None, resume: bool = 
                              f"what changed: {'; '.join(msg)}. Resume with the same frames, or write to another "
                              "output path")
     full: list[set] = [set(np.flatnonzero(r).tolist()) for r in full_mat]
-    done = journal.done
 
     # states of sequential stages, per (group, config block)
     states = {}
@@ -899,7 +893,7 @@ def run_sweep(stage: Stage, dataset: Dataset, grid, *, out=None, resume: bool = 
     stats = {"chunks_computed": 0, "chunks_skipped": 0, "items_computed": 0, "frames_per_chunk": F,
              "device_wait_s": 0.0, "compile_s": timing["compile_s"], "trace_s": timing["trace_s"],
              "configs_per_chunk": [g.C for g in groups], "chunk_bytes": [g.chunk_bytes for g in groups],
-             "devices": ndev, "processes": nproc, "groups": len(groups)}
+             "devices": ndev, "processes": nproc, "groups": len(groups), "vmap_block": [b, fb]}
     last_flush = time.perf_counter()
 
     pending: list = []
@@ -918,18 +912,10 @@ def run_sweep(stage: Stage, dataset: Dataset, grid, *, out=None, resume: bool = 
             if pid != 0:
                 continue
             contiguous = cols == list(range(nf))
-            host = [host[m][:na, :nf] if contiguous else host[m][:na][:, cols] for m in metrics]
-            rows = []
+            vals = np.stack([np.asarray(host[m])[:na, :nf] if contiguous else np.asarray(host[m])[:na][:, cols]
+                             for m in metrics], axis=-1)  # (configs, frames, metrics)
             check = resumed and any(fi in done_before[ci] for ci in blk_cfgs for fi in pos)
-            for mi, m in enumerate(metrics):
-                texts = _format_array(host[mi])
-                for a, ci in enumerate(blk_cfgs):
-                    t = texts[a]
-                    if check:
-                        rows += [(ci, fi, mi, t[f]) for f, fi in enumerate(pos) if (ci, fi, mi) not in done]
-                    else:
-                        rows += [(ci, fi, mi, t[f]) for f, fi in enumerate(pos)]
-            journal.add(rows, hashes)
+            journal.add_block(blk_cfgs, pos, vals, hashes, only_new=check)
             if out is not None and time.perf_counter() - last_flush > flush_seconds:
                 journal.flush()
                 last_flush = time.perf_counter()

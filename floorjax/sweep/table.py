@@ -6,8 +6,9 @@ sorted by (config index, frame position in the dataset, metric position in the s
 are written with ``'%.9g'`` (round-trips float32), config values by :func:`~floorjax.sweep.grid.format_value`. The
 table holds results only (no timings or timestamps), so two runs of the same sweep give identical bytes.
 
-Journal: while a sweep runs, each computed chunk's rows go to their own part file in ``.<table>.parts/``
-(written to a temporary file, then renamed, never overwritten: names carry a run number and a sequence number).
+Journal: while a sweep runs, each computed chunk's values go to their own part file in ``.<table>.parts/``
+(``part-<run>-<seq>.npz``, written to a temporary file, then renamed, never overwritten: names carry a run number
+and a sequence number).
 The table itself is rewritten atomically (temporary file + ``os.replace``) from everything done so far every
 ``flush_seconds`` and at the end, when the parts are removed. A killed sweep leaves the last table and the parts;
 ``resume=True`` reads both, skips what is done and loses no row.
@@ -226,9 +227,17 @@ def read_table(path, *, as_pandas: bool | None = None):
 class Journal:
     """Rows done so far, backed by the table file, its part files and its fingerprint (see the module docstring).
 
-    Rows are keyed by integers ``(config index, frame position, metric position)`` of the current sweep; on disk a
-    row is ``frame, <config values>, metric, value`` (parts) or ``config, frame, <config values>, metric, value``
-    (the table), mapped back through the formatted config values, frame ids and metric names.
+    Rows are keyed by integers ``(config index, frame position, metric position)`` of the current sweep and held
+    densely: ``values (configs, frames, metrics)`` float64 (a float32 metric exactly, an int metric as an exact
+    integer) and ``have`` (same shape, bool: the row is done). On disk a row is ``config, frame, <config
+    values>, metric, value`` (the table, rendered in bulk: one ``%``-format of a per-config template); a part file
+    ``part-<run>-<seq>.npz`` holds one chunk's values and mask with the config texts, frame ids and metric names
+    they belong to (checked on resume). Part files ``part-*.csv`` of an older run (``frame, <config values>,
+    metric, value``) are still read.
+
+    Texts are ``'%.9g'`` of the value (floats) or ``'%d'`` (int and bool metrics; ``int_metrics``), exactly
+    :func:`format_metric`'s; a resumed row's text is parsed back to the float64 it came from, so a resumed table
+    renders byte-identical to an uninterrupted one.
 
     The sweep's fingerprint (:mod:`floorjax.sweep.fingerprint`) lives beside the table in ``.<table>.sweep.json``;
     frame content hashes recorded while running go to ``hashes-*.json`` in the parts folder (each written before
@@ -245,13 +254,14 @@ class Journal:
         resume: read the table and parts first (else start afresh, removing old parts).
         fingerprint: the sweep's fingerprint; on resume, any difference from the stored one (or no stored one
             beside an existing table) raises ``ValueError`` naming what changed, before anything is written.
+        int_metrics: names of the metrics with integer (or bool) values, written with ``'%d'``.
     """
 
     def __init__(self, path, config_keys: Sequence[str], config_text: Sequence[tuple], frame_ids: Sequence[str],
-                 metrics: Sequence[str], *, resume: bool, fingerprint: dict | None = None):
+                 metrics: Sequence[str], *, resume: bool, fingerprint: dict | None = None,
+                 int_metrics: Sequence[str] = ()):
         self.config_keys = tuple(config_keys)
         self.header = FIXED_LEFT + self.config_keys + FIXED_RIGHT
-        self.done: dict[tuple[int, int, int], str] = {}
         self.run = 1
         self.seq = 0
         self.fingerprint = json.loads(json.dumps(fingerprint or {}))
@@ -263,9 +273,14 @@ class Journal:
         self._frame_cells = [_csv_cell(f) for f in self._frames]
         self._metrics = list(metrics)
         self._metric_cells = [_csv_cell(m) for m in self._metrics]
+        self._spec = ["%d" if m in set(int_metrics) else "%.9g" for m in self._metrics]
         self._cfg_index = {c: i for i, c in enumerate(self._cfg)}
         self._frame_index = {f: i for i, f in enumerate(self._frames)}
         self._metric_index = {m: i for i, m in enumerate(self._metrics)}
+        shape = (len(self._cfg), len(self._frames), len(self._metrics))
+        self.values = np.zeros(shape, np.float64)
+        self.have = np.zeros(shape, bool)
+        self._template_cache = None
         self.path = None if path is None else Path(path)
         if self.path is None:  # in memory only
             return
@@ -279,6 +294,14 @@ class Journal:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         atomic_write_text(self.path, ",".join(_csv_cell(h) for h in self.header) + "\n")
         self._write_fingerprint()
+
+    @property
+    def done(self) -> dict[tuple[int, int, int], str]:
+        """``{(config, frame position, metric position): text}`` of every row done (built on access)."""
+        return {(int(c), int(f), int(m)): self._text(c, f, m) for c, f, m in np.argwhere(self.have)}
+
+    def _text(self, ci, fi, mi) -> str:
+        return self._spec[mi] % self.values[ci, fi, mi]
 
     def _resume(self) -> None:
         from floorjax.sweep.fingerprint import differences
@@ -304,11 +327,14 @@ class Journal:
             self._read(self.path, has_config=True)
         if self.parts.is_dir():
             runs = []
-            for p in sorted(self.parts.glob("part-*.csv")):
-                m = re.fullmatch(r"part-(\d+)-(\d+)\.csv", p.name)
+            for p in sorted(self.parts.glob("part-*")):
+                m = re.fullmatch(r"part-(\d+)-(\d+)\.(csv|npz)", p.name)
                 if m:
                     runs.append(int(m.group(1)))
-                    self._read(p, has_config=False)
+                    if m.group(3) == "csv":
+                        self._read(p, has_config=False)
+                    else:
+                        self._read_npz(p)
             self.run = max(runs, default=0) + 1
 
     def check_frames(self, hashes: dict) -> None:
@@ -324,6 +350,10 @@ class Journal:
     def _write_fingerprint(self) -> None:
         if self.path is not None:
             atomic_write_text(self.fp_path, json.dumps(self.fingerprint, sort_keys=True, indent=1) + "\n")
+
+    def _foreign(self, what, path) -> ValueError:
+        return ValueError(f"resume: {what} of {path} is not part of this sweep (different grid, frames or stage); "
+                          "use another output path")
 
     def _read(self, path: Path, *, has_config: bool) -> None:
         want = self.header if has_config else self.header[1:]
@@ -345,50 +375,102 @@ class Journal:
                 fi = self._frame_index.get(frame)
                 mi = self._metric_index.get(metric)
                 if ci is None or fi is None or mi is None:
-                    raise ValueError(f"resume: row {row} of {path} is not part of this sweep "
-                                     "(different grid, frames or stage); use another output path")
-                self.done[(ci, fi, mi)] = row[-1]
+                    raise self._foreign(f"row {row}", path)
+                try:
+                    v = float(row[-1])  # '%.9g' / '%d' texts parse back exactly to the value they came from
+                except ValueError:
+                    raise self._foreign(f"value {row[-1]!r} of row {row}", path) from None
+                self.values[ci, fi, mi] = v
+                self.have[ci, fi, mi] = True
 
-    def add(self, rows: list[tuple[int, int, int, str]], hashes: dict | None = None) -> None:
-        """Record rows ``[(config, frame position, metric position, formatted value)]`` durably (one new part
-        file, atomic), and ``hashes`` ``{frame id: content sha256}`` of frames not recorded yet (a
-        ``hashes-*.json`` file written before the part)."""
-        for ci, fi, mi, val in rows:
-            self.done[(ci, fi, mi)] = val
+    def _read_npz(self, path: Path) -> None:
+        with np.load(path, allow_pickle=False) as z:
+            cfgs = [tuple(json.loads(str(c))) for c in z["configs"]]
+            frames = [str(f) for f in z["frames"]]
+            metrics = [str(m) for m in z["metrics"]]
+            vals, mask = z["values"], z["mask"]
+        ci = [self._cfg_index.get(c) for c in cfgs]
+        fi = [self._frame_index.get(f) for f in frames]
+        mi = [self._metric_index.get(m) for m in metrics]
+        for name, idx, src in (("config", ci, cfgs), ("frame", fi, frames), ("metric", mi, metrics)):
+            if any(i is None for i in idx):
+                raise self._foreign(f"{name} {src[idx.index(None)]!r}", path)
+        sel = np.ix_(ci, fi, mi)
+        self.values[sel] = np.where(mask, vals, self.values[sel])
+        self.have[sel] |= mask
+
+    def add_block(self, configs: Sequence[int], frames: Sequence[int], values: np.ndarray,
+                  hashes: dict | None = None, *, only_new: bool = False) -> None:
+        """Record one chunk durably (one new part file, atomic): ``values (len(configs), len(frames), metrics)``
+        of configs ``configs`` (indices) on frames ``frames`` (positions); ``hashes`` ``{frame id: content
+        sha256}`` of frames not recorded yet (a ``hashes-*.json`` file written before the part). ``only_new``:
+        keep rows already done as they are (a resumed sweep recomputing a partly done chunk)."""
+        values = np.asarray(values, np.float64)
+        sel = np.ix_(np.asarray(configs, np.intp), np.asarray(frames, np.intp))
+        mask = ~self.have[sel] if only_new else np.ones(values.shape, bool)
+        if only_new:
+            self.values[sel] = np.where(mask, values, self.values[sel])
+        else:
+            self.values[sel] = values
+        self.have[sel] |= mask
         known = self.fingerprint["frames"]["hashes"]
         new = {k: v for k, v in (hashes or {}).items() if known.get(k) != v}
         known.update(new)
-        if self.path is None or not (rows or new):
+        if self.path is None or not (mask.any() or new):
             return
         self.seq += 1
         if new:
             atomic_write_text(self.parts / f"hashes-{self.run:04d}-{self.seq:06d}.json", json.dumps(new))
-        if not rows:
+        if not mask.any():
             return
-        fc, cc, mc = self._frame_cells, self._cfg_cells, self._metric_cells
-        lines = [",".join(_csv_cell(h) for h in self.header[1:])]
-        sep = "," if self.config_keys else ""
-        lines += [f"{fc[fi]},{cc[ci]}{sep}{mc[mi]},{val}" if self.config_keys else f"{fc[fi]},{mc[mi]},{val}"
-                  for ci, fi, mi, val in rows]
-        atomic_write_text(self.parts / f"part-{self.run:04d}-{self.seq:06d}.csv", "\n".join(lines) + "\n")
+        buf = io.BytesIO()
+        np.savez(buf, configs=np.asarray([json.dumps(list(self._cfg[c])) for c in configs]),
+                 frames=np.asarray([self._frames[f] for f in frames]), metrics=np.asarray(self._metrics),
+                 values=values, mask=mask)
+        atomic_write_bytes(self.parts / f"part-{self.run:04d}-{self.seq:06d}.npz", buf.getvalue())
+
+    def _template(self):
+        """The text of one config's rows on every frame and metric, with ``\\x00`` for the config index and
+        ``\\x01`` for its cells and ``%`` placeholders for the values (None if a cell holds those characters)."""
+        if self._template_cache is None:
+            cells = self._frame_cells + self._metric_cells + self._cfg_cells
+            if any("\x00" in c or "\x01" in c for c in cells):
+                self._template_cache = False
+            else:
+                fc = [c.replace("%", "%%") for c in self._frame_cells]
+                mc = [f"{c.replace('%', '%%')},{s}\n" for c, s in zip(self._metric_cells, self._spec)]
+                mid = ",\x01," if self.config_keys else ","
+                self._template_cache = "".join(f"\x00,{f}{mid}{m}" for f in fc for m in mc)
+        return self._template_cache or None
 
     def render(self) -> str:
         """The sorted table text of every row done."""
         fc, cc, mc = self._frame_cells, self._cfg_cells, self._metric_cells
-        lines = [",".join(_csv_cell(h) for h in self.header)]
-        if self.config_keys:
-            lines += [f"{k[0]},{fc[k[1]]},{cc[k[0]]},{mc[k[2]]},{self.done[k]}" for k in sorted(self.done)]
-        else:
-            lines += [f"{k[0]},{fc[k[1]]},{mc[k[2]]},{self.done[k]}" for k in sorted(self.done)]
-        return "\n".join(lines) + "\n"
+        out = [",".join(_csv_cell(h) for h in self.header) + "\n"]
+        n_rows = self.have.shape[1] * self.have.shape[2]
+        per_cfg = self.have.reshape(self.have.shape[0], -1).sum(axis=1)
+        template = self._template() if n_rows else None
+        for ci in np.flatnonzero(per_cfg):
+            ci = int(ci)
+            if per_cfg[ci] == n_rows and template is not None:
+                t = template.replace("\x00", str(ci))
+                if self.config_keys:
+                    t = t.replace("\x01", cc[ci].replace("%", "%%"))
+                out.append(t % tuple(self.values[ci].ravel().tolist()))
+                continue
+            for fi, mi in np.argwhere(self.have[ci]):
+                val = self._text(ci, fi, mi)
+                out.append(f"{ci},{fc[fi]},{cc[ci]},{mc[mi]},{val}\n" if self.config_keys
+                           else f"{ci},{fc[fi]},{mc[mi]},{val}\n")
+        return "".join(out)
 
     def table(self) -> "Table":
         """Every row done as a :class:`Table`, equal to ``Table.read_csv`` of the rendered text."""
         cfg_vals = [tuple(parse_cell(v) for v in c) for c in self._cfg]
         rows = []
-        for k in sorted(self.done):
-            ci, fi, mi = k
-            rows.append((ci, self._frames[fi]) + cfg_vals[ci] + (self._metrics[mi], parse_cell(self.done[k])))
+        for ci, fi, mi in np.argwhere(self.have):
+            rows.append((int(ci), self._frames[fi]) + cfg_vals[ci] + (self._metrics[mi],
+                                                                      parse_cell(self._text(ci, fi, mi))))
         return Table(self.header, rows)
 
     def flush(self, text: str | None = None) -> None:
