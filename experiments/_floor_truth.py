@@ -46,13 +46,15 @@ conditioned (halves agree within 5 mm at the origin).
 from __future__ import annotations
 
 import hashlib
+import os
 from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-CACHE = ROOT / "results" / "floor_truth"
+#: the cache of :func:`floor_truth`; under ``$FLOORJAX_RESULTS_DIR`` when set (a smoke run writes nothing in the repo)
+CACHE = Path(os.environ.get("FLOORJAX_RESULTS_DIR") or ROOT / "results") / "floor_truth"
 METHOD_VERSION = 1
 
 #: the frozen per-pixel truth (made once by experiments/make_floor_truth.py): <dataset>/<frame>.png + .json
@@ -169,11 +171,12 @@ def _ransac_candidates(pts, rng, *, n_planes=8, hyps=3000, thr=0.02, min_frac=0.
     return planes
 
 
-def compute_floor_truth(rgb, depth, intr, *, seed: int = 0, below_max: float = 0.01):
+def compute_floor_truth(rgb, depth, intr, *, seed: int = 0, below_max: float = 0.01, hyps: int = 3000):
     """The uncached computation (see the module docstring). Returns ``(coeffs (4,), mask (H, W), info dict)``.
 
     ``below_max``: the largest fraction of points more than 5 cm under a floor candidate (step 2; 0.01 here,
-    0.03 in ``make_floor_truth.py``, where TUM fr2's noisy far floor puts 1.9 % of the points under its own plane)."""
+    0.03 in ``make_floor_truth.py``, where TUM fr2's noisy far floor puts 1.9 % of the points under its own plane).
+    ``hyps``: RANSAC hypotheses per candidate plane (step 1; the frozen truth uses 3000, smoke runs fewer)."""
     from scipy import ndimage
 
     depth = np.asarray(depth, np.float32)
@@ -183,7 +186,7 @@ def compute_floor_truth(rgb, depth, intr, *, seed: int = 0, below_max: float = 0
         raise ValueError(f"depth: expected >= 100 valid pixels, got {len(pts_all)}")
     rng = np.random.default_rng(seed)
     sub = pts_all[rng.choice(len(pts_all), size=min(30000, len(pts_all)), replace=False)]
-    cands = _ransac_candidates(sub, rng)
+    cands = _ransac_candidates(sub, rng, hyps=hyps)
     up_img = np.array([0.0, -1.0, 0.0])
     floor = None
     info = {"candidates": []}

@@ -8,9 +8,15 @@ Rows (same process, same inputs):
 ratio = peer_s / floorjax_s (> 1: the floorjax row is faster).
 
     .venv/bin/python experiments/bench_calibrate.py [--json] [--points N] [--starts K]
+    .venv/bin/python experiments/bench_calibrate.py --smoke   # 2000 points, 4 starts, one call per row, no 48-pt row
+
+``--smoke`` writes ``results/bench_calibrate_smoke.json`` (never the real figure). Every run fails (exit 1) when a
+single solve does not converge or lands more than 1 cm from the true height.
 """
 
 from __future__ import annotations
+
+import sys
 
 import jax
 import jax.numpy as jnp
@@ -65,11 +71,17 @@ def room_problem(rng, truth: C.CalibParams, n_frames=8, n=256):
     return obs, field
 
 
-def main():
+def main(argv=None) -> int:
     ap = parser(__doc__.splitlines()[0])
     ap.add_argument("--points", type=int, default=20000)
     ap.add_argument("--starts", type=int, default=64)
-    args = ap.parse_args()
+    ap.add_argument("--smoke", action="store_true",
+                    help="smallest setting: 2000 points, 4 starts, one timed call per row, no 48-point row "
+                         "(writes results/bench_calibrate_smoke.json)")
+    args = ap.parse_args(argv)
+    rep = 5
+    if args.smoke:
+        args.points, args.starts, rep = 2000, 4, 1
     rng = np.random.default_rng(0)
     truth = C.CalibParams.from_degrees(0.8, 30.0, 2.0, 3.0, 0.1, -0.05)
     pts_np = floor_points(rng, 0.8, 30.0, 2.0, args.points)
@@ -95,32 +107,33 @@ def main():
         return scipy.optimize.least_squares(fun, np.asarray(jnp.stack(one.degrees()[:3])), method="lm").x
 
     rows = []
-    t1 = timeit(plane1, one)
-    ts = timeit(scipy_plane)
+    t1 = timeit(plane1, one, repeat=rep)
+    ts = timeit(scipy_plane, repeat=rep)
     r1 = plane1(one)
     rows.append(Row(f"plane LM, 1 solve ({args.points} pts)", t1, "scipy least_squares lm", ts,
                     {"iterations": int(r1.iterations), "converged": bool(r1.converged)}))
-    tk = timeit(planek, starts)
-    tseq = timeit(lambda: [plane1(s) for s in singles], repeat=3)
+    tk = timeit(planek, starts, repeat=rep)
+    tseq = timeit(lambda: [plane1(s) for s in singles], repeat=min(rep, 3))
     rk = planek(starts)
     rows.append(Row(f"plane LM, {k} starts vmapped", tk, f"{k} sequential solves", tseq,
                     {"per_solve_ms": 1e3 * tk / k, "all_converged": bool(jnp.all(rk.converged)),
                      "max_height_err_m": float(jnp.max(jnp.abs(rk.params.height - 0.8)))}))
 
-    small = pts[:48]
-    small1 = jax.jit(lambda q: C.calibrate_plane(q, small, valid[:48]))
-    smallk = jax.jit(jax.vmap(lambda q: C.calibrate_plane(q, small, valid[:48])))
-    tk = timeit(smallk, starts)
-    small1(one)
-    tseq = timeit(lambda: [small1(s) for s in singles], repeat=3)
-    rows.append(Row(f"plane LM, 48 pts, {k} starts vmapped", tk, f"{k} sequential solves", tseq,
-                    {"per_solve_ms": 1e3 * tk / k, "all_converged": bool(jnp.all(smallk(starts).converged))}))
+    if not args.smoke:  # the smoke run skips this row: the same solvers at another shape, two more compilations
+        small = pts[:48]
+        small1 = jax.jit(lambda q: C.calibrate_plane(q, small, valid[:48]))
+        smallk = jax.jit(jax.vmap(lambda q: C.calibrate_plane(q, small, valid[:48])))
+        tk = timeit(smallk, starts, repeat=rep)
+        small1(one)
+        tseq = timeit(lambda: [small1(s) for s in singles], repeat=min(rep, 3))
+        rows.append(Row(f"plane LM, 48 pts, {k} starts vmapped", tk, f"{k} sequential solves", tseq,
+                        {"per_solve_ms": 1e3 * tk / k, "all_converged": bool(jnp.all(smallk(starts).converged))}))
 
     obs, field = room_problem(rng, truth)
     fp, fv = pts[:4096], valid[:4096]
     map1 = jax.jit(lambda q: C.calibrate_map(q, fp, fv, obs, field))
     mapk = jax.jit(jax.vmap(lambda q: C.calibrate_map(q, fp, fv, obs, field)))
-    t1 = timeit(map1, one)
+    t1 = timeit(map1, one, repeat=rep)
     m1 = map1(one)
     rows.append(Row(f"map LM (6 params, {int(obs.valid.sum())} structure pts), 1 solve", t1, "-", None,
                     {"iterations": int(m1.iterations), "converged": bool(m1.converged),
@@ -132,8 +145,17 @@ def main():
                     {"per_solve_ms": 1e3 * tk / k, "converged": int(jnp.sum(mk.converged)),
                      "max_yaw_err_deg": float(jnp.max(jnp.abs(mk.params.yaw - truth.yaw)) / DEG),
                      "max_xy_err_m": float(jnp.max(jnp.abs(jnp.stack([mk.params.x - truth.x, mk.params.y - truth.y]))))}))
-    report(rows, as_json=args.json)
+    report(rows, as_json=args.json, extra={"smoke": args.smoke}, name="bench_calibrate_smoke" if args.smoke else None)
+    failed = [what for what, bad in (
+        ("plane LM, 1 solve: not converged", not bool(r1.converged)),
+        ("plane LM, 1 solve: height off by > 1 cm", abs(float(r1.params.height) - 0.8) > 0.01),
+        ("map LM, 1 solve: not converged", not bool(m1.converged)),
+        ("map LM, 1 solve: height off by > 1 cm", abs(float(m1.params.height) - 0.8) > 0.01),
+    ) if bad]
+    for f in failed:
+        print("FAILED:", f, file=sys.stderr)
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -16,6 +16,10 @@ Ratios: peer / floorjax (> 1: floorjax faster). Without Open3D (``pip install op
 the system library libusb-1.0) the peer rows say so and are skipped: there is no substitute peer.
 
     .venv/bin/python experiments/bench_planes.py [--json] [--iterations 1000] [--distance 0.02] [--repeat 5]
+    .venv/bin/python experiments/bench_planes.py --smoke   # five_people only, 100 hypotheses, one timed call
+
+``--smoke`` writes ``results/bench_planes_smoke.json`` (never the real figure) and fails when floorjax's RANSAC
+finds no inliers or its voxel grid no voxels.
 """
 
 from __future__ import annotations
@@ -27,11 +31,11 @@ import jax
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _bench import Row, parser, report, start_row, timeit  # noqa: E402
+from _bench import Row, parser, report, start_row, timeit
 
-from floorjax.depth import ransac as R  # noqa: E402
-from floorjax.depth import voxel as V  # noqa: E402
-from floorjax.io import load_pcd_cloud  # noqa: E402
+from floorjax.depth import ransac as R
+from floorjax.depth import voxel as V
+from floorjax.io import load_pcd_cloud
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "pcl"
 
@@ -69,7 +73,13 @@ def main(argv=None) -> int:
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--repeat-full", type=int, default=3, help="timed calls of the full-cloud RANSAC (both sides)")
     ap.add_argument("--data", default=str(DATA))
+    ap.add_argument("--smoke", action="store_true",
+                    help="smallest setting: five_people only, 100 hypotheses, one timed call per row "
+                         "(writes results/bench_planes_smoke.json)")
     args = ap.parse_args(argv)
+    names = ("five_people", "office1")
+    if args.smoke:
+        names, args.iterations, args.repeat, args.repeat_full = ("five_people",), 100, 1, 1
     o3d, peer = import_open3d()
     if o3d is None:
         print(peer, file=sys.stderr)
@@ -77,8 +87,8 @@ def main(argv=None) -> int:
     fit = jax.jit(R.fit_plane)
     vcfg = V.VoxelConfig(args.leaf)
     rcfg = R.RansacConfig(distance=args.distance, num_hypotheses=args.iterations)
-    rows = []
-    for name in ("five_people", "office1"):
+    rows, failed = [], []
+    for name in names:
         path = Path(args.data) / f"{name}.pcd"
         cloud = load_pcd_cloud(path)
         pts = cloud.to_numpy().astype(np.float64)
@@ -98,6 +108,8 @@ def main(argv=None) -> int:
             t_fj = timeit(vox, c_in, vcfg, repeat=args.repeat)
             g = vox(c_in, vcfg)
             extra = {"points": len(pts), "rows_floorjax": c_in.capacity, "voxels_floorjax": int(g.num_voxels)}
+            if int(g.num_voxels) <= 0:
+                failed.append(f"voxel {name} ({label}): no voxels")
             t_peer = None
             if o3d is not None:
                 t_peer = timeit(lambda pc=pc: pc.voxel_down_sample(args.leaf), repeat=args.repeat)
@@ -114,6 +126,8 @@ def main(argv=None) -> int:
             t_fj = timeit(fit, key, c_fj, rcfg, repeat=rep)
             res = fit(key, c_fj, rcfg)
             extra = {"inliers_floorjax": int(res.num_inliers), "capacity_floorjax": c_fj.capacity}
+            if int(res.num_inliers) <= 0:
+                failed.append(f"ransac {name} {label}: no inliers")
             t_peer = None
             if o3d is not None:
                 t_peer = timeit(lambda c=o3d_cloud: c.segment_plane(args.distance, 3, args.iterations,
@@ -123,8 +137,11 @@ def main(argv=None) -> int:
             rows.append(Row(f"ransac {name} {label} ({n_pts} pts, {args.iterations} hyp)", t_fj, peer, t_peer,
                             extra))
     report(rows, as_json=args.json, extra={"distance_m": args.distance, "iterations": args.iterations,
-                                           "leaf_m": args.leaf, "peer": peer})
-    return 0
+                                           "leaf_m": args.leaf, "peer": peer, "smoke": args.smoke},
+           name="bench_planes_smoke" if args.smoke else None)
+    for f in failed:
+        print("FAILED:", f, file=sys.stderr)
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":

@@ -8,6 +8,10 @@ cost (signed distance field of the scene's exact 5 cm occupancy map, recorded ro
 intrinsics, poses and the map is used.
 
     .venv/bin/python experiments/calibrate_synth.py [--size 160x120] [--frames 6] [--json]
+    .venv/bin/python experiments/calibrate_synth.py --smoke   # one case (0.6 m, 25 deg), 3 frames
+
+Writes ``results/calibrate_synth.json`` (``--smoke``: under the key ``smoke``). Fails (exit 1) when an estimate is
+not finite.
 """
 
 from __future__ import annotations
@@ -34,7 +38,7 @@ from floorjax.synth import (
 from floorjax.synth.sequence import make_sequence
 
 
-def main():
+def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--size", default="160x120")
     ap.add_argument("--frames", type=int, default=6)
@@ -43,7 +47,10 @@ def main():
     ap.add_argument("--pitches", default="10,25,40")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", action="store_true")
-    args = ap.parse_args()
+    ap.add_argument("--smoke", action="store_true", help="smallest setting: one case (0.6 m, 25 deg), 3 frames")
+    args = ap.parse_args(argv)
+    if args.smoke:
+        args.frames, args.heights, args.pitches = 3, "0.6", "25"
     w, h = (int(v) for v in args.size.split("x"))
     intr = kinect_intrinsics(w, h)
     rng = np.random.default_rng(args.seed)
@@ -97,12 +104,19 @@ def main():
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     from _results import write
 
-    write("calibrate_synth", {"worst": summary, "cases": rows})
+    figures = {"worst": summary, "cases": rows}
+    write("calibrate_synth", {"smoke": figures} if args.smoke else figures)
     if args.json:
         print(json.dumps({"cases": rows, "worst": summary}))
     else:
         print("worst |error| over cases:", json.dumps(summary, indent=1))
+    bad = [f"case {r['case']} {cost}" for r in rows for cost in ("plane", "map")
+           if not np.all(np.isfinite(r[cost]["estimate"]))]
+    if bad:
+        print(f"non-finite estimates: {bad}", file=sys.stderr)
+        return 1
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

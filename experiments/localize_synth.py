@@ -9,6 +9,10 @@ edge point); tracking ATE RMSE; box-init convergence (uniform in 4 x 4 m and +-1
 pose, the paper's test, with the robot moving) over several seeds.
 
     .venv/bin/python experiments/localize_synth.py [--size 320x240] [--frames 60] [--particles 5000] [--json]
+    .venv/bin/python experiments/localize_synth.py --smoke   # 8 frames, 500 particles, 1 box start
+
+Writes ``results/localize_synth.json`` (``--smoke``: under the key ``smoke``). Fails (exit 1) when the chessboard
+calibration fails or a reported figure is not finite.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ import json
 import math
 import sys
 import time
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -46,7 +51,10 @@ def main(argv=None) -> int:
     ap.add_argument("--pitch-jitter", type=float, default=2.0, help="std of the per-frame pitch vibration (deg)")
     ap.add_argument("--roll-jitter", type=float, default=1.0)
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--smoke", action="store_true", help="smallest setting: 8 frames, 500 particles, 1 box start")
     a = ap.parse_args(argv)
+    if a.smoke:
+        a.frames, a.particles, a.starts = 8, 500, 1
     w, h = (int(v) for v in a.size.lower().split("x"))
     t0 = time.time()
     intr = synth.kinect_intrinsics(w, h)
@@ -128,11 +136,19 @@ def main(argv=None) -> int:
         box_ate_second_half_m=float(np.median(box_ates)),
         render_s=t_render, front_end_s=t_front, total_s=time.time() - t0,
     )
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import _results
+
+    _results.write("localize_synth", {"smoke": out} if a.smoke else out)
     if a.json:
         print(json.dumps(out))
     else:
         for k, v in out.items():
             print(f"{k:32s} {v}")
+    bad = [k for k, v in out.items() if isinstance(v, float) and not math.isfinite(v)]
+    if bad:
+        print(f"non-finite figures: {bad}", file=sys.stderr)
+        return 1
     return 0
 
 

@@ -12,17 +12,49 @@ import argparse
 import math
 import re
 
+import numpy as np
 import pytest
 
 from floorjax.cli import cmd_demo
 from floorjax.demo import run as demo
 
+#: the quick run's demo Context (recorded by the fixture), to score trivial answers on its frames
+_CONTEXTS: list = []
+
 
 @pytest.fixture(scope="module")
 def quick_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("demo")
-    path, failed, summary = demo.run_demo(out, None, seed=0, quick=True)
+    made = _CONTEXTS
+    made.clear()
+
+    class Recorded(demo.Context):  # the run's context, to score trivial answers on the same frames
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            made.append(self)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(demo, "Context", Recorded)
+        path, failed, summary = demo.run_demo(out, None, seed=0, quick=True)
+    assert len(made) == 1
     return out, path, failed, summary
+
+
+def _trivial_scores(ctx):
+    """What an answer that ignores the image scores on the demo's approach frames (numpy, from the renderer's exact
+    floor): PCAM cell accuracy (every approach frame) of the better of all-floor / all-not-floor (cells as the demo scores them: floor when
+    at least half the pixels are), and the colour F of all-floor on every pixel (precision = floor fraction)."""
+    from floorjax.demo.sections.pcam import _cell_fraction
+    from floorjax.pcam.detector import PcamConfig
+
+    floor = np.asarray(ctx.approach.floor_mask, bool)
+    cells = _cell_fraction(floor, PcamConfig()) >= 0.5  # (t, R, C)
+    frac_cells = cells.mean(axis=(1, 2))
+    pcam = float(np.mean(np.maximum(frac_cells, 1 - frac_cells)))
+    n = len(floor)
+    p = floor[[0, n // 2, n - 1]].mean(axis=(1, 2))  # the colour section's frames (far, middle, near)
+    colour = float(np.mean(2 * p / (1 + p)))
+    return pcam, colour
 
 
 def test_quick_demo_writes_report_with_figures(quick_run):
@@ -49,12 +81,17 @@ def test_quick_demo_numbers_are_sane(quick_run):
     _, _, _, s = quick_run
     assert s["planes_floor_error_deg"] < 1.0
     assert s["planes_floor_error_cm"] < 2.0
-    assert 0.8 < s["pcam_cell_accuracy_synth"] <= 1.0
+    # a trivial answer (all floor / none) is the baseline to beat: demand at least half of its error removed
+    pcam0, colour0 = _trivial_scores(_CONTEXTS[0])
+    print(f"trivial answers: PCAM cell accuracy {pcam0:.3f}, colour F {colour0:.3f}; got PCAM "
+          f"{s['pcam_cell_accuracy_synth']:.3f} / text {s['pcam_cell_accuracy_synth_text']:.3f}, "
+          f"colour {s['colour_f_synth']:.3f}")
+    assert pcam0 + 0.5 * (1 - pcam0) < s["pcam_cell_accuracy_synth"] <= 1.0
     assert s["pcam_truth_floor_cells_nearest"] < 0.9  # the box is in the nearest frame's grid
-    assert s["pcam_cell_accuracy_synth_text"] > 0.9
+    assert pcam0 + 0.5 * (1 - pcam0) < s["pcam_cell_accuracy_synth_text"] <= 1.0
     far, near = s["pcam_text_speed_far_near_mps"]
     assert near < far  # the robot slows down in front of the box
-    assert 0.7 < s["colour_f_synth"] <= 1.0
+    assert colour0 + 0.5 * (1 - colour0) < s["colour_f_synth"] <= 1.0
     assert s["localize_synth_ate_m"] < 0.3
     assert abs(s["calib_plane_err_height_cm"]) < 2.0 and abs(s["calib_plane_err_pitch_deg"]) < 1.0
     # an all-floor answer scores about the floor-cell fraction (0.74 in the nearest frame here): demand much more

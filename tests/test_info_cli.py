@@ -79,7 +79,28 @@ def test_info_written_files(capsys, tmp_path, rng):
     (seq / "intrinsics.json").write_text(json.dumps({"fx": 5, "fy": 5, "cx": 2, "cy": 1.5, "width": 5, "height": 4}))
     _, info, _ = _info(capsys, seq)
     assert info["kind"] == "tum-sequence" and info["num_frames"] == 1 and info["first_frame"]["num_valid"] == 9
-    assert info["first_frame"]["depth_max_m"] == 1.0
+    assert info["first_frame"]["depth_max_m"] == 1.0 and info["intrinsics_source"] == "intrinsics.json"
+    # without intrinsics.json the Freiburg camera is assumed, and the JSON says so
+    bare = tmp_path / "bare"
+    bare.mkdir()
+    cv2.imwrite(str(bare / "c.png"), np.zeros((480, 640, 3), np.uint8))
+    cv2.imwrite(str(bare / "d.png"), np.full((480, 640), 5000, np.uint16))
+    (bare / "rgb.txt").write_text("1.0 c.png\n")
+    (bare / "depth.txt").write_text("1.01 d.png\n")
+    _, info, _ = _info(capsys, bare)
+    assert info["intrinsics_source"] == "freiburg-default" and info["intrinsics"]["fx"] == 525.0
+    assert info["first_frame"]["depth_max_m"] == 1.0  # the TUM depth scale (1/5000) was assumed too
+
+
+def test_info_carmen_counts_skipped_odometry(capsys, tmp_path):
+    # two scans of 3 beams; between them one good and two malformed ODOM lines (skipped, and counted)
+    scan = "FLASER 3 1.0 2.0 3.0 {x} 0 0 {x} 0 0 {t} host {t}\n"
+    log = tmp_path / "tiny.log"
+    log.write_text("ODOM 9 9 9 0 0 0 0.5 host 0.5\n" + scan.format(x=0.0, t=1.0) + "ODOM 0.1 0 0 0 0 0 1.1 host 1.1\n"
+                   "ODOM nan-ish x y\nODOM 0.2\n" + scan.format(x=0.3, t=2.0))
+    _, info, _ = _info(capsys, log)
+    assert info["kind"] == "carmen-log" and info["num_scans"] == 2 and info["num_beams"] == 3
+    assert info["odom_lines_skipped"] == 2  # the one before the first scan is not a skip: it carries no increment
 
 
 def _write_tiny_synth_folder(folder, n=3, h=4, w=5):

@@ -85,12 +85,16 @@ def test_synthetic_room_floor_and_labels(rng, pitch, roll):
     assert int(res2.classes.up_source) == P.UP_FROM_PRIOR
     ang2, off2 = _err(res2.classes.floor, truth)
     assert ang2 < 0.5 and off2 < 0.01
+    # a zero prior (zero gravity) is flagged, not silently replaced by the image's up
+    res3 = find_floor_jit(jax.random.key(1), cloud, SEG, CLS, up=P.up_from_gravity([0.0, 0.0, 0.0]))
+    assert int(res3.classes.floor_index) == -1
+    assert P.STATUS.names(res3.classes.status) == ("NO_FLOOR", "PRIOR_INVALID")
 
 
 def test_priors_and_stopping():
     np.testing.assert_allclose(np.asarray(P.up_from_pitch(45.0)), [0, -np.sqrt(0.5), -np.sqrt(0.5)], atol=1e-6)
     np.testing.assert_allclose(np.asarray(P.up_from_gravity([0, 9.8, 0])), [0, -1, 0], atol=1e-6)
-    np.testing.assert_allclose(np.asarray(P.up_from_gravity([0, 0, 0])), [0, -1, 0])  # no NaN for a zero vector
+    np.testing.assert_allclose(np.asarray(P.up_from_gravity([0, 0, 0])), [0, 0, 0])  # no NaN; flagged below
     # an all-invalid cloud: no plane, no floor, everything finite
     empty = PointCloud(jnp.zeros((CAP, 3)), jnp.zeros((CAP,), bool))
     res = find_floor_jit(jax.random.key(0), empty, SEG, CLS)
@@ -182,8 +186,12 @@ def test_cli_json_on_sac_plane_test(shared_data, capsys):
                "--distance", "0.03", "--json"])
     assert rc == 0
     out = json.loads(capsys.readouterr().out)
-    assert set(out) == {"points", "voxels", "planes"} and out["points"] == 3283
+    assert set(out) == {"points", "voxels", "planes", "floor_found", "status", "up", "up_source"}
+    assert out["points"] == 3283
     (pl,) = out["planes"]
+    # the fallbacks are in the JSON: no floor <-> NO_FLOOR, and then up is the image's (UP_ASSUMED)
+    assert out["floor_found"] == (pl["label"] == "floor") == ("NO_FLOOR" not in out["status"])
+    assert (out["up_source"] == "image") == ("UP_ASSUMED" in out["status"]) == (not out["floor_found"])
     assert set(pl) == {"label", "coefficients", "inliers"} and pl["inliers"] > 2000
     a, b, c, d = pl["coefficients"]
     assert abs(np.linalg.norm([a, b, c]) - 1) < 1e-5

@@ -118,6 +118,7 @@ def describe_carmen(path: Path) -> dict:
         "path_length_m": _round(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum(), 3),
         "pose_bbox_min": [_round(v, 3) for v in xy.min(axis=0)], "pose_bbox_max": [_round(v, 3) for v in xy.max(axis=0)],
         "duration_s": _round(log.timestamps[-1] - log.timestamps[0], 3),
+        "odom_lines_skipped": log.odom_skipped,  # malformed ODOM lines the reader skipped
     }
 
 
@@ -155,7 +156,7 @@ def describe_tum_sequence(folder: Path) -> dict:
         "kind": "tum-sequence", "num_frames": len(seq), "num_with_pose": int(seq.has_pose.sum()),
         "duration_s": _round(seq.timestamps[-1] - seq.timestamps[0], 4),
         "width": seq.intrinsics.width, "height": seq.intrinsics.height, "intrinsics": _intr(seq.intrinsics),
-        "depth_scale": seq.depth_scale,
+        "depth_scale": seq.depth_scale, "intrinsics_source": seq.intrinsics_source,
     }
     frame = seq.frame(0)
     info["first_frame"] = _depth_stats(np.asarray(frame.depth))

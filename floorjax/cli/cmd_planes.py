@@ -95,7 +95,10 @@ def run(args) -> int:
     seg = P.cloud_segment_config(distance=args.distance, num_hypotheses=args.hypotheses, max_planes=args.max_planes,
                                  min_inliers=args.min_inliers, range_aware=not args.fixed_threshold)
     res = P.detect_cloud_planes(jax.random.key(args.seed), cloud, seg, voxel=args.voxel, up=up)
-    out = {"points": res.num_points, "voxels": res.num_voxels, "planes": P.describe(*res.result)}
+    out = {"points": res.num_points, "voxels": res.num_voxels, "planes": P.describe(*res.result),
+           # what the classification fell back on: no floor (NO_FLOOR), up assumed to be the image's (UP_ASSUMED)
+           "floor_found": int(res.result.classes.floor_index) >= 0, "status": P.STATUS.to_json(res.status),
+           "up": [float(v) for v in res.up], "up_source": P.UP_SOURCE_KEYS[res.up_source]}
     if args.json:
         emit_json(out)
         return 0
@@ -107,4 +110,6 @@ def run(args) -> int:
         print(f"{pl['label']:8s} {a:8.4f} {b:8.4f} {c:8.4f} {d:8.4f} {pl['inliers']:8d}")
     if int(res.result.classes.floor_index) < 0:
         print("no floor found")
+    if res.status:
+        print(P.STATUS.describe(res.status))
     return 0

@@ -119,6 +119,7 @@ def run(args) -> int:
     from floorjax.cli._common import atomic_write_image, emit_json
     from floorjax.colour import segment as S
     from floorjax.colour.floormap import floor_reach
+    from floorjax.depth import planes as P
 
     frame, source = load_frame(args.input, args)
     cfg = make_config(args)
@@ -144,8 +145,9 @@ def run(args) -> int:
         "map_max_range_m": float(seg.map.max_floor_range),
         "depth_max_floor_range_m": float(floor_reach(frame.intrinsics, fp.floor, truth)),
         "status": status,
-        "flags": [n for bit, n in ((S.NO_FLOOR, "no_floor"), (S.FEW_POINTS, "few_floor_pixels"),
-                                   (S.NO_MODEL, "no_model"), (S.ROI_FALLBACK, "roi_fallback")) if status & bit],
+        # every flag of the segment stage (a new one cannot be left out), FEW_POINTS under its historical name
+        "flags": [{"FEW_POINTS": "few_floor_pixels"}.get(n, n.lower()) for n in S.STATUS.names(status)],
+        "planes_status": P.STATUS.to_json(fp.status),  # the floor plane's stage: NO_FLOOR, UP_ASSUMED
     }
     if args.mask:
         out["mask"] = args.mask

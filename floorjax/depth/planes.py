@@ -21,7 +21,8 @@ grid, RANSAC planes, classification, each plane refined on the full-resolution p
 Pixels on a plane use the package's one tolerance, :func:`floorjax.depth.noise.on_plane`.
 
 Status (``status`` fields, bit flags of :data:`STATUS`): ``NO_FLOOR`` no plane passed the floor tests;
-``UP_ASSUMED`` no floor and no prior, so up is assumed to be the image's up (-y).
+``UP_ASSUMED`` no floor and no prior, so up is assumed to be the image's up (-y); ``PRIOR_INVALID`` the given up
+prior is zero or not finite (e.g. :func:`up_from_gravity` of a zero vector), so no floor is chosen.
 
 Camera frame (x right, y down, z forward, metres). Every plane's unit normal points towards the camera (d >= 0).
 """
@@ -50,13 +51,16 @@ FLOOR, CEILING, WALL, OTHER, NONE = 0, 1, 2, 3, -1
 LABEL_NAMES = {FLOOR: "floor", CEILING: "ceiling", WALL: "wall", OTHER: "other", NONE: "none"}
 
 STATUS = StatusFlags("planes", NO_FLOOR="no plane passed the floor tests",
-                     UP_ASSUMED="no floor and no prior: up assumed to be the image's up (-y)")
-NO_FLOOR, UP_ASSUMED = STATUS.NO_FLOOR, STATUS.UP_ASSUMED
+                     UP_ASSUMED="no floor and no prior: up assumed to be the image's up (-y)",
+                     PRIOR_INVALID="the up prior is zero or not finite: no floor chosen against it")
+NO_FLOOR, UP_ASSUMED, PRIOR_INVALID = STATUS.NO_FLOOR, STATUS.UP_ASSUMED, STATUS.PRIOR_INVALID
 
 # Classification.up_source: how "up" was obtained (an enumeration, not a status)
 UP_FROM_FLOOR, UP_FROM_PRIOR, UP_FROM_IMAGE = 0, 1, 2
 UP_SOURCE_NAMES = {UP_FROM_FLOOR: "estimated from the floor", UP_FROM_PRIOR: "given",
                    UP_FROM_IMAGE: "image up (no floor found)"}
+#: JSON spellings of the up sources (``floorjax planes --json`` ``up_source``)
+UP_SOURCE_KEYS = {UP_FROM_FLOOR: "floor", UP_FROM_PRIOR: "prior", UP_FROM_IMAGE: "image"}
 IMAGE_UP = (0.0, -1.0, 0.0)
 
 
@@ -163,11 +167,13 @@ def segment_planes(key, cloud: PointCloud, cfg: SegmentConfig, *, mask: Bool[Arr
 
 # ---------------------------------------------------------------------------------------------- gravity priors
 def up_from_gravity(gravity) -> Float[Array, "3"]:
-    """Unit "up" (camera frame) from a gravity direction (pointing down, any length)."""
+    """Unit "up" (camera frame) from a gravity direction (pointing down, any length). A zero or non-finite
+    gravity gives the zero vector (no NaN), which :func:`classify_planes` flags ``PRIOR_INVALID`` instead of
+    silently using some other up."""
     g = jnp.asarray(gravity, jnp.float32)
     norm = jnp.linalg.norm(g)
-    ok = norm > 0
-    return jnp.where(ok, -g / jnp.where(ok, norm, 1.0), jnp.asarray(IMAGE_UP, jnp.float32))
+    ok = (norm > 0) & jnp.all(jnp.isfinite(g))
+    return jnp.where(ok, -g / jnp.where(ok, norm, 1.0), 0.0)
 
 
 def up_from_pitch(pitch_deg) -> Float[Array, "3"]:
@@ -187,7 +193,7 @@ class Classification(NamedTuple):
       up_source: int32 UP_FROM_FLOOR (estimated), UP_FROM_PRIOR (given) or UP_FROM_IMAGE (no floor found and no
         prior: the image's up, -y, the paper's level-camera assumption); :data:`UP_SOURCE_NAMES` describes them.
       below_fraction: ``(m,)`` float32 share of the points more than ``below_margin`` under each plane.
-      status: int32 bit flags of :data:`STATUS` (``NO_FLOOR``, ``UP_ASSUMED``).
+      status: int32 bit flags of :data:`STATUS` (``NO_FLOOR``, ``UP_ASSUMED``, ``PRIOR_INVALID``).
     """
 
     labels: Int[Array, " m"]
@@ -238,8 +244,10 @@ def classify_planes(cloud: PointCloud, ps: PlaneSet, cfg: ClassifyConfig, *, up=
         # re-check the chosen floor against the resulting up (it is horizontal by construction)
     else:
         up_vec = jnp.asarray(up, jnp.float32)
-        up_vec = up_vec / jnp.maximum(jnp.linalg.norm(up_vec), 1e-12)
-        cand = big & supports & (n @ up_vec >= cos_h)
+        norm = jnp.linalg.norm(up_vec)
+        prior_ok = jnp.isfinite(norm) & (norm > 1e-12)  # a zero / NaN prior: no floor, flagged PRIOR_INVALID
+        up_vec = jnp.where(prior_ok, up_vec / jnp.where(prior_ok, norm, 1.0), 0.0)
+        cand = big & supports & (n @ up_vec >= cos_h) & prior_ok
         has = jnp.any(cand)
         fi = jnp.argmax(jnp.where(cand, d, -jnp.inf)).astype(jnp.int32)
         up_source = jnp.asarray(UP_FROM_PRIOR, jnp.int32)
@@ -255,6 +263,8 @@ def classify_planes(cloud: PointCloud, ps: PlaneSet, cfg: ClassifyConfig, *, up=
     labels = jnp.where(ps.valid, labels, NONE)
     floor = Plane(jnp.where(has, n[jnp.maximum(fi, 0)], 0.0), jnp.where(has, d[jnp.maximum(fi, 0)], 0.0))
     status = jnp.where(has, OK, NO_FLOOR) | jnp.where(up_source == UP_FROM_IMAGE, UP_ASSUMED, OK)
+    if up is not None:
+        status = status | jnp.where(prior_ok, OK, PRIOR_INVALID)
     return Classification(labels, up_vec, floor_index, floor, up_source, below, status.astype(jnp.int32))
 
 

@@ -803,4 +803,5 @@ def read_bag_scans(path, *, scan_topic: str | None = None, odom_topic: str | Non
         first = poses.copy()
         first[-1] = np.nan
         extra = dict(odom_count=count, odom_first=first, odom_last=last)
-    return CarmenLog(ranges=ranges, angles=angles, poses=poses, odom=odom, timestamps=ts, max_range=rmax, **extra)
+    return CarmenLog(ranges=ranges, angles=angles, poses=poses, odom=odom, timestamps=ts, max_range=rmax,
+                     scans_dropped=int((~keep).sum()), **extra)

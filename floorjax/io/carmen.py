@@ -36,6 +36,8 @@ class CarmenLog(NamedTuple):
       odom_count: ``(T,)`` int32 number of ``ODOM`` lines between ``FLASER k`` and ``FLASER k+1`` (or the end).
       odom_first: ``(T, 3)`` float64 the first of them (the reset, ``== poses[k]`` in these logs); NaN if none.
       odom_last: ``(T, 3)`` float64 the last of them (``P_k`` (+) raw motion up to scan ``k+1``); NaN if none.
+      odom_skipped: malformed ``ODOM`` lines after the first scan that were skipped (not counted in ``odom_count``).
+      scans_dropped: scans a reader left out (:func:`floorjax.io.read_bag_scans`: outside the odometry's time span).
     """
 
     ranges: np.ndarray
@@ -47,6 +49,8 @@ class CarmenLog(NamedTuple):
     odom_count: np.ndarray | None = None
     odom_first: np.ndarray | None = None
     odom_last: np.ndarray | None = None
+    odom_skipped: int = 0
+    scans_dropped: int = 0
 
     @property
     def num_scans(self) -> int:
@@ -93,12 +97,15 @@ def read_carmen(path, *, angle_step: float | None = None) -> CarmenLog:
     text = read_text(path)
     rows, stamps, lines = [], [], []
     od_count, od_first, od_last = [], [], []
+    od_skipped = 0
     num_beams = None
     for lineno, line in enumerate(text.splitlines(), start=1):
         if line.startswith("ODOM"):
             if rows:  # ODOM lines before the first scan carry no increment
                 pose = _odom_pose(line)
-                if pose is not None:
+                if pose is None:
+                    od_skipped += 1  # reported in the result (odom_skipped), not silently lost
+                else:
                     if od_count[-1] == 0:
                         od_first[-1] = pose
                     od_last[-1] = pose
@@ -155,6 +162,7 @@ def read_carmen(path, *, angle_step: float | None = None) -> CarmenLog:
         odom_count=np.asarray(od_count, np.int32),
         odom_first=np.asarray(od_first, np.float64).reshape(-1, 3),
         odom_last=np.asarray(od_last, np.float64).reshape(-1, 3),
+        odom_skipped=od_skipped,
     )
 
 
@@ -162,7 +170,7 @@ _NAN3 = (float("nan"),) * 3
 
 
 def _odom_pose(line: str):
-    """``(x, y, theta)`` of an ``ODOM`` line, or None when it is malformed (skipped like unknown messages)."""
+    """``(x, y, theta)`` of an ``ODOM`` line, or None when it is malformed (skipped; counted in ``odom_skipped``)."""
     tok = line.split()
     if tok[0] != "ODOM" or len(tok) < 4:
         return None

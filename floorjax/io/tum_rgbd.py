@@ -93,6 +93,8 @@ class TumSequence:
       quaternions: ``(N, 4)`` float64 ``qx qy qz qw`` (NaN where ``has_pose`` is False).
       has_pose: ``(N,)`` bool, a ground-truth pose within ``max_dt`` of the colour image.
       intrinsics: the camera; ``depth_scale``: metres per raw depth unit.
+      intrinsics_source: ``"intrinsics.json"`` or ``"freiburg-default"`` (no ``intrinsics.json``: the default
+        Freiburg camera and TUM depth scale were assumed).
     """
 
     folder: Path
@@ -105,6 +107,7 @@ class TumSequence:
     has_pose: np.ndarray
     intrinsics: Intrinsics
     depth_scale: float
+    intrinsics_source: str = "intrinsics.json"
 
     def __len__(self) -> int:
         return len(self.rgb_files)
@@ -190,6 +193,8 @@ def load_tum_sequence(folder, max_dt: float = 0.02) -> TumSequence:
     intr_path = folder / "intrinsics.json"
     if intr_path.is_file():
         intr, scale = _read_intrinsics_json(intr_path)
+        source = "intrinsics.json"
     else:
         intr, scale = Intrinsics(**FREIBURG_DEFAULT), TUM_DEPTH_SCALE
-    return TumSequence(folder, rgb_files, depth_files, ts, t_dep[pairs[:, 1]], pos, quat, has, intr, scale)
+        source = "freiburg-default"  # an assumption, recorded in the result (floorjax info prints it)
+    return TumSequence(folder, rgb_files, depth_files, ts, t_dep[pairs[:, 1]], pos, quat, has, intr, scale, source)
