@@ -308,7 +308,8 @@ def test_cli_plane_recovers_unseen_calibration(synth_folder, capsys):
     rc = main(["calibrate", str(folder), "--init", f"{h + 0.05},{p - 5},{r + 5}", "--json", "--stride", "1"])
     out = json.loads(capsys.readouterr().out)
     assert rc == 0
-    assert set(out) == {"height_m", "pitch_deg", "roll_deg", "yaw_deg", "x_m", "y_m", "cost", "iterations", "converged"}
+    assert set(out) == {"height_m", "pitch_deg", "roll_deg", "yaw_deg", "x_m", "y_m", "cost", "iterations", "converged",
+                        "structure_points", "few_structure_points", "solver"}
     assert out["converged"] is True
     assert abs(out["height_m"] - h) < 0.01, out
     assert abs(out["pitch_deg"] - p) < 0.5 and abs(out["roll_deg"] - r) < 0.5, out

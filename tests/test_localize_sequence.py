@@ -26,7 +26,7 @@ T = 8
 # the CARMEN path's JSON keys (floorjax/cli/cmd_localize.py docstring)
 KEYS = {"ate_rmse_m", "max_error_m", "final_error_m", "final_heading_error_deg", "final_spread_m", "converged",
         "updates", "particles", "within_0_5m", "lost", "localized_fraction", "false_confidence", "odometry", "split",
-        "calibration"}
+        "calibration", "ground_frame_status"}
 
 
 @pytest.fixture(scope="module")

@@ -360,10 +360,11 @@ def test_degenerate_frames_flags_and_no_nan(scene, getkey):
     seg = SEG(getkey(), few, floor, walls, CFG)
     assert int(seg.status) & S.FEW_POINTS and not np.isnan(np.asarray(seg.distance)).any()
     # a uniform colour: singular covariance without the regulariser; the model stays usable (paper's method:
-    # with an obstacle model of the same single colour the two models tie)
+    # with an obstacle model of the same single colour the two models tie); one colour for k = 3 seeds: the
+    # k-means++ fallback is flagged
     flat = RGBDFrame(jnp.full_like(frame.rgb, 100), frame.depth, frame.intrinsics)
     seg = SEG(getkey(), flat, floor, walls, PAPER)
-    assert int(seg.status) == S.OK and np.asarray(seg.labels)[np.asarray(seg.roi.mask)].all()
+    assert int(seg.status) == S.KMEANS_SEEDS_BY_WEIGHT and np.asarray(seg.labels)[np.asarray(seg.roi.mask)].all()
 
 
 def test_engine_colour_sweep_matches_segment_frame(scene, getkey):

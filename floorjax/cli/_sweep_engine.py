@@ -260,6 +260,8 @@ def _localize_sweeps(args):
     for k in ("seconds", "chunks_computed", "chunks_skipped", "items_computed", "compile_s"):
         stats[k] = sum(r.stats[k] for r in results)
     stats["items_per_s"] = stats["items_computed"] / stats["seconds"] if stats["seconds"] > 0 else float("nan")
+    stats["over_memory_budget"] = any(r.stats["over_memory_budget"] for r in results)
+    stats["memory_source"] = "estimate" if any(r.stats["memory_source"] == "estimate" for r in results) else "backend"
     return SimpleNamespace(table=table, grid=first.grid, stats=stats,
                            skipped_frames=[s for r in results for s in r.skipped_frames])
 
@@ -342,7 +344,8 @@ def run_engine(args) -> int:
                                        "compile_s")}
     summary = {"out": args.out, "stage": stage_name, "rows": len(table), "configs": len(res.grid),
                "frames": len(table.unique("frame")), "skipped_frames": [list(s) for s in res.skipped_frames],
-               "best": best, "figures": figures, "stats": stats}
+               "best": best, "figures": figures, "stats": stats,
+               "over_memory_budget": res.stats["over_memory_budget"], "memory_source": res.stats["memory_source"]}
     if args.json:
         emit_json(summary)
     else:

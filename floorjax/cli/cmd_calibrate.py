@@ -44,6 +44,13 @@ FRAME_KEYS = ("height_std_m", "pitch_std_deg", "roll_std_deg", "iid_std", "floor
 
 JSON_KEYS = ("height_m", "pitch_deg", "roll_deg", "yaw_deg", "x_m", "y_m", "cost", "iterations", "converged")
 
+# the sequence solve's JSON also says what the stderr warnings say: structure_points (map stage; 0 for --cost
+# plane), few_structure_points (True when --cost map saw fewer than MIN_STRUCTURE_POINTS: yaw and x/y poorly
+# determined) and solver (optimistix's result name and message)
+SEQUENCE_KEYS = ("structure_points", "few_structure_points", "solver")
+
+MIN_STRUCTURE_POINTS = 200  # below this the map stage warns: yaw and x/y are poorly determined
+
 
 def add_arguments(parser) -> None:
     parser.epilog = CONVENTIONS
@@ -138,9 +145,11 @@ def _run_sequence(args) -> int:
     res = out.result
     d = res.params.to_dict()
     report = {**{k: round(v, 6) for k, v in d.items()}, "cost": float(res.cost), "iterations": int(res.iterations),
-              "converged": bool(res.converged)}
+              "converged": bool(res.converged), "structure_points": int(out.num_structure),
+              "few_structure_points": args.cost == "map" and int(out.num_structure) < MIN_STRUCTURE_POINTS,
+              "solver": result_message(res.result)}
     if args.json:
-        emit_json({k: report[k] for k in JSON_KEYS})
+        emit_json({k: report[k] for k in JSON_KEYS + SEQUENCE_KEYS})
     else:
         print(f"{args.sequence_dir}: {len(idx)} frames, cost {args.cost}")
         print(f"  height {d['height_m']:.4f} m  pitch {d['pitch_deg']:.3f} deg  roll {d['roll_deg']:.3f} deg")
@@ -149,11 +158,11 @@ def _run_sequence(args) -> int:
         print(f"  cost {report['cost']:.3e}  iterations {report['iterations']}  converged {report['converged']}")
         if args.cost == "map":
             print(f"  map stage: {int(out.num_floor)} floor points, {int(out.num_structure)} structure points")
-    if args.cost == "map" and int(out.num_structure) < 200:
+    if report["few_structure_points"]:
         print(f"floorjax calibrate: warning: only {int(out.num_structure)} structure points (walls, obstacles) in view; "
               "yaw and x/y are poorly determined", file=sys.stderr)
     if not report["converged"]:
-        print(f"floorjax calibrate: the solve did not converge ({result_message(res.result)})", file=sys.stderr)
+        print(f"floorjax calibrate: the solve did not converge ({report['solver']})", file=sys.stderr)
         return 1
     return 0
 

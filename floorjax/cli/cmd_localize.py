@@ -107,7 +107,10 @@ def run(args) -> int:
               f"weight {args.weight}, odometry {args.odometry}, split {split}")
     extra = {"odometry": args.odometry, "split": split,
              "odometry_gaps": int(np.sum(~np.asarray(seq.odom_known[args.start:args.start + n])[1:])),
-             "recovery": rc is not None}
+             "recovery": rc is not None,
+             # what the reader left out, so a short log is visible in the JSON (floorjax.io.carmen.CarmenLog)
+             "odom_skipped": int(log.odom_skipped),
+             "scans_dropped": int(log.scans_dropped)}
     return _report(args, info, truth, seq.timestamps[args.start:args.start + n], n, [header], extra)
 
 
@@ -130,8 +133,11 @@ def _run_folder(args, path: Path) -> int:
              f"weight {args.weight}",
              f"  floor: {r.floor_source}; edge points per frame: median {int(np.median(r.num_edges))}, "
              f"min {int(r.num_edges.min())}; band failures: {int(np.sum(r.band_status != 0))}"]
+    from floorjax.core.mount import GROUND_STATUS
+
     return _report(args, r.info, r.truth, r.timestamps, n, lines,
-                   {"odometry": "folder", "split": "none", "calibration": r.calibration})
+                   {"odometry": "folder", "split": "none", "calibration": r.calibration,
+                    "ground_frame_status": GROUND_STATUS.to_json(r.calib_status)})
 
 
 def _report(args, info, truth: np.ndarray, timestamps: np.ndarray, n: int, header: list[str], extra: dict) -> int:

@@ -7,7 +7,9 @@ given (directories expand to their image files, sorted by name): the adaptive th
 frame. The cell means of all frames are computed as stacks (grouped by image size, in chunks of ``--chunk``
 frames), then one ``lax.scan`` carries the threshold. Unreadable or non-colour files named on the command line are
 reported on stderr (naming the file) and the others are still processed; the exit status is then 1. Single-channel
-images found inside a directory (e.g. the depth tiffs next to the colour ones) are skipped with a note.
+images found inside a directory (e.g. the depth tiffs next to the colour ones) are skipped with a note. The JSON's
+``skipped`` lists every input not processed, ``{"path", "reason", "error"}`` (``error`` False for the silent skips
+inside a directory, True for the failures that make the exit status 1).
 
 A ROS 1 / ROS 2 bag input (:func:`floorjax.io.is_bag`) contributes the images of its colour topic (``--rgb-topic``,
 default the bag's one colour image topic), frames ``--frames START:STOP`` of it (default all), decoded lazily and
@@ -178,6 +180,7 @@ def run(args) -> int:
 
     means_fn = jax.jit(pcam.colour_grid_means)
     records, kept = [], {}
+    skipped = []  # [{"path", "reason", "error"}]: inputs not processed (in the JSON as well as on stderr)
     failed = 0
     bags = []
     stats = StreamStats()
@@ -208,8 +211,10 @@ def run(args) -> int:
                 if rgb is None:
                     if skip and not explicit:
                         print(f"floorjax pcam: skipping {path}: {problem}", file=sys.stderr)
+                        skipped.append({"path": str(path), "reason": problem, "error": False})
                         continue
                     print(f"floorjax pcam: error: {path}: {problem}", file=sys.stderr)
+                    skipped.append({"path": str(path), "reason": problem, "error": True})
                     failed += 1
                     continue
                 records.append({"path": str(path)})
@@ -249,7 +254,7 @@ def run(args) -> int:
                 out = Path(args.overlay) / f"{Path(seq.path).stem}_{i:06d}_pcam.png"
                 atomic_write_image(out, _overlay(rgb, info.filtered[r0 + j], cfg))
     if args.json:
-        emit_json({"frames": records, "stream": {**stats.as_dict(), "wall_s": t_wall}})
+        emit_json({"frames": records, "skipped": skipped, "stream": {**stats.as_dict(), "wall_s": t_wall}})
     else:
         for rec, f in zip(records, info.filtered):
             where = rec["path"] + (f"#{rec['frame']}" if "frame" in rec else "")

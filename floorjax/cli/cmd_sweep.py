@@ -88,7 +88,8 @@ def run(args) -> int:
         save_figure(colour_figure(table), args.plot)
     thresholds = {sp: [p["threshold"] for p in grid if p["space"] == sp] for sp in spaces}
     summary = {"out": args.out, "rows": len(table), "frames": table.unique("frame"), "spaces": list(spaces),
-               "thresholds": thresholds, "best": best}
+               "thresholds": thresholds, "best": best, "over_memory_budget": res.stats["over_memory_budget"],
+               "memory_source": res.stats["memory_source"]}
     if args.plot:
         summary["plot"] = args.plot
     if args.json:

@@ -19,6 +19,11 @@ import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int, Key
 
 from floorjax.core._checks import check_array
+from floorjax.core.status import OK, StatusFlags
+
+STATUS = StatusFlags("kmeans", SEEDS_BY_WEIGHT="fewer distinct weighted points than k: some k-means++ seeds were "
+                                               "drawn by weight alone (duplicate centres, empty clusters)")
+SEEDS_BY_WEIGHT = STATUS.SEEDS_BY_WEIGHT
 
 
 class KMeansConfig(eqx.Module):
@@ -32,7 +37,9 @@ class KMeansConfig(eqx.Module):
 class KMeansResult(NamedTuple):
     """centers ``(k, d)``; labels ``(n,)`` int32 (nearest centre; meaningless where the weight is 0); counts
     ``(k,)`` total weight per cluster; inertia ``()`` weighted sum of squared distances; n_iter ``()`` int32;
-    converged ``()`` bool; num_points ``()`` total weight; ok ``()`` bool: at least ``k`` points had weight."""
+    converged ``()`` bool; num_points ``()`` total weight; ok ``()`` bool: at least ``k`` points had weight;
+    status ``()`` int32 bit flags of :data:`STATUS` (:data:`SEEDS_BY_WEIGHT`: the k-means++ seeding fell back to
+    the weights; always OK from :func:`lloyd`, which does not seed)."""
 
     centers: Float[Array, "k d"]
     labels: Int[Array, " n"]
@@ -42,6 +49,7 @@ class KMeansResult(NamedTuple):
     converged: Bool[Array, ""]
     num_points: Float[Array, ""]
     ok: Bool[Array, ""]
+    status: Int[Array, ""]
 
 
 def _sq_dists(x: Float[Array, "n d"], c: Float[Array, "k d"]) -> Float[Array, "n k"]:
@@ -54,8 +62,16 @@ def kmeans_plusplus(key: Key, points: Float[Array, "n d"], weights: Float[Array,
     ∝ weight · D², D = distance to the nearest centre so far. ``k`` is static.
 
     Degenerate inputs are defined: with no weighted point every centre is the origin; when all weighted points
-    coincide (D = 0 everywhere) the next centres are drawn ∝ weight again (duplicates).
+    coincide (D = 0 everywhere) the next centres are drawn ∝ weight again (duplicates). :func:`seed_plusplus` also says
+    whether that fallback was taken.
     """
+    return seed_plusplus(key, points, weights, k)[0]
+
+
+def seed_plusplus(key: Key, points: Float[Array, "n d"], weights: Float[Array, " n"], k: int
+         ) -> tuple[Float[Array, "k d"], Int[Array, ""]]:
+    """:func:`kmeans_plusplus` and its status: ``(centers (k, d), status ()`` int32, :data:`SEEDS_BY_WEIGHT` when
+    some centre after the first was drawn by weight because every weighted point already sat on a centre)."""
     _, d = points.shape
     w = jnp.maximum(jnp.asarray(weights, jnp.float32), 0.0)
     keys = jax.random.split(key, k)
@@ -71,17 +87,17 @@ def kmeans_plusplus(key: Key, points: Float[Array, "n d"], weights: Float[Array,
     d2 = jnp.sum((points - first) ** 2, axis=-1)
 
     def body(i, carry):
-        centers, d2 = carry
+        centers, d2, fell_back = carry
         score = w * d2
         pos = score > 0
         logits = jnp.where(pos, jnp.log(jnp.where(pos, score, 1.0)), -jnp.inf)
-        logits = jnp.where(jnp.any(pos), logits, logw)  # all points coincide: fall back to weights
+        logits = jnp.where(jnp.any(pos), logits, logw)  # all points coincide: fall back to weights (flagged)
         c = jnp.where(any_w, points[draw(keys[i], logits)], jnp.zeros((d,), points.dtype))
         centers = centers.at[i].set(c)
-        return centers, jnp.minimum(d2, jnp.sum((points - c) ** 2, axis=-1))
+        return centers, jnp.minimum(d2, jnp.sum((points - c) ** 2, axis=-1)), fell_back | ~jnp.any(pos)
 
-    centers, _ = jax.lax.fori_loop(1, k, body, (centers, d2))
-    return centers
+    centers, _, fell_back = jax.lax.fori_loop(1, k, body, (centers, d2, jnp.asarray(False)))
+    return centers, jnp.where(fell_back & any_w, SEEDS_BY_WEIGHT, OK).astype(jnp.int32)
 
 
 def lloyd(points: Float[Array, "n d"], weights: Float[Array, " n"], init: Float[Array, "k d"], cfg: KMeansConfig) -> KMeansResult:
@@ -123,7 +139,7 @@ def lloyd(points: Float[Array, "n d"], weights: Float[Array, " n"], init: Float[
     counts = jnp.sum(onehot, axis=0)
     inertia = jnp.sum(w * jnp.min(d2, axis=1))
     ok = jnp.sum(w > 0) >= k
-    return KMeansResult(centers, labels, counts, inertia, n_iter, shift <= tol, sw, ok)
+    return KMeansResult(centers, labels, counts, inertia, n_iter, shift <= tol, sw, ok, jnp.int32(OK))
 
 
 def cluster(key: Key, points: Float[Array, "n d"], weights: Float[Array, " n"], cfg: KMeansConfig) -> KMeansResult:
@@ -137,11 +153,12 @@ def cluster(key: Key, points: Float[Array, "n d"], weights: Float[Array, " n"], 
 
     Returns:
       :class:`KMeansResult`. With fewer than ``k`` weighted points ``ok`` is False and some clusters are empty
-      (``counts`` 0) or duplicated; all outputs stay finite.
+      (``counts`` 0) or duplicated; all outputs stay finite. ``status`` has :data:`SEEDS_BY_WEIGHT` when the
+      seeding fell back to the weights (fewer distinct weighted points than ``k``).
     """
     check_array("points", points, ndim=2, dtype_kind="fui")
     check_array("weights", weights, shape=(points.shape[0],), dtype_kind="fuib")
     x = jnp.asarray(points, jnp.float32)
     w = jnp.asarray(weights, jnp.float32)
-    init = kmeans_plusplus(key, x, w, cfg.k)
-    return lloyd(x, w, init, cfg)
+    init, status = seed_plusplus(key, x, w, cfg.k)
+    return lloyd(x, w, init, cfg)._replace(status=status)

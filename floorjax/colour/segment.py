@@ -21,7 +21,9 @@ Sweeps run through :mod:`floorjax.sweep` (``floorjax.sweep.stages.colour_stage``
 
 Status (``status`` fields, int32 bit flags of :data:`STATUS`): :data:`NO_FLOOR` the floor plane is
 missing/invalid; :data:`FEW_POINTS` fewer floor pixels than ``k * min_points``; :data:`NO_MODEL` no usable
-Gaussian (labels are all False); :data:`ROI_FALLBACK` the ROI fell back to the lower image. Labels are never NaN
+Gaussian (labels are all False); :data:`ROI_FALLBACK` the ROI fell back to the lower image; :data:`KMEANS_SEEDS_BY_WEIGHT`
+the training colours had fewer distinct values than ``k`` and k-means++ seeded by weight
+(:data:`floorjax.colour.kmeans.SEEDS_BY_WEIGHT`: duplicate centres, fewer effective Gaussians). Labels are never NaN
 and always defined.
 """
 
@@ -38,7 +40,7 @@ from jaxtyping import Array, Bool, Float, Int, Key
 from floorjax.colour import gaussians as G
 from floorjax.colour import spaces as colour
 from floorjax.colour.floormap import FloorMap, FloorMapConfig, floor_map
-from floorjax.colour.kmeans import KMeansConfig
+from floorjax.colour.kmeans import SEEDS_BY_WEIGHT, KMeansConfig
 from floorjax.colour.roi import (
     ROI_NO_FLOOR,
     ROI_OK,
@@ -57,8 +59,11 @@ from floorjax.depth.planes import Walls
 STATUS = StatusFlags("segment", NO_FLOOR="the floor plane is missing or invalid",
                      FEW_POINTS="fewer floor pixels than k * min_points",
                      NO_MODEL="no usable Gaussian: nothing is labelled floor",
-                     ROI_FALLBACK="no floor plane for the ROI: the lower image is used")
+                     ROI_FALLBACK="no floor plane for the ROI: the lower image is used",
+                     KMEANS_SEEDS_BY_WEIGHT="fewer distinct training colours than k: k-means++ seeded by weight "
+                                            "(duplicate centres)")
 NO_FLOOR, FEW_POINTS, NO_MODEL, ROI_FALLBACK = STATUS.NO_FLOOR, STATUS.FEW_POINTS, STATUS.NO_MODEL, STATUS.ROI_FALLBACK
+KMEANS_SEEDS_BY_WEIGHT = STATUS.KMEANS_SEEDS_BY_WEIGHT
 
 
 class SegmentConfig(eqx.Module):
@@ -259,8 +264,9 @@ class Segmentation(NamedTuple):
     map: FloorMap
 
 
-def _status(floor_ok, num_train, model_ok, roi: Roi, cfg: SegmentConfig):
+def _status(floor_ok, num_train, model_ok, roi: Roi, cfg: SegmentConfig, kmeans_status=OK):
     s = jnp.where(floor_ok, OK, NO_FLOOR)
+    s = s | jnp.where((kmeans_status & SEEDS_BY_WEIGHT) != 0, KMEANS_SEEDS_BY_WEIGHT, OK)
     s = s | jnp.where(num_train >= cfg.k * cfg.min_points, OK, FEW_POINTS)
     s = s | jnp.where(model_ok, OK, NO_MODEL)
     s = s | jnp.where((roi.status & ROI_NO_FLOOR) != 0, ROI_FALLBACK, OK)
@@ -388,7 +394,8 @@ def segment_frame(key: Key, frame: RGBDFrame, floor: Plane, walls: Walls, cfg: S
     model_ok = jnp.any(G.usable(g, cfg.min_mass_fraction))
     num_train = jnp.sum(train).astype(jnp.int32)
     fmap = floor_map(labels, roi.mask, frame.intrinsics, floor, cfg.map)
-    return Segmentation(labels, dist, train, roi, g, num_train, _status(fok, num_train, model_ok, roi, cfg), fmap)
+    status = _status(fok, num_train, model_ok, roi, cfg, fit.kmeans.status)
+    return Segmentation(labels, dist, train, roi, g, num_train, status, fmap)
 
 
 def evaluate(labels: Bool[Array, "h w"], truth: Bool[Array, "h w"], depth: Float[Array, "h w"]) -> metrics.Scores:
@@ -436,7 +443,8 @@ def segment_sequence(key: Key, frames: RGBDFrame, floors: Plane, walls: Walls, c
         labels, _ = label_frame(feats, state.gaussians, roi.mask, cfg, obs, train)
         model_ok = jnp.any(G.usable(state.gaussians, cfg.min_mass_fraction))
         n = jnp.sum(train).astype(jnp.int32)
-        return state, SequenceInfo(labels, _status(ok & fl.is_valid(), n, model_ok, roi, cfg), n, upd)
+        status = _status(ok & fl.is_valid(), n, model_ok, roi, cfg, fit.kmeans.status)
+        return state, SequenceInfo(labels, status, n, upd)
 
     wxs = walls if batched_walls else jnp.zeros((t,))
     return jax.lax.scan(step, state0, (keys, frames, floors, fok, wxs))

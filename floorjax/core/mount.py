@@ -46,10 +46,11 @@ from __future__ import annotations
 
 import equinox as eqx
 import jax.numpy as jnp
-from jaxtyping import Array, Bool, Float
+from jaxtyping import Array, Bool, Float, Int
 
 from floorjax.core.geometry import Plane
 from floorjax.core.pose import Pose2
+from floorjax.core.status import OK, StatusFlags
 
 _f32 = lambda v: jnp.asarray(v, jnp.float32)  # noqa: E731
 
@@ -183,6 +184,12 @@ def floor_plane_to_camera_extrinsics(plane: Plane):
 # ------------------------------------------------------------------------------------------ ground-plane frame
 
 
+GROUND_STATUS = StatusFlags("ground_frame", DEGENERATE_PLANE="zero floor normal: an identity-like frame (ok False)",
+                            X_FROM_IMAGE_UP="the optical axis is perpendicular to the floor: X_cp is the image up "
+                                            "(-y) projected on the floor instead of the optical axis")
+DEGENERATE_PLANE, X_FROM_IMAGE_UP = GROUND_STATUS.DEGENERATE_PLANE, GROUND_STATUS.X_FROM_IMAGE_UP
+
+
 class GroundFrame(eqx.Module):
     """The ground-plane frame of a floor plane given in the camera frame (module docstring, **Ground**).
 
@@ -191,12 +198,15 @@ class GroundFrame(eqx.Module):
       rotation: ``(3, 3)``; rows are ``X_cp, Y_cp, Z_cp`` in camera coordinates (``R_ground_cam``).
       origin: ``(3,)`` the foot of the camera centre on the floor, camera frame (m).
       ok: scalar bool; False for a degenerate plane (zero normal).
+      status: scalar int32 bit flags of :data:`GROUND_STATUS` (:data:`DEGENERATE_PLANE` = ``~ok``;
+        :data:`X_FROM_IMAGE_UP`: the x axis fell back to the image up).
     """
 
     plane: Plane
     rotation: Float[Array, "3 3"]
     origin: Float[Array, "3"]
     ok: Bool[Array, ""]
+    status: Int[Array, ""]
 
     def cam_to_ground(self, points: Float[Array, "*n 3"]) -> Float[Array, "*n 3"]:
         """Camera-frame points (m) -> ground frame (m): ``R (p - origin)``; floor points have z = 0."""
@@ -240,7 +250,8 @@ def ground_frame(plane: Plane) -> GroundFrame:
       plane: :class:`~floorjax.core.geometry.Plane` with ``normal (3,)``, ``offset ()``, camera frame.
 
     Returns:
-      :class:`GroundFrame` (``ok`` False and an identity-like frame for a zero normal).
+      :class:`GroundFrame` (``ok`` False and an identity-like frame for a zero normal; ``status`` says which
+      fallback was taken, :data:`GROUND_STATUS`).
     """
     n_raw, d_raw = plane.normal, plane.offset
     norm = jnp.linalg.norm(n_raw)
@@ -253,7 +264,8 @@ def ground_frame(plane: Plane) -> GroundFrame:
     ez = jnp.array([0.0, 0.0, 1.0], n.dtype)
     up_img = jnp.array([0.0, -1.0, 0.0], n.dtype)
     x_fb, _ = _unit(up_img - jnp.dot(up_img, n) * n, jnp.array([1.0, 0.0, 0.0], n.dtype))
-    x_axis, _ = _unit(ez - jnp.dot(ez, n) * n, x_fb)
+    x_axis, x_ok = _unit(ez - jnp.dot(ez, n) * n, x_fb)
     y_axis = jnp.cross(n, x_axis)
     rot = jnp.stack([x_axis, y_axis, n])
-    return GroundFrame(Plane(n, d), rot, -d * n, ok)
+    status = jnp.where(ok, OK, DEGENERATE_PLANE) | jnp.where(x_ok | ~ok, OK, X_FROM_IMAGE_UP)
+    return GroundFrame(Plane(n, d), rot, -d * n, ok, status.astype(jnp.int32))

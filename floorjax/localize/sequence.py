@@ -41,7 +41,8 @@ class SequenceRun(NamedTuple):
     recorded robot poses of the window; ``timestamps (n,)`` s; ``num_updates``; ``floor_source`` (how the floor was
     calibrated, for the text report); ``calibration`` (``"chessboard"`` or ``"recorded"``: which floor the front end
     used, the second a fallback); ``num_edges (n,)`` int edge points per frame; ``band_status (n,)`` int the front
-    end's band status per frame.
+    end's band status per frame; ``calib_status`` int the calibrated ground frame's
+    :data:`floorjax.core.mount.GROUND_STATUS` (0 = ok).
     """
 
     info: object
@@ -52,6 +53,7 @@ class SequenceRun(NamedTuple):
     calibration: str
     num_edges: np.ndarray
     band_status: np.ndarray
+    calib_status: int = 0
 
 
 @functools.lru_cache(maxsize=None)
@@ -159,4 +161,4 @@ def localize_folder(folder, *, key, particles: int, init: str = "track", start: 
 
     res = _run_jit()(k_run, state, depths, odoms, intr, calib, field, pf_cfg, front_cfg, mount)
     return SequenceRun(res.info, truth, np.asarray(seq.timestamps[start:stop], np.float64), int(n), floor_source, calibration,
-                       np.asarray(res.frames.num_edges), np.asarray(res.frames.status))
+                       np.asarray(res.frames.num_edges), np.asarray(res.frames.status), int(calib.status))

@@ -182,7 +182,11 @@ class SweepResult:
             ``chunks_skipped``, ``items_computed``, ``seconds``, ``items_per_s``, ``frames_per_chunk``,
             ``configs_per_chunk`` (per group), ``chunk_bytes`` (per device, per group), ``devices``,
             ``processes``, ``trace_s`` (tracing + lowering the chunk functions) and ``compile_s`` (XLA
-            compilation, or loading from the persistent compilation cache; 0 when this process had them).
+            compilation, or loading from the persistent compilation cache; 0 when this process had them);
+            two fallbacks: ``over_memory_budget`` (True when one micro-batch per device did not fit
+            ``memory_budget`` and ran anyway, with a warning) and ``memory_source`` (``"backend"``: XLA's
+            ``memory_analysis()`` sized the chunks; ``"estimate"``: the backend did not report it for at least one
+            compile and 4x the argument sizes stood in).
         path: the table file, or None.
     """
 
@@ -522,11 +526,16 @@ def _nbytes(tree) -> int:
     return int(sum(np.prod(x.shape) * np.dtype(x.dtype).itemsize for x in jax.tree_util.tree_leaves(tree)))
 
 
-def _memory_of(compiled, fallback_args) -> int:
+def _memory_of(compiled, fallback_args, sources: set | None = None) -> int:
+    """Bytes of one compiled chunk: XLA's ``memory_analysis()``, or ``4 x`` the argument sizes when the backend
+    does not report it; ``sources`` (if given) gets ``"backend"`` or ``"estimate"`` added (the stats'
+    ``memory_source``)."""
     try:
         m = compiled.memory_analysis()
     except Exception:  # noqa: BLE001 - some backends do not report; fall back to array sizes
         m = None
+    if sources is not None:
+        sources.add("estimate" if m is None else "backend")
     if m is None:
         return 4 * _nbytes(fallback_args)
     return int(m.argument_size_in_bytes + m.output_size_in_bytes + m.temp_size_in_bytes
@@ -543,7 +552,8 @@ def _abstract(tree, lead: int | None = None):
     return jax.tree_util.tree_map(f, tree)
 
 
-def _size_by_budget(compile_for, ndev: int, need: int, budget: float, host_bytes: int, unit_bytes):
+def _size_by_budget(compile_for, ndev: int, need: int, budget: float, host_bytes: int, unit_bytes,
+                    sources: set | None = None):
     """Units (micro-batches of configs per device) that fit ``budget`` (bytes per device).
 
     First compiles the whole group as one chunk and keeps it if XLA's ``memory_analysis()`` fits the budget.
@@ -551,32 +561,34 @@ def _size_by_budget(compile_for, ndev: int, need: int, budget: float, host_bytes
     outputs (``unit_bytes``: the chunk loops over micro-batches, so XLA's temporaries do not grow), which sizes the
     chunk (``unit_bytes(compiled)`` reads them from the one-unit compile); the chosen size is compiled and
     shrunk while its measured memory is over budget. Returns
-    ``(units, compiled, bytes per device)``."""
+    ``(units, compiled, bytes per device, over)``; ``over`` is True when even one micro-batch per device is over
+    the budget (it runs anyway, with a warning; the stats' ``over_memory_budget``). ``sources``: see
+    :func:`_memory_of`."""
     cache: dict[int, tuple] = {}
 
     def mem(c):
         if c not in cache:
             comp, args = compile_for(c)
-            cache[c] = (comp, _memory_of(comp, args) // ndev)
+            cache[c] = (comp, _memory_of(comp, args, sources) // ndev)
         return cache[c][1]
 
     avail = budget - host_bytes
     if need > 1 and mem(need) <= avail:  # the whole group in one chunk fits: one compile, done
-        return need, cache[need][0], cache[need][1]
+        return need, cache[need][0], cache[need][1], False
     m1 = mem(1)
     if m1 > avail:
         warnings.warn(f"sweep: one micro-batch per device needs ~{m1 + host_bytes} bytes, over the memory budget "
                       f"of {int(budget)}; running one micro-batch per device anyway (a smaller vmap_block uses "
                       "less)", stacklevel=3)
-        return 1, cache[1][0], m1
+        return 1, cache[1][0], m1, True
     if need == 1:
-        return 1, cache[1][0], m1
+        return 1, cache[1][0], m1, False
     c = int(max(1, min(need, 1 + (avail - m1) // max(unit_bytes(cache[1][0]), 1))))
     nblk = math.ceil(need / c)
     c = math.ceil(need / nblk)  # same number of chunks, least padding
     while mem(c) > avail and c > 1:
         c = max(1, int(c * avail / mem(c) * 0.9))
-    return c, cache[c][0], cache[c][1]
+    return c, cache[c][0], cache[c][1], False
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -731,6 +743,8 @@ def run_sweep(stage: Stage, dataset: Dataset, grid, *, out=None, resume: bool = 
     counter = {"traces": 0}
     timing = {"compile_s": 0.0, "trace_s": 0.0}
     frame_block_bytes = _nbytes(_abstract(first, F))
+    mem_sources: set = set()  # "backend" / "estimate": where the chunk memory figures came from (_memory_of)
+    over_budget = False  # a group ran one micro-batch per device although that is over memory_budget
     groups: list[_Group] = []
     for gi, (static_vals, idx) in enumerate(base_groups):
         cfg_g = with_static(stage.config, static_vals)
@@ -775,19 +789,21 @@ def run_sweep(stage: Stage, dataset: Dataset, grid, *, out=None, resume: bool = 
         if configs_per_chunk is not None:
             units = max(1, min(math.ceil(int(configs_per_chunk) / unit), need))
             compiled, args = compile_for(units * unit)
-            g.chunk_bytes = _memory_of(compiled, args) // ndev
+            g.chunk_bytes = _memory_of(compiled, args, mem_sources) // ndev
         else:
             def per_unit(comp, _tv=tv_proto):  # per device: one micro-batch's config leaves, states, metrics
                 return _nbytes(_abstract(_tv, b)) + _nbytes(comp.out_info) // ndev
 
-            units, compiled, g.chunk_bytes = _size_by_budget(lambda u: compile_for(u * unit), ndev, need,
-                                                             memory_budget, prefetch * frame_block_bytes, per_unit)
+            units, compiled, g.chunk_bytes, over = _size_by_budget(lambda u: compile_for(u * unit), ndev, need,
+                                                                   memory_budget, prefetch * frame_block_bytes,
+                                                                   per_unit, mem_sources)
+            over_budget |= over
             if nproc > 1:  # every process must run the same chunk shape
                 u0 = int(D.broadcast(np.asarray(units, np.int64)))
                 if u0 != units:
                     units = u0
                     compiled, args = compile_for(units * unit)
-                    g.chunk_bytes = _memory_of(compiled, args) // ndev
+                    g.chunk_bytes = _memory_of(compiled, args, mem_sources) // ndev
         g.C = units * unit
         g.compiled = compiled
         # config blocks, padded by repeating the last config
@@ -893,7 +909,9 @@ def run_sweep(stage: Stage, dataset: Dataset, grid, *, out=None, resume: bool = 
     stats = {"chunks_computed": 0, "chunks_skipped": 0, "items_computed": 0, "frames_per_chunk": F,
              "device_wait_s": 0.0, "compile_s": timing["compile_s"], "trace_s": timing["trace_s"],
              "configs_per_chunk": [g.C for g in groups], "chunk_bytes": [g.chunk_bytes for g in groups],
-             "devices": ndev, "processes": nproc, "groups": len(groups), "vmap_block": [b, fb]}
+             "devices": ndev, "processes": nproc, "groups": len(groups), "vmap_block": [b, fb],
+             "over_memory_budget": bool(over_budget),
+             "memory_source": "estimate" if "estimate" in mem_sources else "backend"}
     last_flush = time.perf_counter()
 
     pending: list = []
