@@ -512,9 +512,56 @@ def consensus_sample(gray: Float[Array, "R C"], chroma: Float[Array, "R C 2"], c
     return group, jnp.sum(w * g), jnp.sum(w[:, None] * ch, axis=0), n.astype(jnp.float32) >= cfg.min_support
 
 
+def _blocked_before(enter: Bool[Array, "N K"]) -> Int[Array, "K N+1"]:
+    """``out[k, j]``: how many of the first ``j`` cells of line ``k`` (axis 0 of ``enter``) cannot be entered."""
+    return jnp.pad(jnp.cumsum((~enter).astype(jnp.int32), axis=0).T, ((0, 0), (1, 0)))
+
+
+def _spread_lines(m: Bool[Array, "N K"], back: Int[Array, "K N+1"], fwd: Int[Array, "K N+1"]) -> Bool[Array, "N K"]:
+    """``m`` grown along whole lines (axis 0, ``K`` independent lines of ``N`` cells): cell ``i`` joins when some cell
+    ``g`` of ``m`` on its line reaches it by straight moves. ``back`` / ``fwd`` are :func:`_blocked_before` of the
+    "enterable from ``i + 1``" / "from ``i - 1``" masks: a move from ``g`` to a lower index ``i < g`` needs every cell
+    of ``[i, g - 1]`` enterable (``back[g] == back[i]``), to a higher index ``i > g`` every cell of ``[g + 1, i]``
+    (``fwd[i + 1] == fwd[g + 1]``). One ``(K, N, N)`` boolean reduction (exact integer compares)."""
+    n = m.shape[0]
+    i = np.arange(n)[:, None]
+    g = np.arange(n)[None, :]
+    reach = ((i <= g) & (back[:, None, :n] == back[:, :n, None])) | ((i >= g) & (fwd[:, 1:, None] == fwd[:, None, 1:]))
+    return jnp.any(reach & m.T[:, None, :], axis=-1).T  # reach[k, i, g]: g reaches i on line k
+
+
+def _grow_region(seed: Bool[Array, "R C"], enter) -> Bool[Array, "R C"]:
+    """The cells reachable from ``seed`` ``(R, C)`` bool by 4-neighbour moves, where ``enter`` (four ``(R, C)`` bool
+    masks in the order of ``_NEIGHBOURS``: from below ``(+1, 0)``, above ``(-1, 0)``, the right ``(0, +1)``, the left
+    ``(0, -1)``) says which cells may be entered from that neighbour: the fixpoint of one-cell growth steps, so
+    exactly the cells a step-by-step flood fill reaches (``seed`` cells are always kept).
+
+    The prefix counts of blocked cells along every column and row are computed once (loop-invariant); each
+    ``lax.while_loop`` iteration then spreads the region along whole columns and then whole rows
+    (:func:`_spread_lines`), so the loop iterates about as often as the longest path turns (1-4 times on the real
+    corridor frames), not as often as it has cells (the former one-step fill: 30 times on average, up to 66)."""
+    up, down = _blocked_before(enter[0]), _blocked_before(enter[1])
+    left, right = _blocked_before(enter[2].T), _blocked_before(enter[3].T)
+
+    def sweep(m):
+        m = _spread_lines(m, up, down)  # along whole columns
+        return _spread_lines(m.T, left, right).T  # along whole rows
+
+    def cond(c):
+        m, prev, i = c
+        return jnp.any(m != prev) & (i < seed.size)
+
+    def body(c):
+        m, _, i = c
+        return sweep(m), m, i + 1
+
+    m, _, _ = jax.lax.while_loop(cond, body, (sweep(seed), seed, jnp.int32(0)))
+    return m
+
+
 def connect_to_sample(floor: Bool[Array, "R C"], cfg: PcamConfig, gray=None, chroma=None, core=None,
                       seed_cells=None) -> Bool[Array, "R C"]:
-    """Floor cells 4-connected to the sample block through floor cells (flood fill in a ``lax.while_loop``).
+    """Floor cells 4-connected to the sample block through floor cells (region growing, :func:`_grow_region`).
 
     The fill starts from the sample block's floor cells and spreads only into floor cells; with a finite
     ``cfg.local_threshold`` (and ``gray`` ``(R, C)`` / ``chroma`` ``(R, C, 2)`` given) a cell is only entered from
@@ -530,23 +577,7 @@ def connect_to_sample(floor: Bool[Array, "R C"], cfg: PcamConfig, gray=None, chr
             links = [ok | core for ok in links]
     else:
         links = [jnp.ones(floor.shape, bool)] * 4
-
-    def grow(m):
-        nbr = jnp.zeros_like(m)
-        for (dr, dc), ok in zip(_NEIGHBOURS, links):
-            nbr = nbr | (_shift(m, dr, dc, False) & ok)
-        return m | (floor & nbr)
-
-    def cond(c):
-        m, prev, i = c
-        return jnp.any(m != prev) & (i < floor.size)
-
-    def body(c):
-        m, _, i = c
-        return grow(m), m, i + 1
-
-    m, _, _ = jax.lax.while_loop(cond, body, (grow(seed), seed, jnp.int32(0)))
-    return m
+    return _grow_region(seed, [floor & ok for ok in links])
 
 
 def detect_means(colour_means: Float[Array, "R C 3"], threshold, cfg: PcamConfig) -> Detection:
