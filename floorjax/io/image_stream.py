@@ -215,14 +215,15 @@ def decode_images(paths: Sequence, read: Callable | None = None, *, workers: int
             t0 = time.perf_counter()
             result, problem = fut.result()
             stats.decode_wait_s += time.perf_counter() - t0
-            nxt = next(todo, None)
-            if nxt is not None:
-                pending.append((*nxt, ex.submit(task, nxt[1])))
             if problem is not None:
                 if errors == "raise":
                     raise problem
                 result = problem
             yield i, p, result
+            # refill only once the consumer is back for the next item: the one it held counts against `prefetch`
+            nxt = next(todo, None)
+            if nxt is not None:
+                pending.append((*nxt, ex.submit(task, nxt[1])))
     finally:
         for _, _, fut in pending:
             fut.cancel()
