@@ -6,7 +6,11 @@ Same input, same process, both sides timed alike (``_bench.timeit``: one warm-up
 * voxel grid, 3 cm: Open3D's ``voxel_down_sample`` on the valid points *with their colours* (floorjax averages
   colours too) vs ``floorjax.depth.voxel.voxel_down_sample`` (Open3D's grid) on (a) the organized cloud as loaded
   (640x480 rows, invalid rows masked: what a user passes) and (b) the valid points only (the same rows Open3D
-  gets). Outputs compared: voxel counts and, matched voxel by voxel, the largest centroid difference.
+  gets). Outputs compared on every row (that row's own floorjax output): the voxel sets (``voxels_one_side_only``:
+  voxels present on one side only, must be 0), per-voxel point counts where Open3D gives them
+  (``voxel_down_sample_and_trace``, not timed) and, matched voxel by voxel, the largest centroid and colour
+  differences (must be below 1e-5: float32 tolerance); a mismatch fails the run. ``packed`` says floorjax took its
+  fast path (packed int32 voxel keys).
 * RANSAC: Open3D's ``segment_plane(distance, 3, iterations, probability=1.0)`` (probability 1 disables its early
   exit, so both run exactly ``iterations`` hypotheses) vs ``floorjax.depth.ransac.fit_plane`` with the same
   threshold and number of hypotheses (fixed threshold, MSAC selection), on the voxelized clouds (floorjax's voxel
@@ -19,7 +23,7 @@ the system library libusb-1.0) the peer rows say so and are skipped: there is no
     .venv/bin/python experiments/bench_planes.py --smoke   # five_people only, 100 hypotheses, one timed call
 
 ``--smoke`` writes ``results/bench_planes_smoke.json`` (never the real figure) and fails when floorjax's RANSAC
-finds no inliers or its voxel grid no voxels.
+finds no inliers, its voxel grid no voxels, or (with Open3D) the voxel outputs disagree.
 """
 
 from __future__ import annotations
@@ -50,19 +54,27 @@ def import_open3d():
         return None, f"open3d unavailable ({type(e).__name__}: {e}); peer skipped"
 
 
-def centroid_diff(fj_xyz, o3d_xyz, pts, leaf):
-    """Largest |floorjax centroid - Open3D centroid| (m) over voxels matched by their grid index (a centroid lies in
-    its voxel), and the number of voxels present on one side only."""
+def compare_voxels(grid, down, counts_peer, pts, leaf):
+    """floorjax's voxel output against Open3D's, matched by grid index (a centroid lies in its voxel): voxels on one
+    side only, voxels whose point counts differ (None without Open3D's counts), the largest centroid and colour
+    differences (m, colour units)."""
     vmin = pts.min(0) - leaf * 0.5
+    nv = int(grid.num_voxels)
 
     def keyed(c):
-        k = np.floor((c.astype(np.float64) - vmin) / leaf).astype(np.int64)
-        return {tuple(r): c[i] for i, r in enumerate(k)}
+        return [tuple(r) for r in np.floor((np.asarray(c, np.float64) - vmin) / leaf).astype(np.int64)]
 
-    a, b = keyed(fj_xyz), keyed(o3d_xyz)
-    common = a.keys() & b.keys()
-    diff = max((float(np.abs(a[k].astype(np.float64) - b[k]).max()) for k in common), default=0.0)
-    return diff, len(a.keys() ^ b.keys())
+    a = {k: i for i, k in enumerate(keyed(np.asarray(grid.cloud.xyz)[:nv]))}
+    b = {k: i for i, k in enumerate(keyed(down.points))}
+    common = sorted(a.keys() & b.keys())
+    ia = np.array([a[k] for k in common], int)
+    ib = np.array([b[k] for k in common], int)
+    fj_xyz, fj_rgb, fj_cnt = (np.asarray(x)[:nv] for x in (grid.cloud.xyz, grid.cloud.rgb, grid.counts))
+    xyz_d = np.abs(fj_xyz[ia].astype(np.float64) - np.asarray(down.points)[ib]).max(initial=0.0)
+    rgb_d = np.abs(fj_rgb[ia].astype(np.float64) - np.asarray(down.colors)[ib]).max(initial=0.0)
+    count_mismatch = None if counts_peer is None else int((fj_cnt[ia] != counts_peer[ib]).sum())
+    return {"voxels_one_side_only": len(a.keys() ^ b.keys()), "voxel_count_mismatches": count_mismatch,
+            "max_centroid_diff_m": float(xyz_d), "max_colour_diff": float(rgb_d)}
 
 
 def main(argv=None) -> int:
@@ -96,26 +108,34 @@ def main(argv=None) -> int:
         compact = load_pcd_cloud(path, capacity=len(pts))  # the valid points only, the rows Open3D gets
         grid = vox(cloud, vcfg)
         nv = int(grid.num_voxels)
-        fj_cen = np.asarray(grid.cloud.xyz)[:nv]
         small = V.shrink(grid.cloud, V.round_capacity(nv))
-        pc = down = None
+        pc = down = counts_peer = None
         if o3d is not None:
             pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
             pc.colors = o3d.utility.Vector3dVector(cols)
             down = pc.voxel_down_sample(args.leaf)
+            # per-voxel point counts (not timed): the traced variant, given voxel_down_sample's grid corner
+            half = args.leaf * 0.5
+            traced, _, members = pc.voxel_down_sample_and_trace(args.leaf, pc.get_min_bound() - half,
+                                                                pc.get_max_bound() + half)
+            if len(traced.points) == len(down.points) and np.allclose(traced.points, down.points):
+                counts_peer = np.array([len(m) for m in members])
         for label, c_in in (("organized", cloud), ("valid points", compact)):
             start_row()
             t_fj = timeit(vox, c_in, vcfg, repeat=args.repeat)
             g = vox(c_in, vcfg)
-            extra = {"points": len(pts), "rows_floorjax": c_in.capacity, "voxels_floorjax": int(g.num_voxels)}
+            extra = {"points": len(pts), "rows_floorjax": c_in.capacity, "voxels_floorjax": int(g.num_voxels),
+                     "packed": bool(g.packed)}
             if int(g.num_voxels) <= 0:
                 failed.append(f"voxel {name} ({label}): no voxels")
             t_peer = None
             if o3d is not None:
                 t_peer = timeit(lambda pc=pc: pc.voxel_down_sample(args.leaf), repeat=args.repeat)
-                diff, unmatched = centroid_diff(fj_cen, np.asarray(down.points), pts, args.leaf)
-                extra.update(voxels_peer=len(down.points), voxels_one_side_only=unmatched,
-                             max_centroid_diff_m=diff)
+                agree = compare_voxels(g, down, counts_peer, pts, args.leaf)
+                extra.update(voxels_peer=len(down.points), **agree)
+                if (agree["voxels_one_side_only"] or agree["voxel_count_mismatches"]
+                        or max(agree["max_centroid_diff_m"], agree["max_colour_diff"]) > 1e-5):
+                    failed.append(f"voxel {name} ({label}): outputs differ from Open3D's ({agree})")
             rows.append(Row(f"voxel {name} {args.leaf * 100:g} cm ({label})", t_fj, peer, t_peer, extra))
         key = jax.random.key(0)
         for label, c_fj, o3d_cloud, n_pts, rep in (

@@ -65,6 +65,7 @@ def test_open3d_convention_matches_exactly_on_real_clouds(real_clouds, name):
     xyz = np.asarray(cloud.xyz)
     xyz = np.where(np.asarray(cloud.valid)[:, None], xyz, np.nan)
     check_against_reference(grid, xyz, np.asarray(cloud.rgb), 0.03, "open3d")
+    assert bool(grid.packed)  # real clouds take the fast path (packed keys, compacted probing)
     if name == "five_people":
         assert int(grid.num_voxels) == 26658  # the issue's Open3D count
 
@@ -106,6 +107,34 @@ def test_random_cloud_reference_jit_eager(rng, convention, method):
     eager = V.voxel_down_sample(cloud, cfg)
     for a, b in zip(jax.tree_util.tree_leaves(grid), jax.tree_util.tree_leaves(eager)):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-6)
+
+
+def test_packed_key_path_and_its_fallbacks_give_the_reference_voxels(rng):
+    """The packed int32 key is the fast path; a box too large for it (two clusters 500 m apart at 10 cm: 5e3^3
+    cells) and a cloud with about as many voxels as points (too many left after the first hash round) take the
+    index hash instead, flagged in ``packed``; all three give the numpy reference's voxels (same compiled shape)."""
+    xyz, rgb = _random_cloud(rng)
+    rgb = np.where(np.isfinite(xyz), rgb, 0)
+    cfg = V.VoxelConfig(0.1)
+    grid = voxel_jit(PointCloud.from_numpy(xyz, rgb), cfg)
+    assert bool(grid.packed)
+    far = xyz.copy()
+    far[::2] += np.float32(500.0)
+    grid = voxel_jit(PointCloud.from_numpy(far, rgb), cfg)
+    assert not bool(grid.packed)
+    check_against_reference(grid, far, rgb, 0.1, "open3d", tol=4e-5)  # float32 centroids at 500 m: half ulp 3e-5 m
+    # 300 points in 300 random cells of a 40^3 box, one voxel each: in a 512-bucket table many home buckets collide
+    cells = rng.choice(40**3, 300, replace=False)
+    lattice = (np.stack(np.unravel_index(cells, (40, 40, 40)), 1) * 0.1 + 0.02).astype(np.float32)
+    grid = voxel_jit(PointCloud.from_numpy(lattice, rgb), cfg)
+    assert int(grid.num_voxels) == 300 and not bool(grid.packed)
+    check_against_reference(grid, lattice, rgb, 0.1, "open3d")
+
+
+@pytest.mark.parametrize("m", [1, 64, 65, 4096 + 3, 70_000])
+def test_cumsum_matches_numpy(rng, m):
+    x = (rng.uniform(size=m) < 0.3).astype(np.int32)
+    np.testing.assert_array_equal(np.asarray(jax.jit(V._cumsum_i32)(jnp.asarray(x))), np.cumsum(x))
 
 
 def test_vmap_equals_loop(rng):

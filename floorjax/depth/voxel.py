@@ -56,8 +56,8 @@ class VoxelConfig(eqx.Module):
         when sweeping ``leaf`` with ``dataclasses.replace``: the constructor sets 0 for traced leaves).
       convention: ``"open3d"`` or ``"pcl"`` (static).
       capacity: output capacity (static); None = the input cloud's capacity.
-      method: ``"hash"`` (default: open-addressing hash table built with scatter-min rounds, rows in order of each
-        voxel's first point) or ``"sort"`` (one sort of packed int64 keys, rows in lexicographic voxel order)
+      method: ``"hash"`` (default: a linear-probing hash table of packed int32 voxel keys built with scatter-min
+        rounds, rows in order of each voxel's first point; see ``VoxelGrid.packed`` for its fallback) or ``"sort"`` (one sort of packed int64 keys, rows in lexicographic voxel order)
         (static). Both give the same voxels; ``hash`` avoids XLA:CPU's slow sort.
     """
 
@@ -103,6 +103,10 @@ class VoxelGrid(NamedTuple):
       range_ok: bool, False when the occupied grid's extent (in voxels) is too large for the packed sort key
         (> 2^(62 - ceil(log2(n+1))) cells, e.g. a 1 mm leaf over kilometres): memberships are then unreliable,
         the case where PCL refuses the cloud ("integer indices would overflow").
+      packed: bool, ``method="hash"``: True when the voxels were grouped by their packed int32 key (the fast path:
+        the occupied box has fewer than 2^31 - 2^11 cells, a 3 cm grid up to ~38 km a side, and at most 1/8 of the
+        points collide in the first hash round); False when the slower fallback, a hash of the three indices, was
+        taken (the same voxels, ~2x the time). Always True for ``method="sort"``.
     """
 
     cloud: PointCloud
@@ -112,49 +116,96 @@ class VoxelGrid(NamedTuple):
     num_voxels: Int[Array, ""]
     overflow: Bool[Array, ""]
     range_ok: Bool[Array, ""]
+    packed: Bool[Array, ""]
 
 
 # ------------------------------------------------------------------------------------ grid indices
 def voxel_indices(cloud: PointCloud, cfg: VoxelConfig):
     """Per-point voxel grid index ``(n, 3)`` int32 and the usable-point mask ``(n,)`` (valid and finite)."""
-    idx, ok, _, _, _ = _indices(cloud, cfg)
-    return idx, ok
+    g = _grid(cloud, cfg)
+    return g.idx, g.ok
 
 
 def _indices(cloud: PointCloud, cfg: VoxelConfig):
-    """Grid indices, usable mask, each point's offset from its voxel's corner ``(n, 3)`` float32 (metres; keeps
-    float32 centroid sums accurate), the grid origin (3,) and the float32 leaf.
+    """``(idx, ok, offset, origin, leaf32)`` of :func:`_grid` (kept for callers of the old helper)."""
+    g = _grid(cloud, cfg)
+    return g.idx, g.ok, g.offset, g.origin, g.leaf32
+
+
+class _Grid(NamedTuple):
+    idx: Int[Array, "n 3"]  # grid index per point (0 on unusable points)
+    ok: Bool[Array, " n"]  # usable: valid, finite, leaf usable
+    offset: Float[Array, "n 3"]  # point - its voxel's float32 corner (m), 0 on unusable points
+    origin: Float[Array, " 3"]  # grid origin (m): the corner of voxel (0, 0, 0)
+    leaf32: Float[Array, ""]  # float32 leaf (1 where the leaf is unusable)
+    lo: Int[Array, " 3"]  # smallest occupied index per axis (the index of the cloud's min bound)
+    dims: Int[Array, " 3"]  # occupied extent per axis in voxels (max - lo + 1; 1 for an empty cloud)
+
+
+def _select_minmax(x, ok, block: int = 16):
+    """Per-column min and max ``(3,)`` of the usable rows of ``x (n, 3)``: variadic reductions with a select
+    combiner (no NaN propagation: unusable rows are +/-inf), first over blocks of ``block`` rows, then over the
+    block results: ~3x faster on XLA:CPU than one reduction over the rows (and ~8x than ``jnp.min`` +
+    ``jnp.max``). ``(+inf, -inf)`` when no row is usable."""
+
+    def comb(a, b):
+        return jnp.where(a[0] < b[0], a[0], b[0]), jnp.where(a[1] > b[1], a[1], b[1])
+
+    init = (np.float32(np.inf), np.float32(-np.inf))
+    lo = jnp.where(ok[:, None], x, jnp.inf)
+    hi = jnp.where(ok[:, None], x, -jnp.inf)
+    m = x.shape[0] - x.shape[0] % block  # the rows in whole blocks; the last < block rows join the second stage
+    parts = jax.lax.reduce((lo[:m].reshape(-1, block, 3), hi[:m].reshape(-1, block, 3)), init, comb, (1,))
+    lo = jnp.concatenate([parts[0], lo[m:]])
+    hi = jnp.concatenate([parts[1], hi[m:]])
+    return jax.lax.reduce((lo, hi), init, comb, (0,))
+
+
+def _grid(cloud: PointCloud, cfg: VoxelConfig) -> _Grid:
+    """Grid indices, usable mask, each point's offset from its voxel's corner (keeps float32 centroid sums
+    accurate), the grid origin, the float32 leaf and the occupied index box.
 
     Open3D's index is evaluated in float64 (a local ``jax.enable_x64`` block, as Open3D does in C++: Kinect depths
     are whole millimetres, so with a 3 cm leaf many points lie exactly on voxel faces and float32 misassigns ~1 % of
-    office1's points); PCL's in float32 like PCL.
+    office1's points); PCL's in float32 like PCL. Only the elementwise index step is float64: the cloud's bounds
+    are reduced in float32 (the min of float32 values is exact, and a float64 reduction is ~20x slower on
+    XLA:CPU), and the box ``lo``/``dims`` comes from the same per-point expression applied to the bounds (floor of
+    a rounded product or quotient is monotone, so it is the exact min / max index of the usable points).
     """
     xyz = cloud.xyz.astype(jnp.float32)
     leaf_ok = jnp.isfinite(cfg.leaf) & (cfg.leaf > 0)  # a zero / negative / NaN leaf gives an empty grid, no NaN
     ok = cloud.valid & jnp.all(jnp.isfinite(xyz), axis=-1) & leaf_ok
-    safe = jnp.where(ok[:, None], xyz, 0.0)
     leaf32 = jnp.where(leaf_ok, cfg.leaf, 1.0)
+    any_ok = jnp.any(ok)
+    pmin, pmax = _select_minmax(xyz, ok)
+    pmin = jnp.where(any_ok, pmin, 0.0)
+    pmax = jnp.where(any_ok, pmax, 0.0)
     if cfg.convention == "pcl":
         inv = jnp.float32(1.0) / leaf32
-        idx = jnp.floor(safe * inv)
-        # PCL's int cast of out-of-range values is undefined; clamp into int32 (PCL rejects such clouds)
-        idx = jnp.clip(idx, -(2.0**30), 2.0**30)
+
+        def index(p):  # PCL's int cast of out-of-range values is undefined; clamp into int32 (PCL rejects such)
+            return jnp.clip(jnp.floor(p * inv), -(2.0**30), 2.0**30).astype(jnp.int32)
+
         origin = jnp.zeros((3,), jnp.float32)
-        corner = idx * leaf32
     else:
         with jax.enable_x64(True):
             leaf = cfg.leaf.astype(jnp.float64) + cfg.leaf_lo[0].astype(jnp.float64) + cfg.leaf_lo[1].astype(jnp.float64)
             leaf = jnp.where(leaf_ok, leaf, 1.0)
-            p64 = safe.astype(jnp.float64)
-            pmin = jnp.min(jnp.where(ok[:, None], p64, jnp.inf), axis=0)
-            pmin = jnp.where(jnp.any(ok), pmin, 0.0)
-            vmin = pmin - leaf * 0.5  # Open3D: voxel_min_bound = min_bound - voxel_size * 0.5
-            idx64 = jnp.clip(jnp.floor((p64 - vmin) / leaf), 0.0, 2.0**30)
-            idx = idx64.astype(jnp.float32)
+            vmin = pmin.astype(jnp.float64) - leaf * 0.5  # Open3D: voxel_min_bound = min_bound - voxel_size * 0.5
             origin = vmin.astype(jnp.float32)
-        corner = origin + idx * leaf32
-    offset = jnp.where(ok[:, None], safe - corner, 0.0)
-    return jnp.where(ok[:, None], idx.astype(jnp.int32), 0), ok, offset, origin, leaf32
+
+        def index(p):
+            with jax.enable_x64(True):
+                return jnp.clip(jnp.floor((p.astype(jnp.float64) - vmin) / leaf), 0.0, 2.0**30).astype(jnp.int32)
+
+    lo, top = index(pmin), index(pmax)
+    # the per-point index is computed inside a cond (true whenever a point is usable) so that XLA materializes the
+    # int32 index once: left to itself it keeps the float64 quotient (2x the memory) and redoes the floor per use
+    idx = jax.lax.cond(any_ok, lambda: jnp.where(ok[:, None], index(jnp.where(ok[:, None], xyz, 0.0)), 0),
+                       lambda: jnp.zeros(xyz.shape, jnp.int32))
+    # the same float32 corner expression is used per voxel (rows), so a voxel's offsets and its corner agree
+    offset = jnp.where(ok[:, None], xyz - (origin + idx.astype(jnp.float32) * leaf32), 0.0)
+    return _Grid(idx, ok, offset, origin, leaf32, lo, jnp.maximum(top - lo + 1, 1))
 
 
 def _sorted_keys(idx, ok, n):
@@ -187,7 +238,7 @@ def _hash_groups(idx, ok, n):
     of the point index (all points of a voxel probe in lockstep, so the owner is the voxel's first point).
     Returns ``owner_of_point (n,)`` int32: the first point of each point's voxel (n for unusable points).
     """
-    bits = max(4, int(np.ceil(np.log2(4 * n + 1))))  # table >= 4n: load factor <= 1/4
+    bits = _table_bits(n)  # >= 2n buckets: load factor <= 1/2
     size = 1 << bits
     u = idx.astype(jnp.uint32)
     h = (u[:, 0] * jnp.uint32(73856093)) ^ (u[:, 1] * jnp.uint32(19349663)) ^ (u[:, 2] * jnp.uint32(83492791))
@@ -222,31 +273,175 @@ def _hash_groups(idx, ok, n):
     return jnp.where(ok, first, sentinel)
 
 
+_EMPTY = np.int32(np.iinfo(np.int32).max)  # an empty bucket of the packed-key table (never a key)
+# packed keys are < dims[0] * dims[1] * dims[2]; the box's cell count, a float32 product (two roundings, relative
+# error < 2^-22), must stay below 2^31 - 1 (the empty bucket): compare it with 2^31 - 2^11
+_KEY_LIMIT = float(2**31 - 2**11)
+
+
+def _table_bits(n: int) -> int:
+    """log2 of the fallback hash table's size: >= 2n buckets (load <= 1/2 even if every point is its own voxel)."""
+    return max(4, int(np.ceil(np.log2(2 * n + 1))))
+
+
+def _packed_first(g: _Grid, n: int):
+    """Group points by voxel with a linear-probing hash table of packed int64 entries, no sort.
+
+    Each voxel has an int32 key, its mixed-radix index in the occupied box (``(rx * dy + ry) * dz + rz``, exact
+    when the box has fewer than 2^31 - 2^11 cells, checked by the caller). A table entry packs
+    ``(round << 31 + p) | (key << p) | point`` (``p`` bits for a point index): in round ``r`` every unresolved point
+    scatter-mins its entry into bucket ``home(key) + r`` and reads the bucket back. The round tag makes an entry
+    written in an earlier round smaller than any later one, so an occupied bucket is never taken over (no
+    look-before-claim gather); among a round's claimants of an empty bucket the smallest key wins, and, as all
+    points of a voxel probe in lockstep, the winning entry carries its voxel's first point. A point is resolved
+    when the bucket holds its key.
+
+    Round 0 runs over all points; the few left (those of voxels whose home bucket another voxel won: ~5 % of the
+    points of the Kinect clouds with a table of >= n buckets) are compacted into ``n // 8`` slots and probe on in a
+    ``while_loop`` over those slots only (2-3 more rounds on real clouds). One scatter and one gather per round.
+
+    Returns ``(first (n,) int32, resolved)``: the first point of each point's voxel (n for unusable points) and
+    False when more than ``n // 8`` points were left after round 0 (a cloud with about as many voxels as points)
+    or the round tag ran out: ``first`` is then not to be used (the caller falls back to the index hash).
+    """
+    bits = max(4, int(np.ceil(np.log2(n + 1))))  # >= n buckets: load <= 1 / 2 where 2 points share a voxel
+    size = 1 << bits
+    pbits = max(1, int(np.ceil(np.log2(n + 1))))
+    shift = 31 + pbits  # the round tag's position
+    max_rounds = (1 << (63 - shift)) - 1
+    slots = max(64, n // 8)
+    rel = g.idx - g.lo
+    key = (rel[:, 0] * g.dims[1] + rel[:, 1]) * g.dims[2] + rel[:, 2]
+    home = ((key.astype(jnp.uint32) * jnp.uint32(0x9E3779B1)) >> jnp.uint32(32 - bits)).astype(jnp.int32)
+    ar = jnp.arange(n, dtype=jnp.int32)
+    with jax.enable_x64(True):
+        empty = np.int64(np.iinfo(np.int64).max)
+        point_mask = (1 << pbits) - 1
+
+        def probe(table, key, home, pt, done, r):
+            """One round for the points not ``done``: claim bucket ``home + r``, read it back."""
+            b = jnp.where(done, size, (home + r) & (size - 1))  # resolved points write / read nowhere
+            entry = (r.astype(jnp.int64) << shift) | (key.astype(jnp.int64) << pbits) | pt.astype(jnp.int64)
+            table = table.at[b].min(entry, mode="drop")
+            got = table.at[b].get(mode="fill", fill_value=empty)
+            hit = ~done & (((got >> pbits) & 0x7FFFFFFF) == key.astype(jnp.int64))
+            return table, hit, (got & point_mask).astype(jnp.int32)
+
+        def rounds(table, key, home, pt, done, first):
+            def body(state):
+                table, done, first, r = state
+                table, hit, f = probe(table, key, home, pt, done, r)
+                return table, done | hit, jnp.where(hit, f, first), r + 1
+
+            def cond(state):
+                return jnp.any(~state[1]) & (state[3] < max_rounds)
+
+            _, done, first, _ = jax.lax.while_loop(cond, body, (table, done, first, jnp.int32(1)))
+            return first, jnp.all(done)
+
+        table, hit, f = probe(jnp.full((size,), empty), key, home, ar, ~g.ok, jnp.int32(0))
+        first = jnp.where(hit, f, n)
+        left = g.ok & ~hit
+
+        def compacted():
+            slot = jnp.where(left, _cumsum_i32(left.astype(jnp.int32)) - 1, slots)
+            pts = jnp.full((slots,), n, jnp.int32).at[slot].set(ar, mode="drop")  # n: an unused slot
+            live = pts < n
+            sub = jnp.where(live, pts, 0)
+            f, resolved = rounds(table, key[sub], home[sub], sub, ~live, jnp.full((slots,), n, jnp.int32))
+            return first.at[pts].set(f, mode="drop"), resolved
+
+        def too_many():  # the caller falls back to the index hash
+            return first, jnp.asarray(False)
+
+        return jax.lax.cond(jnp.sum(left.astype(jnp.int32)) <= slots, compacted, too_many)
+
+
+def _cumsum_i32(x):
+    """Inclusive prefix sum of a 1-D int32 array of 0/1 flags as three levels of 64-wide triangular float32
+    matmuls (exact: every partial sum is an integer < 2^24, checked statically) instead of ``jnp.cumsum``, which
+    XLA:CPU evaluates ~3x slower as an associative scan. ``jnp.cumsum`` for more than 2^24 elements."""
+    m = x.shape[0]
+    b = 64
+    if m >= 2**24 or m <= b:
+        return jnp.cumsum(x.astype(jnp.int32))
+    tri = jnp.triu(jnp.ones((b, b), jnp.float32))
+    hi = jax.lax.Precision.HIGHEST  # exact float32 products on every backend (no TF32 / bf16 passes)
+
+    def level(v):  # (k * b,) -> inclusive sums within blocks of b, and the block totals (k,)
+        w = jnp.dot(v.reshape(-1, b), tri, precision=hi)
+        return w, w[:, -1]
+
+    pad = (-m) % (b * b)
+    v = jnp.pad(x.astype(jnp.float32), (0, pad))
+    w1, t1 = level(v)
+    pad2 = (-t1.shape[0]) % b
+    w2, t2 = level(jnp.pad(t1, (0, pad2)))
+    off2 = (jnp.cumsum(t2) - t2)[:, None]  # <= m / b^2 blocks: a short scan
+    off1 = (w2 - jnp.pad(t1, (0, pad2)).reshape(-1, b) + off2).reshape(-1)[: t1.shape[0]]
+    return (w1 + off1[:, None]).reshape(-1)[:m].astype(jnp.int32)
+
+
+def _columns(cols):
+    """``jnp.concatenate(cols, axis=1)`` as a sum of zero-padded blocks: one elementwise fusion, where XLA:CPU's
+    minor-axis concatenate is ~2x slower than the scatter it feeds (exact: the padding adds zeros)."""
+    width = sum(c.shape[1] for c in cols)
+    out, at = None, 0
+    for c in cols:
+        block = jnp.pad(c, ((0, 0), (at, width - at - c.shape[1])))
+        out = block if out is None else out + block
+        at += c.shape[1]
+    return out
+
+
 def _voxel_hash(cloud: PointCloud, cfg: VoxelConfig) -> VoxelGrid:
     n = cloud.capacity
     cap = n if cfg.capacity is None else cfg.capacity
-    idx, ok, offset, origin, leaf32 = _indices(cloud, cfg)
-    first = _hash_groups(idx, ok, n)
+    g = _grid(cloud, cfg)
+    # the packed key needs the occupied box below 2^31 - 1 cells (a 3 cm grid over 38 x 38 x 38 km); beyond, the
+    # hash of the three indices (slower: three compares per probe) gives the same voxels, flagged in ``packed``
+    packed = (g.dims[0].astype(jnp.float32) * g.dims[1].astype(jnp.float32) * g.dims[2].astype(jnp.float32)
+              < _KEY_LIMIT)
+    if n < 2**27:  # the packed entry needs a point index of <= 27 bits (and leaves >= 5 bits of round tag)
+        first, resolved = jax.lax.cond(packed, lambda: _packed_first(g, n),
+                                       lambda: (jnp.full((n,), n, jnp.int32), jnp.asarray(False)))
+        packed = packed & resolved
+        first = jax.lax.cond(packed, lambda: first, lambda: _hash_groups(g.idx, g.ok, n))
+    else:
+        packed = jnp.asarray(False)
+        first = _hash_groups(g.idx, g.ok, n)
     ar = jnp.arange(n, dtype=jnp.int32)
-    is_first = ok & (first == ar)
-    rows = jnp.cumsum(is_first.astype(jnp.int32)) - 1  # voxel rows in order of their first point
-    total = jnp.sum(is_first.astype(jnp.int32))
-    seg = jnp.where(ok, rows[jnp.minimum(first, n - 1)], cap)
-    keep = ok & (seg < cap)
+    is_first = g.ok & (first == ar)
+    rows = _cumsum_i32(is_first.astype(jnp.int32)) - 1  # voxel rows in order of their first point
+    total = rows[-1] + 1
+    seg = jnp.where(g.ok, rows.at[first].get(mode="fill", fill_value=cap), cap)
+    keep = g.ok & (seg < cap)
     seg = jnp.where(keep, seg, cap)
-    cols = [offset, jnp.ones((n, 1), jnp.float32)]
+    # one segment sum (XLA:CPU's scatter costs per row far more than per column) of [offset from the voxel corner
+    # (3), colour (3), 1, point index if the point is its voxel's first, else 0]: float32 sums of small offsets are
+    # accurate to ~1e-9 m; the last column sums to the voxel's first point (one non-zero term, exact below 2^24
+    # points). seg == cap (unusable or dropped points) is out of range: dropped
+    cols = [g.offset]
     if cloud.rgb is not None:
-        cols.insert(1, cloud.rgb.astype(jnp.float32))
-    payload = jnp.where(keep[:, None], jnp.concatenate(cols, axis=1), 0.0)
-    sums = jax.ops.segment_sum(payload, seg, num_segments=cap + 1)[:cap]
-    counts = sums[:, -1].astype(jnp.int32)
-    vvalid = counts > 0
-    denom = jnp.maximum(sums[:, -1:], 1.0)
-    first_of_row = jnp.zeros((cap + 1,), jnp.int32).at[jnp.where(is_first & keep, seg, cap)].set(ar, mode="drop")
-    vox_index = jnp.where(vvalid[:, None], idx[first_of_row[:cap]], 0)
-    corner = origin + vox_index.astype(jnp.float32) * leaf32
-    centroid = jnp.where(vvalid[:, None], corner + sums[:, :3] / denom, 0.0)
-    rgb = None if cloud.rgb is None else jnp.where(vvalid[:, None], sums[:, 3:6] / denom, 0.0)
+        cols.append(cloud.rgb.astype(jnp.float32))
+    cols.append(jnp.ones((n, 1), jnp.float32))
+    if n < 2**24:
+        cols.append(jnp.where(is_first, ar, 0).astype(jnp.float32)[:, None])
+    sums = jax.ops.segment_sum(_columns(cols), seg, num_segments=cap)
+    c = 3 if cloud.rgb is None else 6
+    count = sums[:, c]
+    vvalid = count > 0
+    if n < 2**24:
+        first_of_row = sums[:, c + 1].astype(jnp.int32)
+    else:  # the point index is not exact in float32: a scatter of its own
+        first_of_row = jnp.zeros((cap,), jnp.int32).at[jnp.where(is_first, seg, cap)].set(ar, mode="drop")
+    # empty rows gather out of range: zeros
+    vox_index = g.idx.at[jnp.where(vvalid, first_of_row, n)].get(mode="fill", fill_value=0)
+    inv = 1.0 / jnp.maximum(count, 1.0)[:, None]
+    corner = g.origin + vox_index.astype(jnp.float32) * g.leaf32
+    centroid = jnp.where(vvalid[:, None], corner + sums[:, :3] * inv, 0.0)
+    rgb = None if cloud.rgb is None else sums[:, 3:6] * inv  # 0 on empty rows (zero sums)
+    counts = count.astype(jnp.int32)
     return VoxelGrid(
         cloud=PointCloud(centroid, vvalid, rgb),
         counts=counts,
@@ -255,6 +450,7 @@ def _voxel_hash(cloud: PointCloud, cfg: VoxelConfig) -> VoxelGrid:
         num_voxels=jnp.minimum(total, cap).astype(jnp.int32),
         overflow=total > cap,
         range_ok=jnp.asarray(True),
+        packed=packed,
     )
 
 
@@ -268,10 +464,14 @@ def voxel_down_sample(cloud: PointCloud, cfg: VoxelConfig) -> VoxelGrid:
     Returns:
       :class:`VoxelGrid` with output capacity ``cfg.capacity or n``.
 
-    Vectorised, no Python loops: voxel membership by a hash table (``method="hash"``, a ``while_loop`` of
-    scatter-min rounds, 2-3 rounds on real clouds) or one sort of packed int64 (voxel, point) keys
-    (``method="sort"``), then one ``segment_sum`` for counts, positions and colours. Centroids are accumulated as offsets from each voxel's corner, which keeps
-    float32 sums accurate to ~1e-7 m.
+    Vectorised, no Python loops. ``method="hash"``: the grid index in float64 (Open3D) straight to int32, one
+    int32 key per voxel packed from the index's position in the occupied box, a linear-probing table of int64
+    (round, key, point) entries built by scatter-min (one round over all points, then a ``while_loop`` over the
+    few collided points compacted into n / 8 slots), voxel rows numbered by a prefix sum over each voxel's first
+    point, and one ``segment_sum`` of [offset from the voxel corner, colour, 1, first point] per voxel. Boxes or
+    clouds the packed key cannot take fall back to a hash of the three indices (``packed`` False).
+    ``method="sort"``: one sort of packed int64 (voxel, point) keys, then ``segment_sum``. Centroids are
+    accumulated as offsets from each voxel's corner, which keeps float32 sums accurate to ~1e-7 m.
     """
     if cfg.method == "hash":
         return _voxel_hash(cloud, cfg)
@@ -310,6 +510,7 @@ def voxel_down_sample(cloud: PointCloud, cfg: VoxelConfig) -> VoxelGrid:
         num_voxels=num,
         overflow=total > cap,
         range_ok=range_ok,
+        packed=jnp.asarray(True),
     )
 
 
