@@ -19,7 +19,9 @@ Rows (``--sizes``, default 10k and 100k particles):
   also reads one cell per point.
 
 Peer: :class:`NumpyFilter`, the same maths written the fast numpy way: float32, particles in chunks of 1024,
-flat-index bilinear (or nearest) lookups, the same motion model with the same noise angles (its own
+flat-index bilinear lookups from the same row-pair layout floorjax reads (``DistanceField.pairs``, two complex64
+gathers per point instead of four float32 ones: about 25 % faster in numpy too, so the peer gets it as well) or
+nearest-cell lookups, the same motion model with the same noise angles (its own
 ``numpy.random.default_rng`` normals when timed), the same robust weight and log-space normalisation, systematic
 resampling with ``searchsorted``. It runs single-threaded, so the target is the **CPU-time ratio** (numpy CPU s /
 floorjax CPU s; XLA may use both cores, which shows in wall time, not in CPU time); the machine is shared with
@@ -70,6 +72,9 @@ class NumpyFilter:
             raise ValueError(f"cfg.weight: the numpy peer implements 'robust' and 'likelihood', got {cfg.weight!r}")
         self.d = np.asarray(field.distance, np.float32)
         self.flat = self.d.reshape(-1)
+        # the row-pair layout floorjax's bilinear lookup reads (DistanceField.pairs: a cell and its right
+        # neighbour in one complex64), which makes numpy's fancy indexing faster too: two gathers, not four
+        self.pairs = np.asarray(field.pairs, np.complex64).reshape(-1)
         self.h, self.w = self.d.shape
         self.res = np.float32(field.resolution)
         self.ox, self.oy = (np.float32(v) for v in np.asarray(field.origin))
@@ -135,8 +140,9 @@ class NumpyFilter:
         fu = np.clip(u - iu, 0, 1)
         fv = np.clip(v - iv, 0, 1)
         i = iv.astype(np.int32) * w + iu.astype(np.int32)
-        top = f[i] * (1 - fu) + f[i + 1] * fu
-        bot = f[i + w] * (1 - fu) + f[i + w + 1] * fu
+        a, b = self.pairs[i], self.pairs[i + w]  # (d[i], d[i + 1]), (d[i + w], d[i + w + 1])
+        top = a.real * (1 - fu) + a.imag * fu
+        bot = b.real * (1 - fu) + b.imag * fu
         return np.where(inside, top * (1 - fv) + bot * fv, self.dmax)
 
     def loglik(self, poses, xy, valid):

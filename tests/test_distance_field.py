@@ -173,3 +173,30 @@ def test_nearest_lookup_reads_the_containing_cell(field_and_map, rng):
                  lookup_nearest(field, Pose2(pose).apply_many(pts)))
     with pytest.raises(ValueError, match="interpolation"):
         point_distances(field, pose, pts, interpolation="cubic")
+
+
+def test_row_pairs_layout_follows_the_field_and_lookup_is_four_corner_bilinear(field_and_map, rng):
+    """Issue 14: ``pairs`` holds each cell and its right neighbour (the last column pairs with itself), is rebuilt
+    whenever the field is (``dataclasses.replace`` too), and the two-gather lookup equals a numpy four-corner
+    bilinear interpolation of ``distance`` exactly (float32, same formula) at random interior points."""
+    import dataclasses
+
+    field, _ = field_and_map
+    d = np.asarray(field.distance)
+    pairs = np.asarray(field.pairs)
+    assert pairs.dtype == np.complex64 and pairs.shape == d.shape
+    np.testing.assert_array_equal(pairs.real, d)
+    np.testing.assert_array_equal(pairs.imag, np.concatenate([d[:, 1:], d[:, -1:]], 1))
+    other = dataclasses.replace(field, distance=jnp.asarray(d[::-1].copy()))
+    np.testing.assert_array_equal(np.asarray(other.pairs).real, d[::-1])
+    h, w = d.shape
+    u = rng.uniform(0, w - 1.001, 300).astype(np.float32)  # continuous cell coordinates (centres at integers)
+    v = rng.uniform(0, h - 1.001, 300).astype(np.float32)
+    xy = np.stack([(u + 0.5) * RES + ORIGIN[0], (v + 0.5) * RES + ORIGIN[1]], -1).astype(np.float32)
+    uu = ((xy[:, 0] - np.float32(ORIGIN[0])) / np.float32(RES) - np.float32(0.5)).astype(np.float32)
+    vv = ((xy[:, 1] - np.float32(ORIGIN[1])) / np.float32(RES) - np.float32(0.5)).astype(np.float32)
+    iu, iv = np.clip(np.floor(uu), 0, w - 2).astype(int), np.clip(np.floor(vv), 0, h - 2).astype(int)
+    fu, fv = uu - iu, vv - iv
+    ref = ((d[iv, iu] * (1 - fu) + d[iv, iu + 1] * fu) * (1 - fv)
+           + (d[iv + 1, iu] * (1 - fu) + d[iv + 1, iu + 1] * fu) * fv)
+    assert_close(lookup(field, jnp.asarray(xy)), ref, atol=2e-6)

@@ -340,3 +340,15 @@ def test_balanced_chunk_bounds_memory_and_padding():
         assert -(-num // got) == -(-num // chunk)  # as many chunks as the bound needs
     with pytest.raises(ValueError, match="cfg.interpolation"):
         pf.validate(pf.PFConfig(interpolation="cubic"))
+
+
+def test_robust_weight_with_a_negative_clip_ignores_masked_points():
+    """``outlier_prob >= 0.5`` makes the robust clip negative (every valid point costs the clip); masked points
+    must still add nothing (the reduction reads the masked distances, 0, and takes ``min(0, clip)`` back out).
+    eps = 0.7: clip = 0.05 (ln 0.3 - ln 0.7) = -0.04236489 m; ll = -8 / (2 * 0.05) * 2 * clip = 6.778383."""
+    cfg = pf.PFConfig(weight="robust", sigma=0.05, outlier_prob=0.7, gain=8.0)
+    d = jnp.array([[0.01, 0.2, 0.5, 0.3]], jnp.float32)
+    valid = jnp.array([True, False, True, False])
+    ll, cost = pf._loglik_from_distances(d, valid, cfg)
+    assert abs(float(cost[0]) - 0.51) < 1e-6
+    assert abs(float(ll[0]) - 6.778383) < 1e-4, float(ll[0])

@@ -16,15 +16,22 @@ iu``) instead of one ``(2, 2)`` patch gather: XLA:CPU fuses scalar gathers into 
 but runs a slice gather as a separate generic loop, and the flat form is 3-5x faster with bit-identical values.
 :func:`lookup_nearest` reads one cell (the cell containing the point, no interpolation, not differentiable in the
 point) for callers that need neither the gradient nor sub-cell accuracy (about 3x cheaper again).
+
+Row pairs (issue 14): :class:`DistanceField` also holds ``pairs``, ``distance[iy, ix] + 1j * distance[iy, ix + 1]``
+as one complex number per cell (built with the field; the last column pairs with itself), so a bilinear lookup
+reads its four corners as **two** 64-bit gathers (at ``i`` and ``i + w``) instead of four 32-bit ones: the same
+values bit for bit, cheaper robust likelihoods on XLA:CPU (whose gathers are scalar loads plus index clamping, so
+their count is the cost), for three times the field's memory.
 """
 
 from __future__ import annotations
 
 import cv2
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Bool, Float
+from jaxtyping import Array, Bool, Complex, Float
 
 from floorjax.core._checks import check_array, check_range
 from floorjax.core.occupancy import OCCUPIED, OccupancyMap
@@ -40,6 +47,11 @@ class DistanceField(eqx.Module):
       origin: ``(2,)`` world ``(x, y)`` of the corner of cell ``(0, 0)`` (metres).
       max_distance: the cap, also the cost of a point off the map (metres, scalar leaf).
       has_occupied: scalar bool; False when the map had no occupied cell (then ``distance == max_distance``).
+      pairs: ``(h, w)`` complex (complex64 for a float32 field), derived:
+        ``distance[iy, ix] + 1j * distance[iy, min(ix + 1, w - 1)]`` (:func:`row_pairs`, module docstring); the
+        constructor always rebuilds it from ``distance`` (a ``pairs`` argument is ignored, so
+        ``dataclasses.replace`` stays consistent). :func:`lookup` reads it, so a gradient with respect to the
+        field's values lands on ``pairs``, not ``distance``.
     """
 
     distance: Float[Array, "h w"]
@@ -47,6 +59,16 @@ class DistanceField(eqx.Module):
     origin: Float[Array, "2"]
     max_distance: Float[Array, ""]
     has_occupied: Bool[Array, ""]
+    pairs: Complex[Array, "h w"]
+
+    def __init__(self, distance, resolution, origin, max_distance, has_occupied, pairs=None):
+        del pairs  # always rebuilt from ``distance`` (``dataclasses.replace`` passes the old one)
+        self.distance = distance
+        self.resolution = resolution
+        self.origin = origin
+        self.max_distance = max_distance
+        self.has_occupied = has_occupied
+        self.pairs = row_pairs(distance)
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -95,11 +117,20 @@ class DistanceField(eqx.Module):
         )
 
 
+def row_pairs(distance: Float[Array, "h w"]) -> Complex[Array, "h w"]:
+    """``distance[..., ix] + 1j * distance[..., min(ix + 1, w - 1)]``, the layout of ``DistanceField.pairs``:
+    complex128 for a float64 field, complex64 otherwise (float16 / bfloat16 upcast exactly)."""
+    d = jnp.asarray(distance)
+    d = d.astype(jnp.float64 if d.dtype == jnp.float64 else jnp.float32)
+    return jax.lax.complex(d, jnp.concatenate([d[..., 1:], d[..., -1:]], axis=-1))
+
+
 def lookup(field: DistanceField, xy: Float[Array, "*n 2"]) -> Float[Array, "*n"]:
     """Bilinear distance (metres) at world points ``xy (*n, 2)``; off-map or non-finite points -> ``max_distance``.
 
-    Differentiable in ``xy`` (piecewise bilinear; gradient 0 off the map). Four scalar gathers per point from the
-    flattened field (module docstring: fused by XLA, unlike a ``(2, 2)`` patch gather).
+    Differentiable in ``xy`` (piecewise bilinear; gradient 0 off the map). Two scalar gathers per point from the
+    flattened row pairs ``field.pairs`` (module docstring; scalar gathers fuse in XLA, unlike a ``(2, 2)`` patch
+    gather).
     """
     h, w = field.distance.shape
     u = (xy[..., 0] - field.origin[0]) / field.resolution - 0.5
@@ -111,14 +142,19 @@ def lookup(field: DistanceField, xy: Float[Array, "*n 2"]) -> Float[Array, "*n"]
     iv = jnp.clip(jnp.floor(v), 0, h - 2)
     fu = jnp.clip(u - iu, 0.0, 1.0)
     fv = jnp.clip(v - iv, 0.0, 1.0)
-    flat = field.distance.reshape(-1)
-    i = iv.astype(jnp.int32) * w + iu.astype(jnp.int32)  # 0 <= i and i + w + 1 < h * w (clipped above)
+    flat = field.pairs.reshape(-1)
+    # unsigned: 0 <= i and i + w < h * w (clipped above), so the gathers skip negative-index wrapping
+    i = iv.astype(jnp.uint32) * jnp.uint32(w) + iu.astype(jnp.uint32)
+    dt = field.distance.dtype
 
     def at(j):
-        return flat.at[j].get(mode="promise_in_bounds")
+        pair = flat.at[j].get(mode="promise_in_bounds")  # cell (iu, row) and its right neighbour in one load
+        return jnp.real(pair).astype(dt), jnp.imag(pair).astype(dt)
 
-    top = at(i) * (1 - fu) + at(i + 1) * fu  # row iv
-    bot = at(i + w) * (1 - fu) + at(i + w + 1) * fu  # row iv + 1
+    d00, d01 = at(i)  # row iv
+    d10, d11 = at(i + jnp.uint32(w))  # row iv + 1
+    top = d00 * (1 - fu) + d01 * fu
+    bot = d10 * (1 - fu) + d11 * fu
     val = top * (1 - fv) + bot * fv
     return jnp.where(inside, val, field.max_distance)
 
@@ -136,7 +172,7 @@ def lookup_nearest(field: DistanceField, xy: Float[Array, "*n 2"]) -> Float[Arra
     u = jnp.floor((xy[..., 0] - field.origin[0]) / field.resolution)
     v = jnp.floor((xy[..., 1] - field.origin[1]) / field.resolution)
     inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)  # False for NaN too
-    i = jnp.where(inside, v, 0.0).astype(jnp.int32) * w + jnp.where(inside, u, 0.0).astype(jnp.int32)
+    i = jnp.where(inside, v, 0.0).astype(jnp.uint32) * jnp.uint32(w) + jnp.where(inside, u, 0.0).astype(jnp.uint32)
     val = field.distance.reshape(-1).at[i].get(mode="promise_in_bounds")
     return jnp.where(inside, val, field.max_distance)
 

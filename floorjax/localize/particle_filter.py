@@ -30,10 +30,13 @@ The estimate is the weighted mean (circular mean for theta) of the updated parti
 not two of 8,192 with 6,384 padding rows).
 
 Speed (``experiments/bench_localize.py``, real-odometry csail steps, issue 12/14): the eq.-2 lookups dominate
-(~75 % of a step before, ~60 % after the flat-index gathers of :func:`floorjax.localize.distance_field.lookup`);
-then the predict step's normals (``jax.random.normal``, threefry, whose CPU lowering is a rolled loop) and its
-sin/cos; the estimate and systematic resampling (histogram + cumsum, ``O(p)``) are a few percent.
-``cfg.interpolation = "nearest"`` reads one cell per point instead of four.
+(~75 % of a step before, ~60 % after the flat-index gathers of :func:`floorjax.localize.distance_field.lookup`).
+With the robust weight the masked distances are materialised once behind an optimization barrier and read by
+both sums (the cost and the truncated sum): XLA otherwise re-ran the bilinear arithmetic in each reduction and
+materialised the four gathers; with the two row-pair gathers of the field (``DistanceField.pairs``) the
+likelihoods cost 1.4x less CPU than before, values unchanged. A 100,000-particle step is then ~60 % lookups,
+~25 % predict (threefry normals, ~1/3 of it, and the motion model's sin/cos), ~6 % estimate, ~2 % resampling.
+``cfg.interpolation = "nearest"`` reads one cell per point instead of two pairs.
 
 Status (:data:`STATUS`, :class:`floorjax.core.status.StatusFlags`): ``PFInfo.status`` ORs ``STATUS_NO_EDGES``,
 ``STATUS_BAD_ODOMETRY`` and ``STATUS_COLLAPSED``.
@@ -265,9 +268,17 @@ def predict(key: Key, poses: Float[Array, "p 3"], odom: Float[Array, "3"], cfg: 
 
 # ------------------------------------------------------------------------------------------------------- update
 def _loglik_from_distances(d, valid, cfg: PFConfig):
-    """``(..., e)`` distances -> ``(loglik, cost)`` per pose."""
-    cost = jnp.sum(jnp.where(valid, d, 0.0), axis=-1)
+    """``(..., e)`` distances -> ``(loglik, cost)`` per pose.
+
+    The robust weight reads the distances twice (the cost and the truncated sum): an optimization barrier makes
+    XLA materialise the masked distances once (one fused transform + gather + bilinear loop) instead of
+    re-running the bilinear arithmetic in both reductions and materialising the four gathers (same values,
+    about 20 % cheaper likelihoods on XLA:CPU, ``experiments/bench_localize.py``)."""
     n = jnp.maximum(jnp.sum(valid), 1).astype(jnp.float32)
+    d = jnp.where(valid, d, 0.0)
+    if cfg.weight == "robust":
+        d = jax.lax.optimization_barrier(d)
+    cost = jnp.sum(d, axis=-1)
     if cfg.weight == "inverse":
         ll = -jnp.log(cost + cfg.inverse_eps)
     elif cfg.weight == "likelihood":
@@ -275,7 +286,11 @@ def _loglik_from_distances(d, valid, cfg: PFConfig):
     else:  # robust
         eps = cfg.outlier_prob
         clip = cfg.sigma * (jnp.log1p(-eps) - jnp.log(eps))  # metres; max-mixture of hit and outlier terms
-        ll = -cfg.gain / (n * cfg.sigma) * jnp.sum(jnp.where(valid, jnp.minimum(d, clip), 0.0), axis=-1)
+        # masked points hold d = 0 and add min(0, clip) (0 unless outlier_prob >= 0.5): taken back out here, so
+        # the reduction reads the materialised d alone
+        n_masked = (valid.shape[-1] - jnp.sum(valid)).astype(jnp.float32)
+        hits = jnp.sum(jnp.minimum(d, clip), axis=-1) - n_masked * jnp.minimum(clip, 0.0)
+        ll = -cfg.gain / (n * cfg.sigma) * hits
     return ll, cost
 
 
