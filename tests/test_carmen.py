@@ -143,8 +143,9 @@ def test_localize_cli_json_and_trajectory(shared_data, tmp_path, capsys):
     assert set(out) == {"ate_rmse_m", "max_error_m", "final_error_m", "final_heading_error_deg", "final_spread_m",
                         "converged", "updates", "particles", "odometry", "split", "within_0_5m", "lost",
                         "localized_fraction", "false_confidence", "odometry_gaps", "recovery", "odom_skipped",
-                        "scans_dropped"}
+                        "scans_dropped", "reverse_frac", "reversed_steps"}
     assert out["odometry"] == "simulated" and out["split"] == "even-odd" and out["recovery"] is True
+    assert out["reverse_frac"] == pytest.approx(0.05) and 0 <= out["reversed_steps"] <= 6
     assert 0 <= out["false_confidence"] <= out["localized_fraction"] <= 1 and isinstance(out["lost"], bool)
     assert out["updates"] == 6 and out["particles"] == 300 and isinstance(out["converged"], bool)
     assert out["max_error_m"] >= out["ate_rmse_m"] >= 0

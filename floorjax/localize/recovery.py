@@ -1,6 +1,23 @@
 """Recovery and self-assessment around the particle filter (:mod:`floorjax.localize.particle_filter`).
 
-:func:`step` runs one :func:`floorjax.localize.particle_filter.step` and then
+:func:`step` runs one filter step (:func:`filter_step`: the steps of :func:`floorjax.localize.particle_filter.step`,
+with a **reversal hypothesis** in the predict) and then
+
+0. **reversal hypothesis** (the Freiburg robot logs backing up as forward motion: on freiburg-079's corrected poses,
+   132 of its 249 backward increments are logged with the translation's sign flipped and the rotation right, the
+   residual after flipping the same as on forward steps, 0.028 m / 0.012 rad median; issue 12's report): a share
+   ``reverse_frac`` of the particles, drawn afresh every step, moves by the reversed translation with the same
+   rotation, ``(-dx, -dy, dtheta)``; the measurement update keeps the branch that fits. Exactly: a flipped
+   particle ``x`` is predicted as ``(x (+) H) (+) u~ (+) H^-1`` with ``H`` the half turn and ``u~`` the usual
+   noisy motion, i.e. ``x (+) (-u~x, -u~y, u~theta)`` (the translation noise is symmetric, so this is the motion
+   model around the reversed increment). The branch is kept only on evidence: after the update, the Bayes factor of
+   the reversed branch against the forward one, ``(M_r / m_r) / (M_f / m_f)`` with ``m`` / ``M`` the branches'
+   weight before / after the update, must reach ``reverse_min_bf``, else the reversed particles are dropped
+   (weight 0) and the step is the plain filter's. Without that gate the reversed branch survives wherever the
+   observation cannot tell the directions apart (a corridor) and splits the filter (issue 12: csail, aces and
+   infinite-corridor lost). Two more priors restrict it: only on steps that see at least ``min_points`` edge points
+   (few points fit somewhere by chance) and whose logged translation is at most ``reverse_max_trans`` metres
+   (backing up is slow: on infinite-corridor the filter jumped 4 m back along a corridor on a 2 m step);
 
 1. **measures the fit** of the estimate: the fraction of the observation's valid edge points that lie within
    ``inlier_m`` of a mapped wall when seen from the weighted-mean pose (:func:`fit_at`); ``num_edges`` too;
@@ -14,7 +31,15 @@
 3. **says whether it is localized** (never from the truth): ``spread < loc_spread_m``, ``ess >= loc_ess_frac * p``
    and a recent fit ``fit_ema >= loc_fit``, where ``fit_ema`` is an exponential average (rate ``fit_rate``) of the
    fit that decays towards 0 on steps with fewer than ``min_points`` edge points (a filter that sees nothing
-   becomes unsure instead of inventing a pose).
+   becomes unsure instead of inventing a pose);
+4. **a cue beyond local fit: geometric constraint** (:func:`constraint_at`): a fit says the seen points lie on
+   walls, not that they pin the pose down -- points on one straight wall (a corridor side, a long wall ahead)
+   fit equally well anywhere along it, which is how a filter drifts along a corridor or onto an aliased pose
+   while claiming a good fit. ``constraint`` is the smallest eigenvalue of ``sum_i g_i g_i^T`` over the inlier
+   points, ``g_i`` the map-frame gradient of the distance field at point ``i`` (a wall's unit normal): the number
+   of points that constrain the worst-constrained direction of translation (0 for one straight wall, ``n / 2``
+   for walls all round). ``constraint_ema`` averages it like ``fit_ema`` (decaying on unseen steps) and the
+   verdict also asks ``constraint_ema >= loc_constraint`` (0: off).
 
 Vectorised over particles (no Python loop), pure, PRNG keys from the caller; ``run`` is a ``lax.scan``.
 """
@@ -47,8 +72,11 @@ class RecoveryConfig(eqx.Module):
     Fields: ``alpha_slow``, ``alpha_fast`` (averaging rates of the fit, ``0 < slow < fast <= 1``), ``max_inject``
     (largest fraction of particles replaced per step; 0 disables recovery), ``global_frac`` (share of injected
     particles drawn over free space), ``local_std (3,)`` (metres, metres, radians), ``inlier_m`` (metres),
-    ``min_points`` (edge points for a step to count as seen), ``fit_rate``, ``loc_spread_m`` (metres),
-    ``loc_ess_frac``, ``loc_fit``.
+    ``min_points`` (edge points for a step to count as seen), ``fit_rate``, ``reverse_frac`` (share of the
+    particles moved by the reversed translation each step; 0 disables the reversal hypothesis), ``reverse_min_bf``
+    (the Bayes factor the reversed branch needs to be kept), ``reverse_max_trans`` (metres: no reversal on faster
+    steps), ``loc_spread_m`` (metres), ``loc_ess_frac``, ``loc_fit``, ``loc_constraint`` (points,
+    :func:`constraint_at`; 0: not used).
     """
 
     alpha_slow: Float[Array, ""] = eqx.field(converter=_f32, default=0.05)
@@ -59,13 +87,24 @@ class RecoveryConfig(eqx.Module):
     inlier_m: Float[Array, ""] = eqx.field(converter=_f32, default=0.1)
     min_points: Float[Array, ""] = eqx.field(converter=_f32, default=8.0)
     fit_rate: Float[Array, ""] = eqx.field(converter=_f32, default=0.3)
-    # self-assessment thresholds: the choose_thresholds rule (experiments/localize_carmen.py) on tracking runs of all
-    # six CARMEN logs with real odometry in which freiburg-079 was tracked (in-sample for all six). Runs where the
-    # filter locks onto an aliased pose after a reversal (freiburg-079) defeat any thresholds on these three signals:
-    # the experiment then chooses the strictest corner (issue 12's report)
-    loc_spread_m: Float[Array, ""] = eqx.field(converter=_f32, default=0.7)
-    loc_ess_frac: Float[Array, ""] = eqx.field(converter=_f32, default=0.002)
+    # a prior, fixed before measuring (not fitted on any log): a robot may log reversals as forward motion, and the
+    # hypothesis costs at most this share of the particles per step (issue 12: ablation 0 vs 0.05 on every log,
+    # results/localize_carmen_no_reversal.json)
+    reverse_frac: Float[Array, ""] = eqx.field(converter=_f32, default=0.05)
+    # a prior too: Jeffreys' "strong evidence" (Bayes factor 10) before the reversed branch is kept
+    reverse_min_bf: Float[Array, ""] = eqx.field(converter=_f32, default=10.0)
+    # metres per step of the localization sequence (the even-odd split composes two scans): slow motion only
+    reverse_max_trans: Float[Array, ""] = eqx.field(converter=_f32, default=0.5)
+    # self-assessment thresholds: the choose_thresholds rule (experiments/localize_carmen.py: the largest mean
+    # declared-localized fraction with false confidence <= 0.01 on every tracking run and <= 0.05 on the pooled
+    # kidnapped runs) applied to all six CARMEN logs with real odometry, 3 seeds each, reversal hypothesis on
+    # (results/localize_carmen.json self_assessment.all_logs; in-sample for all six: the experiment's headline
+    # uses the leave-one-log-out choice instead). The constraint cue (loc_constraint) was offered to the rule and
+    # not chosen (0: off)
+    loc_spread_m: Float[Array, ""] = eqx.field(converter=_f32, default=0.2)
+    loc_ess_frac: Float[Array, ""] = eqx.field(converter=_f32, default=0.0)
     loc_fit: Float[Array, ""] = eqx.field(converter=_f32, default=0.8)
+    loc_constraint: Float[Array, ""] = eqx.field(converter=_f32, default=0.0)
 
 
 def validate(rc: RecoveryConfig) -> RecoveryConfig:
@@ -77,22 +116,29 @@ def validate(rc: RecoveryConfig) -> RecoveryConfig:
     check_range("rc.local_std", rc.local_std, 0.0)
     check_range("rc.inlier_m", rc.inlier_m, 0.0, lo_open=True)
     check_range("rc.fit_rate", rc.fit_rate, 0.0, 1.0, lo_open=True)
+    check_range("rc.reverse_frac", rc.reverse_frac, 0.0, 1.0)
+    check_range("rc.reverse_min_bf", rc.reverse_min_bf, 0.0)
+    check_range("rc.reverse_max_trans", rc.reverse_max_trans, 0.0)
     return rc
 
 
 class MCLState(NamedTuple):
-    """:class:`~floorjax.localize.particle_filter.PFState` plus the averages of the fit (scalars, float32)."""
+    """:class:`~floorjax.localize.particle_filter.PFState` plus the averages of the fit and of the geometric
+    constraint (scalars, float32)."""
 
     pf: pf.PFState
     w_slow: Float[Array, ""]
     w_fast: Float[Array, ""]
     fit_ema: Float[Array, ""]
+    constraint_ema: Float[Array, ""] = np.float32(0.0)
 
 
 class MCLInfo(NamedTuple):
     """Per-step output: the filter's :class:`PFInfo` plus ``fit`` (inlier fraction at the estimate, 0 when the
     step saw fewer than ``min_points`` points), ``seen`` (bool, it did), ``fit_ema``, ``injected`` (fraction of
-    particles replaced this step) and ``localized`` (bool, the filter's own verdict)."""
+    particles replaced this step), ``localized`` (bool, the filter's own verdict), ``constraint`` (points,
+    :func:`constraint_at`, 0 when unseen), ``constraint_ema`` and ``reversed_kept`` (bool: the reversal
+    hypothesis won this step, module docstring item 0)."""
 
     pf: pf.PFInfo
     fit: Float[Array, ""]
@@ -100,12 +146,15 @@ class MCLInfo(NamedTuple):
     fit_ema: Float[Array, ""]
     injected: Float[Array, ""]
     localized: Bool[Array, ""]
+    constraint: Float[Array, ""]
+    constraint_ema: Float[Array, ""]
+    reversed_kept: Bool[Array, ""]
 
 
 def init(state: pf.PFState) -> MCLState:
     """Wrap a freshly initialised :class:`PFState` (averages start unset: the first seen step sets them)."""
     nan = jnp.float32(jnp.nan)
-    return MCLState(state, nan, nan, jnp.float32(0.0))
+    return MCLState(state, nan, nan, jnp.float32(0.0), jnp.float32(0.0))
 
 
 def free_space_points(omap: OccupancyMap, max_points: int = 200_000, seed: int = 0) -> np.ndarray:
@@ -131,13 +180,59 @@ def fit_at(field: DistanceField, pose: Float[Array, "3"], edges: EdgePoints, inl
     return inl / jnp.maximum(n, 1).astype(jnp.float32), n
 
 
-def assess(spread, ess_frac, fit_ema, loc_spread_m, loc_ess_frac, loc_fit):
+def constraint_at(field: DistanceField, pose: Float[Array, "3"], edges: EdgePoints, inlier_m):
+    """Geometric constraint of an observation seen from ``pose (3,)`` (module docstring, item 4): the smallest
+    eigenvalue of ``sum_i g_i g_i^T`` over the valid points within ``inlier_m`` metres of a wall, ``g_i (2,)`` the
+    map-frame gradient of the distance field at the point (metres per metre). Unit: points; 0 when none."""
+    d = point_distances(field, pose, edges.xy)
+    g = jax.jacfwd(lambda q: point_distances(field, q, edges.xy))(pose)[:, :2]  # (e, 2): d/d(x, y) = world gradient
+    w = (edges.valid & (d < inlier_m)).astype(jnp.float32)
+    a = jnp.sum(w * g[:, 0] ** 2)
+    b = jnp.sum(w * g[:, 0] * g[:, 1])
+    c = jnp.sum(w * g[:, 1] ** 2)
+    return jnp.maximum(0.5 * (a + c) - jnp.sqrt(0.25 * (a - c) ** 2 + b**2), 0.0)
+
+
+def assess(spread, ess_frac, fit_ema, loc_spread_m, loc_ess_frac, loc_fit, constraint_ema=None, loc_constraint=0.0):
     """The self-assessment (broadcasting; jax or numpy arrays): localized when ``spread < loc_spread_m`` (metres),
-    ``ess_frac >= loc_ess_frac`` (effective sample size over the particle count) and ``fit_ema >= loc_fit``.
+    ``ess_frac >= loc_ess_frac`` (effective sample size over the particle count), ``fit_ema >= loc_fit`` and, when
+    given, ``constraint_ema >= loc_constraint`` (points, :func:`constraint_at`).
 
     :func:`step` uses it; it never feeds back into the filter, so a run's verdict under other thresholds can be
     recomputed from its ``MCLInfo`` (the experiment chooses thresholds that way, leave-one-log-out)."""
-    return (spread < loc_spread_m) & (ess_frac >= loc_ess_frac) & (fit_ema >= loc_fit)
+    ok = (spread < loc_spread_m) & (ess_frac >= loc_ess_frac) & (fit_ema >= loc_fit)
+    return ok if constraint_ema is None else ok & (constraint_ema >= loc_constraint)
+
+
+def filter_step(key: Key, state: pf.PFState, odom, edges: EdgePoints, field: DistanceField, cfg: pf.PFConfig,
+                reverse: Bool[Array, " p"], min_bf=0.0):
+    """:func:`floorjax.localize.particle_filter.step` (same keys, same order: predict, update, estimate, ESS,
+    resampling; bit-identical when no particle is reversed) where the particles ``reverse (p,)`` are moved by the
+    reversed translation (module docstring, item 0) instead of ``odom``, and dropped after the update unless their
+    branch's Bayes factor reaches ``min_bf`` (0: always kept). Returns ``(PFState, PFInfo, kept)``, ``kept`` a
+    bool: some particle was reversed and its branch kept."""
+    pf._check_step_shapes(state, odom, edges)
+    k_pred, k_res = jax.random.split(key)
+    half = jnp.where(reverse, jnp.float32(jnp.pi), 0.0)
+    turned = state.poses.at[:, 2].add(half)
+    poses, odom_ok = pf.predict(k_pred, turned, odom, cfg)
+    poses = poses.at[:, 2].set(jnp.where(reverse, wrap_angle(poses[:, 2] - half), poses[:, 2]))
+    log_w, best, status = pf.update(field, poses, state.log_w, edges, cfg)
+    lse = jax.scipy.special.logsumexp
+    ninf = jnp.float32(-jnp.inf)
+    log_bf = (lse(jnp.where(reverse, log_w, ninf)) - lse(jnp.where(reverse, state.log_w, ninf))
+              - lse(jnp.where(reverse, ninf, log_w)) + lse(jnp.where(reverse, ninf, state.log_w)))
+    kept = jnp.any(reverse) & (log_bf >= jnp.log(jnp.maximum(min_bf, 1e-30)))
+    drop = reverse & ~kept
+    log_w = jnp.where(drop, ninf, log_w)
+    log_w = jnp.where(jnp.any(drop), log_w - lse(log_w), log_w).astype(jnp.float32)
+    updated = pf.PFState(poses, log_w)
+    mean, cov, spread = pf.estimate(updated)
+    ess = pf.effective_sample_size(log_w)
+    new_state, did = pf._maybe_resample(k_res, updated, ess, cfg)
+    status = status | jnp.where(odom_ok, 0, pf.STATUS_BAD_ODOMETRY).astype(jnp.int32)
+    info = pf.PFInfo(mean, cov, spread, ess, did, jnp.sum(edges.valid).astype(jnp.int32), best, status)
+    return new_state, info, kept
 
 
 def step(key: Key, state: MCLState, odom, edges: EdgePoints, field: DistanceField, cfg: pf.PFConfig,
@@ -153,8 +248,11 @@ def step(key: Key, state: MCLState, odom, edges: EdgePoints, field: DistanceFiel
       ``(MCLState, MCLInfo)``.
     """
     k_pf, k_mask, k_kind, k_loc, k_glob, k_th = jax.random.split(key, 6)
-    s, info = pf.step(k_pf, state.pf, odom, edges, field, cfg)
-    p = s.poses.shape[0]
+    p = state.pf.poses.shape[0]
+    slow = jnp.hypot(odom[0], odom[1]) <= rc.reverse_max_trans  # False for NaN (unknown) motion
+    enough = jnp.sum(edges.valid).astype(jnp.float32) >= rc.min_points
+    reverse = (jax.random.uniform(jax.random.fold_in(k_mask, 1), (p,)) < rc.reverse_frac) & slow & enough
+    s, info, reversed_kept = filter_step(k_pf, state.pf, odom, edges, field, cfg, reverse, rc.reverse_min_bf)
     fit, n = fit_at(field, info.estimate, edges, rc.inlier_m)
     seen = n.astype(jnp.float32) >= rc.min_points
     first = ~jnp.isfinite(state.w_slow)
@@ -181,9 +279,14 @@ def step(key: Key, state: MCLState, odom, edges: EdgePoints, field: DistanceFiel
     injected = jnp.mean(mask.astype(jnp.float32))
 
     fit_ema = state.fit_ema + rc.fit_rate * (jnp.where(seen, fit, 0.0) - state.fit_ema)
-    localized = assess(info.spread, info.ess / p, fit_ema, rc.loc_spread_m, rc.loc_ess_frac, rc.loc_fit)
-    new = MCLState(pf.PFState(poses.astype(jnp.float32), log_w.astype(jnp.float32)), w_slow, w_fast, fit_ema)
-    return new, MCLInfo(info, jnp.where(seen, fit, 0.0), seen, fit_ema, injected, localized)
+    con = jnp.where(seen, constraint_at(field, info.estimate, edges, rc.inlier_m), 0.0)
+    con_ema = state.constraint_ema + rc.fit_rate * (con - state.constraint_ema)
+    localized = assess(info.spread, info.ess / p, fit_ema, rc.loc_spread_m, rc.loc_ess_frac, rc.loc_fit, con_ema,
+                       rc.loc_constraint)
+    new = MCLState(pf.PFState(poses.astype(jnp.float32), log_w.astype(jnp.float32)), w_slow, w_fast, fit_ema,
+                   jnp.asarray(con_ema, jnp.float32))
+    return new, MCLInfo(info, jnp.where(seen, fit, 0.0), seen, fit_ema, injected, localized, con, con_ema,
+                        reversed_kept)
 
 
 def run(key: Key, state: MCLState, odoms, edges: EdgePoints, field: DistanceField, cfg: pf.PFConfig,
