@@ -11,23 +11,33 @@ Protocol:
   * score: per frame, the fraction of scored cells where ``FM == 0`` agrees with the truth; per dataset, the mean
     over its frames; over datasets, the mean of the dataset means (each dataset weighs the same);
   * candidates: a grid over the default method's knobs (consensus sample, grey + faded chroma PCAM, region growing;
-    ``GRID``; one vmapped call), at a fixed threshold (one frame each, no carried state);
-  * choice rule (``RULE``): among the candidates at least as good as the paper's method on every choosing dataset,
-    the one with the best worst choosing dataset (mean as tie-break); if none is, the best worst dataset (the
-    target's two conditions: never below the paper, every dataset high). The rule itself was picked after all three
-    rules had been tried on scratch grids, so it is not held out; the other two (best mean; best worst dataset) are
-    reported beside it (``search.lodo_by_rule``);
+    ``GRID``; one vmapped call per structure) times the sub-column count ``SUBCOLS`` (1 = the paper's 37 x 5 cells;
+    static, so one search each), at a fixed threshold (one frame each, no carried state);
+  * choice rule (``RULE = "paper_then_mean"``, fixed before the held-out scores of this grid were seen): among the
+    candidates at least as good as the paper's method on every choosing dataset, the best mean over the choosing
+    datasets (worst dataset as tie-break); if none is, the best worst dataset. The other rules (the earlier
+    ``paper_then_worst``; best mean; best worst dataset) are reported beside it (``search.lodo_by_rule``) and were
+    not used to choose anything;
   * **leave-one-dataset-out**: choose on five datasets, score on the sixth, rotate: the headline is the mean of the
-    six held-out scores. The shipped default ``PcamConfig()`` is the rule's choice on all six (its per-dataset
-    figures are in-sample, labelled so); the earlier default (``PcamConfig.fixed_sample()``, tuned on the PCL frames)
-    and the paper's method (``PcamConfig.paper()``: t = 40, single bottom-middle sample cell, grey only) are reported
-    beside it on every dataset, the paper's fixed threshold chosen leave-one-dataset-out too;
-  * ablation: the same grid and rule without the connectivity / region growing (``connect=False``), held out.
+    six held-out scores (the sub-column count is chosen per fold like every knob). The rule's choice on all six
+    is ``PcamConfig.subcolumns()`` (its per-dataset figures are in-sample, labelled so); it is not the shipped
+    default yet (it regresses on the demo's synthetic approach: ``PcamConfig.subcolumns`` docstring), so the shipped
+    ``PcamConfig()`` (``default``, the same values as ``PREVIOUS_DEFAULT``: the paper's cells), the earlier
+    PCL-tuned one
+    (``PcamConfig.fixed_sample()``) and the paper's method (``PcamConfig.paper()``: t = 40, single bottom-middle
+    sample cell, grey only) are reported beside it on every dataset, the paper's fixed threshold chosen
+    leave-one-dataset-out too;
+  * ablations, held out: the same grid and rule at the paper's cells only (``search.subcols1_lodo_mean``), without
+    the connectivity / region growing (``connect=False``), and the texture cue (``texture_ablation``: a 2-value
+    subset of the grid with and without the texture knobs ``TEXTURE_KNOBS``);
+  * the mono corridor (``../shared/data/mono/corridor``, 84 images, no truth): each method run as one sequence,
+    the fraction of frames whose bottom-centre cells (bottom 3 rows, middle column) are floor; PNG overlays of a
+    few frames under ``--out`` (default ``<results>/pcam_accuracy/``).
 
-    .venv/bin/python experiments/pcam_accuracy.py [--data ../shared/data] [--smoke] [--no-synth]
+    .venv/bin/python experiments/pcam_accuracy.py [--data ../shared/data] [--smoke] [--no-synth] [--out DIR]
 
 Writes ``results/pcam_accuracy.json`` (``experiments/_results.py``). Exits 1 when a check fails (accuracies out of
-[0, 1]; outside ``--smoke``: the shipped default is not the rule's all-datasets choice).
+[0, 1]; outside ``--smoke``: ``PcamConfig.subcolumns()`` is not the rule's all-datasets choice).
 """
 
 from __future__ import annotations
@@ -35,6 +45,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import itertools
+import os
 import sys
 import time
 from pathlib import Path
@@ -64,10 +75,24 @@ GRID = {
     "centre_penalty": [0.0, 1.0],
     "min_sample": [1.0, 25.0],
 }
-SMOKE = {"threshold": [60.0, 80.0], "chroma_weight": [2.0], "chroma_dark": [120.0], "agree_threshold": [20.0],
-         "local_threshold": [10.0], "core_fraction": [0.3], "centre_penalty": [1.0], "min_sample": [25.0]}
-RULE = "paper_then_worst"
-RULES = ("paper_then_worst", "worst", "mean")
+#: the static structure searched beside the knobs: sub-columns per output cell column (1 = the paper's cells)
+SUBCOLS = [1, 3, 5, 7]
+#: the texture ablation: a 2-value subset of the grid, searched with and without the texture knobs
+TEXTURE_BASE = {"threshold": [60.0, 80.0], "chroma_weight": [2.0, 6.0], "chroma_dark": [120.0],
+                "agree_threshold": [10.0, 20.0], "local_threshold": [10.0, 20.0], "core_fraction": [0.3, 0.5],
+                "centre_penalty": [0.0, 1.0], "min_sample": [25.0]}
+TEXTURE_KNOBS = {"texture_weight": [0.0, 0.5, 1.0], "texture_link": [0.0, 0.1]}
+SMOKE = {"threshold": [60.0], "chroma_weight": [2.0], "chroma_dark": [60.0], "agree_threshold": [10.0],
+         "local_threshold": [10.0], "core_fraction": [0.5], "centre_penalty": [1.0], "min_sample": [25.0]}
+SMOKE_SUBCOLS = [5]
+#: fixed before the texture grid's held-out scores were seen: the best mean over the choosing datasets among the
+#: candidates at least as good as the paper's method on every one of them (best worst dataset when none is)
+RULE = "paper_then_mean"
+#: the default before the sub-columns (issue 13's starting point: LODO 0.759, in-sample 0.850), reported beside
+PREVIOUS_DEFAULT = {"subcols": 1, "threshold": 80.0, "chroma_weight": 2.0, "chroma_dark": 120.0,
+                    "agree_threshold": 20.0, "local_threshold": 10.0, "core_fraction": 0.3, "centre_penalty": 1.0,
+                    "min_sample": 25.0}
+RULES = ("paper_then_mean", "paper_then_worst", "worst", "mean")
 
 
 def cell_truth(labels, cfg: pcam.PcamConfig):
@@ -117,16 +142,63 @@ def accuracy(filtered, truth, scored) -> float:
 
 
 _DETECT = jax.jit(jax.vmap(pcam.detect_means, in_axes=(0, None, None)))
+_INPUTS = jax.jit(pcam.cell_inputs)
 
 
-def _search_fn(base: pcam.PcamConfig):
+def _search_fn(base: pcam.PcamConfig, knobs=KNOBS):
     @jax.jit
     def search(cm, combos):
         def one(c):
-            cfg = dataclasses.replace(base, **{k: c[i] for i, k in enumerate(KNOBS)})
+            cfg = dataclasses.replace(base, **{k: c[i] for i, k in enumerate(knobs)})
             return jax.vmap(pcam.detect_means, in_axes=(0, None, None))(cm, cfg.threshold, cfg).filtered
         return jax.lax.map(one, combos, batch_size=64)
     return search
+
+
+def search_table(frames_rgb, base: pcam.PcamConfig, grid: dict, subcols, accs, per_dataset):
+    """``(labels, (K, D) table)``: every ``grid`` combination (its keys are the knobs) at every sub-column count,
+    scored per dataset (one vmapped search per sub-column count: it is static)."""
+    knobs = tuple(grid)
+    combos = np.array(list(itertools.product(*(grid[k] for k in knobs))), np.float32)
+    labels, tables = [], []
+    for k in subcols:
+        b = dataclasses.replace(base, subcols=k)
+        cm = _INPUTS(frames_rgb, b)
+        fms = np.asarray(_search_fn(b, knobs)(cm, jnp.asarray(combos)))  # (K, F, R, C)
+        tables.append(per_dataset(np.array([accs(f) for f in fms])))
+        labels += [{"subcols": k, **dict(zip(knobs, map(float, c)))} for c in combos]
+    return labels, np.concatenate(tables)
+
+
+def mono_check(paths, cfgs: dict, out_dir: Path | None, n_overlays: int = 4) -> dict:
+    """The corridor images (no truth): each config run as one sequence (``run``: the threshold carried), the fraction
+    of frames whose bottom-centre cells (bottom 3 rows of the middle column) are all floor, the mean floor fraction,
+    and, with ``out_dir``, PNG overlays of ``n_overlays`` evenly spaced frames (green floor, red not)."""
+    import cv2
+
+    imgs = np.stack([cv2.imread(str(p), cv2.IMREAD_COLOR)[..., ::-1] for p in paths])
+    res = {"images": len(paths)}
+    for name, cfg in cfgs.items():
+        _, info = jax.jit(pcam.run)(pcam.init(cfg), imgs, cfg)
+        fm = np.asarray(info.filtered)
+        rows, cols = fm.shape[1:]
+        centre = fm[:, rows - 3:, cols // 2]
+        res[name] = {"bottom_centre_floor_fraction": float(np.mean(np.all(centre == 0, axis=1))),
+                     "floor_cell_fraction": float(np.mean(fm == 0)),
+                     "no_sample_frames": int(np.sum((np.asarray(info.status) & pcam.NO_SAMPLE) != 0))}
+        if out_dir is not None:
+            out_dir.mkdir(parents=True, exist_ok=True)
+            for i in np.linspace(0, len(paths) - 1, n_overlays).astype(int):
+                img = imgs[i].astype(np.float32)
+                h, w = img.shape[:2]
+                ys = h // 2 + pcam.cell_edges(h - h // 2, rows)
+                xs = pcam.cell_edges(w, cols)
+                for r in range(rows):
+                    for c in range(cols):
+                        col = np.array([0, 255, 0] if fm[i, r, c] == 0 else [255, 0, 0], np.float32)
+                        img[ys[r]:ys[r + 1], xs[c]:xs[c + 1]] = 0.6 * img[ys[r]:ys[r + 1], xs[c]:xs[c + 1]] + 0.4 * col
+                cv2.imwrite(str(out_dir / f"{name}_{Path(paths[i]).stem}.png"), img.astype(np.uint8)[..., ::-1])
+    return res
 
 
 def dataset_means(acc_frames: np.ndarray, datasets: list[str], order: list[str]) -> np.ndarray:
@@ -144,10 +216,10 @@ def choose(table: np.ndarray, paper: np.ndarray, rule: str = RULE) -> int:
     if rule == "mean":
         return int(np.argmax(mean))
     score = worst + 1e-3 * mean
-    if rule == "paper_then_worst":
+    if rule in ("paper_then_worst", "paper_then_mean"):
         feasible = np.all(table >= paper[None] - 1e-9, axis=1)
         if feasible.any():
-            score = np.where(feasible, score, -np.inf)
+            score = np.where(feasible, mean + 1e-3 * worst if rule == "paper_then_mean" else score, -np.inf)
     elif rule != "worst":
         raise ValueError(f"rule: expected one of {RULES}, got {rule!r}")
     return int(np.argmax(score))
@@ -177,6 +249,7 @@ def main(argv=None):
     ap.add_argument("--smoke", action="store_true", help="a two-config grid, no synthetic corridors (seconds)")
     ap.add_argument("--quick", action="store_true", help="same as --smoke (kept for old command lines)")
     ap.add_argument("--no-synth", action="store_true")
+    ap.add_argument("--out", default=None, help="folder for the corridor overlays (default: <results>/pcam_accuracy)")
     args = ap.parse_args(argv)
     smoke = args.smoke or args.quick
     t0 = time.time()
@@ -185,7 +258,11 @@ def main(argv=None):
     order = list(dict.fromkeys(datasets))
     truths = [f[3] for f in frames]
     default = pcam.PcamConfig()
-    cm = jax.jit(pcam.colour_grid_means)(np.stack([f[2] for f in frames]), default)
+    rgb_stack = np.stack([f[2] for f in frames])
+
+    def fm_of(cfg, t=None, rgb=rgb_stack):
+        """FM of every frame at threshold ``t`` (default ``cfg.threshold``), the cell inputs made for ``cfg``."""
+        return _DETECT(_INPUTS(rgb, cfg), cfg.threshold if t is None else t, cfg).filtered
 
     def accs(fm, tr=truths):
         return np.array([accuracy(f, t, s) for f, (t, s) in zip(np.asarray(fm), tr)])
@@ -199,11 +276,12 @@ def main(argv=None):
 
     # the paper's method (t = 40) and its fixed thresholds; LODO over the threshold (best mean)
     paper = pcam.PcamConfig.paper()
-    pt = [20.0, 30.0, 40.0, 50.0, 60.0]
-    ptab = np.array([accs(_DETECT(cm, t, pcam.PcamConfig.paper(rule="fixed")).filtered) for t in pt])
-    pds = dataset_means(ptab, datasets, order)
-    paper_acc = accs(_DETECT(cm, paper.threshold, paper).filtered)
+    paper_acc = accs(fm_of(paper))
     paper_ds = per_dataset(paper_acc)
+    pt = [40.0] if smoke else [20.0, 30.0, 40.0, 50.0, 60.0]  # smoke: t = 40 is the paper's run itself
+    ptab = (paper_acc[None] if smoke else
+            np.array([accs(fm_of(pcam.PcamConfig.paper(rule="fixed"), t)) for t in pt]))
+    pds = dataset_means(ptab, datasets, order)
     pl = lodo(pds, paper_ds, order, "mean")
     out["paper"] = {"per_frame": paper_acc.tolist(), "per_dataset": dict(zip(order, paper_ds.tolist())),
                     "mean": float(paper_ds.mean()),
@@ -213,34 +291,32 @@ def main(argv=None):
                     "lodo_threshold_mean": pl["mean"]}
 
     def scored(cfg):
-        acc = accs(_DETECT(cm, cfg.threshold, cfg).filtered)
+        acc = accs(fm_of(cfg))
         ds = per_dataset(acc)
         return {"config": _leaves(cfg), "per_frame": acc.tolist(),
                 "per_dataset_in_sample": dict(zip(order, ds.tolist())),
                 "mean_in_sample": float(ds.mean()), "min_in_sample": float(ds.min()),
                 "below_paper": [d for d, a, p in zip(order, ds, paper_ds) if a < p - 1e-9]}
 
-    # the shipped default (in-sample: it is the rule's choice on all six) and the earlier ones
+    # the shipped default, the rule's all-six choice (in-sample) and the earlier ones
     out["default"] = scored(default)
-    out["fixed_sample"] = scored(pcam.PcamConfig.fixed_sample())  # the earlier default, tuned on the PCL frames
-    out["consensus_grey"] = scored(pcam.PcamConfig.consensus())
-    out["default_no_connect"] = scored(dataclasses.replace(default, connect=False))
+    out["subcolumns"] = scored(pcam.PcamConfig.subcolumns())  # the rule's choice with sub-columns searched
+    if not smoke:  # the earlier methods and the ablation without connectivity
+        out["previous_default"] = scored(pcam.PcamConfig(**PREVIOUS_DEFAULT))
+        out["fixed_sample"] = scored(pcam.PcamConfig.fixed_sample())  # the earlier default, tuned on the PCL frames
+        out["consensus_grey"] = scored(pcam.PcamConfig.consensus())
+        out["default_no_connect"] = scored(dataclasses.replace(default, connect=False))
 
-    # grid search + leave-one-dataset-out, with and without connectivity
-    grid = SMOKE if smoke else GRID
-    combos = np.array(list(itertools.product(*(grid[k] for k in KNOBS))), np.float32)
-    labels = [dict(zip(KNOBS, map(float, c))) for c in combos]
-    base = dataclasses.replace(default, rule="fixed")
-    tables = {}
-    for name, b in (("connect", base), ("no_connect", dataclasses.replace(base, connect=False))):
-        fms = np.asarray(_search_fn(b)(cm, jnp.asarray(combos)))  # (K, F, R, C)
-        tables[name] = per_dataset(np.array([accs(f) for f in fms]))  # (K, D)
-    table = tables["connect"]
+    # grid search (knobs x sub-columns) + leave-one-dataset-out, with and without connectivity
+    grid, subcols = (SMOKE, SMOKE_SUBCOLS) if smoke else (GRID, SUBCOLS)
+    base = dataclasses.replace(default, rule="fixed", texture=False)
+    rgb = np.stack([f[2] for f in frames])
+    labels, table = search_table(rgb, base, grid, subcols, accs, per_dataset)
     by_rule = {r: lodo(table, paper_ds, order, r) for r in RULES}
     res = by_rule[RULE]
     best = choose(table, paper_ds, RULE)
     out["search"] = {
-        "knobs": list(KNOBS), "grid": grid, "configs": len(labels), "rule": RULE,
+        "knobs": list(KNOBS), "grid": grid, "subcols": subcols, "configs": len(labels), "rule": RULE,
         "lodo": {d: {"chosen": labels[r["chosen_row"]], "accuracy": r["accuracy"],
                      "paper": out["paper"]["per_dataset"][d]} for d, r in res["per_dataset"].items()},
         "lodo_mean": res["mean"], "lodo_min": res["min"],
@@ -250,46 +326,92 @@ def main(argv=None):
         "all_datasets_choice": labels[best], "all_datasets_choice_in_sample": dict(zip(order, table[best].tolist())),
         "all_datasets_choice_in_sample_mean": float(table[best].mean()),
     }
-    nc = lodo(tables["no_connect"], paper_ds, order, RULE)
-    out["search"]["no_connect_lodo_mean"] = nc["mean"]
-    out["search"]["no_connect_lodo"] = {d: x["accuracy"] for d, x in nc["per_dataset"].items()}
-    shipped = {k: float(np.asarray(getattr(default, k))) for k in KNOBS}
-    out["default_is_all_datasets_choice"] = bool(all(np.isclose(shipped[k], labels[best][k]) for k in KNOBS))
+    # the same protocol at the paper's cells only (subcols = 1): what the sub-columns bring, held out
+    one = np.array([lb["subcols"] == 1 for lb in labels])
+    if one.any():
+        l1 = lodo(table[one], paper_ds, order, RULE)
+        out["search"]["subcols1_lodo_mean"] = l1["mean"]
+        out["search"]["subcols1_lodo"] = {d: x["accuracy"] for d, x in l1["per_dataset"].items()}
+    if not smoke:
+        _, table_nc = search_table(rgb, dataclasses.replace(base, connect=False), grid, subcols, accs, per_dataset)
+        nc = lodo(table_nc, paper_ds, order, RULE)
+        out["search"]["no_connect_lodo_mean"] = nc["mean"]
+        out["search"]["no_connect_lodo"] = {d: x["accuracy"] for d, x in nc["per_dataset"].items()}
+    # texture ablation: a small grid with and without the texture knobs (gradient energy per cell vs the sample,
+    # gradient-energy jump on growing links), both chosen by the same rule, held out
+    if not smoke:
+        tex_base = dataclasses.replace(base, texture=True)
+        _, t_without = search_table(rgb, tex_base, TEXTURE_BASE, SUBCOLS, accs, per_dataset)
+        _, t_with = search_table(rgb, tex_base, {**TEXTURE_BASE, **TEXTURE_KNOBS}, SUBCOLS, accs, per_dataset)
+        lw, lt = lodo(t_without, paper_ds, order, RULE), lodo(t_with, paper_ds, order, RULE)
+        out["texture_ablation"] = {
+            "grid": TEXTURE_BASE, "texture_knobs": TEXTURE_KNOBS, "subcols": SUBCOLS,
+            "lodo_mean_without": lw["mean"], "lodo_mean_with": lt["mean"],
+            "lodo_without": {d: x["accuracy"] for d, x in lw["per_dataset"].items()},
+            "lodo_with": {d: x["accuracy"] for d, x in lt["per_dataset"].items()},
+            "in_sample_best_mean_without": float(t_without.mean(1).max()),
+            "in_sample_best_mean_with": float(t_with.mean(1).max())}
+    chosen = pcam.PcamConfig.subcolumns()  # the rule's all-six choice (not the default yet: see its docstring)
+    shipped = {"subcols": chosen.subcols, **{k: float(np.asarray(getattr(chosen, k))) for k in KNOBS}}
+    out["subcolumns_is_all_datasets_choice"] = bool(all(np.isclose(shipped[k], labels[best][k]) for k in shipped))
     out["headline"] = {"pcam_lodo_mean_cell_accuracy": res["mean"], "pcam_lodo_min_dataset": res["min"],
+                       "shipped_default_protocol_lodo_mean": out["search"].get("subcols1_lodo_mean"),
+                       "subcolumns_mean_in_sample": out["subcolumns"]["mean_in_sample"],
                        "paper_mean_cell_accuracy": out["paper"]["mean"],
                        "default_mean_in_sample": out["default"]["mean_in_sample"]}
 
     if not (args.no_synth or smoke):
         syn = synth_corridors()
-        scm = jax.jit(pcam.colour_grid_means)(np.stack([s[1] for s in syn]), default)
+        srgb = np.stack([s[1] for s in syn])
         st = [s[2] for s in syn]
         names = [s[0] for s in syn]
-        out["synthetic"] = {n: dict(zip(names, accs(_DETECT(scm, c.threshold, c).filtered, st).tolist()))
+        out["synthetic"] = {n: dict(zip(names, accs(fm_of(c, rgb=srgb), st).tolist()))
                             for n, c in (("default", default), ("fixed_sample", pcam.PcamConfig.fixed_sample()),
                                          ("paper", paper))}
+    corridor = sorted(Path(args.data, "mono", "corridor").glob("*.jpg"), key=lambda p: int(p.stem))
+    if corridor:
+        from _results import RESULTS, RESULTS_ENV
+
+        out_dir = Path(args.out) if args.out else Path(os.environ.get(RESULTS_ENV) or RESULTS) / "pcam_accuracy"
+        sub = pcam.PcamConfig.subcolumns()
+        methods = {"subcolumns": sub} if smoke else {"default": default, "subcolumns": sub, "paper": paper}
+        out["mono_corridor"] = mono_check(corridor[:4] if smoke else corridor, methods, out_dir, 2 if smoke else 4)
+        out["mono_corridor"]["overlays"] = str(out_dir)
     out["seconds"] = time.time() - t0
     write("pcam_accuracy", out)
 
-    print(f"{'dataset':<14} {'paper':>6} {'earlier(in)':>11} {'default(in)':>11} {'LODO':>6}  chosen when held out")
+    prev = out.get("previous_default", {"per_dataset_in_sample": {d: float("nan") for d in order},
+                                        "mean_in_sample": float("nan")})
+    print(f"{'dataset':<14} {'paper':>6} {'previous(in)':>12} {'default(in)':>11} {'LODO':>6}  chosen when held out")
     for d in order:
         r = out["search"]["lodo"][d]
-        print(f"{d:<14} {out['paper']['per_dataset'][d]:6.3f} {out['fixed_sample']['per_dataset_in_sample'][d]:11.3f} "
+        print(f"{d:<14} {out['paper']['per_dataset'][d]:6.3f} {prev['per_dataset_in_sample'][d]:12.3f} "
               f"{out['default']['per_dataset_in_sample'][d]:11.3f} {r['accuracy']:6.3f}  {r['chosen']}")
-    print(f"{'mean':<14} {out['paper']['mean']:6.3f} {out['fixed_sample']['mean_in_sample']:11.3f} "
+    print(f"{'mean':<14} {out['paper']['mean']:6.3f} {prev['mean_in_sample']:12.3f} "
           f"{out['default']['mean_in_sample']:11.3f} {res['mean']:6.3f}")
     print("LODO by rule:", {r: round(v["mean"], 3) for r, v in by_rule.items()},
-          "| no connectivity:", round(nc["mean"], 3))
+          "| no connectivity:", round(out["search"].get("no_connect_lodo_mean", float("nan")), 3),
+          "| paper's cells only (subcols 1):", round(out["search"].get("subcols1_lodo_mean", float("nan")), 3))
+    if "texture_ablation" in out:
+        ta = out["texture_ablation"]
+        print(f"texture ablation (small grid, LODO): without {ta['lodo_mean_without']:.3f}, "
+              f"with {ta['lodo_mean_with']:.3f}")
+    if "mono_corridor" in out:
+        print("mono corridor:", {k: v for k, v in out["mono_corridor"].items() if k != "overlays"})
     print(f"paper, threshold chosen LODO: mean {pl['mean']:.3f}")
     print(f"all-datasets choice ({RULE}): {labels[best]}; "
-          f"shipped default is it: {out['default_is_all_datasets_choice']}")
+          f"PcamConfig.subcolumns() is it: {out['subcolumns_is_all_datasets_choice']}")
     if "synthetic" in out:
         print("synthetic (apart):", out["synthetic"])
     failed = []
     every = [*table.ravel(), *out["default"]["per_frame"], *paper_acc]
+    if "mono_corridor" in out and not all(0.0 <= v["bottom_centre_floor_fraction"] <= 1.0
+                                          for v in out["mono_corridor"].values() if isinstance(v, dict)):
+        failed.append("a corridor fraction outside [0, 1]")
     if not all(0.0 <= a <= 1.0 for a in every):
         failed.append("an accuracy outside [0, 1]")
-    if not smoke and not out["default_is_all_datasets_choice"]:
-        failed.append("the shipped default is not the rule's all-datasets choice")
+    if not smoke and not out["subcolumns_is_all_datasets_choice"]:
+        failed.append("PcamConfig.subcolumns() is not the rule's all-datasets choice")
     for f in failed:
         print("CHECK FAILED:", f, file=sys.stderr)
     return 1 if failed else 0

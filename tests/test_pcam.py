@@ -60,19 +60,22 @@ def real_bgr(shared_data):
 def test_grid_means_match_opencv_on_real_frame(real_bgr):
     cfg = pcam.PcamConfig()  # 480x640 -> 300x535 (fractional scales), 150 rows into 37 cells (uneven)
     rgb = real_bgr[..., ::-1]
-    ours = np.asarray(pcam.grid_means(rgb, cfg))
-    # exact pipeline (no uint8 rounding): float path of OpenCV
-    assert_close(ours, _cv_grid_means(real_bgr, cfg.size, cfg.grid, float_path=True), atol=1e-2)
-    # OpenCV's uint8 pipeline rounds after cvtColor and after resize: means agree within half a grey level
-    assert np.max(np.abs(ours - _cv_grid_means(real_bgr, cfg.size, cfg.grid))) < 0.5
+    for c in (cfg, pcam.PcamConfig.subcolumns()):  # the paper's 37 x 5 cells and 37 x 25 sub-column cells
+        ours = np.asarray(pcam.grid_means(rgb, c))
+        assert ours.shape == c.cell_grid()
+        # exact pipeline (no uint8 rounding): float path of OpenCV
+        assert_close(ours, _cv_grid_means(real_bgr, c.size, c.cell_grid(), float_path=True), atol=1e-2)
+        # OpenCV's uint8 pipeline rounds after cvtColor and after resize: means agree within half a grey level
+        assert np.max(np.abs(ours - _cv_grid_means(real_bgr, c.size, c.cell_grid()))) < 0.5
 
 
 def test_grid_means_small_random_and_rgb_order(rng):
-    cfg = pcam.PcamConfig(**SMALL)
+    cfg = pcam.PcamConfig.subcolumns(**SMALL)
     bgr = rng.integers(0, 256, (53, 71, 3), dtype=np.uint8)
     ours = np.asarray(pcam.grid_means(bgr[..., ::-1], cfg))
-    assert np.max(np.abs(ours - _cv_grid_means(bgr, cfg.size, cfg.grid))) < 0.5
-    assert_close(ours, _cv_grid_means(bgr, cfg.size, cfg.grid, float_path=True), atol=1e-3)
+    assert ours.shape == cfg.cell_grid() == (6, 20)  # sub-column cells
+    assert np.max(np.abs(ours - _cv_grid_means(bgr, cfg.size, cfg.cell_grid()))) < 0.5
+    assert_close(ours, _cv_grid_means(bgr, cfg.size, cfg.cell_grid(), float_path=True), atol=1e-3)
     # passing BGR where RGB is expected gives different means (the API is RGB)
     assert np.max(np.abs(np.asarray(pcam.grid_means(bgr, cfg)) - ours)) > 1.0
     # colour means: gray of colour means == grid means (linearity)
@@ -216,7 +219,8 @@ def test_obstacle_everywhere_but_sample():
 
 
 def test_connectivity_removes_wall_above_obstacle_and_follows_gradient():
-    cfg = pcam.PcamConfig(grid=(6, 3), size=(24, 12), connect=True, chroma_weight=0.0, local_threshold=1e9)
+    cfg = pcam.PcamConfig(grid=(6, 3), size=(24, 12), connect=True, chroma_weight=0.0, local_threshold=1e9,
+                          subcols=1)
     floor = np.ones((6, 3), bool)
     floor[2, :] = False  # an obstacle row cuts the wall (rows 0-1) off
     got = np.asarray(pcam.connect_to_sample(jnp.asarray(floor), cfg))
@@ -337,24 +341,26 @@ def _np_default_method(cm, t, cfg):
     def change(a, ref):  # PCAM of cell a against reference cell ref (percent)
         return combine(g[a], g[ref], ch[a], ch[ref])
 
-    R, C = g.shape
+    R, C = g.shape  # C = output columns x subcols: the detector compares sub-column cells
+    k = cfg.subcols
     mid = (C - 1) / 2
-    if cfg.sample_mode == "fixed":  # the paper's bottom-middle cell
-        cands = [(R - 1, C // 2)]
+    if cfg.sample_mode == "fixed":  # the paper's bottom-middle cell (its k sub-columns)
+        cands = [(R - 1, c) for c in range((cfg.grid[1] // 2) * k, (cfg.grid[1] // 2 + 1) * k)]
     else:
         cands = [(r, c) for r in range(R - min(cfg.sample_rows, R), R) for c in range(C)]
     agree_t = float(cfg.agree_threshold)
     best, best_score = None, -np.inf
     for i in cands:
         support = sum(change(j, i) < agree_t for j in cands)
-        score = support - float(cfg.centre_penalty) * abs(i[1] - mid) - 1e-3 * (abs(i[1] - mid) + R - 1 - i[0])
+        off = abs(i[1] - mid) / k  # columns off the middle, in output cells
+        score = support - float(cfg.centre_penalty) * off - 1e-3 * (off + R - 1 - i[0])
         if score > best_score + 1e-6:
             best, best_score = i, score
     group = [j for j in cands if change(j, best) < agree_t] if cfg.sample_mode != "fixed" else cands
     s_g = np.mean([g[j] for j in group])
     s_c = np.mean([ch[j] for j in group], axis=0)
-    if cfg.sample_mode != "fixed" and len(group) < float(cfg.min_support):
-        return np.ones((R, C), np.int8)
+    if cfg.sample_mode != "fixed" and len(group) < float(cfg.min_support) * k:  # min_support in output cells
+        return np.ones((R, C // k), np.int8)
     p_all = np.zeros((R, C))
     core = np.zeros((R, C), bool)
     for r in range(R):
@@ -376,9 +382,11 @@ def _np_default_method(cm, t, cfg):
             if inside and n not in grown and floor[n] and (core[n] or change(n, m) < float(cfg.local_threshold)):
                 grown.add(n)
                 frontier.append(n)
-    fm = np.ones((R, C), np.int8)
-    for j in grown:
-        fm[j] = 0
+    fm = np.ones((R, C // k), np.int8)
+    for r in range(R):  # an output cell is floor when at least `vote` of its k sub-columns are
+        for c in range(C // k):
+            if sum((r, c * k + q) in grown for q in range(k)) >= float(cfg.vote) * k:
+                fm[r, c] = 0
     return fm
 
 
@@ -386,13 +394,15 @@ _DETECT_MEANS = jax.jit(jax.vmap(pcam.detect_means, in_axes=(0, None, None)))
 _DETECT = jax.jit(pcam.detect)
 
 
-@pytest.mark.parametrize("which", ["default", "fixed_sample"])
+@pytest.mark.parametrize("which", ["default", "fixed_sample", "subcolumns"])
 def test_default_method_matches_numpy_transcription(shared_data, rng, which):
     from floorjax.io import datasets as D
 
-    cfg = pcam.PcamConfig() if which == "default" else pcam.PcamConfig.fixed_sample()
-    assert cfg.connect and cfg.sample_mode == ("consensus" if which == "default" else "fixed")
-    if which == "default":  # the transcription must exercise every term of the default
+    cfg = {"default": pcam.PcamConfig, "fixed_sample": pcam.PcamConfig.fixed_sample,
+           "subcolumns": pcam.PcamConfig.subcolumns}[which]()
+    assert cfg.connect and cfg.sample_mode == ("fixed" if which == "fixed_sample" else "consensus")
+    assert (cfg.subcols > 1) == (which == "subcolumns")
+    if which != "fixed_sample":  # the transcription must exercise every term of the default
         assert float(cfg.chroma_weight) > 0 and float(cfg.chroma_dark) > 0 and float(cfg.core_fraction) > 0
         assert cfg.core_chroma
     pcl = shared_data / "pcl"
@@ -409,7 +419,7 @@ def test_default_method_matches_numpy_transcription(shared_data, rng, which):
     syn[470:] = 250
     noise = np.clip(rng.normal(110, 25, (480, 640, 3)), 0, 255).astype(np.uint8)  # a featureless frame
     stack = np.stack(frames + [syn, noise])
-    cm = np.asarray(jax.jit(pcam.colour_grid_means)(stack, cfg))
+    cm = np.asarray(jax.jit(pcam.colour_grid_means)(stack, cfg))  # on cfg.cell_grid()
     t = float(cfg.threshold)
     got = _DETECT_MEANS(jnp.asarray(cm), t, cfg)
     for i in range(len(stack)):
@@ -475,3 +485,79 @@ def test_grey_box_on_tinted_floor_is_not_a_core_cell():
     assert np.asarray(_DETECT(img, float(cfg.threshold), loose).filtered).max() == 0
     strict = dataclasses.replace(cfg, core_fraction=0.5)
     assert np.asarray(_DETECT(img, float(cfg.threshold), strict).filtered)[:4, 3:5].min() == 1
+
+
+# ------------------------------------------------------------------------------------------ sub-columns, texture
+IDENT = {"size": (48, 64), "grid": (6, 4)}  # the resize is the identity: cells are exact pixel blocks
+
+
+def _np_block_means(x, rows, cols):
+    """Numpy reference: per-block means of the bottom half of ``x`` (H, W[, K]) cut into ``rows x cols`` blocks."""
+    b = x[x.shape[0] // 2:]
+    e0 = (np.arange(rows + 1) * b.shape[0]) // rows
+    e1 = (np.arange(cols + 1) * b.shape[1]) // cols
+    return np.array([[b[e0[i]:e0[i + 1], e1[j]:e1[j + 1]].mean(axis=(0, 1)) for j in range(cols)]
+                     for i in range(rows)])
+
+
+def test_cell_features_match_numpy_blocks(rng):
+    cfg = pcam.PcamConfig(**IDENT, subcols=2, texture=True)
+    img = rng.integers(0, 256, (48, 64, 3), dtype=np.uint8)
+    feats = np.asarray(jax.jit(pcam.cell_features)(img, cfg))
+    assert feats.shape == (6, 8, pcam.N_FEATURES) and cfg.cell_grid() == (6, 8)
+    assert_close(feats[..., :3], np.asarray(pcam.colour_grid_means(img, cfg)), atol=1e-4)
+    x = img.astype(np.float64)
+    y = x @ np.array(pcam.GRAY_WEIGHTS)
+    grad = np.zeros_like(y)
+    grad[:, :-1] += np.abs(np.diff(y, axis=1))
+    grad[:-1] += np.abs(np.diff(y, axis=0))  # the last row has no forward neighbour
+    assert_close(feats[..., :3], _np_block_means(x, 6, 8), atol=1e-3)
+    assert_close(feats[..., 4], _np_block_means(grad, 6, 8), atol=1e-3)
+    std = np.array([[blk.std() for blk in np.array_split(row, 8, axis=1)] for row in np.array_split(y[24:], 6)])
+    tex = np.asarray(pcam.cell_texture(jnp.asarray(feats)))
+    assert_close(tex[..., 0], _np_block_means(grad, 6, 8), atol=1e-3)
+    assert_close(tex[..., 1], std, atol=2e-2)
+    # BGR order gives the same features of the same picture
+    assert_close(np.asarray(pcam.cell_features(img[..., ::-1], cfg, order="bgr")), feats, atol=1e-3)
+
+
+def test_subcols_vote_follows_the_majority_of_a_cell():
+    # grey floor 100, a dark post (20) over the top three cell rows of output column 1 (pixels 16-31)
+    def frame(width):
+        img = np.full((48, 64, 3), 100, np.uint8)
+        img[24:36, 16:16 + width] = 20
+        return img
+
+    plain = pcam.PcamConfig.consensus(**IDENT, sample_rows=3, min_support=2.0)
+    split = dataclasses.replace(plain, subcols=4)
+    for width, post_is_floor in ((6, True), (10, False)):  # 6 / 16 of the column: floor by the truth's majority
+        a = np.asarray(_DETECT(frame(width), 20.0, plain).filtered)
+        b = _DETECT(frame(width), 20.0, split)
+        fm = np.asarray(b.filtered)
+        assert fm.shape == (6, 4) and np.asarray(b.means).shape == (6, 16)
+        assert a[:3, 1].min() == 1  # the paper's cells: the post's column is obstacle either way
+        assert (fm[:3, 1].max() == 0) == post_is_floor and fm[3:].max() == 0 and fm[:, [0, 2, 3]].max() == 0
+    strict = dataclasses.replace(split, vote=0.75)  # 2 of 4 sub-columns are floor: not enough for 3 / 4
+    assert np.asarray(_DETECT(frame(6), 20.0, strict).filtered)[:3, 1].min() == 1
+    with pytest.raises(ValueError, match="cfg.subcols"):
+        pcam.validate(dataclasses.replace(split, subcols=0))
+    with pytest.raises(ValueError, match="cell_grid"):  # means on the output grid given to a sub-column config
+        pcam.detect_means(jnp.zeros((6, 4, 3)), 20.0, split)
+
+
+def test_texture_terms_reject_a_striped_box_of_floor_colour():
+    # the floor is smooth grey 100; a box of 60/140 stripes has the floor's mean colour, so only texture tells it
+    img = np.full((48, 64, 3), 100, np.uint8)
+    img[24:36, 32:48] = 60
+    img[24:36, 32:48:2] = 140
+    base = pcam.PcamConfig(**IDENT, subcols=1, texture=True, core_fraction=0.0, sample_rows=2, min_support=2.0)
+    assert np.asarray(_DETECT(img, 40.0, base).filtered).max() == 0  # texture weights 0: the box is floor
+    cell = dataclasses.replace(base, texture_weight=0.5)
+    fm = np.asarray(_DETECT(img, 40.0, cell).filtered)
+    assert fm[:3, 2].min() == 1 and fm[3:].max() == 0 and fm[:, [0, 1, 3]].max() == 0
+    # the link test alone: the box cells pass the cell test but are not entered from the smooth floor
+    link = dataclasses.replace(base, texture_link=0.2, texture_weight=0.0)  # a 100 % jump: 20 > 10 %
+    fm = np.asarray(_DETECT(img, 40.0, link).filtered)
+    assert fm[:3, 2].min() == 1 and fm[3:].max() == 0
+    with pytest.raises(ValueError, match="cell_features"):
+        pcam.detect_means(jnp.asarray(pcam.colour_grid_means(img, cell)), 40.0, cell)

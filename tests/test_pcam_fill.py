@@ -127,7 +127,7 @@ def test_doubling_fill_matches_reference_and_bfs(rng, shape):
 
 
 def test_connect_to_sample_matches_reference_unbatched(rng):
-    cfg = pcam.PcamConfig(grid=(9, 4), size=(36, 16))
+    cfg = pcam.PcamConfig(grid=(9, 4), size=(36, 16), subcols=1)  # the sample block inside the 9 x 4 grid
     gray = jnp.asarray(rng.uniform(60, 90, (9, 4)).astype(np.float32))
     chroma = jnp.asarray(rng.uniform(0.3, 0.36, (9, 4, 2)).astype(np.float32))
     floor = jnp.asarray(rng.uniform(size=(9, 4)) < 0.8)

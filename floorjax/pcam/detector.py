@@ -57,6 +57,19 @@ Options beyond the paper (off in :meth:`PcamConfig.paper`, the plain transcripti
 * ``connect``: floor cells must be 4-connected to the sample block through floor cells (removes walls seen
   above obstacles, which look like the floor in grey level); with ``local_threshold`` a cell is entered only from
   a neighbour it matches within that PCAM (region growing), which follows lighting gradients along the floor.
+* ``subcols``: every output cell column is split into ``subcols`` sub-columns, and the whole detector (sample,
+  PCAM, region growing) runs on those narrower cells (:meth:`PcamConfig.cell_grid`, ``(R, C * subcols)``;
+  :func:`colour_grid_means` returns their means); an output cell is floor when at least ``vote`` of its sub-columns
+  are. The paper's 37 x 5 cells of a 640-pixel frame are 128 pixels wide: one cell mixes the floor with a leg, a
+  chair leg or the foot of a wall, and its mean matches neither, so the cell flips with the threshold. The output
+  (FM, avoidance, scoring) stays on ``cfg.grid``; ``Detection.means`` / ``pcam`` are on the sub-column cells.
+  ``centre_penalty`` and ``min_support`` keep their units of output cells (the penalty is per output column, the
+  support counts ``min_support * subcols`` sub-cells).
+* ``texture`` (off by default: measured, it did not help held out; ``experiments/pcam_accuracy.py`` →
+  ``texture_ablation``): the cell inputs are :func:`cell_features` (colour means plus per-cell mean grey gradient
+  magnitude and grey spread, computed in the same fused pass); ``texture_weight`` / ``spread_weight`` add the
+  relative change of the gradient energy / grey std against the sample to the cell test (:func:`texture_term`),
+  ``texture_link`` blocks a region-growing link where the gradient energy jumps between the two cells.
 
 Everything here is a pure function of one frame (or one sequence); stacks use :func:`detect_stack` (a ``vmap``),
 independent sequences ``jax.vmap(run, in_axes=(0, 0, None))``; nothing is jitted inside.
@@ -103,15 +116,17 @@ def _leaf(v):
 class PcamConfig(eqx.Module):
     """PCAM configuration.
 
-    The defaults are the improved method: consensus sample over the bottom 8 cell rows (the sample segment is not
-    assumed floor; ``NO_SAMPLE`` when fewer than 4 cells agree within 20 %), grey PCAM combined with 2 x the
-    chromaticity PCAM faded in cells darker than grey level 120, region growing from the sample group with a 10 %
-    neighbour threshold, cells whose grey is within 0.3 t of the sample and whose chroma term is within the
-    neighbour threshold always join, initial ``t = 80``, Algorithm 1's update. They are the choice
-    of ``experiments/pcam_accuracy.py`` on all six real datasets (rule: every dataset at least the paper's method,
-    then the best worst dataset); that experiment's headline is the same rule applied leave-one-dataset-out. In-sample
-    cell accuracy of these values over the six datasets: 0.85 (paper 0.67). :meth:`paper` gives the plain
-    transcription, :meth:`fixed_sample` the earlier default (tuned on the PCL frames).
+    The defaults are the improved method at the paper's cells: consensus sample over the bottom 8 cell rows (the
+    sample segment is not assumed floor; ``NO_SAMPLE`` when fewer than 4 cells agree within 20 %), grey PCAM
+    combined with 2 x the chromaticity PCAM faded in cells darker than grey level 120, region growing from the
+    sample group with a 10 % neighbour threshold, cells whose grey is within 0.3 t of the sample and whose chroma
+    term is within the neighbour threshold always join, initial ``t = 80``, Algorithm 1's update (in-sample cell
+    accuracy over the six real datasets 0.85, held out 0.76; paper 0.67). :meth:`subcolumns` is what
+    ``experiments/pcam_accuracy.py``'s rule chooses once sub-columns are searched too (0.874 held out, 0.918
+    in-sample); it is not the default yet because it lets a light grey box on a pink floor in on the demo's
+    synthetic approach (the blurred box edge spans sub-columns, each step under the neighbour threshold; see
+    ``tests/test_demo.py``). :meth:`paper` gives the plain transcription, :meth:`fixed_sample` an earlier default
+    (tuned on the PCL frames).
 
     Static fields set shapes or Python branches (changing them recompiles); numeric knobs
     are float32 array leaves (sweepable with ``vmap``).
@@ -127,7 +142,7 @@ class PcamConfig(eqx.Module):
       rule: threshold update ``"fixed" | "algorithm" | "text"`` (static).
       connect: keep only floor cells 4-connected to the sample block (static).
       threshold: initial threshold ``t`` (percent); 40 in :meth:`paper` (the paper's value), 60 in the default
-        configuration, where ``p`` also holds the weighted chroma term (chosen on the real frames, see below).
+        configuration, where ``p`` also holds the weighted chroma term (chosen on the real frames, see above).
       ref_variance: ``v`` of Algorithm 1 (variance of the 0/1 FM; the text rule compares ``std`` with ``sqrt(v)``).
       growth: Algorithm 1's factor (``t <- t * (1 + growth)``), 0.1.
       step_size: the text rule's unit (percent points), 1.
@@ -150,6 +165,14 @@ class PcamConfig(eqx.Module):
       min_support: consensus sample: the fewest cells the sample group must hold, else ``NO_SAMPLE``.
       centre_penalty: consensus sample: support (cells) a candidate loses per column away from the middle (the
         robot looks where it drives: the floor is most likely in front of it).
+      subcols: sub-columns per output cell column the detector works on (static; 1 = the paper's cells; module
+        docstring); ``vote``: the fraction of an output cell's sub-columns that must be floor for it to be floor.
+      texture: take :func:`cell_features` (colour + texture) as cell inputs (static; off by default).
+      texture_weight, spread_weight: weights of the gradient-energy / grey-std relative change (percent) against
+        the sample in the cell test (:func:`texture_term`; 0 = off); ``texture_down``: 1 counts less texture than
+        the sample as a change too, 0 only more; ``texture_min``: floor of their denominators (grey levels).
+      texture_link: weight of the gradient-energy jump (percent of the larger of the two cells) a region-growing
+        link must keep under ``local_threshold`` (0 = off).
     """
 
     size: tuple[int, int] = eqx.field(static=True, default=(300, 535))
@@ -175,6 +198,14 @@ class PcamConfig(eqx.Module):
     agree_threshold: Float[Array, ""] = eqx.field(converter=_leaf, default=20.0)
     min_support: Float[Array, ""] = eqx.field(converter=_leaf, default=4.0)
     centre_penalty: Float[Array, ""] = eqx.field(converter=_leaf, default=1.0)
+    subcols: int = eqx.field(static=True, default=1)
+    texture: bool = eqx.field(static=True, default=False)
+    texture_weight: Float[Array, ""] = eqx.field(converter=_leaf, default=0.0)
+    spread_weight: Float[Array, ""] = eqx.field(converter=_leaf, default=0.0)
+    texture_min: Float[Array, ""] = eqx.field(converter=_leaf, default=4.0)
+    texture_down: Float[Array, ""] = eqx.field(converter=_leaf, default=1.0)
+    texture_link: Float[Array, ""] = eqx.field(converter=_leaf, default=0.0)
+    vote: Float[Array, ""] = eqx.field(converter=_leaf, default=0.5)
 
     @classmethod
     def paper(cls, **kw) -> PcamConfig:
@@ -182,7 +213,20 @@ class PcamConfig(eqx.Module):
         Algorithm 1's update. Keyword arguments override fields."""
         base = {"sample": None, "sample_reduce": "mean", "sample_mode": "fixed", "connect": False, "chroma_weight": 0.0,
                 "min_sample": 1.0, "chroma_dark": 0.0, "rule": "algorithm", "threshold": 40.0, "local_threshold": 1e9,
-                "core_fraction": 0.0}
+                "core_fraction": 0.0, "subcols": 1, "texture": False}
+        base.update(kw)
+        return cls(**base)
+
+    @classmethod
+    def subcolumns(cls, **kw) -> PcamConfig:
+        """The choice of ``experiments/pcam_accuracy.py``'s rule (fixed before the held-out scores were seen: the
+        best mean among the candidates at least as good as the paper's method on every dataset) over the knob grid
+        times 1, 3, 5 or 7 sub-columns, on all six real datasets: 5 sub-columns (37 x 25 cells compared, an output
+        cell floor when at least half of its sub-columns are), ``t = 60``, 10 % agreement and neighbour
+        thresholds, chroma faded under grey 60, core cells within 0.5 t. Cell accuracy 0.874 leave-one-dataset-out
+        (the same rule per fold), 0.918 in-sample. Keyword arguments override fields."""
+        base = {"subcols": 5, "threshold": 60.0, "chroma_weight": 2.0, "chroma_dark": 60.0, "agree_threshold": 10.0,
+                "local_threshold": 10.0, "core_fraction": 0.5, "centre_penalty": 1.0, "min_sample": 25.0}
         base.update(kw)
         return cls(**base)
 
@@ -193,7 +237,8 @@ class PcamConfig(eqx.Module):
         the chroma term it cannot see a grey box on a grey-ish floor. Keyword arguments override fields."""
         base = {"sample_mode": "consensus", "sample_rows": 8, "threshold": 60.0, "local_threshold": 10.0,
                 "chroma_weight": 0.0, "chroma_dark": 0.0, "core_fraction": 0.3, "min_sample": 25.0,
-                "agree_threshold": 10.0, "centre_penalty": 0.0, "min_support": 4.0, "core_chroma": False}
+                "agree_threshold": 10.0, "centre_penalty": 0.0, "min_support": 4.0, "core_chroma": False,
+                "subcols": 1}
         base.update(kw)
         return cls(**base)
 
@@ -203,19 +248,32 @@ class PcamConfig(eqx.Module):
         6 x chroma PCAM at full weight, region growing with a 20 % neighbour threshold, cells below 0.5 t always
         join, ``t = 60``. Keyword arguments override fields."""
         base = {"sample_mode": "fixed", "threshold": 60.0, "min_sample": 1.0, "chroma_weight": 6.0, "chroma_dark": 0.0,
-                "local_threshold": 20.0, "core_fraction": 0.5, "core_chroma": False}
+                "local_threshold": 20.0, "core_fraction": 0.5, "core_chroma": False, "subcols": 1}
         base.update(kw)
         return cls(**base)
 
+    def cell_grid(self) -> tuple[int, int]:
+        """``(rows, cols * subcols)``: the cells the detector compares (each output column split into ``subcols``
+        sub-columns; the paper's grid when ``subcols = 1``)."""
+        return self.grid[0], self.grid[1] * self.subcols
+
     def sample_block(self) -> tuple[int, int, int, int]:
-        """The sample block as non-negative half-open cell ranges ``(row0, row1, col0, col1)``."""
+        """The sample block as non-negative half-open ranges ``(row0, row1, col0, col1)`` of :meth:`cell_grid`
+        cells (``sample`` is given in output cells; its columns are multiplied by ``subcols``)."""
         rows, cols = self.grid
+        k = self.subcols
         if self.sample is None:
-            return rows - 1, rows, cols // 2, cols // 2 + 1
+            return rows - 1, rows, (cols // 2) * k, (cols // 2 + 1) * k
         r0, r1, c0, c1 = self.sample
         r0 = r0 + rows if r0 < 0 else r0
         r1 = r1 + rows if r1 <= 0 else r1
-        return r0, r1, c0, c1
+        return r0, r1, c0 * k, c1 * k
+
+
+def output_cells(cfg: PcamConfig) -> PcamConfig:
+    """``cfg`` with ``subcols = 1``: :func:`grid_means` / :func:`colour_grid_means` of it are on the output cells
+    ``cfg.grid`` (the FM's cells; e.g. to average a truth mask per output cell), not on the sub-column cells."""
+    return dataclasses.replace(cfg, subcols=1)
 
 
 def validate(cfg: PcamConfig) -> PcamConfig:
@@ -224,13 +282,15 @@ def validate(cfg: PcamConfig) -> PcamConfig:
         if len(pair) != 2 or any((not isinstance(v, (int, np.integer))) or v <= 0 for v in pair):
             raise ValueError(f"cfg.{name}: expected two positive ints (rows, cols), got {pair!r}")
     kept = cfg.size[0] - cfg.size[0] // 2
-    if cfg.grid[0] > kept or cfg.grid[1] > cfg.size[1]:
+    if not (isinstance(cfg.subcols, (int, np.integer)) and cfg.subcols >= 1):
+        raise ValueError(f"cfg.subcols: expected an int >= 1, got {cfg.subcols!r}")
+    if cfg.grid[0] > kept or cfg.cell_grid()[1] > cfg.size[1]:
         raise ValueError(
             f"cfg.grid: expected at most {kept} x {cfg.size[1]} cells (bottom half of a {cfg.size[0]} x "
-            f"{cfg.size[1]} image), got {cfg.grid[0]} x {cfg.grid[1]}"
+            f"{cfg.size[1]} image), got {cfg.grid[0]} x {cfg.grid[1]} (x {cfg.subcols} sub-columns)"
         )
     r0, r1, c0, c1 = cfg.sample_block()
-    if not (0 <= r0 < r1 <= cfg.grid[0] and 0 <= c0 < c1 <= cfg.grid[1]):
+    if not (0 <= r0 < r1 <= cfg.grid[0] and 0 <= c0 < c1 <= cfg.cell_grid()[1]):
         raise ValueError(f"cfg.sample: expected a non-empty cell block inside the {cfg.grid} grid, got {cfg.sample!r}")
     if cfg.rule not in RULES:
         raise ValueError(f"cfg.rule: expected one of {RULES}, got {cfg.rule!r}")
@@ -345,10 +405,10 @@ def _check_frames(frames, cfg: PcamConfig, name: str = "frames"):
         check_finite(name, frames)
     validate(cfg)
     h, w = frames.shape[-3], frames.shape[-2]
-    if h - h // 2 < cfg.grid[0] or w < cfg.grid[1]:
+    if h - h // 2 < cfg.grid[0] or w < cfg.cell_grid()[1]:
         raise ValueError(
-            f"{name}: expected an image whose bottom half has at least {cfg.grid[0]} x {cfg.grid[1]} pixels (one per "
-            f"cell of cfg.grid), got {h} x {w}"
+            f"{name}: expected an image whose bottom half has at least {cfg.grid[0]} x {cfg.cell_grid()[1]} pixels "
+            f"(one per cell of cfg.cell_grid()), got {h} x {w}"
         )
     return frames
 
@@ -370,7 +430,7 @@ def colour_grid_means(frames, cfg: PcamConfig, *, order: str = "rgb") -> Float[A
     _check_frames(frames, cfg)
     if order not in ("rgb", "bgr"):
         raise ValueError(f"order: expected 'rgb' or 'bgr', got {order!r}")
-    out = _colour_grid_means(frames, cfg.size, cfg.grid)
+    out = _colour_grid_means(frames, cfg.size, cfg.cell_grid())
     return out[..., ::-1] if order == "bgr" else out
 
 
@@ -419,6 +479,57 @@ def grid_means(frames, cfg: PcamConfig) -> Float[Array, "*t R C"]:
     return to_gray(colour_grid_means(frames, cfg))
 
 
+#: channels of :func:`cell_features`: mean R, G, B, mean grey squared, mean grey gradient magnitude
+N_FEATURES = 5
+
+
+def cell_features(frames, cfg: PcamConfig, *, order: str = "rgb") -> Float[Array, "*t R C 5"]:
+    """Per-cell colour and texture statistics of the bottom half of the frame(s), in one pass.
+
+    Channels (last axis): mean R, G, B (exactly :func:`colour_grid_means`), mean of the squared grey level
+    (``cell std = sqrt(E[Y^2] - E[Y]^2)``, grey levels) and mean grey gradient magnitude ``|dY/dx| + |dY/dy|``
+    (forward differences at the input resolution, grey levels per input pixel; the last column / row has no forward
+    neighbour and contributes 0 there). All are area means with the same fused resize + cell weights as the colour
+    means. ``frames`` ``(H, W, 3)`` / ``(T, H, W, 3)`` as for :func:`colour_grid_means`; returns ``(..., R, C, 5)``
+    float32."""
+    _check_frames(frames, cfg)
+    if order not in ("rgb", "bgr"):
+        raise ValueError(f"order: expected 'rgb' or 'bgr', got {order!r}")
+    colour = _colour_grid_means(frames, cfg.size, cfg.cell_grid())
+    colour = colour[..., ::-1] if order == "bgr" else colour
+    frames = jnp.asarray(frames)
+    h, w = frames.shape[-3], frames.shape[-2]
+    my, mx, h0, h1 = fused_weights((h, w), tuple(cfg.size), cfg.cell_grid())
+    e1 = min(h1 + 1, h)  # one row below the band for the vertical difference
+    x = frames[..., h0:e1, :, :].astype(jnp.float32)
+    wts = np.asarray(GRAY_WEIGHTS[::-1] if order == "bgr" else GRAY_WEIGHTS, np.float32)
+    y = jnp.sum(x * wts, axis=-1)  # (..., e1 - h0, W)
+    gx = jnp.abs(jnp.diff(y, axis=-1))
+    gx = jnp.concatenate([gx, jnp.zeros_like(gx[..., :1])], axis=-1)
+    gy = jnp.abs(jnp.diff(y, axis=-2))
+    if e1 == h1:  # the band reaches the last image row: no forward neighbour there
+        gy = jnp.concatenate([gy, jnp.zeros_like(gy[..., :1, :])], axis=-2)
+    y = y[..., : h1 - h0, :]
+    stats = jnp.stack([y * y, gx[..., : h1 - h0, :] + gy[..., : h1 - h0, :]], axis=-3)  # (..., 2, n, W)
+    hp = jax.lax.Precision.HIGHEST
+    cells = jnp.matmul(jnp.matmul(jnp.asarray(my, jnp.float32), stats, precision=hp),
+                       jnp.asarray(mx.T, jnp.float32), precision=hp)  # (..., 2, R, C)
+    return jnp.concatenate([colour, jnp.moveaxis(cells, -3, -1)], axis=-1)
+
+
+def cell_inputs(frames, cfg: PcamConfig, *, order: str = "rgb"):
+    """What :func:`detect_means` / :func:`run_means` take for ``cfg``: :func:`cell_features` ``(..., R, C, 5)``
+    when ``cfg.texture``, else :func:`colour_grid_means` ``(..., R, C, 3)``."""
+    return cell_features(frames, cfg, order=order) if cfg.texture else colour_grid_means(frames, cfg, order=order)
+
+
+def cell_texture(features: Float[Array, "... 5"]) -> Float[Array, "... 2"]:
+    """``(..., 2)`` texture of :func:`cell_features` rows: (mean gradient magnitude, grey std), grey levels."""
+    gray = to_gray(features[..., :3])
+    std = jnp.sqrt(jnp.maximum(features[..., 3] - gray * gray, 0.0))
+    return jnp.stack([features[..., 4], std], axis=-1)
+
+
 # ----------------------------------------------------------------------------------------------------------------
 # PCAM and filtered matrix (one frame's cell means)
 
@@ -427,10 +538,11 @@ class Detection(NamedTuple):
     """Result of PCAM on one frame (shapes for the default 37 x 5 grid).
 
     Fields:
-      means: ``(R, C)`` grey cell means (0..255).
+      means: ``(R, C * subcols)`` grey cell means (0..255) of the cells compared (:meth:`PcamConfig.cell_grid`).
       sample_mean: ``()`` grey sample value ``s(A)``.
-      pcam: ``(R, C)`` percentage change (eq. 2; with ``chroma_weight > 0`` the combined value).
-      filtered: ``(R, C)`` int8 FM, 0 = floor, 1 = not floor (eq. 3, after ``connect`` when enabled).
+      pcam: ``(R, C * subcols)`` percentage change (eq. 2; with ``chroma_weight > 0`` the combined value).
+      filtered: ``(R, C)`` int8 FM on ``cfg.grid``, 0 = floor, 1 = not floor (eq. 3, after ``connect`` when
+        enabled and the sub-column vote).
       status: ``()`` int32 bit set (``OK``, ``DARK_SAMPLE``, ``ALL_FLOOR``, ``NO_FLOOR_BUT_SAMPLE``).
     """
 
@@ -474,14 +586,26 @@ def chroma_term(gray, chroma, ref_gray, ref_chroma, cfg: PcamConfig):
     return cfg.chroma_weight * rel * pc
 
 
-def combined_change(gray, chroma, ref_gray, ref_chroma, cfg: PcamConfig):
+def texture_term(tex, ref_tex, cfg: PcamConfig):
+    """The weighted texture part of :func:`combined_change` (percent): ``max(texture_weight * q_grad,
+    spread_weight * q_std)`` with ``q = max(d, texture_down * (-d)) / max(ref, texture_min) * 100``, ``d = tex -
+    ref`` (``texture_down = 1``: symmetric; 0: only more texture than the reference counts)."""
+    d = tex - ref_tex
+    q = jnp.maximum(d, cfg.texture_down * -d) / jnp.maximum(ref_tex, cfg.texture_min) * 100.0
+    return jnp.maximum(cfg.texture_weight * q[..., 0], cfg.spread_weight * q[..., 1])
+
+
+def combined_change(gray, chroma, ref_gray, ref_chroma, cfg: PcamConfig, tex=None, ref_tex=None):
     """The combined PCAM (percent) of cells ``(gray (...), chroma (..., 2))`` against references (broadcast):
     ``max(p_gray, chroma_weight * r * p_chroma)``; ``p_chroma`` is the larger channel's relative change of the
     chromaticity, ``r = clip(min(gray, ref_gray) / chroma_dark, 0, 1)`` its reliability (chromaticity is a ratio
     of small, noisy numbers in dark cells; ``r = 1`` when ``chroma_dark`` is 0). ``chroma_weight = 0``: grey only
     (the paper)."""
     p = _relative_change(gray, ref_gray, cfg.min_sample)
-    return jnp.where(cfg.chroma_weight > 0, jnp.maximum(p, chroma_term(gray, chroma, ref_gray, ref_chroma, cfg)), p)
+    p = jnp.where(cfg.chroma_weight > 0, jnp.maximum(p, chroma_term(gray, chroma, ref_gray, ref_chroma, cfg)), p)
+    if tex is not None:
+        p = jnp.maximum(p, texture_term(tex, ref_tex, cfg))
+    return p
 
 
 def _local_change(gray, chroma, dr, dc, cfg: PcamConfig):
@@ -489,18 +613,26 @@ def _local_change(gray, chroma, dr, dc, cfg: PcamConfig):
     return combined_change(gray, chroma, _shift(gray, dr, dc, 1.0), _shift(chroma, dr, dc, 1.0 / 3.0), cfg)
 
 
-def consensus_sample(gray: Float[Array, "R C"], chroma: Float[Array, "R C 2"], cfg: PcamConfig):
+def _texture_jump(tex, dr, dc, cfg: PcamConfig):
+    """Relative change (percent) of the mean gradient magnitude between each cell and its ``(+dr, +dc)``
+    neighbour, symmetric, over the larger of the two (floored at ``texture_min``)."""
+    g, gn = tex[..., 0], _shift(tex[..., 0], dr, dc, 0.0)
+    return jnp.abs(g - gn) / jnp.maximum(jnp.maximum(g, gn), cfg.texture_min) * 100.0
+
+
+def consensus_sample(gray: Float[Array, "R C"], chroma: Float[Array, "R C 2"], cfg: PcamConfig, tex=None):
     """The consensus sample group (module docstring): ``(group (R, C) bool, sample_gray (), sample_chroma (2,),
     ok ())``. ``ok`` is False when the group has fewer than ``cfg.min_support`` cells."""
     rows, cols = gray.shape
     k = min(cfg.sample_rows, rows)  # a grid with fewer rows: all of them
     g = gray[rows - k:].reshape(-1)
     ch = chroma[rows - k:].reshape(-1, 2)
+    tx = None if tex is None else tex[rows - k:].reshape(-1, 2)
     # p[i, j]: candidate j against reference i (the same combined PCAM the detector uses)
     p = combined_change(g[None, :], ch[None, :, :], g[:, None], ch[:, None, :], cfg)
     agree = p < cfg.agree_threshold
     rr, cc = np.meshgrid(np.arange(rows - k, rows), np.arange(cols), indexing="ij")
-    off = np.abs(cc - (cols - 1) / 2.0).reshape(-1)
+    off = np.abs(cc - (cols - 1) / 2.0).reshape(-1) / cfg.subcols  # in output cell columns
     tie = (off + (rows - 1 - rr).reshape(-1)) * 1e-3  # breaks exact ties: nearest the bottom middle
     score = (jnp.sum(agree, axis=1).astype(jnp.float32) - cfg.centre_penalty * jnp.asarray(off, jnp.float32)
              - jnp.asarray(tie, jnp.float32))
@@ -509,7 +641,10 @@ def consensus_sample(gray: Float[Array, "R C"], chroma: Float[Array, "R C 2"], c
     n = jnp.sum(sel)
     w = sel.astype(jnp.float32) / jnp.maximum(n, 1).astype(jnp.float32)
     group = jnp.zeros((rows, cols), bool).at[rows - k:].set(sel.reshape(k, cols))
-    return group, jnp.sum(w * g), jnp.sum(w[:, None] * ch, axis=0), n.astype(jnp.float32) >= cfg.min_support
+    ok = n.astype(jnp.float32) >= cfg.min_support * cfg.subcols  # min_support counts output cells
+    if tx is None:
+        return group, jnp.sum(w * g), jnp.sum(w[:, None] * ch, axis=0), ok
+    return group, jnp.sum(w * g), jnp.sum(w[:, None] * ch, axis=0), ok, jnp.sum(w[:, None] * tx, axis=0)
 
 
 def _blocked_before(enter: Bool[Array, "N K"]) -> Int[Array, "K N+1"]:
@@ -560,7 +695,7 @@ def _grow_region(seed: Bool[Array, "R C"], enter) -> Bool[Array, "R C"]:
 
 
 def connect_to_sample(floor: Bool[Array, "R C"], cfg: PcamConfig, gray=None, chroma=None, core=None,
-                      seed_cells=None) -> Bool[Array, "R C"]:
+                      seed_cells=None, tex=None) -> Bool[Array, "R C"]:
     """Floor cells 4-connected to the sample block through floor cells (region growing, :func:`_grow_region`).
 
     The fill starts from the sample block's floor cells and spreads only into floor cells; with a finite
@@ -573,6 +708,9 @@ def connect_to_sample(floor: Bool[Array, "R C"], cfg: PcamConfig, gray=None, chr
     seed = (block if seed_cells is None else seed_cells) & floor
     if gray is not None:
         links = [_local_change(gray, chroma, dr, dc, cfg) < cfg.local_threshold for dr, dc in _NEIGHBOURS]
+        if tex is not None:  # and the texture does not jump between the two cells
+            links = [ok & (cfg.texture_link * _texture_jump(tex, dr, dc, cfg) < cfg.local_threshold)
+                     for ok, (dr, dc) in zip(links, _NEIGHBOURS)]
         if core is not None:  # "core" cells (close to the sample) enter from any floor neighbour
             links = [ok | core for ok in links]
     else:
@@ -580,8 +718,18 @@ def connect_to_sample(floor: Bool[Array, "R C"], cfg: PcamConfig, gray=None, chr
     return _grow_region(seed, [floor & ok for ok in links])
 
 
-def detect_means(colour_means: Float[Array, "R C 3"], threshold, cfg: PcamConfig) -> Detection:
-    """PCAM (eq. 2) and FM (eq. 3) from one frame's colour cell means and a threshold (percent)."""
+def detect_means(colour_means: Float[Array, "R C K"], threshold, cfg: PcamConfig) -> Detection:
+    """PCAM (eq. 2) and FM (eq. 3) from one frame's cell means and a threshold (percent): ``(R, C, 3)`` colour
+    means (:func:`colour_grid_means`) or ``(R, C, 5)`` :func:`cell_features` (needed when ``cfg.texture``; the two
+    texture channels are ignored otherwise)."""
+    if tuple(colour_means.shape[:2]) != cfg.cell_grid():
+        raise ValueError(f"colour_means: expected cell means on cfg.cell_grid() {cfg.cell_grid()} (R, C * subcols, "
+                         f"channels), got shape {tuple(colour_means.shape)}")
+    if cfg.texture and colour_means.shape[-1] != N_FEATURES:
+        raise ValueError(f"colour_means: cfg.texture needs the {N_FEATURES}-channel cell_features (R, C, "
+                         f"{N_FEATURES}), got shape {tuple(colour_means.shape)}")
+    tex = cell_texture(colour_means) if cfg.texture else None
+    colour_means = colour_means[..., :3]
     gray = to_gray(colour_means)
     # chromaticity of the cell means; (R+G+B) clamped before dividing (a black cell has chroma 1/3, 1/3)
     tot = jnp.sum(colour_means, axis=-1, keepdims=True)
@@ -589,13 +737,18 @@ def detect_means(colour_means: Float[Array, "R C 3"], threshold, cfg: PcamConfig
     chroma = jnp.where(tot > 1e-3, colour_means[..., :2] / safe, 1.0 / 3.0)
     r0, r1, c0, c1 = cfg.sample_block()
     block = jnp.zeros(gray.shape, bool).at[r0:r1, c0:c1].set(True)
+    s_tex = None
     if cfg.sample_mode == "consensus":
-        block, s_gray, s_chroma, sample_ok = consensus_sample(gray, chroma, cfg)
+        if tex is None:
+            block, s_gray, s_chroma, sample_ok = consensus_sample(gray, chroma, cfg)
+        else:
+            block, s_gray, s_chroma, sample_ok, s_tex = consensus_sample(gray, chroma, cfg, tex)
     else:
         s_gray = _sample_value(gray[..., None], cfg)[0]
         s_chroma = _sample_value(chroma, cfg)
+        s_tex = None if tex is None else _sample_value(tex, cfg)
         sample_ok = jnp.bool_(True)
-    p = combined_change(gray, chroma, s_gray, s_chroma, cfg)
+    p = combined_change(gray, chroma, s_gray, s_chroma, cfg, tex, s_tex)
     floor = jnp.asarray(threshold, jnp.float32) > p
     if cfg.connect:
         core_lim = jnp.asarray(threshold, jnp.float32) * cfg.core_fraction
@@ -605,14 +758,20 @@ def detect_means(colour_means: Float[Array, "R C 3"], threshold, cfg: PcamConfig
             core = (core_lim > _relative_change(gray, s_gray, cfg.min_sample)) & chroma_ok
         else:
             core = core_lim > p
-        floor = connect_to_sample(floor, cfg, gray, chroma, core, seed_cells=block)
+        extra = {} if tex is None else {"tex": tex}  # texture links only when the cue is on
+        floor = connect_to_sample(floor, cfg, gray, chroma, core, seed_cells=block, **extra)
     floor = floor & sample_ok
+    only_sample = ~jnp.any(floor & ~block)
+    if cfg.subcols > 1:  # an output cell is floor when at least ``vote`` of its sub-columns are
+        rows, cols = cfg.grid
+        frac = jnp.mean(floor.reshape(rows, cols, cfg.subcols).astype(jnp.float32), axis=-1)
+        floor = frac >= cfg.vote
     filtered = (~floor).astype(jnp.int8)
     status = (
         jnp.where(s_gray < cfg.min_sample, DARK_SAMPLE, 0)
         | jnp.where(sample_ok, 0, NO_SAMPLE)
         | jnp.where(jnp.all(floor), ALL_FLOOR, 0)
-        | jnp.where(~jnp.any(floor & ~block), NO_FLOOR_BUT_SAMPLE, 0)
+        | jnp.where(only_sample, NO_FLOOR_BUT_SAMPLE, 0)
     ).astype(jnp.int32)
     return Detection(gray, s_gray, p, filtered, status)
 
@@ -622,14 +781,14 @@ def detect(image, threshold, cfg: PcamConfig) -> Detection:
 
     Pure; wrap in ``jax.jit`` (``cfg`` static fields recompile, leaves do not)."""
     check_array("image", image, ndim=3)
-    return detect_means(colour_grid_means(image, cfg), threshold, cfg)
+    return detect_means(cell_inputs(image, cfg), threshold, cfg)
 
 
 def detect_stack(frames, threshold, cfg: PcamConfig) -> Detection:
     """:func:`detect` over a stack ``(T, H, W, 3)`` at one fixed threshold: the means are computed for the whole
     stack in one fused map, then ``vmap(detect_means)``. Returns a :class:`Detection` with a leading ``T`` axis."""
     check_array("frames", frames, ndim=4)
-    cm = colour_grid_means(frames, cfg)
+    cm = cell_inputs(frames, cfg)
     return jax.vmap(detect_means, in_axes=(0, None, None))(cm, threshold, cfg)
 
 
@@ -647,8 +806,9 @@ class Info(NamedTuple):
     """Per-frame output of :func:`step` (stacked by :func:`run`).
 
     Fields: ``threshold`` (the ``t`` used for this frame), ``next_threshold`` (after the update), ``filtered``
-    ``(R, C)`` int8 FM, ``means`` ``(R, C)``, ``pcam`` ``(R, C)``, ``sample_mean`` ``()``, ``fm_variance`` ``()``
-    (variance of the 0/1 FM), ``status`` ``()`` int32 bits (``Detection`` bits plus ``CLIPPED``)."""
+    ``(R, C)`` int8 FM, ``means`` ``(R, C * subcols)``, ``pcam`` ``(R, C * subcols)``, ``sample_mean`` ``()``,
+    ``fm_variance`` ``()`` (variance of the 0/1 FM), ``status`` ``()`` int32 bits (``Detection`` bits plus
+    ``CLIPPED``)."""
 
     threshold: Float[Array, ""]
     next_threshold: Float[Array, ""]
@@ -693,7 +853,7 @@ def step_means(state: ThresholdState, colour_means: Float[Array, "R C 3"], cfg: 
 def step(state: ThresholdState, image, cfg: PcamConfig) -> tuple[ThresholdState, Info]:
     """One frame ``(H, W, 3)``: detect with the current threshold, then update it (Algorithm 1 order)."""
     check_array("image", image, ndim=3)
-    return step_means(state, colour_grid_means(image, cfg), cfg)
+    return step_means(state, cell_inputs(image, cfg), cfg)
 
 
 def run_means(state: ThresholdState, colour_means: Float[Array, "T R C 3"], cfg: PcamConfig):
@@ -706,7 +866,7 @@ def run(state: ThresholdState, frames, cfg: PcamConfig) -> tuple[ThresholdState,
     through a ``lax.scan``. Returns the final state and the stacked :class:`Info` (leading ``T``). For long
     sequences call it on chunks, passing the returned state on (the result is identical)."""
     check_array("frames", frames, ndim=4)
-    return run_means(state, colour_grid_means(frames, cfg), cfg)
+    return run_means(state, cell_inputs(frames, cfg), cfg)
 
 
 def run_chunked(state: ThresholdState, frames, cfg: PcamConfig, *, chunk: int = 64, order: str = "rgb"):
@@ -723,7 +883,9 @@ def run_chunked(state: ThresholdState, frames, cfg: PcamConfig, *, chunk: int = 
     frames = jnp.asarray(frames)
 
     def means(x):
-        out = _colour_grid_means(x, cfg.size, cfg.grid)
+        if cfg.texture:
+            return cell_features(x, cfg, order=order)
+        out = _colour_grid_means(x, cfg.size, cfg.cell_grid())
         return out[..., ::-1] if order == "bgr" else out
 
     infos = []
@@ -756,7 +918,7 @@ def sweep_thresholds(frames, thresholds, cfg: PcamConfig) -> Info:
     check_array("frames", frames, ndim=4)
     thresholds = check_array("thresholds", jnp.asarray(thresholds, jnp.float32), ndim=1)
     check_range("thresholds", thresholds, 0.0, lo_open=True)
-    cm = colour_grid_means(frames, cfg)
+    cm = cell_inputs(frames, cfg)
     return jax.vmap(lambda t: run_means(ThresholdState(t), cm, cfg)[1])(thresholds)
 
 
@@ -765,7 +927,9 @@ def sweep_thresholds(frames, thresholds, cfg: PcamConfig) -> Info:
 
 
 def cell_moments(image, cfg: PcamConfig) -> tuple[Float[Array, "R C"], Float[Array, "R C"]]:
-    """Per-cell mean and (population) variance of the grey pixels of the resized bottom half of one frame."""
+    """Per-cell mean and (population) variance of the grey pixels of the resized bottom half of one frame (on
+    ``cfg.grid``: the paper's cells, whatever ``cfg.subcols``)."""
+    cfg = output_cells(cfg)
     _check_frames(image, cfg, "image")
     check_array("image", image, ndim=3)
     x = jnp.asarray(image).astype(jnp.float32)
@@ -790,6 +954,7 @@ def baseline_filter(image, threshold, cfg: PcamConfig, *, statistic: str = "vari
     ``1e-3``). Returns the ``(R, C)`` int8 FM (0 floor, 1 not floor)."""
     if statistic not in ("variance", "std"):
         raise ValueError(f"statistic: expected 'variance' or 'std', got {statistic!r}")
+    cfg = output_cells(cfg)
     _, var = cell_moments(image, cfg)
     stat = var if statistic == "variance" else jnp.sqrt(var)
     s = _sample_value(stat[..., None], cfg)[0]

@@ -17,7 +17,7 @@ def _cell_fraction(mask_stack, cfg):
     from floorjax.pcam import detector as pcam
 
     img = np.repeat((np.asarray(mask_stack, np.float32) * 255.0)[..., None], 3, axis=-1)
-    return np.asarray(pcam.grid_means(jnp.asarray(img), cfg)) / 255.0
+    return np.asarray(pcam.grid_means(jnp.asarray(img), pcam.output_cells(cfg))) / 255.0
 
 
 def _cell_accuracy(filtered, floor, known, cfg):
