@@ -17,12 +17,19 @@ Protocol:
   headline is the mean over datasets of those held-out F; the in-sample figure (threshold chosen on all six) is
   shown beside it, labelled as such.
 * Variants: the configurations of the fixes, each scored with the same protocol (before/after table).
+* Knob families (:data:`FAMILIES`, LAB): the new knobs are chosen leave-one-dataset-out *jointly with the
+  threshold* (for each held-out dataset the best (setting, threshold) on the other five): ``selection.no_veto``
+  (``luminance_scale`` x ``bridge_radius``: colour's own figure, the headline) and ``selection.veto`` (a depth veto
+  ``veto_height`` >= 10 cm on top of the shipped colour model: the pixel's own depth then vetoes floor labels,
+  which depth-made truth rewards by construction, so it is reported apart and never as colour's figure). The
+  shipped defaults are the in-sample choice of ``selection.no_veto`` (veto off); its held-out mean is the figure.
 
 Writes ``results/colour_spaces.json`` (:func:`_results.write`) and overlays ``<--out>/overlays/`` (default
 ``results/colour_spaces/overlays/``). Usage: ``python experiments/colour_spaces.py [--data DIR] [--variants a,b]
-[--synth] [--overlays] [--out DIR] [--smoke]``. ``--smoke`` (two datasets, LAB, the shipped variant, one synthetic
-corridor) writes ``results/colour_spaces_smoke.json``. Every run exits 1 when its own checks fail
-(:func:`check_results`, :func:`check_f_table`, the synthetic corridors' F >= ``SYNTH_F_MIN``).
+[--spaces a,b] [--families a,b] [--synth] [--overlays] [--out DIR] [--smoke]``. ``--smoke`` (two datasets, LAB,
+the shipped variant, :data:`SMOKE_FAMILIES`, one synthetic corridor) writes ``results/colour_spaces_smoke.json``.
+Every run exits 1 when its own checks fail (:func:`check_results`, :func:`check_f_table`, :func:`check_family`, the
+synthetic corridors' F >= ``SYNTH_F_MIN``).
 """
 
 from __future__ import annotations
@@ -65,6 +72,8 @@ def variants() -> dict:
     r = dataclasses.replace
     return {
         "shipped": base,
+        # the shipped config of the last session: plain Gaussians (no luminance tolerance), plain connectivity
+        "previous_shipped": r(base, luminance_scale=1.0, bridge_radius=0),
         # the trainer's rule of the last session, next to the frozen truth's (1.5 cm + 3 sigma): its untrained pixels
         # are a different (smaller) set, so compare its F-untrained with care
         "train_1.5cm_3sigma": r(base, floor_tolerance=0.015, noise_sigmas=3.0),
@@ -77,6 +86,56 @@ def variants() -> dict:
         "no_obstacle_erode": r(base, obstacle_erode=0),
         "no_obstacle_model": r(base, obstacle_k=0),
     }
+
+
+#: knobs chosen leave-one-dataset-out jointly with the threshold (LAB): family -> {field: values} (their product
+#: is the grid; the other fields at the shipped config). ``no_veto`` is colour's own figure (the pixel's depth never
+#: labels it); ``veto`` lets depth veto a label where the pixel's point stands more than ``veto_height`` above the
+#: plane (values >= 10 cm, far from the truth's 1.5 cm + 3 sigma rule): depth-made truth rewards it by construction,
+#: so it is reported apart, never as colour's figure.
+FAMILIES = {
+    "no_veto": {"luminance_scale": (1.0, 2.0, 3.0, 4.0), "bridge_radius": (0, 2)},
+    "veto": {"veto_height": (0.10, 0.15, 0.20, 0.30)},
+}
+SMOKE_FAMILIES = {"no_veto": {"luminance_scale": (1.0, 3.0)}, "veto": {"veto_height": (0.10,)}}
+
+
+def family_grid(fields: dict) -> list[dict]:
+    """The product of a family's field values as override dicts, in a fixed order."""
+    import itertools
+
+    names = list(fields)
+    return [dict(zip(names, vals)) for vals in itertools.product(*(fields[n] for n in names))]
+
+
+def lodo_family(res_by_setting: list, spaces=("lab",)) -> dict:
+    """Leave-one-dataset-out over a family's settings and the threshold jointly: for each held-out dataset the
+    (setting, threshold) with the best mean F (all truth pixels) over the other datasets, the held-out dataset
+    scored there. ``res_by_setting``: [(override dict, :func:`score_variant` result)]. Also the in-sample choice
+    (on all datasets), labelled as such."""
+    sp = spaces[0]
+    per = [per_dataset(r, sp) for _, r in res_by_setting]
+    dss = [d for d in DATASETS if d in per[0]]
+    grid = [(i, j) for i in range(len(per)) for j in range(len(THRESHOLDS))]
+
+    def setting(i):
+        return {k: float(v) for k, v in res_by_setting[i][0].items()}
+
+    rows = {}
+    for d in dss:
+        i, j = max(grid, key=lambda p: np.mean([per[p[0]][o][0, p[1]] for o in dss if o != d]))
+        rows[d] = {"setting": setting(i), "threshold": float(THRESHOLDS[j]), "f_all": float(per[i][d][0, j]),
+                   "f_untrained": float(per[i][d][1, j])}
+    i, j = max(grid, key=lambda p: np.mean([per[p[0]][o][0, p[1]] for o in dss]))
+    return {"lodo": rows, "lodo_mean_f_all": float(np.mean([r["f_all"] for r in rows.values()])),
+            "lodo_mean_f_untrained": float(np.mean([r["f_untrained"] for r in rows.values()])),
+            "in_sample_setting": setting(i), "in_sample_threshold": float(THRESHOLDS[j]),
+            "in_sample": {d: {"f_all": float(per[i][d][0, j]), "f_untrained": float(per[i][d][1, j])} for d in dss},
+            "in_sample_mean_f_all": float(np.mean([per[i][d][0, j] for d in dss])),
+            "in_sample_mean_f_untrained": float(np.mean([per[i][d][1, j] for d in dss])),
+            "per_setting_in_sample_best": [
+                {"setting": setting(k), "mean_f_all": float(np.max(np.mean([per[k][d][0] for d in dss], 0)))}
+                for k in range(len(per))]}
 
 
 SEG = jax.jit(S.segment_frame)
@@ -260,10 +319,20 @@ def check_results(summ, res) -> list[str]:
     return bad
 
 
+def check_family(summ) -> list[str]:
+    bad = [f"{k} = {summ[k]}" for k in ("lodo_mean_f_all", "lodo_mean_f_untrained", "in_sample_mean_f_all")
+           if not 0.0 <= summ[k] <= 1.0]
+    return bad + [f"{d}: chosen {k} = {v} not in the grid {summ['fields'][k]}" for d, r in summ["lodo"].items()
+                  for k, v in r["setting"].items() if v not in summ["fields"][k]]
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", default=str(ROOT.parent / "shared" / "data"))
     ap.add_argument("--variants", default=None, help="comma-separated subset of the variants (default all)")
+    ap.add_argument("--spaces", default=None, help=f"comma-separated subset of {', '.join(SPACES)} (default all)")
+    ap.add_argument("--families", default=None,
+                    help=f"comma-separated subset of the knob families chosen LODO ({', '.join(FAMILIES)}; default all)")
     ap.add_argument("--synth", action="store_true", help="also score the synthetic corridors (reported apart)")
     ap.add_argument("--overlays", action="store_true", help="write LAB overlays of the shipped variant")
     ap.add_argument("--out", default=str(OUT), help="folder of the overlays (default results/colour_spaces)")
@@ -279,6 +348,8 @@ def main(argv=None) -> int:
     if args.smoke:
         datasets, spaces, seeds = ("five_people", "office1"), ("lab",), (0,)
         args.variants, args.synth = args.variants or "shipped", True
+    if args.spaces:
+        spaces = tuple(sp for sp in SPACES if sp in args.spaces.split(","))
     frames = load(args.data, datasets)
     vs = variants()
     if args.variants:
@@ -300,6 +371,27 @@ def main(argv=None) -> int:
         figures["variants"][name] = summ
         failures += [f"{name}: {b}" for b in check_results(summ, res)]
         _print(name, summ)
+    fams = SMOKE_FAMILIES if args.smoke else FAMILIES
+    if args.families is not None:
+        fams = {k: v for k, v in fams.items() if k in args.families.split(",")}
+    figures["selection"] = {}
+    for fam, fields in fams.items():
+        rv = [(o, score_variant(frames, dataclasses.replace(_base(), **o), key, spaces=("lab",)))
+              for o in family_grid(fields)]
+        summ = lodo_family(rv)
+        summ["fields"] = {k: list(v) for k, v in fields.items()}
+        figures["selection"][fam] = summ
+        failures += [f"selection {fam}: {b}" for b in check_family(summ)]
+
+        def fmt(o):
+            return ",".join(f"{v:g}" for v in o.values())
+
+        cells = " ".join(f"{d[:8]}={r['f_all']:.3f}/{r['f_untrained']:.3f}@{fmt(r['setting'])};{r['threshold']:g}"
+                         for d, r in summ["lodo"].items())
+        print(f"== selection {fam} ({'x'.join(fields)} x threshold, LAB): LODO mean F {summ['lodo_mean_f_all']:.3f} "
+              f"(untrained {summ['lodo_mean_f_untrained']:.3f}); in-sample {summ['in_sample_mean_f_all']:.3f}/"
+              f"{summ['in_sample_mean_f_untrained']:.3f} at {fmt(summ['in_sample_setting'])};"
+              f"{summ['in_sample_threshold']:g} | {cells}")
     if args.synth and "shipped" in vs:
         syn = synth_corridors(dataclasses.replace(vs["shipped"], space="lab"), key, seeds)
         figures["synthetic_corridors_shipped"] = syn

@@ -119,3 +119,18 @@ def test_fast_cbrt_and_srgb_table():
     a = np.asarray(colour.features(u, "lab"))
     b = np.asarray(colour.features(u.astype(np.float32) / 255.0, "lab"))
     assert np.max(np.abs(a - b)) < 2e-4
+
+
+@pytest.mark.parametrize("space", colour.SPACES)
+def test_luminance_axis_is_where_greys_move(space):
+    """Greys of every level differ only along ``luminance_axis`` (features of an 8-bit grey ramp, above the
+    sRGB curve's linear toe), which is a unit vector."""
+    ramp = np.repeat(np.arange(40, 256, 24, dtype=np.uint8)[:, None], 3, axis=1)
+    f = np.asarray(colour.features(ramp, space), np.float64)
+    d = f[1:] - f[0]
+    u = np.asarray(colour.luminance_axis(space), np.float64)
+    assert_close(np.linalg.norm(u), 1.0, rtol=1e-6)
+    across = d - (d @ u)[:, None] * u[None]
+    assert np.abs(across).max() < 1e-3 * np.abs(d).max() and (d @ u).min() > 0
+    with pytest.raises(ValueError, match="space"):
+        colour.luminance_axis("xyz")

@@ -163,3 +163,30 @@ def test_model_update_merge_replace_decay(data):
     s5, i5 = step(s2, G.empty(3), cfg)
     assert not np.asarray(i5.merged).any() and not np.asarray(i5.replaced).any()
     assert_close(s5.gaussians.mass, 0.5 * s2.gaussians.mass, rtol=1e-6)
+
+
+def test_inflate_along_scales_one_direction_only(data):
+    """``inflate_along``: the variance along ``u`` times the factor, every quadratic form across ``u`` (``v . u = 0``)
+    and the means unchanged, factor 1 the identity, invalid slots untouched; distances along ``u`` shrink by
+    sqrt(factor) when ``u`` is an eigenvector (numpy reference)."""
+    x, lab = data
+    g = FROM(jnp.asarray(x), jnp.ones(N, jnp.float32), jnp.asarray(lab), 3, reg=0.5)
+    g = g._replace(valid=jnp.asarray([True, True, False]))
+    u = np.array([1.0, 2.0, -0.5])
+    un = u / np.linalg.norm(u)
+    v = np.cross(un, [0.0, 0.0, 1.0])
+    v /= np.linalg.norm(v)
+    out = jax.jit(G.inflate_along)(g, jnp.asarray(u, jnp.float32), 3.0)
+    cov, new = np.asarray(g.cov, np.float64), np.asarray(out.cov, np.float64)
+    for i in range(2):
+        assert_close(un @ new[i] @ un, 3.0 * (un @ cov[i] @ un), rtol=1e-5)
+        assert_close(v @ new[i] @ v, v @ cov[i] @ v, rtol=1e-5)
+        assert np.all(np.linalg.eigvalsh(new[i]) > 0)
+    assert_close(out.cov[2], g.cov[2], rtol=0)
+    assert_close(out.mean, g.mean, rtol=0)
+    assert_close(G.inflate_along(g, jnp.asarray(u, jnp.float32), 1.0).cov, g.cov, rtol=1e-6, atol=1e-5)
+    # a diagonal Gaussian inflated along its first axis: a point 3 sigma along it is 3 / sqrt(4) away, across unchanged
+    d = G.Gaussians(jnp.zeros((1, 3)), jnp.diag(jnp.asarray([4.0, 1.0, 9.0]))[None], jnp.ones(1), jnp.ones(1, bool))
+    w = G.inflate_along(d, jnp.asarray([1.0, 0.0, 0.0]), 4.0)
+    m = np.sqrt(np.asarray(G.mahalanobis_sq(jnp.asarray([[6.0, 0, 0], [0, 0, 9.0]]), w))[:, 0])
+    assert_close(m, [1.5, 3.0], rtol=1e-5)

@@ -328,12 +328,16 @@ def test_floor_coloured_obstacle_is_the_papers_failure(getkey):
 def test_jit_equals_eager(scene, getkey):
     # the loop-free stages op by op against their jitted versions (the full pipeline is jitted everywhere else)
     frame, floor, walls, _ = scene
-    seg = SEG(getkey(), frame, floor, walls, CFG)
+    key = getkey()
+    seg = SEG(key, frame, floor, walls, CFG)
     from floorjax.colour import spaces as colour
 
     feats = colour.features(frame.rgb, CFG.space)
-    a = jax.jit(S.label_frame)(feats, seg.gaussians, seg.roi.mask, CFG)
-    b = S.label_frame(feats, seg.gaussians, seg.roi.mask, CFG)
+    obs_px = S.obstacle_pixels(frame.depth, frame.intrinsics, floor, seg.roi.mask, CFG)
+    obs = S.fit_obstacles(jax.random.split(key)[1], feats, obs_px, CFG)  # segment_frame's key split
+    veto = S.depth_veto(frame.depth, frame.intrinsics, floor, CFG)
+    a = jax.jit(S.label_frame)(feats, seg.gaussians, seg.roi.mask, CFG, obs, seg.train, veto)
+    b = S.label_frame(feats, seg.gaussians, seg.roi.mask, CFG, obs, seg.train, veto)
     assert np.array_equal(np.asarray(a[0]), np.asarray(b[0]))
     assert np.array_equal(np.asarray(a[0]), np.asarray(seg.labels))
     t_eager = S.training_pixels(frame.depth, frame.intrinsics, floor, CFG, jnp.asarray(True))
@@ -625,3 +629,79 @@ def test_obstacle_pixels_are_clearly_above_the_floor():
     unsigned = np.asarray(S.clearly_above_floor(d, intr, floor, 0.05, 0.0, below=True))
     assert np.array_equal(unsigned, np.asarray(S.above_floor(d, intr, floor, 0.05)))
     assert unsigned[0, 3] and unsigned[0, 4] and not unsigned[0, 5]  # |4 - z| > 5 cm; NaN depth never
+
+
+def test_depth_veto_drops_floor_coloured_obstacle_and_keeps_the_floor(getkey):
+    """The floor-coloured box of the paper's failure: with ``veto_height`` 10 cm no box pixel whose own depth point
+    stands more than 10 cm above the plane is floor, the floor's labels are unchanged; the default (inf) vetoes
+    nothing."""
+    rgb, depth, intr, coeffs, walls, floor = corridor(floor_box=True)
+    frame = RGBDFrame(jnp.asarray(rgb), jnp.asarray(depth), intr)
+    pl, wl = Plane.from_coefficients(coeffs), P.Walls.from_coefficients(walls)
+    off = SEG(getkey(), frame, pl, wl, PAPER)
+    on = SEG(getkey(), frame, pl, wl, dataclasses.replace(PAPER, veto_height=0.10))
+    # the camera is 1 m above the floor (y = +1 down): a point's height is 1 - y = 1 - (v - cy) z / fy
+    v = np.mgrid[0:intr.height, 0:intr.width][0]
+    height = 1.0 - (v - float(intr.cy)) * depth / float(intr.fy)
+    box = (np.abs(np.asarray(rgb, float) - [150, 120, 90]).max(-1) < 40) & ~floor & np.isfinite(depth)
+    high = box & (np.nan_to_num(height) > 0.11)
+    assert high.sum() > 30 and np.asarray(off.labels)[high].mean() > 0.9 and not np.asarray(on.labels)[high].any()
+    fl = floor & np.isfinite(depth)
+    assert np.asarray(on.labels)[fl].mean() >= np.asarray(off.labels)[fl].mean() - 0.01 > 0.9
+    assert not np.asarray(S.depth_veto(frame.depth, intr, pl, PAPER)).any()
+    want = np.asarray(S.clearly_above_floor(frame.depth, intr, pl, 0.10, 0.0))
+    assert np.array_equal(np.asarray(S.depth_veto(frame.depth, intr, pl, dataclasses.replace(PAPER, veto_height=0.1))),
+                          want)
+
+
+def test_luminance_scale_labels_shaded_far_floor(getkey):
+    """The floor beyond the depth range 15 % darker (shade): with the floor and obstacle models tolerant along
+    luminance (``luminance_scale`` 4) colour labels most of it, the plain model much less; walls and the box stay
+    off the floor either way."""
+    rgb, depth, intr, coeffs, walls, floor = corridor()
+    far = floor & ~np.isfinite(depth)
+    rgb = rgb.copy()
+    rgb[far] = (rgb[far] * 0.85).astype(np.uint8)
+    frame = RGBDFrame(jnp.asarray(rgb), jnp.asarray(depth), intr)
+    pl, wl = Plane.from_coefficients(coeffs), P.Walls.from_coefficients(walls)
+    plain = SEG(getkey(), frame, pl, wl, dataclasses.replace(CFG, luminance_scale=1.0))
+    tol = SEG(getkey(), frame, pl, wl, dataclasses.replace(CFG, luminance_scale=4.0))
+    r_plain, r_tol = (float(np.asarray(s.labels)[far].mean()) for s in (plain, tol))
+    # measured: 0.01 plain, 0.79 tolerant (0.9 shade: 0.51, 0.95; unshaded both 1.0)
+    assert far.sum() > 100 and r_tol > 0.7 and r_tol > r_plain + 0.5, (r_plain, r_tol)
+    assert not np.asarray(tol.labels)[~floor].any()
+
+
+def test_bridge_radius_cuts_thin_floor_coloured_bridges(getkey):
+    """The floor-coloured box behind a 4-pixel red ring that a 1-pixel floor-coloured bridge crosses: plain
+    connectivity follows the bridge onto the box, ``bridge_radius`` 2 (connectivity through the 5x5 median of the
+    distance map) does not; the floor's labels right of the box stay; median_window against numpy."""
+    rgb, depth, intr, coeffs, walls, floor = corridor(floor_box=True)
+    rgb = rgb.copy()
+    box = (np.abs(rgb.astype(float) - [150, 120, 90]).max(-1) < 40) & ~floor & np.isfinite(depth)
+    ring = np.asarray(S.dilate_mask(jnp.asarray(box), 4)) & ~box
+    rgb[ring] = (200, 30, 30)
+    rows, cols = np.nonzero(box)
+    r0 = int(np.median(rows))  # a horizontal bridge from the box's right side to the floor
+    bridge = ring & (np.arange(box.shape[0])[:, None] == r0) & (np.arange(box.shape[1])[None, :] > cols.max())
+    rgb[bridge] = (150, 120, 90)
+    frame = RGBDFrame(jnp.asarray(rgb), jnp.asarray(depth), intr)
+    pl, wl = Plane.from_coefficients(coeffs), P.Walls.from_coefficients(walls)
+    cfg = dataclasses.replace(PAPER, erode=3)  # as the connectivity test: one compilation shared
+    plain = SEG(getkey(), frame, pl, wl, dataclasses.replace(cfg, bridge_radius=0))
+    cut = SEG(getkey(), frame, pl, wl, dataclasses.replace(cfg, bridge_radius=2))
+    assert bridge.sum() == 4 and np.asarray(plain.labels)[box].mean() > 0.9 and not np.asarray(cut.labels)[box].any()
+    right = np.arange(box.shape[1])[None, :] > np.nonzero(ring.any(0))[0].max()
+    rest = floor & np.isfinite(depth) & right
+    assert rest.sum() > 250 and np.asarray(cut.labels)[rest].mean() > 0.9
+    x = np.random.default_rng(0).random((7, 9)).astype(np.float32)
+    pad = np.pad(x, 2, constant_values=np.inf)
+    want = np.array([[np.median(pad[i:i + 5, j:j + 5]) for j in range(9)] for i in range(7)])
+    np.testing.assert_array_equal(np.asarray(S.median_window(jnp.asarray(x), 2)), want)  # corners: +inf
+
+
+def test_validate_new_knobs():
+    for name, bad in (("luminance_scale", 0.5), ("veto_height", 0.0), ("bridge_radius", -1)):
+        with pytest.raises(ValueError, match=name):
+            S.validate(S.SegmentConfig(**{name: bad}))
+    S.validate(S.SegmentConfig(veto_height=float("inf"), luminance_scale=1.0))

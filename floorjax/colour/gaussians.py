@@ -262,6 +262,21 @@ def min_mahalanobis(x: Float[Array, "*p d"], g: Gaussians, *, min_mass_fraction=
     return MinDistance(dist, idx, nll)
 
 
+def inflate_along(g: Gaussians, axis: Float[Array, " d"], factor: float | Float[Array, ""]) -> Gaussians:
+    """Every covariance with its variance along the unit direction ``axis`` multiplied by ``factor`` (>= 1):
+    ``cov + (factor - 1) (u^T cov u) u u^T``, ``u = axis / |axis|``. The variance across ``axis`` (every direction
+    orthogonal to it, for the ``u``-orthogonal part of ``cov``) is kept; ``factor = 1`` returns the mixture
+    unchanged. Used to make a floor model tolerant of shading (``axis`` = the luminance direction of the colour
+    space, :func:`floorjax.colour.spaces.luminance_axis`): the same floor under less or more light moves mostly
+    along luminance. Positive-definite in, positive-definite out (a rank-one PSD addition)."""
+    u = jnp.asarray(axis, jnp.float32)
+    u = u / jnp.linalg.norm(u)
+    var_u = jnp.einsum("i,kij,j->k", u, g.cov, u)
+    f = jnp.asarray(factor, jnp.float32)
+    cov = g.cov + ((f - 1.0) * var_u)[:, None, None] * jnp.outer(u, u)[None]
+    return g._replace(cov=jnp.where(g.valid[:, None, None], cov, g.cov))
+
+
 def label(x: Float[Array, "*p d"], g: Gaussians, threshold, *, min_mass_fraction=0.0) -> Bool[Array, "*p"]:
     """Floor where the minimum Mahalanobis distance is below ``threshold`` (section 2.6). Never NaN."""
     return min_mahalanobis(x, g, min_mass_fraction=min_mass_fraction).distance < threshold

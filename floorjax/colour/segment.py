@@ -12,7 +12,9 @@ the ROI but never labels a pixel itself.
    the depth floor (:func:`floorjax.colour.roi.bounding_walls`).
 4. Labelling (section 2.6): floor where the minimum Mahalanobis distance is below ``threshold``, inside the ROI,
    and (``cfg.connected``, floorjax's addition) joined to the depth floor by a path of such pixels
-   (:func:`connected_distance`).
+   (:func:`connected_distance`). floorjax's additions: an obstacle colour model (a pixel is floor only where the
+   floor model explains it better), luminance-tolerant Gaussians (``luminance_scale``) and, off by default, a
+   depth veto (``veto_height``, :func:`depth_veto`).
 5. Map (section 2.7, :mod:`floorjax.colour.floormap`).
 
 Sweeps run through :mod:`floorjax.sweep` (``floorjax.sweep.stages.colour_stage``): this module gives them a frame's
@@ -84,7 +86,11 @@ class SegmentConfig(eqx.Module):
     colour, and an obstacle model that learns them takes the floor next to every object); ``seed_erode`` (pixels: only training pixels whose ``(2 seed_erode + 1)^2`` window is all training pixels seed
     the region, so a stray training pixel on a desk does not); ``obstacle_below`` (points *under* the floor plane,
     mirror images in shiny floors and multipath, also teach the obstacle model; False: only points above it do,
-    :func:`clearly_above_floor`); the map size in ``map``.
+    :func:`clearly_above_floor`); ``bridge_radius`` (pixels, 0 = off: the region grows from the seeds through
+    the morphological opening of the floor-coloured pixels, so a floor-coloured bridge thinner than
+    ``2 bridge_radius + 1`` pixels, a chair leg's shadow or a sideboard's plinth, does not join what lies beyond it;
+    the labels are then grown back by the radius; the core is floor-coloured pixels whose window is mostly
+    floor-coloured, :func:`median_window`, so a thin separator is never filled in); the map size in ``map``.
 
     Array leaves (sweepable): ``threshold`` (Mahalanobis units), ``reg`` (covariance regulariser, feature units
     squared), ``floor_tolerance`` (metres) and ``noise_sigmas`` (sigmas of the Kinect depth noise added to it,
@@ -97,7 +103,15 @@ class SegmentConfig(eqx.Module):
     ``obstacle_height`` (metres) and ``obstacle_sigmas`` (sigmas of depth noise added to it, so only points clearly
     off the floor teach the obstacle model; default 0 with ``obstacle_below``: the plain 5 cm band, which scored
     better held out than 3 sigma above the plane only, ``experiments/colour_spaces.py`` variant
-    ``obstacles_clear``).
+    ``obstacles_clear``); ``luminance_scale`` (>= 1: the floor *and* obstacle Gaussians' variance along the
+    luminance direction of the space, :func:`floorjax.colour.spaces.luminance_axis`, multiplied by it,
+    :func:`floorjax.colour.gaussians.inflate_along`, so the same floor in shade or in brighter light stays close
+    to its model while chroma still separates; both models alike, so the likelihood comparison does not tilt
+    towards the obstacles; 1 = the paper's plain Gaussians; chosen with the threshold on the six real datasets
+    and scored leave-one-dataset-out, ``experiments/colour_spaces.py`` ``selection.no_veto``);
+    ``veto_height`` (metres, default ``inf`` = off: :func:`depth_veto`, a pixel whose own depth point stands
+    more than this above the plane is never floor and breaks the connectivity paths through it; depth's word on
+    the pixel, not colour's, so a figure with it on is reported apart, ``selection.veto``).
     """
 
     space: str = eqx.field(static=True, default="lab")
@@ -113,6 +127,7 @@ class SegmentConfig(eqx.Module):
     obstacle_erode: int = eqx.field(static=True, default=6)
     seed_erode: int = eqx.field(static=True, default=2)
     obstacle_below: bool = eqx.field(static=True, default=True)
+    bridge_radius: int = eqx.field(static=True, default=2)
     threshold: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=8.0)
     reg: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=1.0)
     floor_tolerance: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=0.010)
@@ -122,6 +137,8 @@ class SegmentConfig(eqx.Module):
     obstacle_height: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=0.05)
     noise_sigmas: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=0.0)
     obstacle_sigmas: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=0.0)
+    luminance_scale: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=3.0)
+    veto_height: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=float("inf"))
     roi: RoiConfig = RoiConfig()
     map: FloorMapConfig = FloorMapConfig()
 
@@ -153,6 +170,10 @@ def validate(cfg: SegmentConfig) -> SegmentConfig:
     check_range("floor_tolerance", cfg.floor_tolerance, 0.0, lo_open=True)
     check_range("noise_sigmas", cfg.noise_sigmas, 0.0)
     check_range("obstacle_sigmas", cfg.obstacle_sigmas, 0.0)
+    check_range("luminance_scale", cfg.luminance_scale, 1.0)
+    check_range("veto_height", cfg.veto_height, 0.0, lo_open=True)
+    if cfg.bridge_radius < 0:
+        raise ValueError(f"bridge_radius: expected >= 0, got {cfg.bridge_radius}")
     return cfg
 
 
@@ -331,31 +352,68 @@ def seed_pixels(train: Bool[Array, "h w"], erode: int) -> Bool[Array, "h w"]:
     return ~dilate_mask(~train, erode)
 
 
+def depth_veto(depth, intr: Intrinsics, floor: Plane, cfg: SegmentConfig) -> Bool[Array, "h w"]:
+    """Pixels whose own depth point stands more than ``cfg.veto_height`` metres above the floor plane
+    (:func:`clearly_above_floor`, no noise term, points under the plane never): the colour label is vetoed there.
+    All False at the default ``veto_height = inf`` (off). Depth's word on the pixel itself, so a score on
+    depth-made truth with the veto on is not colour's alone: report it beside the score without."""
+    return clearly_above_floor(depth, intr, floor, cfg.veto_height, 0.0, below=False)
+
+
 def floor_distance(feats: Float[Array, "h w 3"], model: G.Gaussians, roi_mask: Bool[Array, "h w"],
                    cfg: SegmentConfig, obstacles: G.Gaussians | None = None,
-                   seeds: Bool[Array, "h w"] | None = None) -> Float[Array, "h w"]:
+                   seeds: Bool[Array, "h w"] | None = None, veto: Bool[Array, "h w"] | None = None
+                   ) -> Float[Array, "h w"]:
     """The labelling distance: the minimum Mahalanobis distance to the floor model (eq. 5) inside the ROI,
     ``+inf`` outside it and, with an obstacle model, ``+inf`` where an obstacle Gaussian explains the colour
     better (``cfg.compare``: smaller Mahalanobis distance, or larger Gaussian likelihood). With ``cfg.connected``
     and ``seeds`` (the training pixels) it is the minimax path distance from the (eroded, ``cfg.seed_erode``)
     seeds (:func:`connected_distance`). Thresholds do not change it: compare it with every threshold of a
     sweep."""
+    lum = colour.luminance_axis(cfg.space)
+    model = G.inflate_along(model, lum, cfg.luminance_scale)
     f = G.min_mahalanobis(feats, model, min_mass_fraction=cfg.min_mass_fraction)
     d_f = f.distance
     if obstacles is not None:
+        obstacles = G.inflate_along(obstacles, lum, cfg.luminance_scale)
         o = G.min_mahalanobis(feats, obstacles)
         better = (f.neg_log_likelihood <= o.neg_log_likelihood) if cfg.compare == "likelihood" else (d_f <= o.distance)
         d_f = jnp.where(better, d_f, jnp.inf)
     d_f = jnp.where(roi_mask, d_f, jnp.inf)
+    if veto is not None:  # before connectivity: a vetoed pixel also breaks the paths through it
+        d_f = jnp.where(veto, jnp.inf, d_f)
     if cfg.connected and seeds is not None:
-        d_f = connected_distance(d_f, seed_pixels(seeds, cfg.seed_erode) & roi_mask)
+        r = cfg.bridge_radius
+        if r > 0:  # connect through the core: floor-coloured pixels whose window is mostly floor-coloured
+            core = jnp.maximum(d_f, median_window(d_f, r))
+            D = connected_distance(core, seed_pixels(seeds, cfg.seed_erode) & roi_mask)
+            d_f = jnp.maximum(d_f, _window(D, r, jax.lax.min, jnp.inf))
+        else:
+            d_f = connected_distance(d_f, seed_pixels(seeds, cfg.seed_erode) & roi_mask)
     return d_f
 
 
+def median_window(x: Float[Array, "h w"], r: int) -> Float[Array, "h w"]:
+    """The median of ``x`` over the ``(2 r + 1)^2`` window of every pixel (static ``r``; outside the image counts
+    as ``+inf``): ``median_window(d, r) < th`` exactly when more than half the window has ``d < th``, for every
+    threshold at once (a rank filter commutes with thresholding)."""
+    h, w = x.shape
+    n = 2 * r + 1
+    p = jnp.pad(jnp.asarray(x, jnp.float32), r, constant_values=jnp.inf)
+    stack = jnp.stack([p[i:i + h, j:j + w] for i in range(n) for j in range(n)], axis=-1)
+    return jnp.sort(stack, axis=-1)[..., (n * n) // 2]
+
+
+def _window(x: Float[Array, "h w"], r: int, op, init) -> Float[Array, "h w"]:
+    """``op`` (max or min) over the ``(2 r + 1)^2`` window of every pixel (padding ``init``)."""
+    return jax.lax.reduce_window(x, init, op, (2 * r + 1, 2 * r + 1), (1, 1), ((r, r), (r, r)))
+
+
 def label_frame(feats: Float[Array, "h w 3"], model: G.Gaussians, roi_mask: Bool[Array, "h w"], cfg: SegmentConfig,
-                obstacles: G.Gaussians | None = None, seeds: Bool[Array, "h w"] | None = None):
+                obstacles: G.Gaussians | None = None, seeds: Bool[Array, "h w"] | None = None,
+                veto: Bool[Array, "h w"] | None = None):
     """``(labels, distance)``: :func:`floor_distance` and ``distance < threshold`` (never NaN)."""
-    dist = floor_distance(feats, model, roi_mask, cfg, obstacles, seeds)
+    dist = floor_distance(feats, model, roi_mask, cfg, obstacles, seeds, veto)
     return dist < cfg.threshold, dist
 
 
@@ -390,7 +448,8 @@ def segment_frame(key: Key, frame: RGBDFrame, floor: Plane, walls: Walls, cfg: S
     g = fit.gaussians if model is None else model
     roi = _roi(frame.intrinsics, floor, walls, cfg, fok, frame.depth, train)
     obs = fit_obstacles(k_obs, feats, obstacle_pixels(frame.depth, frame.intrinsics, floor, roi.mask, cfg), cfg)
-    labels, dist = label_frame(feats, g, roi.mask, cfg, obs, train)
+    veto = depth_veto(frame.depth, frame.intrinsics, floor, cfg) & fok
+    labels, dist = label_frame(feats, g, roi.mask, cfg, obs, train, veto)
     model_ok = jnp.any(G.usable(g, cfg.min_mass_fraction))
     num_train = jnp.sum(train).astype(jnp.int32)
     fmap = floor_map(labels, roi.mask, frame.intrinsics, floor, cfg.map)
@@ -440,7 +499,8 @@ def segment_sequence(key: Key, frames: RGBDFrame, floors: Plane, walls: Walls, c
         state, upd = G.model_step(state, fit.gaussians, model_cfg)
         roi = _roi(fr.intrinsics, fl, w, cfg, ok, fr.depth, train)
         obs = fit_obstacles(k_obs, feats, obstacle_pixels(fr.depth, fr.intrinsics, fl, roi.mask, cfg), cfg)
-        labels, _ = label_frame(feats, state.gaussians, roi.mask, cfg, obs, train)
+        veto = depth_veto(fr.depth, fr.intrinsics, fl, cfg) & ok & fl.is_valid()
+        labels, _ = label_frame(feats, state.gaussians, roi.mask, cfg, obs, train, veto)
         model_ok = jnp.any(G.usable(state.gaussians, cfg.min_mass_fraction))
         n = jnp.sum(train).astype(jnp.int32)
         status = _status(ok & fl.is_valid(), n, model_ok, roi, cfg, fit.kmeans.status)
@@ -451,13 +511,13 @@ def segment_sequence(key: Key, frames: RGBDFrame, floors: Plane, walls: Walls, c
 
 
 # -------------------------------------------------------------------------------------------------- sweeps
-DEFAULT_THRESHOLDS = {"rgb": 12.0, "hsv": 7.5, "lab": 8.25}
+DEFAULT_THRESHOLDS = {"rgb": 4.25, "hsv": 5.25, "lab": 4.5}
 """Default thresholds per space, Mahalanobis units (HSV not x10), of :class:`SegmentConfig` with its other defaults
-(connectivity and the obstacle model on): the best mean F over the six real datasets' frozen truth
-(``experiments/colour_spaces.py``, ``results/colour_spaces.json``, in-sample); leave-one-dataset-out picks the same
-LAB value for 4 of the 6 held-out datasets, and the held-out mean F is the figure to quote. Above about 4 the F
-hardly moves with the threshold (the floor/obstacle likelihood comparison decides), which is why RGB's best sits at
-the grid's end (12); without connectivity and the obstacle model the best threshold is near 4.75-5."""
+(connectivity through the 5x5 median, luminance-tolerant floor and obstacle models, the obstacle model on): the
+best mean F over the six real datasets' frozen truth (``experiments/colour_spaces.py``, ``results/colour_spaces.json``
+``variants.shipped.per_space.<space>.in_sample_threshold``, in-sample); leave-one-dataset-out picks LAB 4.25-5.5
+for the held-out datasets, and the held-out mean F is the figure to quote. The plain Gaussians of the last session
+(``luminance_scale`` 1) sat near 8 (RGB 12, HSV 7.5, LAB 8.25): their distances along luminance are sqrt 3 larger."""
 
 
 def default_config(space: str = "lab", **kw) -> SegmentConfig:

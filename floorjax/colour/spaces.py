@@ -161,6 +161,16 @@ def features(rgb, space: str) -> Float[Array, "*b 3"]:
     return lab * jnp.asarray([255.0 / 100.0, 1.0, 1.0], jnp.float32) + jnp.asarray([0.0, 128.0, 128.0], jnp.float32)
 
 
+_LUMINANCE_AXES = {"rgb": (1.0, 1.0, 1.0), "hsv": (0.0, 0.0, 1.0), "lab": (1.0, 0.0, 0.0)}
+
+
+def luminance_axis(space: str) -> Float[Array, " 3"]:
+    """The unit direction of :func:`features` along which brightness moves in ``space``: the grey diagonal
+    ``(1, 1, 1) / sqrt 3`` in RGB, V in HSV, L in Lab (static ``space``)."""
+    u = np.asarray(_LUMINANCE_AXES[_check_space(space)], np.float32)
+    return jnp.asarray(u / np.linalg.norm(u))
+
+
 def all_features(rgb, spaces: tuple[str, ...] = SPACES) -> Float[Array, "s *b 3"]:
     """:func:`features` for every space in ``spaces`` (static), stacked on a new leading axis."""
     return jnp.stack([features(rgb, s) for s in spaces], axis=0)
