@@ -2,7 +2,11 @@
 and a colour sweep (thresholds x colour spaces x k).
 
 floorjax: ``floorjax.sweep.run_sweep``, the tidy table written to a temporary CSV (so the engine's time includes
-formatting and writing every row; the peers only fetch their arrays).
+formatting and writing every row; the peers only fetch their arrays). On the PCAM grid the engine takes its shared
+path (``stats["shared_block"]``, written as ``pcam_shared_block``): the configs of one chroma weight differ only in
+the initial threshold, so the region fill runs once per frame and chroma weight as a bottleneck map
+(``floorjax.pcam.bottleneck``) and each config's mask is one comparison, bit-identical to the detector's fill.
+The peers run the public single-config pipeline (``detect_means`` with its fill) unchanged.
 
 * PCAM: the PCAM stage (sequential: the adaptive threshold carried over the 45 frames), grid = 50 initial
   thresholds x 20 chroma weights, frames from ``../shared/data`` (the five real colour frames, repeated to 45;
@@ -38,12 +42,13 @@ config and frame, to 1e-6 relative; NaN where the peer has NaN).
 
     .venv/bin/python experiments/bench_sweep.py [--json] [--configs 1000] [--frames 45] [--budget 2e9]
         [--vmap-block C,F] [--repeat 3] [--colour-frames 5] [--colour-stride 2] [--colour-thresholds 20]
-        [--pipeline-loop] [--skip-colour] [--skip-pcam]
+        [--pipeline-loop] [--skip-colour] [--skip-pcam] [--pcam-subcols 1]
     .venv/bin/python experiments/bench_sweep.py --smoke   # tiny frames and grids, one timed run each
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import statistics
 import sys
@@ -158,6 +163,8 @@ def pcam_bench(args, cache_dir: Path, failures: list) -> tuple[list[Row], dict]:
     n_cfg = n_t * n_c
     items = n_cfg * len(frames)
     base = pcam.PcamConfig(size=(60, 80), grid=(10, 5)) if args.smoke else pcam.PcamConfig()
+    if args.pcam_subcols is not None:  # e.g. 1: the paper's cells (the detector's default splits them)
+        base = dataclasses.replace(base, subcols=args.pcam_subcols)
     stage = stages.pcam_stage(base)
     rss0 = peak_rss_mb()
     repeat = 1 if args.smoke else args.repeat
@@ -207,7 +214,8 @@ def pcam_bench(args, cache_dir: Path, failures: list) -> tuple[list[Row], dict]:
 
     diff = compare(table, vm, list(range(n_cfg)), ids, failures, "pcam")
     name = f"pcam sweep {n_cfg} cfg x {len(frames)} frames"
-    extra = {"pcam_configs": n_cfg, "pcam_frames": len(frames), "pcam_frame_source": src, "pcam_table_rows": len(table),
+    extra = {"pcam_configs": n_cfg, "pcam_frames": len(frames), "pcam_cell_grid": list(base.cell_grid()),
+             "pcam_shared_block": res.stats["shared_block"], "pcam_frame_source": src, "pcam_table_rows": len(table),
              "pcam_items": items, "pcam_items_per_s_sweep": items / t_sweep,
              "pcam_engine_first_run_s": float(t_first), "pcam_engine_first_run_cpu_s": t_first.cpu,
              "pcam_engine_first_run_compile_s": first.stats["compile_s"],
@@ -368,6 +376,8 @@ def main(argv=None):
     p.add_argument("--vmap-block", default=None, help="the engine's (configs, frames) micro-batch (default: the "
                                                       "engine's)")
     p.add_argument("--repeat", type=int, default=3)
+    p.add_argument("--pcam-subcols", type=int, default=None, help="override the PCAM base config's subcols (1: the "
+                   "paper's 37 x 5 cells; default: the detector's default config)")
     p.add_argument("--colour-frames", type=int, default=5)
     p.add_argument("--colour-stride", type=int, default=2, help="keep every n-th pixel of the real colour frames")
     p.add_argument("--pipeline-loop", action="store_true", help="colour: also time the loop of the whole "

@@ -341,7 +341,7 @@ def run_engine(args) -> int:
                              next(iter(best), None), along, by))
     stats = {k: res.stats[k] for k in ("seconds", "items_per_s", "chunks_computed", "chunks_skipped",
                                        "configs_per_chunk", "frames_per_chunk", "devices", "processes",
-                                       "compile_s")}
+                                       "compile_s", "shared_block")}
     summary = {"out": args.out, "stage": stage_name, "rows": len(table), "configs": len(res.grid),
                "frames": len(table.unique("frame")), "skipped_frames": [list(s) for s in res.skipped_frames],
                "best": best, "figures": figures, "stats": stats,

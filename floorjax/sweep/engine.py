@@ -8,6 +8,10 @@ Execution model (see :func:`run_sweep`):
   or for a sequential stage ``vmap`` over configs of (``lax.scan`` over frames of ``stage.step``, the state carried
   from chunk to chunk). Work that does not depend on the config (decoding, resizing) is computed once per frame:
   ``vmap`` batches only what depends on the batched config leaves.
+* Shared path (``Stage.shared``): configs of a static group whose traced values differ only in the stage's
+  ``cheap_keys`` (e.g. thresholds) form a subgroup; each micro-batch is one subgroup (padded to the group's largest
+  by repeating its last config), ``shared`` runs once per frame on it and ``shared_step`` / ``shared_evaluate`` per
+  config (PCAM: one region fill as a bottleneck map per frame, then a comparison per threshold).
 * Chunk shapes never change: the last config block is padded by repeating its last config, the last frame block
   by repeating its last frame, and a mask drops the padding (a sequential stage's state does not advance on a
   padded frame). So nothing recompiles.
@@ -99,6 +103,17 @@ class Stage:
             cfg, params)``) as traced data replicated on every device, so stage functions can be module-level
             (compiled chunks are reused) and never close over a config. Static fields of ``params`` are part of
             the compiled function.
+        cheap_keys: traced keys that only the cheap, per-config end of the stage reads (e.g. thresholds). With
+            ``shared`` and ``shared_step`` (sequential) / ``shared_evaluate``, configs of a static group whose other
+            traced values are equal form a *subgroup* and the expensive part runs once per frame and subgroup.
+        shared: ``shared(features, cfg[, params]) -> shared features``: the part of ``evaluate``/``step`` that
+            does not read ``cheap_keys`` (``cfg`` is the subgroup's first config; its cheap keys must not be read).
+        shared_step: ``shared_step(state, shared, cfg[, params]) -> (state, metrics)``, the same metrics as
+            ``step`` (sequential stages).
+        shared_evaluate: ``shared_evaluate(shared, cfg[, params]) -> metrics``, the same as ``evaluate``.
+            The engine takes this path when the grid sweeps a cheap key and the subgroups average at least two
+            configs (``SweepResult.stats["shared_block"]``); the result must not depend on the path (tested per
+            stage), only the float roundings of a metric may (so the path is part of the resume fingerprint).
     """
 
     name: str
@@ -112,6 +127,10 @@ class Stage:
     prepare_uses: tuple = ()
     keyed: bool = False
     params: Any = None
+    cheap_keys: tuple = ()
+    shared: Callable | None = None
+    shared_step: Callable | None = None
+    shared_evaluate: Callable | None = None
 
     def __post_init__(self):
         if (self.evaluate is None) == (self.step is None):
@@ -120,6 +139,11 @@ class Stage:
             raise ValueError(f"stage {self.name!r}: a sequential stage needs init as well as step")
         if self.keyed and self.prepare is None:
             raise ValueError(f"stage {self.name!r}: keyed=True hands the frame's key to prepare; give prepare")
+        if self.shared is not None:
+            rest = self.shared_step if self.step is not None else self.shared_evaluate
+            if rest is None or not self.cheap_keys:
+                want = "shared_step" if self.step is not None else "shared_evaluate"
+                raise ValueError(f"stage {self.name!r}: shared needs cheap_keys and {want}")
 
     @property
     def sequential(self) -> bool:
@@ -390,10 +414,11 @@ class _Group:
     init_compiled: Any = None
     cfg_dev: Any = None
     chunk_bytes: int = 0
+    shared: int = 0           # configs per subgroup micro-batch on the shared path (0: the per-config path)
 
 
 def _chunk_function(stage: Stage, traced_keys, counter: dict, mesh, b: int, fb: int, fused: bool, key_impl,
-                    specs=None):
+                    specs=None, shared: bool = False):
     """``f(tv, state, frames, fmask, fpos, key_data, cfg, params) -> (metrics {name: (C, F)}, state)`` for one
     static group (``cfg`` is the group's base config: its static values are part of the compiled function, its
     leaves arguments; ``fpos (F,)`` the frames' dataset positions; ``key_data`` the sweep key's raw data, of
@@ -407,6 +432,10 @@ def _chunk_function(stage: Stage, traced_keys, counter: dict, mesh, b: int, fb: 
 
     ``specs``: ``(config spec, frame spec, metrics spec)`` over the mesh (default: configs over ``"configs"``,
     frames replicated); a frame-split multi-host sweep shards frames over ``"hosts"``.
+
+    ``shared``: every micro-batch of ``b`` configs is one subgroup (equal traced values outside
+    ``stage.cheap_keys``): ``stage.shared`` runs once per frame on its first config (unbatched, ``lax.map`` over
+    a stateless micro-batch's frames) and ``stage.shared_step`` / ``shared_evaluate`` is vmapped over the ``b``.
     """
     has_params = stage.params is not None
 
@@ -440,9 +469,19 @@ def _chunk_function(stage: Stage, traced_keys, counter: dict, mesh, b: int, fb: 
         else:
             feats = jax.lax.map(lambda fm: jax.vmap(lambda fr, p: prep(fr, p, key, cfg_g))(*fm), xs)  # (F/fb, fb, ...)
         tv_mb = jax.tree_util.tree_map(lambda x: split(x, b), tv)
+
+        def first_cfg(tvb):  # a subgroup's shared part reads only its non-cheap values, equal over the block
+            return cfg_of(jax.tree_util.tree_map(lambda x: x[0], tvb))
+
         if not stage.sequential:
             def cfg_block(tvb):
                 def frame_block(fe):
+                    if shared:
+                        c0 = first_cfg(tvb)
+                        sh = jax.lax.map(lambda f: stage.shared(f, c0, *extra), fe)
+                        return jax.vmap(lambda t: jax.vmap(lambda s: stage.shared_evaluate(s, cfg_of(t), *extra))(
+                            sh))(tvb)
+
                     def one(t, f):
                         c = cfg_of(t)
                         return stage.evaluate(features(f, c), c, *extra)
@@ -460,13 +499,19 @@ def _chunk_function(stage: Stage, traced_keys, counter: dict, mesh, b: int, fb: 
 
         def cfg_block(args):
             tvb, stb = args
+            c0 = first_cfg(tvb) if shared else None
 
             def body(st, xs):
                 fe, m = xs
+                if shared:
+                    sh = stage.shared(fe, c0, *extra)
 
-                def one(t, si):
-                    c = cfg_of(t)
-                    return stage.step(si, features(fe, c), c, *extra)
+                    def one(t, si):
+                        return stage.shared_step(si, sh, cfg_of(t), *extra)
+                else:
+                    def one(t, si):
+                        c = cfg_of(t)
+                        return stage.step(si, features(fe, c), c, *extra)
 
                 st2, met = jax.vmap(one)(tvb, st)
                 st2 = jax.tree_util.tree_map(lambda a, c: jnp.where(m, a, c), st2, st)
@@ -490,6 +535,26 @@ def _chunk_function(stage: Stage, traced_keys, counter: dict, mesh, b: int, fb: 
         return sharded(tv, state, frames, fmask, fpos, key_data, cfg, params)
 
     return chunk
+
+
+def _subgroups(stage: Stage, grid: Grid, idx: list, fused: bool, b: int) -> tuple[list, int, int]:
+    """``(slots, micro-batch, shared)`` of a static group's configs ``idx``: on the shared path (the stage has
+    ``shared``, the grid sweeps one of its ``cheap_keys``, ``prepare`` is not fused, and the subgroups average at
+    least two configs) the slots are the subgroups, each padded to the largest (``shared`` configs, the
+    micro-batch) by repeating its last config; otherwise ``(idx, b, 0)``."""
+    cheap = set(stage.cheap_keys)
+    if stage.shared is None or fused or not (set(grid.traced_keys) & cheap):
+        return idx, b, 0
+    outer = [k for k in grid.traced_keys if k not in cheap]
+    subs: dict = {}
+    for i in idx:  # exact values (bytes), not their printed form
+        key = tuple(np.asarray(grid.points[i][k], dtype=grid.fields[k].dtype).tobytes() for k in outer)
+        subs.setdefault(key, []).append(i)
+    if len(idx) < 2 * len(subs):
+        return idx, b, 0
+    size = max(len(v) for v in subs.values())
+    slots = [i for v in subs.values() for i in v + [v[-1]] * (size - len(v))]
+    return slots, size, size
 
 
 _COMPILED: dict = {}  # compiled chunk functions, reused by later sweeps in this process (same stage and shapes)
@@ -751,8 +816,9 @@ def run_sweep(stage: Stage, dataset: Dataset, grid, *, out=None, resume: bool = 
         if stage.check is not None:
             stage.check(cfg_g, first)
         g = _Group(gi, static_vals, idx, cfg_g)
-        fn = _chunk_function(stage, traced_keys, counter, mesh, b, fb, fused, key_impl,
-                             (cfg_spec, frame_spec, met_spec))
+        slots, bg, g.shared = _subgroups(stage, grid, idx, fused, b)
+        fn = _chunk_function(stage, traced_keys, counter, mesh, bg, fb, fused, key_impl,
+                             (cfg_spec, frame_spec, met_spec), shared=g.shared > 0)
         g.cfg_dev = D.put(cfg_g, replicated)
         tv_proto = {k: np.asarray(grid.points[idx[0]][k], dtype=grid.fields[k].dtype) for k in traced_keys}
         tv_proto["__config__"] = np.asarray(0, np.int32)
@@ -762,14 +828,15 @@ def run_sweep(stage: Stage, dataset: Dataset, grid, *, out=None, resume: bool = 
         frame_abs_block = _abstract(first, FG)
 
         def compile_for(C, jitted=jitted, tv_proto=tv_proto, st_proto=st_proto, cfg_g=cfg_g,
-                        frame_abs_block=frame_abs_block):
+                        frame_abs_block=frame_abs_block, bg=bg, shared_on=g.shared > 0):
             args = (_abstract(tv_proto, C), _abstract(st_proto, C) if stage.sequential else (),
                     frame_abs_block, jax.ShapeDtypeStruct((FG,), np.bool_), jax.ShapeDtypeStruct((FG,), np.int32),
                     _abstract(key_data), _abstract(cfg_g), params_abs)
             key = None
             if cache:
                 key = (stage.evaluate, stage.step, stage.init, stage.prepare, stage.keyed, fused, str(key_impl),
-                       traced_keys, b, fb, tuple(d.id for d in devs), split_frames, _spec_key(args))
+                       traced_keys, bg, fb, tuple(d.id for d in devs), split_frames, _spec_key(args),
+                       (stage.shared, stage.shared_step, stage.shared_evaluate) if shared_on else None)
                 if key in _COMPILED:
                     return _COMPILED[key], args
             t0 = time.perf_counter()
@@ -784,15 +851,15 @@ def run_sweep(stage: Stage, dataset: Dataset, grid, *, out=None, resume: bool = 
                     _COMPILED.pop(next(iter(_COMPILED)))
             return comp, args
 
-        unit = b * ndev_cfg  # configs per chunk come in micro-batches of b per device
-        need = math.ceil(len(idx) / unit)  # units to take the whole group in one chunk
+        unit = bg * ndev_cfg  # configs per chunk come in micro-batches of bg per device
+        need = math.ceil(len(slots) / unit)  # units to take the whole group in one chunk
         if configs_per_chunk is not None:
             units = max(1, min(math.ceil(int(configs_per_chunk) / unit), need))
             compiled, args = compile_for(units * unit)
             g.chunk_bytes = _memory_of(compiled, args, mem_sources) // ndev
         else:
-            def per_unit(comp, _tv=tv_proto):  # per device: one micro-batch's config leaves, states, metrics
-                return _nbytes(_abstract(_tv, b)) + _nbytes(comp.out_info) // ndev
+            def per_unit(comp, _tv=tv_proto, _b=bg):  # per device: one micro-batch's config leaves, states, metrics
+                return _nbytes(_abstract(_tv, _b)) + _nbytes(comp.out_info) // ndev
 
             units, compiled, g.chunk_bytes, over = _size_by_budget(lambda u: compile_for(u * unit), ndev, need,
                                                                    memory_budget, prefetch * frame_block_bytes,
@@ -806,14 +873,22 @@ def run_sweep(stage: Stage, dataset: Dataset, grid, *, out=None, resume: bool = 
                     g.chunk_bytes = _memory_of(compiled, args, mem_sources) // ndev
         g.C = units * unit
         g.compiled = compiled
-        # config blocks, padded by repeating the last config
-        for s in range(0, len(idx), g.C):
-            blk = idx[s: s + g.C]
-            padded = blk + [blk[-1]] * (g.C - len(blk))
+        # config blocks, padded by repeating the last config (shared: the last subgroup's micro-batch)
+        for s in range(0, len(slots), g.C):
+            blk = slots[s: s + g.C]
+            if g.shared:
+                padded = blk + blk[-bg:] * ((g.C - len(blk)) // bg)
+                first_row: dict = {}
+                for r, ci in enumerate(blk):
+                    first_row.setdefault(ci, r)
+                cfgs, rows = list(first_row), list(first_row.values())
+            else:
+                padded = blk + [blk[-1]] * (g.C - len(blk))
+                cfgs, rows = blk, None  # rows None: the block's configs are the chunk's first rows
             tv = {k: np.stack([np.asarray(grid.points[i][k], dtype=grid.fields[k].dtype) for i in padded])
                   for k in traced_keys}
             tv["__config__"] = np.asarray(padded, np.int32)
-            g.blocks.append((blk, D.put(tv, shard_c)))
+            g.blocks.append((cfgs, rows, D.put(tv, shard_c)))
         if stage.sequential:
             ikey = (stage.init, traced_keys, tuple(d.id for d in devs), split_frames)
             if ikey not in _INITS:
@@ -845,7 +920,14 @@ def run_sweep(stage: Stage, dataset: Dataset, grid, *, out=None, resume: bool = 
     # the journal (process 0 only) and the fingerprint check of a resumed sweep
     from floorjax.sweep.fingerprint import frame_hash, make_fingerprint
 
-    fp = make_fingerprint(stage, grid, fmt_cfg, dataset.ids, key_meta=key_meta, settings={"vmap_block": [b, fb]})
+    settings = {"vmap_block": [b, fb]}
+    shared_blocks = [g.shared for g in groups]
+    if any(shared_blocks):  # the shared path's micro-batches (subgroups) set its roundings: part of the sweep
+        from floorjax.sweep.fingerprint import _fn
+
+        settings["shared"] = {"block": shared_blocks, "shared": _fn(stage.shared),
+                              "rest": _fn(stage.shared_step if stage.sequential else stage.shared_evaluate)}
+    fp = make_fingerprint(stage, grid, fmt_cfg, dataset.ids, key_meta=key_meta, settings=settings)
     err = None
     journal = None
     try:
@@ -896,7 +978,7 @@ def run_sweep(stage: Stage, dataset: Dataset, grid, *, out=None, resume: bool = 
     states = {}
     if stage.sequential:
         for g in groups:
-            for j, (_, tv) in enumerate(g.blocks):
+            for j, (_, _, tv) in enumerate(g.blocks):
                 states[(g.index, j)] = g.init_compiled(tv, g.cfg_dev)
 
     total = len(grid.points) * len(dataset)
@@ -910,6 +992,7 @@ def run_sweep(stage: Stage, dataset: Dataset, grid, *, out=None, resume: bool = 
              "device_wait_s": 0.0, "compile_s": timing["compile_s"], "trace_s": timing["trace_s"],
              "configs_per_chunk": [g.C for g in groups], "chunk_bytes": [g.chunk_bytes for g in groups],
              "devices": ndev, "processes": nproc, "groups": len(groups), "vmap_block": [b, fb],
+             "shared_block": shared_blocks,
              "over_memory_budget": bool(over_budget),
              "memory_source": "estimate" if "estimate" in mem_sources else "backend"}
     last_flush = time.perf_counter()
@@ -919,7 +1002,7 @@ def run_sweep(stage: Stage, dataset: Dataset, grid, *, out=None, resume: bool = 
     def drain(keep: int) -> None:
         nonlocal last_flush
         while len(pending) > keep:
-            blk_cfgs, cols, pos, mets, hashes = pending.pop(0)
+            blk_cfgs, rows, cols, pos, mets, hashes = pending.pop(0)
             na, nf = len(blk_cfgs), len(pos)
             t_wait = time.perf_counter()
             host = D.gather(mets)  # collective in a multi-process sweep
@@ -930,8 +1013,8 @@ def run_sweep(stage: Stage, dataset: Dataset, grid, *, out=None, resume: bool = 
             if pid != 0:
                 continue
             contiguous = cols == list(range(nf))
-            vals = np.stack([np.asarray(host[m])[:na, :nf] if contiguous else np.asarray(host[m])[:na][:, cols]
-                             for m in metrics], axis=-1)  # (configs, frames, metrics)
+            vals = np.stack([_pick(host[m], na, rows, nf, None if contiguous else cols) for m in metrics],
+                            axis=-1)  # (configs, frames, metrics)
             check = resumed and any(fi in done_before[ci] for ci in blk_cfgs for fi in pos)
             journal.add_block(blk_cfgs, pos, vals, hashes, only_new=check)
             if out is not None and time.perf_counter() - last_flush > flush_seconds:
@@ -969,7 +1052,7 @@ def run_sweep(stage: Stage, dataset: Dataset, grid, *, out=None, resume: bool = 
                 hashes = dict(zip(block.ids, block.hashes))
                 must = pos
             for g in groups:
-                for j, (blk_cfgs, tv) in enumerate(g.blocks):
+                for j, (blk_cfgs, rows, tv) in enumerate(g.blocks):
                     all_done = all(fi in full[ci] for ci in blk_cfgs for fi in must)
                     if all_done and stage.sequential:
                         bad = {frame_pos[s[0]] for s in skipped}
@@ -983,7 +1066,7 @@ def run_sweep(stage: Stage, dataset: Dataset, grid, *, out=None, resume: bool = 
                                           params_dev)
                     if stage.sequential:
                         states[(g.index, j)] = st
-                    pending.append((blk_cfgs, cols, pos, mets, hashes))
+                    pending.append((blk_cfgs, rows, cols, pos, mets, hashes))
                     stats["chunks_computed"] += 1
                     stats["items_computed"] += len(blk_cfgs) * len(pos)
                     drain(keep=1)
@@ -1014,6 +1097,14 @@ def run_sweep(stage: Stage, dataset: Dataset, grid, *, out=None, resume: bool = 
                  items_per_s=stats["items_computed"] / secs if secs > 0 else float("nan"))
     log.info("sweep %s: %s", stage.name, stats)
     return result
+
+
+def _pick(a, na: int, rows, nf: int, cols) -> np.ndarray:
+    """A chunk's ``(configs, frames)`` metric values of the block's configs (the first ``na`` rows, or ``rows``)
+    and frames (the first ``nf`` columns, or ``cols``)."""
+    a = np.asarray(a)
+    a = a[:na] if rows is None else a[rows]
+    return a[:, :nf] if cols is None else a[:, cols]
 
 
 def _aligned(block: _Block) -> list:

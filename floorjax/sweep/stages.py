@@ -60,7 +60,7 @@ def pcam_frame(rgb, floor=None, depth=None) -> dict:
 def _pcam_prepare(frame, cfg):
     from floorjax.pcam import detector as pcam
 
-    means = pcam.colour_grid_means(frame["rgb"], cfg)
+    means = pcam.cell_inputs(frame["rgb"], cfg)
     h, w = frame["rgb"].shape[:2]
     my, mx, h0, h1 = pcam.fused_weights((h, w), tuple(cfg.size), tuple(cfg.grid))
     my = jnp.asarray(my, jnp.float32)
@@ -128,6 +128,34 @@ def _pcam_evaluate(feats, c, avoid_cfg):
     return _pcam_metrics(det.filtered, c.threshold, feats, avoid_cfg)
 
 
+#: PcamConfig leaves the region fill does not read (the threshold and its update): configs that differ only in these
+#: share one bottleneck map per frame (:mod:`floorjax.pcam.bottleneck`), and each is one comparison per cell
+PCAM_CHEAP_KEYS = ("threshold", "ref_variance", "growth", "step_size", "t_min", "t_max")
+
+
+def _pcam_shared(feats, c, avoid_cfg):
+    from floorjax.pcam import bottleneck
+
+    return {"scores": bottleneck.fill_scores(feats["means"], c), "truth": feats["truth"], "scored": feats["scored"]}
+
+
+def _pcam_shared_step(state, sh, c, avoid_cfg):
+    """:func:`_pcam_step` from the frame's fill scores (the same filtered matrix, bit for bit)."""
+    from floorjax.pcam import bottleneck
+    from floorjax.pcam import detector as pcam
+
+    det = bottleneck.detect_at(sh["scores"], state.threshold, c)
+    new_t, _, _ = pcam.update_threshold(state.threshold, det.filtered, c)
+    return pcam.ThresholdState(new_t), _pcam_metrics(det.filtered, state.threshold, sh, avoid_cfg)
+
+
+def _pcam_shared_evaluate(sh, c, avoid_cfg):
+    from floorjax.pcam import bottleneck
+
+    det = bottleneck.detect_at(sh["scores"], c.threshold, c)
+    return _pcam_metrics(det.filtered, c.threshold, sh, avoid_cfg)
+
+
 def pcam_stage(config=None, *, sequential: bool = True, avoidance_config=None) -> Stage:
     """PCAM floor detection (paper 000) as a sweep stage.
 
@@ -143,6 +171,11 @@ def pcam_stage(config=None, *, sequential: bool = True, avoidance_config=None) -
     Metrics per frame: ``floor_fraction`` (fraction of floor cells), ``threshold`` (the ``t`` used),
     ``cell_accuracy``, ``precision``, ``recall``, ``f`` of the floor cells against the cell truth (NaN without
     truth), ``speed_mps``, ``steer_rad``.
+
+    Configs that differ only in :data:`PCAM_CHEAP_KEYS` (e.g. a threshold axis) share the frame's region fill:
+    its bottleneck map (:func:`floorjax.pcam.bottleneck.fill_scores`) is computed once per frame and such
+    subgroup, and each config's floor mask is one comparison, bit-identical to
+    :func:`floorjax.pcam.detector.detect_means` (the engine's shared path, ``stats["shared_block"]``).
     """
     from floorjax.pcam import avoidance
     from floorjax.pcam import detector as pcam
@@ -165,9 +198,11 @@ def pcam_stage(config=None, *, sequential: bool = True, avoidance_config=None) -
     choices = {"rule": pcam.RULES, "sample_reduce": ("mean", "median"), "connect": (True, False)}
     if sequential:
         return Stage("pcam", cfg, init=_pcam_init, step=_pcam_step, prepare=_pcam_prepare, choices=choices,
-                     check=check, params=avoid_cfg)
+                     check=check, params=avoid_cfg, cheap_keys=PCAM_CHEAP_KEYS, shared=_pcam_shared,
+                     shared_step=_pcam_shared_step)
     return Stage("pcam", cfg, evaluate=_pcam_evaluate, prepare=_pcam_prepare, choices=choices, check=check,
-                 params=avoid_cfg)
+                 params=avoid_cfg, cheap_keys=PCAM_CHEAP_KEYS, shared=_pcam_shared,
+                 shared_evaluate=_pcam_shared_evaluate)
 
 
 # ----------------------------------------------------------------------------------------------------- colour
