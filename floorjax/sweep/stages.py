@@ -208,7 +208,7 @@ def pcam_stage(config=None, *, sequential: bool = True, avoidance_config=None) -
 # ----------------------------------------------------------------------------------------------------- colour
 
 COLOUR_FIT_LEAVES = ("reg", "min_points", "min_mass_fraction", "tol", "floor_tolerance", "obstacle_height",
-                     "noise_sigmas")
+                     "noise_sigmas", "luminance_scale")
 
 
 def colour_frame(inputs) -> dict:
