@@ -198,50 +198,22 @@ def fill_scores(colour_means: Float[Array, "R Cs K"], cfg: pcam.PcamConfig) -> F
     if tuple(colour_means.shape[:2]) != cfg.cell_grid():
         raise ValueError(f"colour_means: expected cell means on cfg.cell_grid() {cfg.cell_grid()}, got shape "
                          f"{tuple(colour_means.shape)}")
-    tex = pcam.cell_texture(colour_means) if cfg.texture else None
-    colour_means = colour_means[..., :3]
-    gray = pcam.to_gray(colour_means)
-    # chromaticity of the cell means, as detect_means computes it
-    tot = jnp.sum(colour_means, axis=-1, keepdims=True)
-    safe = jnp.maximum(tot, 1e-3)
-    chroma = jnp.where(tot > 1e-3, colour_means[..., :2] / safe, 1.0 / 3.0)
-    r0, r1, c0, c1 = cfg.sample_block()
-    block = jnp.zeros(gray.shape, bool).at[r0:r1, c0:c1].set(True)
-    s_tex = None
-    if cfg.sample_mode == "consensus":
-        if tex is None:
-            block, s_gray, s_chroma, sample_ok = pcam.consensus_sample(gray, chroma, cfg)
-        else:
-            block, s_gray, s_chroma, sample_ok, s_tex = pcam.consensus_sample(gray, chroma, cfg, tex)
-    else:
-        s_gray = pcam._sample_value(gray[..., None], cfg)[0]
-        s_chroma = pcam._sample_value(chroma, cfg)
-        s_tex = None if tex is None else pcam._sample_value(tex, cfg)
-        sample_ok = jnp.bool_(True)
-    p = pcam.combined_change(gray, chroma, s_gray, s_chroma, cfg, tex, s_tex)
+    fi = pcam.fill_inputs(colour_means, cfg)  # the detector's own sample, PCAM and core terms
+    p, block, sample_ok = fi.pcam, fi.block, fi.sample_ok
     if cfg.connect:
-        if cfg.core_chroma:
-            chroma_ok = jnp.where(cfg.chroma_weight > 0,
-                                  pcam.chroma_term(gray, chroma, s_gray, s_chroma, cfg) < cfg.local_threshold, True)
-            q = pcam._relative_change(gray, s_gray, cfg.min_sample)
-        else:
-            chroma_ok, q = jnp.ones(p.shape, bool), p
-        links = [pcam._local_change(gray, chroma, dr, dc, cfg) < cfg.local_threshold for dr, dc in pcam._NEIGHBOURS]
-        if tex is not None:
-            links = [ok & (cfg.texture_link * pcam._texture_jump(tex, dr, dc, cfg) < cfg.local_threshold)
-                     for ok, (dr, dc) in zip(links, pcam._NEIGHBOURS)]
+        links = pcam.neighbour_links(fi.gray, fi.chroma, cfg, fi.tex)
         # the entry thresholds and the map behind a conditional (skipped without a sample): its operands are
         # materialised there, so XLA:CPU cannot fuse the PCAM's producers into the bisections and the line scans,
         # where they would be recomputed at every step (measured ~10x slower). Under vmap the conditional becomes
         # a select: call fill_scores unbatched (lax.map / scan), as the sweep stage does
         b = jax.lax.cond(sample_ok & jnp.any(block), _connected, lambda *a: jnp.full(p.shape, _INF),
-                         p, q, chroma_ok, links, block, cfg.core_fraction)
+                         p, fi.core_change, fi.core_ok, links, block, cfg.core_fraction)
     else:
         b = strictly_above(p)  # floor = t > p
     b = jnp.where(sample_ok, b, _INF)
     outside = jnp.min(jnp.where(block, _INF, b))
     out = _vote_entry(b, cfg) if cfg.subcols > 1 else b
-    return FillScores(out, outside, sample_ok, s_gray, gray, p)
+    return FillScores(out, outside, sample_ok, fi.s_gray, fi.gray, p)
 
 
 def detect_at(scores: FillScores, threshold, cfg: pcam.PcamConfig) -> pcam.Detection:

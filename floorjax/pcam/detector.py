@@ -694,6 +694,19 @@ def _grow_region(seed: Bool[Array, "R C"], enter) -> Bool[Array, "R C"]:
     return m
 
 
+def neighbour_links(gray: Float[Array, "R C"], chroma: Float[Array, "R C 2"], cfg: PcamConfig,
+                    tex: Float[Array, "R C 2"] | None = None) -> list[Bool[Array, "R C"]]:
+    """The region-growing links: four ``(R, C)`` masks in the order of ``_NEIGHBOURS``, True where a cell may be
+    entered from that neighbour (its grey / chroma within ``cfg.local_threshold`` percent of the neighbour's and,
+    with the texture cue, no jump in gradient energy between the two). The one owner of the link rule: the fill
+    (:func:`connect_to_sample`) and the all-thresholds fill (:mod:`floorjax.pcam.bottleneck`) both call it."""
+    links = [_local_change(gray, chroma, dr, dc, cfg) < cfg.local_threshold for dr, dc in _NEIGHBOURS]
+    if tex is not None:  # and the texture does not jump between the two cells
+        links = [ok & (cfg.texture_link * _texture_jump(tex, dr, dc, cfg) < cfg.local_threshold)
+                 for ok, (dr, dc) in zip(links, _NEIGHBOURS)]
+    return links
+
+
 def connect_to_sample(floor: Bool[Array, "R C"], cfg: PcamConfig, gray=None, chroma=None, core=None,
                       seed_cells=None, tex=None) -> Bool[Array, "R C"]:
     """Floor cells 4-connected to the sample block through floor cells (region growing, :func:`_grow_region`).
@@ -707,10 +720,7 @@ def connect_to_sample(floor: Bool[Array, "R C"], cfg: PcamConfig, gray=None, chr
     block = jnp.zeros(floor.shape, bool).at[r0:r1, c0:c1].set(True)
     seed = (block if seed_cells is None else seed_cells) & floor
     if gray is not None:
-        links = [_local_change(gray, chroma, dr, dc, cfg) < cfg.local_threshold for dr, dc in _NEIGHBOURS]
-        if tex is not None:  # and the texture does not jump between the two cells
-            links = [ok & (cfg.texture_link * _texture_jump(tex, dr, dc, cfg) < cfg.local_threshold)
-                     for ok, (dr, dc) in zip(links, _NEIGHBOURS)]
+        links = neighbour_links(gray, chroma, cfg, tex)
         if core is not None:  # "core" cells (close to the sample) enter from any floor neighbour
             links = [ok | core for ok in links]
     else:
@@ -718,16 +728,37 @@ def connect_to_sample(floor: Bool[Array, "R C"], cfg: PcamConfig, gray=None, chr
     return _grow_region(seed, [floor & ok for ok in links])
 
 
-def detect_means(colour_means: Float[Array, "R C K"], threshold, cfg: PcamConfig) -> Detection:
-    """PCAM (eq. 2) and FM (eq. 3) from one frame's cell means and a threshold (percent): ``(R, C, 3)`` colour
-    means (:func:`colour_grid_means`) or ``(R, C, 5)`` :func:`cell_features` (needed when ``cfg.texture``; the two
-    texture channels are ignored otherwise)."""
-    if tuple(colour_means.shape[:2]) != cfg.cell_grid():
-        raise ValueError(f"colour_means: expected cell means on cfg.cell_grid() {cfg.cell_grid()} (R, C * subcols, "
-                         f"channels), got shape {tuple(colour_means.shape)}")
-    if cfg.texture and colour_means.shape[-1] != N_FEATURES:
-        raise ValueError(f"colour_means: cfg.texture needs the {N_FEATURES}-channel cell_features (R, C, "
-                         f"{N_FEATURES}), got shape {tuple(colour_means.shape)}")
+class FillInputs(NamedTuple):
+    """Everything :func:`detect_means` computes from one frame's cells before the threshold enters (shapes on
+    :meth:`PcamConfig.cell_grid`, ``(R, C * subcols)``). At threshold ``t`` a cell is floor when ``t > pcam``; with
+    ``cfg.connect`` the fill starts from the floor cells of ``block`` and enters a cell through a
+    :func:`neighbour_links` link, or anywhere when it is a core cell (``t * core_fraction > core_change`` and
+    ``core_ok``).
+
+    Fields:
+      gray: ``(R, C)`` grey cell means (0..255). chroma: ``(R, C, 2)`` (r, g) chromaticity.
+      tex: ``(R, C, 2)`` :func:`cell_texture` when ``cfg.texture``, else None.
+      block: ``(R, C)`` bool seed cells (the sample block, or the consensus group).
+      s_gray: ``()`` grey sample value. sample_ok: ``()`` bool, False when no consensus sample (``NO_SAMPLE``).
+      pcam: ``(R, C)`` percentage change (eq. 2, combined with chroma / texture as configured).
+      core_change: ``(R, C)`` the core test's change (grey only with ``cfg.core_chroma``, else ``pcam``).
+      core_ok: ``(R, C)`` bool, the core test's chroma part (all True without ``cfg.core_chroma``).
+    """
+
+    gray: Float[Array, "R C"]
+    chroma: Float[Array, "R C 2"]
+    tex: Float[Array, "R C 2"] | None
+    block: Bool[Array, "R C"]
+    s_gray: Float[Array, ""]
+    sample_ok: Bool[Array, ""]
+    pcam: Float[Array, "R C"]
+    core_change: Float[Array, "R C"]
+    core_ok: Bool[Array, "R C"]
+
+
+def fill_inputs(colour_means: Float[Array, "R C K"], cfg: PcamConfig) -> FillInputs:
+    """The threshold-free part of :func:`detect_means` (the same ``colour_means``; shapes are checked there): the
+    sample, PCAM and the core test's terms. :mod:`floorjax.pcam.bottleneck` builds its all-thresholds fill on it."""
     tex = cell_texture(colour_means) if cfg.texture else None
     colour_means = colour_means[..., :3]
     gray = to_gray(colour_means)
@@ -749,17 +780,33 @@ def detect_means(colour_means: Float[Array, "R C K"], threshold, cfg: PcamConfig
         s_tex = None if tex is None else _sample_value(tex, cfg)
         sample_ok = jnp.bool_(True)
     p = combined_change(gray, chroma, s_gray, s_chroma, cfg, tex, s_tex)
-    floor = jnp.asarray(threshold, jnp.float32) > p
-    if cfg.connect:
-        core_lim = jnp.asarray(threshold, jnp.float32) * cfg.core_fraction
-        if cfg.core_chroma:  # core: grey near the sample and chroma within the neighbour threshold of it
-            chroma_ok = jnp.where(cfg.chroma_weight > 0,
-                                  chroma_term(gray, chroma, s_gray, s_chroma, cfg) < cfg.local_threshold, True)
-            core = (core_lim > _relative_change(gray, s_gray, cfg.min_sample)) & chroma_ok
-        else:
-            core = core_lim > p
-        extra = {} if tex is None else {"tex": tex}  # texture links only when the cue is on
-        floor = connect_to_sample(floor, cfg, gray, chroma, core, seed_cells=block, **extra)
+    if cfg.core_chroma:  # core: grey near the sample and chroma within the neighbour threshold of it
+        core_ok = jnp.where(cfg.chroma_weight > 0,
+                            chroma_term(gray, chroma, s_gray, s_chroma, cfg) < cfg.local_threshold, True)
+        core_change = _relative_change(gray, s_gray, cfg.min_sample)
+    else:
+        core_ok, core_change = jnp.ones(p.shape, bool), p
+    return FillInputs(gray, chroma, tex, block, s_gray, sample_ok, p, core_change, core_ok)
+
+
+def detect_means(colour_means: Float[Array, "R C K"], threshold, cfg: PcamConfig) -> Detection:
+    """PCAM (eq. 2) and FM (eq. 3) from one frame's cell means and a threshold (percent): ``(R, C, 3)`` colour
+    means (:func:`colour_grid_means`) or ``(R, C, 5)`` :func:`cell_features` (needed when ``cfg.texture``; the two
+    texture channels are ignored otherwise)."""
+    if tuple(colour_means.shape[:2]) != cfg.cell_grid():
+        raise ValueError(f"colour_means: expected cell means on cfg.cell_grid() {cfg.cell_grid()} (R, C * subcols, "
+                         f"channels), got shape {tuple(colour_means.shape)}")
+    if cfg.texture and colour_means.shape[-1] != N_FEATURES:
+        raise ValueError(f"colour_means: cfg.texture needs the {N_FEATURES}-channel cell_features (R, C, "
+                         f"{N_FEATURES}), got shape {tuple(colour_means.shape)}")
+    fi = fill_inputs(colour_means, cfg)
+    t = jnp.asarray(threshold, jnp.float32)
+    floor = t > fi.pcam
+    if cfg.connect:  # core cells (close to the sample) enter from any floor neighbour
+        core = (t * cfg.core_fraction > fi.core_change) & fi.core_ok
+        extra = {} if fi.tex is None else {"tex": fi.tex}  # texture links only when the cue is on
+        floor = connect_to_sample(floor, cfg, fi.gray, fi.chroma, core, seed_cells=fi.block, **extra)
+    block, sample_ok, s_gray, gray, p = fi.block, fi.sample_ok, fi.s_gray, fi.gray, fi.pcam
     floor = floor & sample_ok
     only_sample = ~jnp.any(floor & ~block)
     if cfg.subcols > 1:  # an output cell is floor when at least ``vote`` of its sub-columns are
