@@ -124,7 +124,8 @@ def opencv_default_loop(frames_bgr, cfg: pcam.PcamConfig, forced_t=None):
     ``local_threshold``, or from any floor neighbour when its PCAM is below ``core_fraction * t``; with
     ``core_chroma`` its grey PCAM, and its weighted chroma term under ``local_threshold``), FM = not floor, Algorithm 1's update. ``forced_t`` ``(T,)``: each frame's threshold
     given (the output check) instead of carried."""
-    size, (rows, cols) = cfg.size, cfg.grid
+    size, (rows, cols) = cfg.size, cfg.cell_grid()  # the detector compares sub-column cells
+    ks = cfg.subcols
     t, v = float(cfg.threshold), float(cfg.ref_variance)
     growth, t_min, t_max = float(cfg.growth), float(cfg.t_min), float(cfg.t_max)
     w_c, ms, lt = float(cfg.chroma_weight), float(cfg.min_sample), float(cfg.local_threshold)
@@ -140,17 +141,26 @@ def opencv_default_loop(frames_bgr, cfg: pcam.PcamConfig, forced_t=None):
     area = np.outer(np.diff(e0), np.diff(e1)).astype(np.float64)[..., None]
     gw = np.array(pcam.GRAY_WEIGHTS)
     rr, cc = np.meshgrid(np.arange(rows - k, rows), np.arange(cols), indexing="ij")
-    off = np.abs(cc - (cols - 1) / 2.0).reshape(-1)
+    off = np.abs(cc - (cols - 1) / 2.0).reshape(-1) / ks  # in output cell columns
     tie = (off + (rows - 1 - rr).reshape(-1)) * 1e-3
 
     dark = float(cfg.chroma_dark)  # the chroma term fades linearly under this grey level (0: full weight)
+    # the texture link guard (cfg.texture with texture_link > 0, weights of the texture cell test 0): a growing link
+    # also needs texture_link * |g - g_n| / max(g, g_n, texture_min) * 100 < local_threshold, g the cell's mean
+    # grey gradient |dY/dx| + |dY/dy| (forward differences at the input resolution, 0 past the last column / row)
+    if cfg.texture and (float(cfg.texture_weight) > 0 or float(cfg.spread_weight) > 0):
+        raise ValueError("opencv_default_loop: only the texture link guard is transcribed (texture_weight and "
+                         "spread_weight must be 0)")
+    tex_link = float(cfg.texture_link) if cfg.texture else 0.0
+    tex_min = float(cfg.texture_min)
+    gw_bgr = gw[::-1]
 
     def combined(g, gs, ch, cs):
         p = _rel(g, gs, ms)
         trust = np.clip(np.minimum(g, gs) / dark, 0.0, 1.0) if dark > 0 else 1.0
         return np.maximum(p, w_c * trust * _rel(ch, cs, 1e-3).max(-1)) if w_c > 0 else p
 
-    out = np.empty((len(frames_bgr), rows, cols), np.int8)
+    out = np.empty((len(frames_bgr),) + tuple(cfg.grid), np.int8)
     ts = np.empty(len(frames_bgr))
     for n, f in enumerate(frames_bgr):
         if forced_t is not None:
@@ -161,6 +171,15 @@ def opencv_default_loop(frames_bgr, cfg: pcam.PcamConfig, forced_t=None):
         gray = rgb @ gw
         tot = rgb.sum(-1, keepdims=True)
         chroma = np.where(tot > 1e-3, rgb[..., :2] / np.maximum(tot, 1e-3), 1.0 / 3.0)
+        if tex_link > 0:  # gradient energy per cell; only input rows that feed the bottom half are computed
+            h_in = f.shape[0]
+            r_top = max(0, int(top * h_in / size[0]) - 2)
+            y = f[r_top:].astype(np.float64) @ gw_bgr
+            g = np.zeros((h_in, f.shape[1]))
+            g[r_top:, :-1] = np.abs(np.diff(y, axis=1))
+            g[r_top:-1] += np.abs(np.diff(y, axis=0))
+            gr = cv2.resize(g, (size[1], size[0]), interpolation=cv2.INTER_AREA)[top:]
+            tex_g = np.add.reduceat(np.add.reduceat(gr, e0[:-1], axis=0), e1[:-1], axis=1) / area[..., 0]
         group = np.zeros((rows, cols), bool)
         if consensus:  # consensus sample over the bottom k rows
             g, ch = gray[rows - k:].reshape(-1), chroma[rows - k:].reshape(-1, 2)
@@ -169,7 +188,7 @@ def opencv_default_loop(frames_bgr, cfg: pcam.PcamConfig, forced_t=None):
             sel = agree[best]
             group[rows - k:] = sel.reshape(k, cols)
             s_gray, s_chroma = g[sel].mean(), ch[sel].mean(0)
-            sample_ok = sel.sum() >= min_support
+            sample_ok = sel.sum() >= min_support * ks
         else:  # the fixed sample block
             group[r0:r1, c0:c1] = True
             s_gray = reduce(gray[r0:r1, c0:c1])
@@ -190,12 +209,15 @@ def opencv_default_loop(frames_bgr, cfg: pcam.PcamConfig, forced_t=None):
             for di, dj in NEIGHBOURS:  # cell (a, b) enters from (i, j) = (a + di, b + dj)
                 a, b = i - di, j - dj
                 if (0 <= a < rows and 0 <= b < cols and floor[a, b] and not grown[a, b]
-                        and (core[a, b] or combined(gray[a, b], gray[i, j], chroma[a, b], chroma[i, j]) < lt)):
+                        and (core[a, b] or (combined(gray[a, b], gray[i, j], chroma[a, b], chroma[i, j]) < lt
+                                            and (tex_link == 0 or tex_link * abs(tex_g[a, b] - tex_g[i, j])
+                                                 / max(tex_g[a, b], tex_g[i, j], tex_min) * 100.0 < lt)))):
                     grown[a, b] = True
                     queue.append((a, b))
         if not sample_ok:
             grown[:] = False
-        fm = (~grown).astype(np.int8)
+        # an output cell is floor when at least `vote` of its sub-columns are
+        fm = (~(grown.reshape(rows, cfg.grid[1], ks).mean(-1) >= float(cfg.vote))).astype(np.int8)
         out[n] = fm
         ts[n] = t
         if fm.var() <= v:
@@ -227,7 +249,7 @@ def make_floorjax(cfg, chunk):
 def make_streamed(cfg, chunk):
     """The numpy stack through ``map_stack``: per chunk one jitted call (cell means + threshold scan), the threshold
     carried from chunk to chunk, chunks copied into reusable aligned buffers overlapped with the device work."""
-    step = jax.jit(lambda s, x: pcam.run_means(s, pcam.colour_grid_means(x, cfg, order="bgr"), cfg))
+    step = jax.jit(lambda s, x: pcam.run_means(s, pcam.cell_inputs(x, cfg, order="bgr"), cfg))
 
     def run_all(frames_bgr):
         _, outs = run_chunks(map_stack(step, frames_bgr, chunk=chunk, state=pcam.init(cfg)))

@@ -85,7 +85,7 @@ def write_pngs(folder: Path, n: int) -> list[Path]:
 
 def make_chunk_fn(cfg):
     """One chunk ``(n, H, W, 3)`` BGR uint8 -> (state, Info): fused cell means, then the threshold scan."""
-    return jax.jit(lambda s, x: pcam.run_means(s, pcam.colour_grid_means(x, cfg, order="bgr"), cfg))
+    return jax.jit(lambda s, x: pcam.run_means(s, pcam.cell_inputs(x, cfg, order="bgr"), cfg))
 
 
 def floorjax_files(paths, cfg, fn, *, workers, chunk, stats=None):

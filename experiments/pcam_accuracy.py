@@ -19,10 +19,11 @@ Protocol:
     ``paper_then_worst``; best mean; best worst dataset) are reported beside it (``search.lodo_by_rule``) and were
     not used to choose anything;
   * **leave-one-dataset-out**: choose on five datasets, score on the sixth, rotate: the headline is the mean of the
-    six held-out scores (the sub-column count is chosen per fold like every knob). The rule's choice on all six
-    is ``PcamConfig.subcolumns()`` (its per-dataset figures are in-sample, labelled so); it is not the shipped
-    default yet (it regresses on the demo's synthetic approach: ``PcamConfig.subcolumns`` docstring), so the shipped
-    ``PcamConfig()`` (``default``, the same values as ``PREVIOUS_DEFAULT``: the paper's cells), the earlier
+    six held-out scores (the sub-column count is chosen per fold like every knob). The structure searched carries
+    the link guard ``LINK_GUARD`` (fixed beforehand on the demo's synthetic scene). The rule's choice on all six is
+    the shipped ``PcamConfig()`` (``default``; its per-dataset figures are in-sample, labelled so); the previous
+    default at the paper's cells (``PcamConfig.paper_cells()``, ``previous_default``), the unguarded choice
+    (``PcamConfig.subcolumns()``), the earlier
     PCL-tuned one
     (``PcamConfig.fixed_sample()``) and the paper's method (``PcamConfig.paper()``: t = 40, single bottom-middle
     sample cell, grey only) are reported beside it on every dataset, the paper's fixed threshold chosen
@@ -37,7 +38,7 @@ Protocol:
     .venv/bin/python experiments/pcam_accuracy.py [--data ../shared/data] [--smoke] [--no-synth] [--out DIR]
 
 Writes ``results/pcam_accuracy.json`` (``experiments/_results.py``). Exits 1 when a check fails (accuracies out of
-[0, 1]; outside ``--smoke``: ``PcamConfig.subcolumns()`` is not the rule's all-datasets choice).
+[0, 1]; outside ``--smoke``: the shipped ``PcamConfig()`` is not the rule's all-datasets choice with the link guard).
 """
 
 from __future__ import annotations
@@ -77,6 +78,10 @@ GRID = {
 }
 #: the static structure searched beside the knobs: sub-columns per output cell column (1 = the paper's cells)
 SUBCOLS = [1, 3, 5, 7]
+#: the link guard of the searched structure, fixed before this search on the demo's synthetic approach (a light grey
+#: box on a pink floor: the sub-column fill climbs its blurred edge, nearest-frame accuracy 0.757 unguarded, 0.996
+#: at 0.2): a growing link is cut where the cells' gradient energy jumps (the texture cue on links only)
+LINK_GUARD = {"texture": True, "texture_link": 0.2, "texture_weight": 0.0, "spread_weight": 0.0}
 #: the texture ablation: a 2-value subset of the grid, searched with and without the texture knobs
 TEXTURE_BASE = {"threshold": [60.0, 80.0], "chroma_weight": [2.0, 6.0], "chroma_dark": [120.0],
                 "agree_threshold": [10.0, 20.0], "local_threshold": [10.0, 20.0], "core_fraction": [0.3, 0.5],
@@ -89,7 +94,7 @@ SMOKE_SUBCOLS = [5]
 #: candidates at least as good as the paper's method on every one of them (best worst dataset when none is)
 RULE = "paper_then_mean"
 #: the default before the sub-columns (issue 13's starting point: LODO 0.759, in-sample 0.850), reported beside
-PREVIOUS_DEFAULT = {"subcols": 1, "threshold": 80.0, "chroma_weight": 2.0, "chroma_dark": 120.0,
+PREVIOUS_DEFAULT = {"subcols": 1, "texture": False, "texture_link": 0.0, "threshold": 80.0, "chroma_weight": 2.0, "chroma_dark": 120.0,
                     "agree_threshold": 20.0, "local_threshold": 10.0, "core_fraction": 0.3, "centre_penalty": 1.0,
                     "min_sample": 25.0}
 RULES = ("paper_then_mean", "paper_then_worst", "worst", "mean")
@@ -300,7 +305,7 @@ def main(argv=None):
 
     # the shipped default, the rule's all-six choice (in-sample) and the earlier ones
     out["default"] = scored(default)
-    out["subcolumns"] = scored(pcam.PcamConfig.subcolumns())  # the rule's choice with sub-columns searched
+    out["subcolumns"] = scored(pcam.PcamConfig.subcolumns())  # the default without its link guard
     if not smoke:  # the earlier methods and the ablation without connectivity
         out["previous_default"] = scored(pcam.PcamConfig(**PREVIOUS_DEFAULT))
         out["fixed_sample"] = scored(pcam.PcamConfig.fixed_sample())  # the earlier default, tuned on the PCL frames
@@ -309,7 +314,7 @@ def main(argv=None):
 
     # grid search (knobs x sub-columns) + leave-one-dataset-out, with and without connectivity
     grid, subcols = (SMOKE, SMOKE_SUBCOLS) if smoke else (GRID, SUBCOLS)
-    base = dataclasses.replace(default, rule="fixed", texture=False)
+    base = dataclasses.replace(default, rule="fixed", **LINK_GUARD)
     rgb = np.stack([f[2] for f in frames])
     labels, table = search_table(rgb, base, grid, subcols, accs, per_dataset)
     by_rule = {r: lodo(table, paper_ds, order, r) for r in RULES}
@@ -351,11 +356,14 @@ def main(argv=None):
             "lodo_with": {d: x["accuracy"] for d, x in lt["per_dataset"].items()},
             "in_sample_best_mean_without": float(t_without.mean(1).max()),
             "in_sample_best_mean_with": float(t_with.mean(1).max())}
-    chosen = pcam.PcamConfig.subcolumns()  # the rule's all-six choice (not the default yet: see its docstring)
+    chosen = default  # the shipped default must be the rule's all-six choice, with the link guard searched
     shipped = {"subcols": chosen.subcols, **{k: float(np.asarray(getattr(chosen, k))) for k in KNOBS}}
-    out["subcolumns_is_all_datasets_choice"] = bool(all(np.isclose(shipped[k], labels[best][k]) for k in shipped))
+    guard_ok = chosen.texture and all(np.isclose(float(np.asarray(getattr(chosen, k))), v)
+                                      for k, v in LINK_GUARD.items() if k != "texture")
+    out["default_is_all_datasets_choice"] = bool(guard_ok and all(np.isclose(shipped[k], labels[best][k])
+                                                                  for k in shipped))
     out["headline"] = {"pcam_lodo_mean_cell_accuracy": res["mean"], "pcam_lodo_min_dataset": res["min"],
-                       "shipped_default_protocol_lodo_mean": out["search"].get("subcols1_lodo_mean"),
+                       "paper_cells_lodo_mean": out["search"].get("subcols1_lodo_mean"),
                        "subcolumns_mean_in_sample": out["subcolumns"]["mean_in_sample"],
                        "paper_mean_cell_accuracy": out["paper"]["mean"],
                        "default_mean_in_sample": out["default"]["mean_in_sample"]}
@@ -400,7 +408,7 @@ def main(argv=None):
         print("mono corridor:", {k: v for k, v in out["mono_corridor"].items() if k != "overlays"})
     print(f"paper, threshold chosen LODO: mean {pl['mean']:.3f}")
     print(f"all-datasets choice ({RULE}): {labels[best]}; "
-          f"PcamConfig.subcolumns() is it: {out['subcolumns_is_all_datasets_choice']}")
+          f"the shipped PcamConfig() is it: {out['default_is_all_datasets_choice']}")
     if "synthetic" in out:
         print("synthetic (apart):", out["synthetic"])
     failed = []
@@ -410,8 +418,8 @@ def main(argv=None):
         failed.append("a corridor fraction outside [0, 1]")
     if not all(0.0 <= a <= 1.0 for a in every):
         failed.append("an accuracy outside [0, 1]")
-    if not smoke and not out["subcolumns_is_all_datasets_choice"]:
-        failed.append("PcamConfig.subcolumns() is not the rule's all-datasets choice")
+    if not smoke and not out["default_is_all_datasets_choice"]:
+        failed.append("the shipped PcamConfig() is not the rule's all-datasets choice")
     for f in failed:
         print("CHECK FAILED:", f, file=sys.stderr)
     return 1 if failed else 0

@@ -17,8 +17,8 @@ from floorjax.io import image_stream as st
 from floorjax.pcam import detector as pcam
 
 CFG = pcam.PcamConfig(size=(24, 30), grid=(4, 5))
-MEANS = jax.jit(lambda x: pcam.colour_grid_means(x, CFG))
-RUN = jax.jit(lambda s, x: pcam.run_means(s, pcam.colour_grid_means(x, CFG), CFG))
+MEANS = jax.jit(lambda x: pcam.cell_inputs(x, CFG))
+RUN = jax.jit(lambda s, x: pcam.run_means(s, pcam.cell_inputs(x, CFG), CFG))
 
 
 def _images(rng, n, shape=(32, 40, 3)):

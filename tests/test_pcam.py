@@ -148,7 +148,7 @@ def test_jit_equals_eager_and_vmap_equals_loop(rng):
     cfg = pcam.PcamConfig(**SMALL)
     detect = jax.jit(pcam.detect)
     # eager vs jit: the PCAM/FM/region-growing stage on cell means (eager dispatch compiles every op: keep it small)
-    cm = jax.jit(pcam.colour_grid_means)(frames[1], cfg)
+    cm = jax.jit(pcam.cell_inputs)(frames[1], cfg)
     eager = pcam.detect_means(cm, 45.0, cfg)
     for a, b in zip(eager, detect(frames[1], 45.0, cfg)):
         assert_close(a, b)
@@ -323,6 +323,10 @@ def _np_default_method(cm, t, cfg):
     Loops and Python sets on purpose: an independent reading of the docstrings, not of the JAX code."""
     f32 = np.float32
     cm = np.asarray(cm, f32)
+    # the link guard (``texture_link``): channel 4 of cell_features is the cell's mean grey gradient energy
+    tl = float(cfg.texture_link) if cfg.texture else 0.0
+    grad = cm[..., 4] if cfg.texture else None
+    cm = cm[..., :3]
     g = (cm * np.asarray(pcam.GRAY_WEIGHTS, f32)).sum(-1)
     tot = cm.sum(-1)
     ch = np.where(tot[..., None] > 1e-3, cm[..., :2] / np.maximum(tot, 1e-3)[..., None], f32(1 / 3))
@@ -379,7 +383,13 @@ def _np_default_method(cm, t, cfg):
         for dr, dc in ((1, 0), (-1, 0), (0, 1), (0, -1)):
             n = (m[0] + dr, m[1] + dc)
             inside = 0 <= n[0] < R and 0 <= n[1] < C
-            if inside and n not in grown and floor[n] and (core[n] or change(n, m) < float(cfg.local_threshold)):
+            lt = float(cfg.local_threshold)
+            if inside and tl > 0:  # the gradient energy may not jump (percent of the larger, floored)
+                jump = abs(grad[n] - grad[m]) / max(grad[n], grad[m], float(cfg.texture_min)) * 100
+                link = change(n, m) < lt and tl * jump < lt
+            else:
+                link = inside and change(n, m) < lt
+            if inside and n not in grown and floor[n] and (core[n] or link):
                 grown.add(n)
                 frontier.append(n)
     fm = np.ones((R, C // k), np.int8)
@@ -401,7 +411,8 @@ def test_default_method_matches_numpy_transcription(shared_data, rng, which):
     cfg = {"default": pcam.PcamConfig, "fixed_sample": pcam.PcamConfig.fixed_sample,
            "subcolumns": pcam.PcamConfig.subcolumns}[which]()
     assert cfg.connect and cfg.sample_mode == ("fixed" if which == "fixed_sample" else "consensus")
-    assert (cfg.subcols > 1) == (which == "subcolumns")
+    assert (cfg.subcols > 1) == (which != "fixed_sample")
+    assert (cfg.texture and float(cfg.texture_link) > 0) == (which == "default")  # the link guard is exercised
     if which != "fixed_sample":  # the transcription must exercise every term of the default
         assert float(cfg.chroma_weight) > 0 and float(cfg.chroma_dark) > 0 and float(cfg.core_fraction) > 0
         assert cfg.core_chroma
@@ -419,7 +430,7 @@ def test_default_method_matches_numpy_transcription(shared_data, rng, which):
     syn[470:] = 250
     noise = np.clip(rng.normal(110, 25, (480, 640, 3)), 0, 255).astype(np.uint8)  # a featureless frame
     stack = np.stack(frames + [syn, noise])
-    cm = np.asarray(jax.jit(pcam.colour_grid_means)(stack, cfg))  # on cfg.cell_grid()
+    cm = np.asarray(jax.jit(pcam.cell_inputs)(stack, cfg))  # on cfg.cell_grid() (+ texture channels)
     t = float(cfg.threshold)
     got = _DETECT_MEANS(jnp.asarray(cm), t, cfg)
     for i in range(len(stack)):
@@ -550,7 +561,8 @@ def test_texture_terms_reject_a_striped_box_of_floor_colour():
     img = np.full((48, 64, 3), 100, np.uint8)
     img[24:36, 32:48] = 60
     img[24:36, 32:48:2] = 140
-    base = pcam.PcamConfig(**IDENT, subcols=1, texture=True, core_fraction=0.0, sample_rows=2, min_support=2.0)
+    base = pcam.PcamConfig(**IDENT, subcols=1, texture=True, texture_link=0.0, core_fraction=0.0, sample_rows=2,
+                           min_support=2.0)
     assert np.asarray(_DETECT(img, 40.0, base).filtered).max() == 0  # texture weights 0: the box is floor
     cell = dataclasses.replace(base, texture_weight=0.5)
     fm = np.asarray(_DETECT(img, 40.0, cell).filtered)

@@ -38,8 +38,9 @@ def _reference_fill(floor, seed, links):
     return m
 
 
-def _connect_reference(floor, cfg, gray=None, chroma=None, core=None, seed_cells=None):
-    """The former ``connect_to_sample`` verbatim (links, seed, then :func:`_reference_fill`)."""
+def _connect_reference(floor, cfg, gray=None, chroma=None, core=None, seed_cells=None, tex=None):
+    """The former ``connect_to_sample`` verbatim (links, seed, then :func:`_reference_fill`), with the texture
+    link guard written out from its docstring."""
     r0, r1, c0, c1 = cfg.sample_block()
     block = jnp.zeros(floor.shape, bool).at[r0:r1, c0:c1].set(True)
     seed = (block if seed_cells is None else seed_cells) & floor
@@ -48,6 +49,12 @@ def _connect_reference(floor, cfg, gray=None, chroma=None, core=None, seed_cells
             pcam._local_change(gray, chroma, dr, dc, cfg) < cfg.local_threshold
             for dr, dc in _NEIGHBOURS
         ]
+        if tex is not None:  # |g - g_n| / max(g, g_n, texture_min) in percent, times texture_link
+            g = tex[..., 0]
+            for i, (dr, dc) in enumerate(_NEIGHBOURS):
+                gn = jnp.roll(g, (-dr, -dc), axis=(0, 1))
+                jump = jnp.abs(g - gn) / jnp.maximum(jnp.maximum(g, gn), cfg.texture_min) * 100.0
+                links[i] = links[i] & (cfg.texture_link * jump < cfg.local_threshold)
         if core is not None:
             links = [ok | core for ok in links]
     else:

@@ -178,7 +178,7 @@ def run(args) -> int:
     # --overlay of files (a bag is walked again for that)
     from floorjax.io.image_stream import StreamStats, decode_images, map_chunks
 
-    means_fn = jax.jit(pcam.colour_grid_means)
+    means_fn = jax.jit(pcam.cell_inputs)  # colour means, plus the texture channels when cfg.texture
     records, kept = [], {}
     skipped = []  # [{"path", "reason", "error"}]: inputs not processed (in the JSON as well as on stderr)
     failed = 0

@@ -65,7 +65,8 @@ Options beyond the paper (off in :meth:`PcamConfig.paper`, the plain transcripti
   (FM, avoidance, scoring) stays on ``cfg.grid``; ``Detection.means`` / ``pcam`` are on the sub-column cells.
   ``centre_penalty`` and ``min_support`` keep their units of output cells (the penalty is per output column, the
   support counts ``min_support * subcols`` sub-cells).
-* ``texture`` (off by default: measured, it did not help held out; ``experiments/pcam_accuracy.py`` →
+* ``texture`` (on by default, for the link guard only: the texture cell test, ``texture_weight`` /
+  ``spread_weight``, is off because measured it did not help held out; ``experiments/pcam_accuracy.py`` →
   ``texture_ablation``): the cell inputs are :func:`cell_features` (colour means plus per-cell mean grey gradient
   magnitude and grey spread, computed in the same fused pass); ``texture_weight`` / ``spread_weight`` add the
   relative change of the gradient energy / grey std against the sample to the cell test (:func:`texture_term`),
@@ -116,17 +117,19 @@ def _leaf(v):
 class PcamConfig(eqx.Module):
     """PCAM configuration.
 
-    The defaults are the improved method at the paper's cells: consensus sample over the bottom 8 cell rows (the
-    sample segment is not assumed floor; ``NO_SAMPLE`` when fewer than 4 cells agree within 20 %), grey PCAM
-    combined with 2 x the chromaticity PCAM faded in cells darker than grey level 120, region growing from the
-    sample group with a 10 % neighbour threshold, cells whose grey is within 0.3 t of the sample and whose chroma
-    term is within the neighbour threshold always join, initial ``t = 80``, Algorithm 1's update (in-sample cell
-    accuracy over the six real datasets 0.85, held out 0.76; paper 0.67). :meth:`subcolumns` is what
-    ``experiments/pcam_accuracy.py``'s rule chooses once sub-columns are searched too (0.874 held out, 0.918
-    in-sample); it is not the default yet because it lets a light grey box on a pink floor in on the demo's
-    synthetic approach (the blurred box edge spans sub-columns, each step under the neighbour threshold; see
-    ``tests/test_demo.py``). :meth:`paper` gives the plain transcription, :meth:`fixed_sample` an earlier default
-    (tuned on the PCL frames).
+    The defaults are what ``experiments/pcam_accuracy.py``'s rule (fixed before the held-out scores were seen:
+    the best mean among the candidates at least as good as the paper's method on every dataset) chooses on the six
+    real datasets: each of the paper's 5 output columns split into 5 sub-columns (37 x 25 cells compared, an
+    output cell floor when at least half of its sub-columns are); a consensus sample over the bottom 8 cell rows
+    (the sample segment is not assumed floor; ``NO_SAMPLE`` when fewer than 4 x 5 cells agree within 10 %); grey
+    PCAM combined with 2 x the chromaticity PCAM faded in cells darker than grey level 60; region growing from the
+    sample group with a 10 % neighbour threshold and a link guard (``texture_link`` 0.2: no growing across a jump
+    in gradient energy, fixed beforehand on the demo's synthetic box, whose blurred edge the fill climbs without
+    it); cells whose grey is within 0.5 t of the sample and whose chroma term is within the neighbour threshold
+    always join; initial ``t = 60``, Algorithm 1's update. Cell accuracy over the six real datasets 0.886 held out
+    (leave-one-dataset-out, the same rule per fold), 0.919 in-sample; paper 0.67. :meth:`paper_cells` is the
+    previous default (the paper's 37 x 5 cells: 0.77 held out), :meth:`subcolumns` the choice without the link
+    guard, :meth:`paper` the plain transcription, :meth:`fixed_sample` an earlier default (tuned on the PCL frames).
 
     Static fields set shapes or Python branches (changing them recompiles); numeric knobs
     are float32 array leaves (sweepable with ``vmap``).
@@ -167,7 +170,8 @@ class PcamConfig(eqx.Module):
         robot looks where it drives: the floor is most likely in front of it).
       subcols: sub-columns per output cell column the detector works on (static; 1 = the paper's cells; module
         docstring); ``vote``: the fraction of an output cell's sub-columns that must be floor for it to be floor.
-      texture: take :func:`cell_features` (colour + texture) as cell inputs (static; off by default).
+      texture: take :func:`cell_features` (colour + texture) as cell inputs (static; on by default for the link
+        guard ``texture_link``).
       texture_weight, spread_weight: weights of the gradient-energy / grey-std relative change (percent) against
         the sample in the cell test (:func:`texture_term`; 0 = off); ``texture_down``: 1 counts less texture than
         the sample as a change too, 0 only more; ``texture_min``: floor of their denominators (grey levels).
@@ -184,7 +188,7 @@ class PcamConfig(eqx.Module):
     rule: str = eqx.field(static=True, default="algorithm")
     connect: bool = eqx.field(static=True, default=True)
     core_chroma: bool = eqx.field(static=True, default=True)
-    threshold: Float[Array, ""] = eqx.field(converter=_leaf, default=80.0)
+    threshold: Float[Array, ""] = eqx.field(converter=_leaf, default=60.0)
     ref_variance: Float[Array, ""] = eqx.field(converter=_leaf, default=0.05)
     growth: Float[Array, ""] = eqx.field(converter=_leaf, default=0.1)
     step_size: Float[Array, ""] = eqx.field(converter=_leaf, default=1.0)
@@ -192,19 +196,19 @@ class PcamConfig(eqx.Module):
     t_max: Float[Array, ""] = eqx.field(converter=_leaf, default=150.0)
     min_sample: Float[Array, ""] = eqx.field(converter=_leaf, default=25.0)
     chroma_weight: Float[Array, ""] = eqx.field(converter=_leaf, default=2.0)
-    chroma_dark: Float[Array, ""] = eqx.field(converter=_leaf, default=120.0)
+    chroma_dark: Float[Array, ""] = eqx.field(converter=_leaf, default=60.0)
     local_threshold: Float[Array, ""] = eqx.field(converter=_leaf, default=10.0)
-    core_fraction: Float[Array, ""] = eqx.field(converter=_leaf, default=0.3)
-    agree_threshold: Float[Array, ""] = eqx.field(converter=_leaf, default=20.0)
+    core_fraction: Float[Array, ""] = eqx.field(converter=_leaf, default=0.5)
+    agree_threshold: Float[Array, ""] = eqx.field(converter=_leaf, default=10.0)
     min_support: Float[Array, ""] = eqx.field(converter=_leaf, default=4.0)
     centre_penalty: Float[Array, ""] = eqx.field(converter=_leaf, default=1.0)
-    subcols: int = eqx.field(static=True, default=1)
-    texture: bool = eqx.field(static=True, default=False)
+    subcols: int = eqx.field(static=True, default=5)
+    texture: bool = eqx.field(static=True, default=True)
     texture_weight: Float[Array, ""] = eqx.field(converter=_leaf, default=0.0)
     spread_weight: Float[Array, ""] = eqx.field(converter=_leaf, default=0.0)
     texture_min: Float[Array, ""] = eqx.field(converter=_leaf, default=4.0)
     texture_down: Float[Array, ""] = eqx.field(converter=_leaf, default=1.0)
-    texture_link: Float[Array, ""] = eqx.field(converter=_leaf, default=0.0)
+    texture_link: Float[Array, ""] = eqx.field(converter=_leaf, default=0.2)
     vote: Float[Array, ""] = eqx.field(converter=_leaf, default=0.5)
 
     @classmethod
@@ -219,14 +223,20 @@ class PcamConfig(eqx.Module):
 
     @classmethod
     def subcolumns(cls, **kw) -> PcamConfig:
-        """The choice of ``experiments/pcam_accuracy.py``'s rule (fixed before the held-out scores were seen: the
-        best mean among the candidates at least as good as the paper's method on every dataset) over the knob grid
-        times 1, 3, 5 or 7 sub-columns, on all six real datasets: 5 sub-columns (37 x 25 cells compared, an output
-        cell floor when at least half of its sub-columns are), ``t = 60``, 10 % agreement and neighbour
-        thresholds, chroma faded under grey 60, core cells within 0.5 t. Cell accuracy 0.874 leave-one-dataset-out
-        (the same rule per fold), 0.918 in-sample. Keyword arguments override fields."""
-        base = {"subcols": 5, "threshold": 60.0, "chroma_weight": 2.0, "chroma_dark": 60.0, "agree_threshold": 10.0,
-                "local_threshold": 10.0, "core_fraction": 0.5, "centre_penalty": 1.0, "min_sample": 25.0}
+        """The default without its link guard (``texture`` off, ``texture_link`` 0): the rule's choice over the same
+        grid without the guard (0.874 held out, 0.918 in-sample); it climbs a blurred box edge on the demo's
+        synthetic approach. Keyword arguments override fields."""
+        base = {"texture": False, "texture_link": 0.0}
+        base.update(kw)
+        return cls(**base)
+
+    @classmethod
+    def paper_cells(cls, **kw) -> PcamConfig:
+        """The previous default, at the paper's 37 x 5 cells: consensus sample (4 cells within 20 %), chroma faded
+        under grey 120, core cells within 0.3 t, ``t = 80`` (0.850 in-sample, 0.759 held out as that landing chose
+        it). Keyword arguments override fields."""
+        base = {"subcols": 1, "texture": False, "texture_link": 0.0, "threshold": 80.0, "chroma_dark": 120.0,
+                "agree_threshold": 20.0, "core_fraction": 0.3}
         base.update(kw)
         return cls(**base)
 
@@ -238,7 +248,7 @@ class PcamConfig(eqx.Module):
         base = {"sample_mode": "consensus", "sample_rows": 8, "threshold": 60.0, "local_threshold": 10.0,
                 "chroma_weight": 0.0, "chroma_dark": 0.0, "core_fraction": 0.3, "min_sample": 25.0,
                 "agree_threshold": 10.0, "centre_penalty": 0.0, "min_support": 4.0, "core_chroma": False,
-                "subcols": 1}
+                "subcols": 1, "texture": False}
         base.update(kw)
         return cls(**base)
 
@@ -248,7 +258,7 @@ class PcamConfig(eqx.Module):
         6 x chroma PCAM at full weight, region growing with a 20 % neighbour threshold, cells below 0.5 t always
         join, ``t = 60``. Keyword arguments override fields."""
         base = {"sample_mode": "fixed", "threshold": 60.0, "min_sample": 1.0, "chroma_weight": 6.0, "chroma_dark": 0.0,
-                "local_threshold": 20.0, "core_fraction": 0.5, "core_chroma": False, "subcols": 1}
+                "local_threshold": 20.0, "core_fraction": 0.5, "core_chroma": False, "subcols": 1, "texture": False}
         base.update(kw)
         return cls(**base)
 
