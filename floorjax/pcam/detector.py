@@ -513,18 +513,32 @@ def cell_features(frames, cfg: PcamConfig, *, order: str = "rgb") -> Float[Array
     e1 = min(h1 + 1, h)  # one row below the band for the vertical difference
     x = frames[..., h0:e1, :, :].astype(jnp.float32)
     wts = np.asarray(GRAY_WEIGHTS[::-1] if order == "bgr" else GRAY_WEIGHTS, np.float32)
-    y = jnp.sum(x * wts, axis=-1)  # (..., e1 - h0, W)
+    # (..., e1 - h0, W); unrolled over the 3 channels: a reduction over a size-3 minor axis is ~15x slower on XLA:CPU
+    y = x[..., 0] * wts[0] + x[..., 1] * wts[1] + x[..., 2] * wts[2]
     gx = jnp.abs(jnp.diff(y, axis=-1))
     gx = jnp.concatenate([gx, jnp.zeros_like(gx[..., :1])], axis=-1)
     gy = jnp.abs(jnp.diff(y, axis=-2))
     if e1 == h1:  # the band reaches the last image row: no forward neighbour there
         gy = jnp.concatenate([gy, jnp.zeros_like(gy[..., :1, :])], axis=-2)
     y = y[..., : h1 - h0, :]
-    stats = jnp.stack([y * y, gx[..., : h1 - h0, :] + gy[..., : h1 - h0, :]], axis=-3)  # (..., 2, n, W)
-    hp = jax.lax.Precision.HIGHEST
-    cells = jnp.matmul(jnp.matmul(jnp.asarray(my, jnp.float32), stats, precision=hp),
-                       jnp.asarray(mx.T, jnp.float32), precision=hp)  # (..., 2, R, C)
-    return jnp.concatenate([colour, jnp.moveaxis(cells, -3, -1)], axis=-1)
+    stats = jnp.stack([y * y, gx[..., : h1 - h0, :] + gy[..., : h1 - h0, :]], axis=-1)  # (..., n, W, 2)
+    stats = stats.reshape(*stats.shape[:-2], w * 2)
+    # rows as explicit weighted adds of the few input rows of each cell row, columns as one small GEMM (as in
+    # _colour_grid_means: a dense (R x n) matmul over the band is ~10x slower on XLA:CPU for these shapes)
+    parts = []
+    for band in _row_bands((h, w), tuple(cfg.size), cfg.cell_grid()):
+        acc = None
+        for row, wt in band:
+            term = stats[..., row - h0, :] * np.float32(wt)
+            acc = term if acc is None else acc + term
+        parts.append(acc)
+    z = jnp.stack(parts, axis=-2)  # (..., R, W * 2)
+    rows, cols = cfg.cell_grid()
+    kx = np.kron(mx.T, np.eye(2))  # (W * 2, C * 2): the two channels kept apart
+    n_pad = -(-kx.shape[1] // 16) * 16
+    kx = jnp.asarray(np.pad(kx, ((0, 0), (0, n_pad - kx.shape[1]))), jnp.float32)
+    cells = jnp.matmul(z, kx, precision=jax.lax.Precision.HIGHEST)[..., : cols * 2]
+    return jnp.concatenate([colour, cells.reshape(*cells.shape[:-1], cols, 2)], axis=-1)
 
 
 def cell_inputs(frames, cfg: PcamConfig, *, order: str = "rgb"):
@@ -590,7 +604,11 @@ _NEIGHBOURS = ((1, 0), (-1, 0), (0, 1), (0, -1))
 
 def chroma_term(gray, chroma, ref_gray, ref_chroma, cfg: PcamConfig):
     """The weighted chroma part of :func:`combined_change`: ``chroma_weight * r * p_chroma`` (percent)."""
-    pc = jnp.max(_relative_change(chroma, ref_chroma, 1e-3), axis=-1)
+    # the larger of the two channels written out: a max over a size-2 minor axis is ~10x slower on XLA:CPU, and the
+    # consensus sample evaluates this on every pair of candidate cells
+    ref_chroma = jnp.asarray(ref_chroma)
+    pc = jnp.maximum(_relative_change(chroma[..., 0], ref_chroma[..., 0], 1e-3),
+                     _relative_change(chroma[..., 1], ref_chroma[..., 1], 1e-3))
     dark = jnp.maximum(cfg.chroma_dark, 1e-3)
     rel = jnp.where(cfg.chroma_dark > 0, jnp.clip(jnp.minimum(gray, ref_gray) / dark, 0.0, 1.0), 1.0)
     return cfg.chroma_weight * rel * pc
