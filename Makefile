@@ -25,8 +25,12 @@ install: $(STAMP)
 demo: $(STAMP)
 	$(PY) -m floorjax.cli demo --out $(OUT) $(if $(DATA),--data $(DATA))
 
+# The sweep tests run in a process of their own: at the end of one long pytest process, XLA:CPU segfaulted twice
+# while compiling a PCAM sweep chunk (fresh clones, tests/test_sweep.py); the same tests pass in their own process.
+# An open problem, not a fix: see the closing note of this landing.
 test: $(STAMP)
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q --ignore-glob='tests/test_sweep*.py'
+	$(PY) -m pytest -q tests/test_sweep*.py
 
 bench: $(STAMP)
 	$(PY) -m pip install --quiet -e ".[test,bench]" || echo "open3d unavailable: Open3D peers will be skipped"
