@@ -25,9 +25,9 @@ install: $(STAMP)
 demo: $(STAMP)
 	$(PY) -m floorjax.cli demo --out $(OUT) $(if $(DATA),--data $(DATA))
 
-# The sweep tests run in a process of their own: at the end of one long pytest process, XLA:CPU segfaulted twice
-# while compiling a PCAM sweep chunk (fresh clones, tests/test_sweep.py); the same tests pass in their own process.
-# An open problem, not a fix: see the closing note of this landing.
+# Two pytest processes, and tests/conftest.py frees compiled programs after every module: each XLA:CPU executable
+# holds ~6 memory maps, and the whole suite in one process reached the kernel's limit (vm.max_map_count), where XLA
+# crashed inside a compile (segfault / abort late in the run).
 test: $(STAMP)
 	$(PY) -m pytest -q --ignore-glob='tests/test_sweep*.py'
 	$(PY) -m pytest -q tests/test_sweep*.py

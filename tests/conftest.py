@@ -17,6 +17,23 @@ SHARED = Path(os.environ.get("FLOORJAX_SHARED", ROOT.parent / "shared"))
 DATA = SHARED / "data"
 
 
+@pytest.fixture(autouse=True, scope="module")
+def _free_compiled_programs():
+    """Free every compiled program after each test module. Each XLA:CPU executable holds about 6 memory maps; the
+    whole suite in one process compiles thousands, and near the kernel's limit (``vm.max_map_count``, 65530 here)
+    an mmap inside LLVM fails and XLA crashes in the middle of a compile (seen as a segfault or an abort late in the
+    run, at whichever test compiled next)."""
+    yield
+    import gc
+    import sys
+
+    engine = sys.modules.get("floorjax.sweep.engine")
+    if engine is not None:
+        engine._COMPILED.clear()  # the sweep engine's own cache of compiled chunks
+    jax.clear_caches()
+    gc.collect()
+
+
 @pytest.fixture(scope="session")
 def shared_data() -> Path:
     """``../shared/data``; tests that need it skip with a reason when it is absent."""
