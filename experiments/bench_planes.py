@@ -1,12 +1,15 @@
 """floorjax voxel grid and RANSAC against Open3D on the real Kinect clouds (five_people, office1).
 
 Same input, same process, both sides timed alike (``_bench.timeit``: one warm-up call, then the median of
-``--repeat`` calls, wall and CPU time; the target is the CPU-time ratio):
+``--repeat`` calls, ``--repeat-voxel`` for the voxel rows, wall and CPU time; the target is the CPU-time ratio):
 
 * voxel grid, 3 cm: Open3D's ``voxel_down_sample`` on the valid points *with their colours* (floorjax averages
   colours too) vs ``floorjax.depth.voxel.voxel_down_sample`` (Open3D's grid) on (a) the organized cloud as loaded
-  (640x480 rows, invalid rows masked: what a user passes) and (b) the valid points only (the same rows Open3D
-  gets). Outputs compared on every row (that row's own floorjax output): the voxel sets (``voxels_one_side_only``:
+  (640x480 rows, invalid rows masked: what a user passes), (b) the valid points only (the same rows Open3D
+  gets) and (c) the organized cloud with the output capacity bounded by ``n / 4`` rows rounded up to 4096
+  (``VoxelConfig(capacity=...)``: what a user who knows the clouds have >= 4 points per voxel on average can set;
+  the output then has that many rows instead of ``n``; an overflow fails the run; not in ``--smoke``). Outputs
+  compared on every row (that row's own floorjax output): the voxel sets (``voxels_one_side_only``:
   voxels present on one side only, must be 0), per-voxel point counts where Open3D gives them
   (``voxel_down_sample_and_trace``, not timed) and, matched voxel by voxel, the largest centroid and colour
   differences (must be below 1e-5: float32 tolerance); a mismatch fails the run. ``packed`` says floorjax took its
@@ -20,6 +23,7 @@ Ratios: peer / floorjax (> 1: floorjax faster). Without Open3D (``pip install op
 the system library libusb-1.0) the peer rows say so and are skipped: there is no substitute peer.
 
     .venv/bin/python experiments/bench_planes.py [--json] [--iterations 1000] [--distance 0.02] [--repeat 5]
+        [--repeat-voxel 25]
     .venv/bin/python experiments/bench_planes.py --smoke   # five_people only, 100 hypotheses, one timed call
 
 ``--smoke`` writes ``results/bench_planes_smoke.json`` (never the real figure) and fails when floorjax's RANSAC
@@ -84,6 +88,9 @@ def main(argv=None) -> int:
     ap.add_argument("--leaf", type=float, default=0.03)
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--repeat-full", type=int, default=3, help="timed calls of the full-cloud RANSAC (both sides)")
+    ap.add_argument("--repeat-voxel", type=int, default=25,
+                    help="timed calls of each voxel-grid row (both sides; ~20 ms each: more calls steady the median "
+                         "on this shared machine)")
     ap.add_argument("--data", default=str(DATA))
     ap.add_argument("--smoke", action="store_true",
                     help="smallest setting: five_people only, 100 hypotheses, one timed call per row "
@@ -91,7 +98,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     names = ("five_people", "office1")
     if args.smoke:
-        names, args.iterations, args.repeat, args.repeat_full = ("five_people",), 100, 1, 1
+        names, args.iterations, args.repeat, args.repeat_full, args.repeat_voxel = ("five_people",), 100, 1, 1, 1
     o3d, peer = import_open3d()
     if o3d is None:
         print(peer, file=sys.stderr)
@@ -120,17 +127,23 @@ def main(argv=None) -> int:
                                                                 pc.get_max_bound() + half)
             if len(traced.points) == len(down.points) and np.allclose(traced.points, down.points):
                 counts_peer = np.array([len(m) for m in members])
-        for label, c_in in (("organized", cloud), ("valid points", compact)):
+        variants = [("organized", cloud, vcfg), ("valid points", compact, vcfg)]
+        if not args.smoke:  # the output capacity bounded by n / 4 rows (an overflow fails the run)
+            bound = V.round_capacity(cloud.capacity // 4)
+            variants.append((f"organized, capacity {bound}", cloud, V.VoxelConfig(args.leaf, capacity=bound)))
+        for label, c_in, cfg_in in variants:
             start_row()
-            t_fj = timeit(vox, c_in, vcfg, repeat=args.repeat)
-            g = vox(c_in, vcfg)
+            t_fj = timeit(vox, c_in, cfg_in, repeat=args.repeat_voxel)
+            g = vox(c_in, cfg_in)
             extra = {"points": len(pts), "rows_floorjax": c_in.capacity, "voxels_floorjax": int(g.num_voxels),
-                     "packed": bool(g.packed)}
+                     "capacity_floorjax": g.cloud.capacity, "packed": bool(g.packed)}
             if int(g.num_voxels) <= 0:
                 failed.append(f"voxel {name} ({label}): no voxels")
+            if bool(g.overflow):
+                failed.append(f"voxel {name} ({label}): more voxels than the capacity {g.cloud.capacity}")
             t_peer = None
             if o3d is not None:
-                t_peer = timeit(lambda pc=pc: pc.voxel_down_sample(args.leaf), repeat=args.repeat)
+                t_peer = timeit(lambda pc=pc: pc.voxel_down_sample(args.leaf), repeat=args.repeat_voxel)
                 agree = compare_voxels(g, down, counts_peer, pts, args.leaf)
                 extra.update(voxels_peer=len(down.points), **agree)
                 if (agree["voxels_one_side_only"] or agree["voxel_count_mismatches"]

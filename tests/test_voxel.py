@@ -131,6 +131,29 @@ def test_packed_key_path_and_its_fallbacks_give_the_reference_voxels(rng):
     check_against_reference(grid, lattice, rgb, 0.1, "open3d")
 
 
+def test_bounded_accumulation_rows_and_their_fallback_agree(rng, monkeypatch):
+    """The hash path accumulates into ``min(capacity, _fast_capacity(n))`` rows when the voxels fit (zero-padded)
+    and into ``capacity`` rows otherwise: with the bound forced to 64 rows (fresh compilations), a cloud of ~27
+    voxels takes the bounded rows, one of ~270 the fallback, one with capacity 128 the fallback with overflow;
+    each gives the numpy reference's voxels and exactly the outputs of the unforced path."""
+    xyz, rgb = _random_cloud(rng)
+    rgb = np.where(np.isfinite(xyz), rgb, 0)
+    cloud = PointCloud.from_numpy(xyz, rgb)
+    cfgs = [V.VoxelConfig(1.5), V.VoxelConfig(0.1), V.VoxelConfig(0.1, capacity=128)]
+    base = [voxel_jit(cloud, cfg) for cfg in cfgs]  # 300 rows: the bound (4096) is the capacity itself
+    monkeypatch.setattr(V, "_fast_capacity", lambda n: 64)
+    forced = jax.jit(lambda c, k: V.voxel_down_sample(c, k))
+    nv = []
+    for cfg, b in zip(cfgs, base):
+        g = forced(cloud, cfg)
+        nv.append(int(g.num_voxels))
+        for x, y in zip(jax.tree_util.tree_leaves(g), jax.tree_util.tree_leaves(b)):
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    assert nv[0] <= 64 < nv[1] and nv[2] == 128 and bool(base[2].overflow)
+    check_against_reference(forced(cloud, cfgs[0]), xyz, rgb, 1.5, "open3d")
+    check_against_reference(forced(cloud, cfgs[1]), xyz, rgb, 0.1, "open3d")
+
+
 @pytest.mark.parametrize("m", [1, 64, 65, 4096 + 3, 70_000])
 def test_cumsum_matches_numpy(rng, m):
     x = (rng.uniform(size=m) < 0.3).astype(np.int32)

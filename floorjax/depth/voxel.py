@@ -104,7 +104,7 @@ class VoxelGrid(NamedTuple):
         (> 2^(62 - ceil(log2(n+1))) cells, e.g. a 1 mm leaf over kilometres): memberships are then unreliable,
         the case where PCL refuses the cloud ("integer indices would overflow").
       packed: bool, ``method="hash"``: True when the voxels were grouped by their packed int32 key (the fast path:
-        the occupied box has fewer than 2^31 - 2^11 cells, a 3 cm grid up to ~38 km a side, and at most 1/8 of the
+        the occupied box has fewer than 2^31 - 2^11 cells, a 3 cm grid up to ~38 km a side, and at most 1/16 of the
         points collide in the first hash round); False when the slower fallback, a hash of the three indices, was
         taken (the same voxels, ~2x the time). Always True for ``method="sort"``.
     """
@@ -172,6 +172,32 @@ def _grid(cloud: PointCloud, cfg: VoxelConfig) -> _Grid:
     XLA:CPU), and the box ``lo``/``dims`` comes from the same per-point expression applied to the bounds (floor of
     a rounded product or quotient is monotone, so it is the exact min / max index of the usable points).
     """
+    f = _frame(cloud, cfg)
+    xyz, ok, any_ok, index, origin, leaf32 = f.xyz, f.ok, f.any_ok, f.index, f.origin, f.leaf32
+    lo, top = f.lo, f.top
+    # the per-point index is computed inside a cond (true whenever a point is usable) so that XLA materializes the
+    # int32 index once: left to itself it keeps the float64 quotient (2x the memory) and redoes the floor per use
+    idx = jax.lax.cond(any_ok, lambda: jnp.where(ok[:, None], index(jnp.where(ok[:, None], xyz, 0.0)), 0),
+                       lambda: jnp.zeros(xyz.shape, jnp.int32))
+    # the same float32 corner expression is used per voxel (rows), so a voxel's offsets and its corner agree
+    offset = jnp.where(ok[:, None], xyz - (origin + idx.astype(jnp.float32) * leaf32), 0.0)
+    return _Grid(idx, ok, offset, origin, leaf32, lo, jnp.maximum(top - lo + 1, 1))
+
+
+class _Frame(NamedTuple):
+    xyz: Float[Array, "n 3"]  # float32 points
+    ok: Bool[Array, " n"]  # usable: valid, finite, leaf usable
+    any_ok: Bool[Array, ""]
+    index: object  # float32 points (..., 3) -> int32 grid index (..., 3), the convention's expression
+    origin: Float[Array, " 3"]  # grid origin (m): the corner of voxel (0, 0, 0)
+    leaf32: Float[Array, ""]  # float32 leaf (1 where the leaf is unusable)
+    lo: Int[Array, " 3"]  # index of the usable points' min bound (their smallest index per axis)
+    top: Int[Array, " 3"]  # index of their max bound (their largest index per axis)
+
+
+def _frame(cloud: PointCloud, cfg: VoxelConfig) -> _Frame:
+    """The usable mask, the float32 bounds of the usable points and the convention's index expression (see
+    :func:`_grid`)."""
     xyz = cloud.xyz.astype(jnp.float32)
     leaf_ok = jnp.isfinite(cfg.leaf) & (cfg.leaf > 0)  # a zero / negative / NaN leaf gives an empty grid, no NaN
     ok = cloud.valid & jnp.all(jnp.isfinite(xyz), axis=-1) & leaf_ok
@@ -198,14 +224,7 @@ def _grid(cloud: PointCloud, cfg: VoxelConfig) -> _Grid:
             with jax.enable_x64(True):
                 return jnp.clip(jnp.floor((p.astype(jnp.float64) - vmin) / leaf), 0.0, 2.0**30).astype(jnp.int32)
 
-    lo, top = index(pmin), index(pmax)
-    # the per-point index is computed inside a cond (true whenever a point is usable) so that XLA materializes the
-    # int32 index once: left to itself it keeps the float64 quotient (2x the memory) and redoes the floor per use
-    idx = jax.lax.cond(any_ok, lambda: jnp.where(ok[:, None], index(jnp.where(ok[:, None], xyz, 0.0)), 0),
-                       lambda: jnp.zeros(xyz.shape, jnp.int32))
-    # the same float32 corner expression is used per voxel (rows), so a voxel's offsets and its corner agree
-    offset = jnp.where(ok[:, None], xyz - (origin + idx.astype(jnp.float32) * leaf32), 0.0)
-    return _Grid(idx, ok, offset, origin, leaf32, lo, jnp.maximum(top - lo + 1, 1))
+    return _Frame(xyz, ok, any_ok, index, origin, leaf32, index(pmin), index(pmax))
 
 
 def _sorted_keys(idx, ok, n):
@@ -277,6 +296,8 @@ _EMPTY = np.int32(np.iinfo(np.int32).max)  # an empty bucket of the packed-key t
 # packed keys are < dims[0] * dims[1] * dims[2]; the box's cell count, a float32 product (two roundings, relative
 # error < 2^-22), must stay below 2^31 - 1 (the empty bucket): compare it with 2^31 - 2^11
 _KEY_LIMIT = float(2**31 - 2**11)
+_TABLE_LOAD = 1.5  # table buckets per point, rounded up to a power of 2: 2^19 for the Kinect clouds (240-310k points)
+_SLOTS_DIV = 16  # slots for the points left after the first hash round: n / 16 (the Kinect clouds leave 1.4-2.7 %)
 
 
 def _table_bits(n: int) -> int:
@@ -296,22 +317,27 @@ def _packed_first(g: _Grid, n: int):
     points of a voxel probe in lockstep, the winning entry carries its voxel's first point. A point is resolved
     when the bucket holds its key.
 
-    Round 0 runs over all points; the few left (those of voxels whose home bucket another voxel won: ~5 % of the
-    points of the Kinect clouds with a table of >= n buckets) are compacted into ``n // 8`` slots and probe on in a
-    ``while_loop`` over those slots only (2-3 more rounds on real clouds). One scatter and one gather per round.
+    Round 0 runs over all points; the few left (those of voxels whose home bucket another voxel won: 1.4-2.7 % of
+    the points of the Kinect clouds with a table of >= 1.5 n buckets) are compacted into ``n // 16`` slots and
+    probe on in a ``while_loop`` over those slots only (2-3 more rounds on real clouds). One scatter and one gather
+    per round.
 
     Returns ``(first (n,) int32, resolved)``: the first point of each point's voxel (n for unusable points) and
-    False when more than ``n // 8`` points were left after round 0 (a cloud with about as many voxels as points)
+    False when more than ``n // 16`` points were left after round 0 (a cloud with about as many voxels as points)
     or the round tag ran out: ``first`` is then not to be used (the caller falls back to the index hash).
     """
-    bits = max(4, int(np.ceil(np.log2(n + 1))))  # >= n buckets: load <= 1 / 2 where 2 points share a voxel
+    rel = g.idx - g.lo
+    return _packed_first_keys((rel[:, 0] * g.dims[1] + rel[:, 1]) * g.dims[2] + rel[:, 2], g.ok, n)
+
+
+def _packed_first_keys(key, ok, n: int):
+    """:func:`_packed_first` given the packed int32 keys ``key (n,)`` (any value where not ``ok``)."""
+    bits = max(4, int(np.ceil(np.log2(_TABLE_LOAD * n + 1))))  # >= 1.5 n buckets: load <= 1 / 3 at 2 points per voxel
     size = 1 << bits
     pbits = max(1, int(np.ceil(np.log2(n + 1))))
     shift = 31 + pbits  # the round tag's position
     max_rounds = (1 << (63 - shift)) - 1
-    slots = max(64, n // 8)
-    rel = g.idx - g.lo
-    key = (rel[:, 0] * g.dims[1] + rel[:, 1]) * g.dims[2] + rel[:, 2]
+    slots = max(64, n // _SLOTS_DIV)
     home = ((key.astype(jnp.uint32) * jnp.uint32(0x9E3779B1)) >> jnp.uint32(32 - bits)).astype(jnp.int32)
     ar = jnp.arange(n, dtype=jnp.int32)
     with jax.enable_x64(True):
@@ -339,9 +365,9 @@ def _packed_first(g: _Grid, n: int):
             _, done, first, _ = jax.lax.while_loop(cond, body, (table, done, first, jnp.int32(1)))
             return first, jnp.all(done)
 
-        table, hit, f = probe(jnp.full((size,), empty), key, home, ar, ~g.ok, jnp.int32(0))
+        table, hit, f = probe(jnp.full((size,), empty), key, home, ar, ~ok, jnp.int32(0))
         first = jnp.where(hit, f, n)
-        left = g.ok & ~hit
+        left = ok & ~hit
 
         def compacted():
             slot = jnp.where(left, _cumsum_i32(left.astype(jnp.int32)) - 1, slots)
@@ -394,64 +420,124 @@ def _columns(cols):
     return out
 
 
+class _Keyed(NamedTuple):
+    key: Int[Array, " n"]  # packed int32 voxel key (position in the occupied box), 0 on unusable points
+    ok: Bool[Array, " n"]  # usable: valid, finite, leaf usable
+    offset: Float[Array, "n 3"]  # point - its voxel's float32 corner (m), 0 on unusable points
+    packed: Bool[Array, ""]  # the box has fewer than _KEY_LIMIT cells (the keys are exact)
+    frame: _Frame
+
+
+def _keyed(cloud: PointCloud, cfg: VoxelConfig) -> _Keyed:
+    """The per-point packed key and corner offset (the per-point grid index is not kept: a voxel's index is
+    recomputed from its first point, per row)."""
+    f = _frame(cloud, cfg)
+    ok = f.ok
+    dims = jnp.maximum(f.top - f.lo + 1, 1)
+    packed = dims[0].astype(jnp.float32) * dims[1].astype(jnp.float32) * dims[2].astype(jnp.float32) < _KEY_LIMIT
+
+    xs = jnp.where(ok[:, None], f.xyz, 0.0)
+    # the int32 index is computed inside a cond (true whenever a point is usable) so that XLA materializes it once
+    # (left to itself it keeps the float64 quotient, 2x the memory, between the loops that use it)
+    idx = jax.lax.cond(f.any_ok, lambda: f.index(xs), lambda: jnp.zeros(xs.shape, jnp.int32))
+    rel = idx - f.lo
+    key = jnp.where(ok, (rel[:, 0] * dims[1] + rel[:, 1]) * dims[2] + rel[:, 2], 0)
+    # the same float32 corner expression is used per voxel (rows), so a voxel's offsets and its corner agree
+    offset = jnp.where(ok[:, None], xs - (f.origin + idx.astype(jnp.float32) * f.leaf32), 0.0)
+    # one (n, 4) output, the key's bits as the 4th column: one loop over the points instead of two (a concatenate,
+    # not _columns: adding 0.0 to the key's bits would flush the denormal ones to zero)
+    both = jnp.concatenate([offset, jax.lax.bitcast_convert_type(key, jnp.float32)[:, None]], axis=1)
+    return _Keyed(jax.lax.bitcast_convert_type(both[:, 3], jnp.int32), ok, both[:, :3], packed, f)
+
+
 def _voxel_hash(cloud: PointCloud, cfg: VoxelConfig) -> VoxelGrid:
     n = cloud.capacity
     cap = n if cfg.capacity is None else cfg.capacity
-    g = _grid(cloud, cfg)
+    k = _keyed(cloud, cfg)
+    ok = k.ok
     # the packed key needs the occupied box below 2^31 - 1 cells (a 3 cm grid over 38 x 38 x 38 km); beyond, the
     # hash of the three indices (slower: three compares per probe) gives the same voxels, flagged in ``packed``
-    packed = (g.dims[0].astype(jnp.float32) * g.dims[1].astype(jnp.float32) * g.dims[2].astype(jnp.float32)
-              < _KEY_LIMIT)
+    packed = k.packed
     if n < 2**27:  # the packed entry needs a point index of <= 27 bits (and leaves >= 5 bits of round tag)
-        first, resolved = jax.lax.cond(packed, lambda: _packed_first(g, n),
+        first, resolved = jax.lax.cond(packed, lambda: _packed_first_keys(k.key, ok, n),
                                        lambda: (jnp.full((n,), n, jnp.int32), jnp.asarray(False)))
         packed = packed & resolved
-        first = jax.lax.cond(packed, lambda: first, lambda: _hash_groups(g.idx, g.ok, n))
+        first = jax.lax.cond(packed, lambda: first, lambda: _hash_groups(_grid(cloud, cfg).idx, ok, n))
     else:
         packed = jnp.asarray(False)
-        first = _hash_groups(g.idx, g.ok, n)
+        first = _hash_groups(_grid(cloud, cfg).idx, ok, n)
     ar = jnp.arange(n, dtype=jnp.int32)
-    is_first = g.ok & (first == ar)
+    is_first = ok & (first == ar)
     rows = _cumsum_i32(is_first.astype(jnp.int32)) - 1  # voxel rows in order of their first point
     total = rows[-1] + 1
-    seg = jnp.where(g.ok, rows.at[first].get(mode="fill", fill_value=cap), cap)
-    keep = g.ok & (seg < cap)
-    seg = jnp.where(keep, seg, cap)
-    # one segment sum (XLA:CPU's scatter costs per row far more than per column) of [offset from the voxel corner
-    # (3), colour (3), 1, point index if the point is its voxel's first, else 0]: float32 sums of small offsets are
-    # accurate to ~1e-9 m; the last column sums to the voxel's first point (one non-zero term, exact below 2^24
-    # points). seg == cap (unusable or dropped points) is out of range: dropped
+    # the voxel rows are accumulated into min(cap, n / 4) rows when the voxels fit (the Kinect clouds' ~27-37k voxels
+    # of ~240-310k rows do), zero-padded to cap: the same outputs as accumulating into cap rows (taken otherwise),
+    # without the cap-row segment sum, gathers and divisions (under vmap the cond evaluates both)
+    small = min(cap, _fast_capacity(n))
+    outs = (jax.lax.cond(total <= small, lambda: _accumulate(cloud, k, rows, first, is_first, small, cap),
+                         lambda: _accumulate(cloud, k, rows, first, is_first, cap, cap))
+            if small < cap else _accumulate(cloud, k, rows, first, is_first, cap, cap))
+    centroid, vvalid, rgb, counts, vox_index, point_voxel = outs
+    return VoxelGrid(
+        cloud=PointCloud(centroid, vvalid, rgb),
+        counts=counts,
+        voxel_index=vox_index,
+        point_voxel=point_voxel,
+        num_voxels=jnp.minimum(total, cap).astype(jnp.int32),
+        overflow=total > cap,
+        range_ok=jnp.asarray(True),
+        packed=packed,
+    )
+
+
+def _fast_capacity(n: int) -> int:
+    """Rows the hash path accumulates into when the voxels fit: n / 4 rounded up to a multiple of 4096."""
+    return max(4096, -(-(n // 4) // 4096) * 4096)
+
+
+def _accumulate(cloud: PointCloud, g: _Keyed, rows, first, is_first, c: int, cap: int):
+    """Per-voxel outputs of the hash path, accumulated into ``c <= cap`` rows and zero-padded to ``cap``:
+    ``(centroid, valid, rgb, counts, voxel_index, point_voxel)``; voxels of row >= c are dropped."""
+    n = cloud.capacity
+    ar = jnp.arange(n, dtype=jnp.int32)
+    seg = jnp.where(g.ok, rows.at[first].get(mode="fill", fill_value=c), c)
+    keep = g.ok & (seg < c)
+    seg = jnp.where(keep, seg, c)
+    # one segment sum (XLA:CPU's scatter costs per row far more than per column, up to 8 float32 columns: one
+    # vector; 11 columns cost ~3x 8) of [offset from the voxel corner (3), colour (3), 1, point index if the point
+    # is its voxel's first, else 0]: float32 sums of small offsets are accurate to ~1e-9 m; the last column sums
+    # to the voxel's first point (one non-zero term, exact below 2^24 points). seg == c (unusable or dropped
+    # points) is out of range: dropped
     cols = [g.offset]
     if cloud.rgb is not None:
         cols.append(cloud.rgb.astype(jnp.float32))
     cols.append(jnp.ones((n, 1), jnp.float32))
     if n < 2**24:
         cols.append(jnp.where(is_first, ar, 0).astype(jnp.float32)[:, None])
-    sums = jax.ops.segment_sum(_columns(cols), seg, num_segments=cap)
-    c = 3 if cloud.rgb is None else 6
-    count = sums[:, c]
+    sums = jax.ops.segment_sum(_columns(cols), seg, num_segments=c)
+    k = 3 if cloud.rgb is None else 6
+    count = sums[:, k]
     vvalid = count > 0
     if n < 2**24:
-        first_of_row = sums[:, c + 1].astype(jnp.int32)
+        first_of_row = sums[:, k + 1].astype(jnp.int32)
     else:  # the point index is not exact in float32: a scatter of its own
-        first_of_row = jnp.zeros((cap,), jnp.int32).at[jnp.where(is_first, seg, cap)].set(ar, mode="drop")
+        first_of_row = jnp.zeros((c,), jnp.int32).at[jnp.where(is_first, seg, c)].set(ar, mode="drop")
     # empty rows gather out of range: zeros
-    vox_index = g.idx.at[jnp.where(vvalid, first_of_row, n)].get(mode="fill", fill_value=0)
+    f = g.frame
+    p_first = f.xyz.at[jnp.where(vvalid, first_of_row, n)].get(mode="fill", fill_value=0.0)
+    vox_index = jnp.where(vvalid[:, None], f.index(p_first), 0)  # the first point's index: its voxel's
     inv = 1.0 / jnp.maximum(count, 1.0)[:, None]
-    corner = g.origin + vox_index.astype(jnp.float32) * g.leaf32
+    corner = f.origin + vox_index.astype(jnp.float32) * f.leaf32
     centroid = jnp.where(vvalid[:, None], corner + sums[:, :3] * inv, 0.0)
     rgb = None if cloud.rgb is None else sums[:, 3:6] * inv  # 0 on empty rows (zero sums)
-    counts = count.astype(jnp.int32)
-    return VoxelGrid(
-        cloud=PointCloud(centroid, vvalid, rgb),
-        counts=counts,
-        voxel_index=vox_index,
-        point_voxel=jnp.where(keep, seg, -1).astype(jnp.int32),
-        num_voxels=jnp.minimum(total, cap).astype(jnp.int32),
-        overflow=total > cap,
-        range_ok=jnp.asarray(True),
-        packed=packed,
-    )
+
+    outs = (centroid, vvalid, rgb, count.astype(jnp.int32), vox_index)
+    if c == cap:
+        return outs + (jnp.where(keep, seg, -1).astype(jnp.int32),)
+    # the c-row results are materialized first: fused into the pads, XLA:CPU evaluates them on all cap rows (~4 ms)
+    outs = jax.lax.optimization_barrier(outs)
+    outs = tuple(None if x is None else jnp.pad(x, ((0, cap - c),) + ((0, 0),) * (x.ndim - 1)) for x in outs)
+    return outs + (jnp.where(keep, seg, -1).astype(jnp.int32),)
 
 
 def voxel_down_sample(cloud: PointCloud, cfg: VoxelConfig) -> VoxelGrid:
@@ -464,12 +550,14 @@ def voxel_down_sample(cloud: PointCloud, cfg: VoxelConfig) -> VoxelGrid:
     Returns:
       :class:`VoxelGrid` with output capacity ``cfg.capacity or n``.
 
-    Vectorised, no Python loops. ``method="hash"``: the grid index in float64 (Open3D) straight to int32, one
-    int32 key per voxel packed from the index's position in the occupied box, a linear-probing table of int64
-    (round, key, point) entries built by scatter-min (one round over all points, then a ``while_loop`` over the
-    few collided points compacted into n / 8 slots), voxel rows numbered by a prefix sum over each voxel's first
-    point, and one ``segment_sum`` of [offset from the voxel corner, colour, 1, first point] per voxel. Boxes or
-    clouds the packed key cannot take fall back to a hash of the three indices (``packed`` False).
+    Vectorised, no Python loops. ``method="hash"``: the grid index in float64 (Open3D) straight to int32, from it
+    in one loop each point's int32 key (the index's position in the occupied box) and offset from its voxel's
+    corner, a linear-probing table of int64 (round, key, point) entries built by scatter-min (one round over all
+    points, then a ``while_loop`` over the few collided points compacted into n / 16 slots), voxel rows numbered
+    by a prefix sum over each voxel's first point, and one ``segment_sum`` of [offset, colour, 1, first point] per
+    voxel, into ``min(capacity, n / 4)`` rows when the voxels fit (zero-padded to the capacity: the same outputs
+    as accumulating into ``capacity`` rows, which is done otherwise); each voxel's index is its first point's.
+    Boxes or clouds the packed key cannot take fall back to a hash of the three indices (``packed`` False).
     ``method="sort"``: one sort of packed int64 (voxel, point) keys, then ``segment_sum``. Centroids are
     accumulated as offsets from each voxel's corner, which keeps float32 sums accurate to ~1e-7 m.
     """
