@@ -200,3 +200,42 @@ def test_row_pairs_layout_follows_the_field_and_lookup_is_four_corner_bilinear(f
     ref = ((d[iv, iu] * (1 - fu) + d[iv, iu + 1] * fu) * (1 - fv)
            + (d[iv + 1, iu] * (1 - fu) + d[iv + 1, iu + 1] * fu) * fv)
     assert_close(lookup(field, jnp.asarray(xy)), ref, atol=2e-6)
+
+
+def _four_corner_lookup(field, xy):
+    """The bilinear lookup written as four scalar gathers of ``distance`` (the formula before issue 14's complex
+    row interpolation), for the bit-for-bit check below."""
+    h, w = field.distance.shape
+    u = (xy[..., 0] - field.origin[0]) / field.resolution - 0.5
+    v = (xy[..., 1] - field.origin[1]) / field.resolution - 0.5
+    inside = (u >= -0.5) & (u <= w - 0.5) & (v >= -0.5) & (v <= h - 0.5)
+    u, v = jnp.where(inside, u, 0.0), jnp.where(inside, v, 0.0)
+    iu, iv = jnp.clip(jnp.floor(u), 0, w - 2), jnp.clip(jnp.floor(v), 0, h - 2)
+    fu, fv = jnp.clip(u - iu, 0.0, 1.0), jnp.clip(v - iv, 0.0, 1.0)
+    i = iv.astype(jnp.int32) * w + iu.astype(jnp.int32)
+    f = field.distance.reshape(-1)
+    top = f[i] * (1 - fu) + f[i + 1] * fu
+    bot = f[i + w] * (1 - fu) + f[i + w + 1] * fu
+    return jnp.where(inside, top * (1 - fv) + bot * fv, field.max_distance)
+
+
+_lookup_jit = jax.jit(lookup)
+_four_corner_jit = jax.jit(_four_corner_lookup)
+
+
+def test_complex_row_interpolation_equals_four_corner_formula_bit_for_bit(field_and_map, rng):
+    """Issue 14: the row interpolation as one complex product ``real(pair * (1 - fu - i fu))`` gives the same float32
+    values as the four-gather formula, bit for bit under jit (the particle filter's resampling indices depend on
+    them), off-map and edge points included; its gradient in the points equals the formula's."""
+    field, _ = field_and_map
+    h, w = field.shape
+    xy = np.stack([rng.uniform(ORIGIN[0] - 0.3, ORIGIN[0] + w * RES + 0.3, 4000),
+                   rng.uniform(ORIGIN[1] - 0.3, ORIGIN[1] + h * RES + 0.3, 4000)], -1).astype(np.float32)
+    xy[:5] = [[ORIGIN[0], ORIGIN[1]], [ORIGIN[0] + w * RES, ORIGIN[1] + h * RES], [np.nan, 0.0],
+              [ORIGIN[0] + 0.5 * RES, ORIGIN[1] + 0.5 * RES], [ORIGIN[0] + (w - 0.5) * RES, ORIGIN[1] + 1.0]]
+    np.testing.assert_array_equal(np.asarray(_lookup_jit(field, jnp.asarray(xy))),
+                                  np.asarray(_four_corner_jit(field, jnp.asarray(xy))))
+    pts = jnp.asarray(xy[5:200])
+    g = jax.grad(lambda p: jnp.sum(lookup(field, p)))(pts)
+    g_ref = jax.grad(lambda p: jnp.sum(_four_corner_lookup(field, p)))(pts)
+    assert_close(g, g_ref, atol=1e-5)

@@ -352,3 +352,41 @@ def test_robust_weight_with_a_negative_clip_ignores_masked_points():
     ll, cost = pf._loglik_from_distances(d, valid, cfg)
     assert abs(float(cost[0]) - 0.51) < 1e-6
     assert abs(float(ll[0]) - 6.778383) < 1e-4, float(ll[0])
+
+
+def _stacked_predict(key, poses, odom, cfg):
+    """The predict step as written before issue 14 (``compose`` of the stacked motion + noise), for the bit-for-bit
+    check below."""
+    from floorjax.core.odometry import sample_motion
+
+    odom_ok = jnp.all(jnp.isfinite(odom))
+    odom = jnp.where(odom_ok, odom, 0.0)
+    k_model, k_fixed = jax.random.split(key)
+    p = poses.shape[0]
+    local = sample_motion(k_model, odom, cfg.alphas, (p,), amcl=cfg.motion_noise == "amcl")
+    local = local + cfg.predict_noise * jax.random.normal(k_fixed, (p, 3), jnp.float32)
+    return Pose2(poses).compose(Pose2(local)).xyt, odom_ok
+
+
+_predict_jit = jax.jit(pf.predict)
+_stacked_jit = jax.jit(_stacked_predict)
+
+
+def test_predict_by_columns_equals_the_stacked_compose_bit_for_bit():
+    """Issue 14: predict (the draws composed column by column, :meth:`Pose2.compose_columns`) returns the stacked
+    ``compose`` formula's poses bit for bit under jit: the same draws, hence the same resampling indices downstream
+    (a reformulation that lets XLA contract other multiply-adds moves poses by an ulp)."""
+    cfg = pf.PFConfig(motion_noise="amcl", alphas=(0.1, 0.05, 0.08, 0.02))
+    rng = np.random.default_rng(7)
+    poses = jnp.asarray(np.c_[rng.uniform(-20, 20, 3000), rng.uniform(-20, 20, 3000), rng.uniform(-3.1, 3.1, 3000)],
+                        jnp.float32)
+    for odom in ([0.8, 0.3, 0.4], [0.002, 0.0, -0.3], [np.nan, 0.0, 0.0]):
+        key = jax.random.key(11)
+        out, ok = _predict_jit(key, poses, jnp.asarray(odom, jnp.float32), cfg)
+        ref, ok_ref = _stacked_jit(key, poses, jnp.asarray(odom, jnp.float32), cfg)
+        assert bool(ok) == bool(ok_ref) == bool(np.all(np.isfinite(odom)))
+        np.testing.assert_array_equal(np.asarray(out), np.asarray(ref))
+    # compose_columns is compose (eager, any batch shape)
+    other = jnp.asarray(np.c_[rng.normal(0, 1, (4, 5, 2)).reshape(20, 2), rng.normal(0, 2, 20)], jnp.float32)
+    got = Pose2(poses[:20]).compose_columns(other[:, 0], other[:, 1], other[:, 2])
+    np.testing.assert_array_equal(np.asarray(got), np.asarray(Pose2(poses[:20]).compose(Pose2(other)).xyt))

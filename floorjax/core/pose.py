@@ -81,6 +81,21 @@ class Pose2(eqx.Module):
         y = self.y + s * other.x + c * other.y
         return Pose2(jnp.stack([x, y, wrap_angle(self.theta + other.theta)], -1))
 
+    def compose_columns(self, x, y, theta) -> Float[Array, "*b 3"]:
+        """``(self * other).xyt`` for ``other`` given as separate columns ``x, y, theta`` (each ``(*b,)``): the
+        values of :meth:`compose`, assembled by column updates instead of a stack.
+
+        For particle sets: XLA:CPU compiles the ``(p, 3)`` stack of :meth:`compose` into one loop over all ``3 p``
+        output elements that recomputes each column's producers (the heading's cos / sin, the motion draws) per
+        element and does not vectorise; written column by column, each column is one vectorised loop over ``p``
+        (the particle filter's predict, :func:`floorjax.localize.particle_filter.predict`)."""
+        c, s = jnp.cos(self.theta), jnp.sin(self.theta)
+        nx = self.x + c * x - s * y
+        ny = self.y + s * x + c * y
+        nt = wrap_angle(self.theta + theta)
+        out = jnp.zeros((*nx.shape, 3), jnp.result_type(nx, ny, nt))
+        return out.at[..., 0].set(nx).at[..., 1].set(ny).at[..., 2].set(nt)
+
     def inverse(self) -> "Pose2":
         c, s = jnp.cos(self.theta), jnp.sin(self.theta)
         x = -(c * self.x + s * self.y)

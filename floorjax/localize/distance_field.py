@@ -21,7 +21,10 @@ Row pairs (issue 14): :class:`DistanceField` also holds ``pairs``, ``distance[iy
 as one complex number per cell (built with the field; the last column pairs with itself), so a bilinear lookup
 reads its four corners as **two** 64-bit gathers (at ``i`` and ``i + w``) instead of four 32-bit ones: the same
 values bit for bit, cheaper robust likelihoods on XLA:CPU (whose gathers are scalar loads plus index clamping, so
-their count is the cost), for three times the field's memory.
+their count is the cost), for three times the field's memory. Each pair is interpolated along its row by one
+complex product, ``real((d0 + i d1) * (1 - fu - i fu)) = d0 (1 - fu) + d1 fu`` (the same values bit for bit): read
+once, the gathers fuse into the surrounding loop (read as real and imaginary parts, XLA materialised each gather
+in a loop of its own; ~15 % cheaper likelihoods).
 """
 
 from __future__ import annotations
@@ -145,16 +148,17 @@ def lookup(field: DistanceField, xy: Float[Array, "*n 2"]) -> Float[Array, "*n"]
     flat = field.pairs.reshape(-1)
     # unsigned: 0 <= i and i + w < h * w (clipped above), so the gathers skip negative-index wrapping
     i = iv.astype(jnp.uint32) * jnp.uint32(w) + iu.astype(jnp.uint32)
-    dt = field.distance.dtype
+    # the row interpolation as one complex product, real((d0 + i d1) (1 - fu - i fu)) = d0 (1 - fu) + d1 fu (the
+    # same two products and one sum, bit for bit): each gathered pair is then read once, and XLA fuses the gathers
+    # into the transform + bilinear loop instead of materialising them (~15 % cheaper lookups on XLA:CPU)
+    rdt = jnp.result_type(jnp.real(flat).dtype, fu.dtype)  # float32, or float64 for float64 points / fields
+    wt = jax.lax.complex((1 - fu).astype(rdt), (-fu).astype(rdt))
 
-    def at(j):
-        pair = flat.at[j].get(mode="promise_in_bounds")  # cell (iu, row) and its right neighbour in one load
-        return jnp.real(pair).astype(dt), jnp.imag(pair).astype(dt)
+    def row(j):  # cell (iu, row) and its right neighbour in one load, interpolated along the row
+        return jnp.real(flat.at[j].get(mode="promise_in_bounds") * wt)
 
-    d00, d01 = at(i)  # row iv
-    d10, d11 = at(i + jnp.uint32(w))  # row iv + 1
-    top = d00 * (1 - fu) + d01 * fu
-    bot = d10 * (1 - fu) + d11 * fu
+    top = row(i)  # row iv
+    bot = row(i + jnp.uint32(w))  # row iv + 1
     val = top * (1 - fv) + bot * fv
     return jnp.where(inside, val, field.max_distance)
 

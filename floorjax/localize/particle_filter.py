@@ -38,6 +38,24 @@ likelihoods cost 1.4x less CPU than before, values unchanged. A 100,000-particle
 ~25 % predict (threefry normals, ~1/3 of it, and the motion model's sin/cos), ~6 % estimate, ~2 % resampling.
 ``cfg.interpolation = "nearest"`` reads one cell per point instead of two pairs.
 
+Issue 14 (the same draws and the same values bit for bit, hence the same resampling indices; checked against the
+previous formulas in ``tests/test_particle_filter.py`` and ``tests/test_distance_field.py``):
+
+* each gathered row pair is interpolated by one complex product (:func:`floorjax.localize.distance_field.lookup`),
+  so XLA fuses the two gathers into the transform + bilinear loop instead of materialising each in a loop of its
+  own (~15 % cheaper likelihoods);
+* predict composes the motion draws onto the particles column by column
+  (:meth:`floorjax.core.pose.Pose2.compose_columns`) instead of through a ``(p, 3)`` stack, which XLA:CPU compiled
+  into a scalar loop over the ``3 p`` elements re-running the heading's cos / sin per element.
+
+Measured and not applied: rebuilding the motion model's stacked draws column by column as well (vectorised loops
+instead of the stack's scalar loop that re-runs the inverse-erf normals per column) cut a scanned 100,000-particle
+step by a further ~12 %, but XLA:CPU contracts multiply-adds into FMAs according to what a fusion sees, and the
+vectorised heading column came out one ulp off in ~0.7 % of the particles on some increments; that moves
+resampling indices and then whole trajectories (the synthetic-room convergence test's paper filter ended 0.31 m off
+instead of under 0.3 m), so it needs the motion model's own output restructured first
+(:func:`floorjax.core.odometry.sample_motion`).
+
 Status (:data:`STATUS`, :class:`floorjax.core.status.StatusFlags`): ``PFInfo.status`` ORs ``STATUS_NO_EDGES``,
 ``STATUS_BAD_ODOMETRY`` and ``STATUS_COLLAPSED``.
 
@@ -263,7 +281,7 @@ def predict(key: Key, poses: Float[Array, "p 3"], odom: Float[Array, "3"], cfg: 
     p = poses.shape[0]
     local = sample_motion(k_model, odom, cfg.alphas, (p,), amcl=cfg.motion_noise == "amcl")
     local = local + cfg.predict_noise * jax.random.normal(k_fixed, (p, 3), jnp.float32)
-    return Pose2(poses).compose(Pose2(local)).xyt, odom_ok
+    return Pose2(poses).compose_columns(local[:, 0], local[:, 1], local[:, 2]), odom_ok
 
 
 # ------------------------------------------------------------------------------------------------------- update
