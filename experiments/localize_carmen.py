@@ -15,7 +15,12 @@ Protocol (every log in ../shared/data/carmen; :func:`floorjax.localize.carmen.pr
   the reversal hypothesis (``reverse_frac`` 5 % of the particles moved by the reversed translation on slow, seen
   steps, kept on a Bayes factor >= 10: priors fixed before measuring, not tuned on any log; ``--reverse-frac 0`` for
   the ablation) and self-assessment (:class:`floorjax.localize.recovery.RecoveryConfig()`; ``--no-recovery`` for
-  the plain filter).
+  the plain filter). Two options of the recovery module, off by default, for ablations under another ``--name``
+  (issue 12's diagnosis of csail: along-track lags where the camera window cannot constrain the position):
+  ``--wide-frac F`` (a share F of the particles predicted with 3x the alphas, recovery item 6;
+  ``results/localize_carmen_wide.json`` with F = 0.1, tracking only: rejected by the leave-one-log-out rule below
+  on five of six logs) and ``--scale-std S --scale-walk W`` (a per-particle odometry scale, item 5;
+  ``results/localize_carmen_scale.json``).
   The alpha scale (0.5 on the rotation terms) and the gain (12) were chosen leave-one-log-out on tracking ATE (the
   geometric mean over the other five logs, fhw excluded: lost everywhere) among 12 settings (alpha scale 1 / 0.7 /
   0.5 overall or on the rotation terms, gain 8 / 12 / 24, predict noise default / halved); every held-out log chose
@@ -145,6 +150,14 @@ def main(argv=None):
     ap.add_argument("--no-recovery", action="store_true")
     ap.add_argument("--reverse-frac", type=float, default=None,
                     help="RecoveryConfig.reverse_frac (default: the library's; 0: no reversal hypothesis)")
+    ap.add_argument("--wide-frac", type=float, default=None,
+                    help="switch on RecoveryConfig.wide_motion with this wide_frac (share of the particles predicted "
+                         "with wide_mult x the alphas; default: off)")
+    ap.add_argument("--scale-std", type=float, default=None,
+                    help="switch on RecoveryConfig.odom_scale with this scale_std (per-particle odometry scale, "
+                         "initial spread; default: off)")
+    ap.add_argument("--scale-walk", type=float, default=None,
+                    help="switch on RecoveryConfig.odom_scale with this scale_walk (per step; default: off)")
     ap.add_argument("--no-box", action="store_true")
     ap.add_argument("--max-steps", type=int, default=None, help="cap the tracking length (a documented subset)")
     ap.add_argument("--out", default="/tmp/floorjax_localize", help="folder for TUM trajectories")
@@ -158,8 +171,13 @@ def main(argv=None):
             setattr(args, k, v)
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
-    rc = None if args.no_recovery else rec.validate(
-        rec.RecoveryConfig() if args.reverse_frac is None else rec.RecoveryConfig(reverse_frac=args.reverse_frac))
+    over = {k: v for k, v in (("reverse_frac", args.reverse_frac), ("wide_frac", args.wide_frac),
+                              ("scale_std", args.scale_std), ("scale_walk", args.scale_walk)) if v is not None}
+    if args.wide_frac is not None:  # the options of recovery's module docstring, items 5 and 6 (off by default)
+        over["wide_motion"] = True
+    if args.scale_std is not None or args.scale_walk is not None:
+        over["odom_scale"] = True
+    rc = None if args.no_recovery else rec.validate(rec.RecoveryConfig(**over))
 
     # sequences of every usable log first (the leave-one-log-out alphas need the others' pairs)
     seqs, results = {}, {}
@@ -198,7 +216,9 @@ def main(argv=None):
              "alphas_fit": "leave-one-log-out" if pairs else ("library (smoke)" if args.smoke else "simulation"),
              "alphas_fit_kept_fraction": kept, "few_edges_fraction": float(np.mean(np.asarray(seq.edges.num_valid) < 8)),
              "seeds": list(args.seeds),
-             "reverse_frac": None if rc is None else float(rc.reverse_frac)}
+             "reverse_frac": None if rc is None else float(rc.reverse_frac),
+             "wide_frac": None if rc is None or not rc.wide_motion else float(rc.wide_frac),
+             "odom_scale": None if rc is None or not rc.odom_scale else [float(rc.scale_std), float(rc.scale_walk)]}
         per_seed[name], traces[name] = {}, []
         runs[name] = (seq, cfg, T)
         results[name] = r

@@ -104,3 +104,84 @@ def test_constraint_is_zero_on_one_wall_and_counts_points_at_a_corner():
     far = float(_constraint(field, jnp.asarray([5.0, 1.0, 0.0]), EdgePoints(side - jnp.asarray([0.0, 0.5]), valid),
                             0.1))
     assert far == 0.0
+
+
+def test_odometry_scale_moves_each_particle_by_its_scale_and_follows_resampling():
+    # noiseless motion: particle j moves by scale_j * u (numpy reference); scale 1 everywhere is the plain step
+    field = _box_field()
+    p = 64
+    x0 = np.stack([2.0 + 0.05 * np.arange(p), np.full(p, 1.0), np.zeros(p)], -1).astype(np.float32)
+    st = pf.PFState(jnp.asarray(x0), jnp.full(p, -np.log(p), jnp.float32))
+    edges = EdgePoints(jnp.stack([jnp.full(8, 0.9), jnp.linspace(-0.3, 0.3, 8)], -1), jnp.ones(8, bool))
+    u = jnp.asarray([0.2, 0.03, 0.1])
+    cfg = pf.PFConfig()
+    a, ia = _pf_step(jax.random.key(1), st, u, edges, field, cfg)
+    b, ib, _, sb = _filter_step(jax.random.key(1), st, u, edges, field, cfg, jnp.zeros(p, bool), 0.0,
+                                jnp.ones(p, jnp.float32))
+    for x, y in zip(jax.tree.leaves((a, ia)), jax.tree.leaves((b, ib))):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    np.testing.assert_array_equal(np.asarray(sb), 1.0)
+    quiet = pf.PFConfig(alphas=(0.0, 0.0, 0.0, 0.0), predict_noise=(0.0, 0.0, 0.0), ess_frac=0.0)
+    scale = 0.8 + 0.4 * np.arange(p, dtype=np.float32) / p  # encodes each particle's identity
+    c, _, _, sc = _filter_step(jax.random.key(2), st, u, edges, field, quiet, jnp.zeros(p, bool), 0.0,
+                               jnp.asarray(scale))
+    un = np.asarray(u, np.float64)
+    want = _compose_np(x0.astype(np.float64), np.tile(un * [1, 1, 0], (p, 1)) * scale[:, None] + [0, 0, un[2]])
+    np.testing.assert_allclose(np.asarray(c.poses)[:, :2], want[:, :2], atol=2e-5)
+    np.testing.assert_array_equal(np.asarray(sc), scale)  # no resampling: unchanged
+    # uneven weights, resampling (ess_frac 1): each surviving particle keeps its own scale
+    always = pf.PFConfig(alphas=(0.0, 0.0, 0.0, 0.0), predict_noise=(0.0, 0.0, 0.0), ess_frac=1.0)
+    uneven = st._replace(log_w=jax.nn.log_softmax(-jnp.arange(p, dtype=jnp.float32) / 8.0))
+    d, _, _, sd = _filter_step(jax.random.key(3), uneven, u, edges, field, always, jnp.zeros(p, bool), 0.0,
+                               jnp.asarray(scale))
+    j = np.rint((np.asarray(sd) - 0.8) * p / 0.4).astype(int)  # the ancestor of each resampled particle
+    assert len(np.unique(j)) < p  # resampling did change the set
+    np.testing.assert_allclose(np.asarray(d.poses)[:, :2], want[j, :2], atol=2e-5)
+
+
+def key_pred(key):
+    """The predict key of ``filter_step`` (its first split)."""
+    return jax.random.split(key)[0]
+
+
+def test_wide_particles_are_predicted_with_the_wider_model():
+    # every particle wide: the prediction is pf.predict with wide_mult x alphas under fold_in(key, 8); a mixed draw
+    # spreads the wide particles' translation wide_mult times as much (predict noise off)
+    field = _box_field()
+    p = 4000
+    st = pf.init_gaussian(jax.random.key(0), p, jnp.asarray([5.0, 1.0, 0.0]), jnp.zeros(3))
+    edges = EdgePoints(jnp.zeros((8, 2)), jnp.zeros(8, bool))  # nothing seen: the update is skipped
+    u = jnp.asarray([1.0, 0.0, 0.0])
+    cfg = pf.PFConfig(alphas=(0.05, 0.05, 0.05, 0.05), predict_noise=(0.0, 0.0, 0.0), ess_frac=0.0)
+    key = jax.random.key(4)
+    s, _, _ = _filter_step(key, st, u, edges, field, cfg, jnp.zeros(p, bool), 0.0, None, jnp.ones(p, bool), 3.0)
+    ref, _ = pf.predict(jax.random.fold_in(key, 8), st.poses, u,
+                        pf.PFConfig(alphas=(0.15, 0.15, 0.15, 0.15), predict_noise=(0.0, 0.0, 0.0)))
+    np.testing.assert_allclose(np.asarray(s.poses), np.asarray(ref), atol=1e-6)  # jitted vs eager: rounding
+    half = jnp.arange(p) % 2 == 0
+    m, _, _ = _filter_step(key, st, u, edges, field, cfg, jnp.zeros(p, bool), 0.0, None, half, 3.0)
+    dx = np.asarray(m.poses)[:, 0] - 5.0
+    ratio = dx[np.asarray(half)].std() / dx[~np.asarray(half)].std()
+    assert abs(ratio - 3.0) < 0.25, ratio
+    # none wide: the plain prediction (the wide one is skipped)
+    b, _, _ = _filter_step(key, st, u, edges, field, cfg, jnp.zeros(p, bool), 0.0, None, jnp.zeros(p, bool), 3.0)
+    np.testing.assert_allclose(np.asarray(b.poses), np.asarray(pf.predict(key_pred(key), st.poses, u, cfg)[0]),
+                               atol=1e-6)
+
+
+def test_recovery_step_with_odometry_scales():
+    # off by default (init without a key: no scales); switched on, the particles' scales spread with the prior (3 %)
+    # and their weighted mean is reported (filter_step's unit-scale equivalence is checked above)
+    field = _box_field()
+    free = jnp.asarray([[5.0, 1.0]], jnp.float32)
+    st = pf.init_gaussian(jax.random.key(3), 500, jnp.asarray([5.0, 1.0, 0.0]), jnp.asarray([0.05, 0.05, 0.02]))
+    assert not rec.RecoveryConfig().odom_scale and not rec.RecoveryConfig().wide_motion
+    assert rec.init(st).scale is None and np.all(np.asarray(rec.init(st, jax.random.key(9), 0.0).scale) == 1.0)
+    c = rec.init(st, jax.random.key(9), 0.03)
+    assert abs(float(np.std(np.asarray(c.scale))) - 0.03) < 0.006
+    wall = EdgePoints(jnp.stack([jnp.linspace(-0.5, 0.5, 16), jnp.full(16, 0.955)], -1), jnp.ones(16, bool))
+    c2, ic = _rec_step(jax.random.key(30), c, jnp.asarray([0.2, 0.0, 0.0]), wall, field, pf.PFConfig(),
+                       rec.RecoveryConfig(odom_scale=True), free)
+    w = np.exp(np.asarray(c2.pf.log_w, np.float64))
+    assert float(ic.odom_scale) == pytest.approx(float(np.sum(w * np.asarray(c2.scale))), abs=2e-3)
+    assert 0.9 < float(ic.odom_scale) < 1.1 and c2.scale.shape == (500,)

@@ -451,4 +451,6 @@ def localize_window(key, start, seq: CarmenSequence, cfg, *, num_particles: int,
 
     if seq.free_xy is None:
         raise ValueError("seq.free_xy: expected the free-space points of prepare(), got None")
-    return rec.run(k_run, rec.init(state), odom, edges, seq.field, cfg, recovery, seq.free_xy)
+    # with recovery.odom_scale each particle's odometry scale is drawn from its prior (recovery docstring, item 5)
+    mcl = rec.init(state, jax.random.fold_in(k_init, 1), recovery.scale_std) if recovery.odom_scale else rec.init(state)
+    return rec.run(k_run, mcl, odom, edges, seq.field, cfg, recovery, seq.free_xy)

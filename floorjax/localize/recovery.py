@@ -39,7 +39,32 @@ with a **reversal hypothesis** in the predict) and then
    points, ``g_i`` the map-frame gradient of the distance field at point ``i`` (a wall's unit normal): the number
    of points that constrain the worst-constrained direction of translation (0 for one straight wall, ``n / 2``
    for walls all round). ``constraint_ema`` averages it like ``fit_ema`` (decaying on unseen steps) and the
-   verdict also asks ``constraint_ema >= loc_constraint`` (0: off).
+   verdict also asks ``constraint_ema >= loc_constraint`` (0: off);
+5. **odometry scale** (issue 12, csail): wheel odometry has a systematic translation scale error (measured against
+   the corrected poses of the even-odd localization sequences, odometry / true distance: csail 0.975, intel 1.015,
+   freiburg-079 0.968, fhw 0.987, aces 1.001, infinite-corridor 0.997). Where the observation cannot constrain the
+   along-track position (a corridor seen through the camera's 3.5 m window) a filter whose motion model is centred
+   on the logged translation falls behind (or ahead) by that error every step: csail's 0.16 m ATE was such lags,
+   up to 0.84 m along track with a perfect cross-track fit, while its median error (0.065 m) equals intel's. Each
+   particle therefore carries its own translation scale ``s`` (:attr:`MCLState.scale`, ``(p,)``): its predicted
+   displacement is ``s`` times the motion model's (:func:`filter_step`), ``s`` starts at ``1 + scale_std * N(0, 1)``
+   (:func:`init` with a key), does a random walk ``scale_walk * N(0, 1)`` per step (clipped to
+   ``[1 - SCALE_LIMIT, 1 + SCALE_LIMIT]``) and is resampled with its particle, so the filter learns the scale
+   wherever walls pin the pose down and carries it through the corridors. ``MCLInfo.odom_scale`` is its weighted
+   mean. Switched on by the static ``RecoveryConfig.odom_scale`` (off by default: the step is then exactly the
+   plain one). Measured (issue 12's report): no lower tracking error on csail or intel -- their along-track errors
+   are per-step odometry noise (0.2 m on a 2 m step, both signs) in stretches the observation cannot constrain,
+   not a steady scale;
+6. **a heavy-tailed motion model** (issue 12, csail): csail's wheel odometry errs by 0.2 m along track and 5-13
+   degrees on many 2 m steps (its ODOM lines come only every 0.15-0.2 m), 2-3 standard deviations of the motion
+   model fitted on the pooled logs; the cloud then lies behind the truth, the next observation finds nothing
+   there and the estimate lags 0.3-0.8 m until injection catches up. A share ``wide_frac`` of the particles,
+   drawn afresh every step, is predicted with the alphas times ``wide_mult`` (a two-component mixture motion model,
+   the usual remedy for odometry outliers), so the proposal covers the large errors and the measurement picks
+   them. Switched on by the static ``RecoveryConfig.wide_motion`` (off by default). Measured (issue 12's report,
+   ``results/localize_carmen_wide.json``, tracking, 3 seeds, leave-one-log-out alphas): the leave-one-log-out
+   choice between off and ``wide_frac 0.1`` keeps it off for five of six logs and picks it for aces, where it is
+   worse (0.56 m against 0.19 m); it fattens the cloud on blind steps and lets aliased poses in.
 
 Vectorised over particles (no Python loop), pure, PRNG keys from the caller; ``run`` is a ``lax.scan``.
 """
@@ -76,8 +101,15 @@ class RecoveryConfig(eqx.Module):
     particles moved by the reversed translation each step; 0 disables the reversal hypothesis), ``reverse_min_bf``
     (the Bayes factor the reversed branch needs to be kept), ``reverse_max_trans`` (metres: no reversal on faster
     steps), ``loc_spread_m`` (metres), ``loc_ess_frac``, ``loc_fit``, ``loc_constraint`` (points,
-    :func:`constraint_at`; 0: not used).
+    :func:`constraint_at`; 0: not used), ``scale_std`` / ``scale_walk`` (the odometry translation scale's initial
+    spread and per-step random walk, module docstring item 5; used when the static ``odom_scale`` is True),
+    ``wide_frac`` / ``wide_mult`` (share of the particles predicted with ``wide_mult`` times the alphas, item 6;
+    used when the static ``wide_motion`` is True). With both switches off (the default) the step is the same
+    program as without these options.
     """
+
+    odom_scale: bool = eqx.field(static=True, default=False)
+    wide_motion: bool = eqx.field(static=True, default=False)
 
     alpha_slow: Float[Array, ""] = eqx.field(converter=_f32, default=0.05)
     alpha_fast: Float[Array, ""] = eqx.field(converter=_f32, default=0.5)
@@ -105,6 +137,18 @@ class RecoveryConfig(eqx.Module):
     loc_ess_frac: Float[Array, ""] = eqx.field(converter=_f32, default=0.0)
     loc_fit: Float[Array, ""] = eqx.field(converter=_f32, default=0.8)
     loc_constraint: Float[Array, ""] = eqx.field(converter=_f32, default=0.0)
+    # priors of the scale (module docstring, item 5; only with odom_scale): wheel-odometry scale errors of a few
+    # per cent (3 % at the start) that change slowly (0.2 % per step); not tuned on any log
+    scale_std: Float[Array, ""] = eqx.field(converter=_f32, default=0.03)
+    scale_walk: Float[Array, ""] = eqx.field(converter=_f32, default=0.002)
+    # the prior of the wide model (module docstring, item 6; only with wide_motion): a tenth of the particles
+    # from a motion model three times as wide (experiments/localize_carmen.py --wide-frac 0.1)
+    wide_frac: Float[Array, ""] = eqx.field(converter=_f32, default=0.1)
+    wide_mult: Float[Array, ""] = eqx.field(converter=_f32, default=3.0)
+
+
+#: the odometry translation scale stays within ``1 +- SCALE_LIMIT`` (module docstring, item 5)
+SCALE_LIMIT = 0.25
 
 
 def validate(rc: RecoveryConfig) -> RecoveryConfig:
@@ -119,26 +163,33 @@ def validate(rc: RecoveryConfig) -> RecoveryConfig:
     check_range("rc.reverse_frac", rc.reverse_frac, 0.0, 1.0)
     check_range("rc.reverse_min_bf", rc.reverse_min_bf, 0.0)
     check_range("rc.reverse_max_trans", rc.reverse_max_trans, 0.0)
+    check_range("rc.scale_std", rc.scale_std, 0.0, 0.2)
+    check_range("rc.scale_walk", rc.scale_walk, 0.0, 0.05)
+    check_range("rc.wide_frac", rc.wide_frac, 0.0, 1.0)
+    check_range("rc.wide_mult", rc.wide_mult, 1.0)
     return rc
 
 
 class MCLState(NamedTuple):
     """:class:`~floorjax.localize.particle_filter.PFState` plus the averages of the fit and of the geometric
-    constraint (scalars, float32)."""
+    constraint (scalars, float32) and each particle's odometry translation scale ``scale (p,)`` (module docstring,
+    item 5; None: no scale, the plain motion model)."""
 
     pf: pf.PFState
     w_slow: Float[Array, ""]
     w_fast: Float[Array, ""]
     fit_ema: Float[Array, ""]
     constraint_ema: Float[Array, ""] = np.float32(0.0)
+    scale: Float[Array, " p"] | None = None
 
 
 class MCLInfo(NamedTuple):
     """Per-step output: the filter's :class:`PFInfo` plus ``fit`` (inlier fraction at the estimate, 0 when the
     step saw fewer than ``min_points`` points), ``seen`` (bool, it did), ``fit_ema``, ``injected`` (fraction of
     particles replaced this step), ``localized`` (bool, the filter's own verdict), ``constraint`` (points,
-    :func:`constraint_at`, 0 when unseen), ``constraint_ema`` and ``reversed_kept`` (bool: the reversal
-    hypothesis won this step, module docstring item 0)."""
+    :func:`constraint_at`, 0 when unseen), ``constraint_ema``, ``reversed_kept`` (bool: the reversal
+    hypothesis won this step, module docstring item 0) and ``odom_scale`` (the particles' weighted mean odometry
+    translation scale after the step, item 5; 1 without scale)."""
 
     pf: pf.PFInfo
     fit: Float[Array, ""]
@@ -149,12 +200,22 @@ class MCLInfo(NamedTuple):
     constraint: Float[Array, ""]
     constraint_ema: Float[Array, ""]
     reversed_kept: Bool[Array, ""]
+    odom_scale: Float[Array, ""] = np.float32(1.0)
 
 
-def init(state: pf.PFState) -> MCLState:
-    """Wrap a freshly initialised :class:`PFState` (averages start unset: the first seen step sets them)."""
+def init(state: pf.PFState, key: Key | None = None, scale_std=0.0) -> MCLState:
+    """Wrap a freshly initialised :class:`PFState` (averages start unset: the first seen step sets them).
+
+    With ``key`` every particle gets an odometry translation scale (module docstring, item 5; used by
+    :func:`step` when ``rc.odom_scale``): ``1 + scale_std * N(0, 1)`` (clipped to ``1 +- SCALE_LIMIT``); without
+    a key ``scale`` is None (the plain motion model)."""
     nan = jnp.float32(jnp.nan)
-    return MCLState(state, nan, nan, jnp.float32(0.0), jnp.float32(0.0))
+    p = state.poses.shape[0]
+    scale = jnp.ones((p,), jnp.float32)
+    if key is not None:
+        scale = jnp.clip(1.0 + _f32(scale_std) * jax.random.normal(key, (p,), jnp.float32),
+                         1.0 - SCALE_LIMIT, 1.0 + SCALE_LIMIT)
+    return MCLState(state, nan, nan, jnp.float32(0.0), jnp.float32(0.0), scale if key is not None else None)
 
 
 def free_space_points(omap: OccupancyMap, max_points: int = 200_000, seed: int = 0) -> np.ndarray:
@@ -205,18 +266,33 @@ def assess(spread, ess_frac, fit_ema, loc_spread_m, loc_ess_frac, loc_fit, const
 
 
 def filter_step(key: Key, state: pf.PFState, odom, edges: EdgePoints, field: DistanceField, cfg: pf.PFConfig,
-                reverse: Bool[Array, " p"], min_bf=0.0):
+                reverse: Bool[Array, " p"], min_bf=0.0, scale: Float[Array, " p"] | None = None,
+                wide: Bool[Array, " p"] | None = None, wide_mult=1.0):
     """:func:`floorjax.localize.particle_filter.step` (same keys, same order: predict, update, estimate, ESS,
-    resampling; bit-identical when no particle is reversed) where the particles ``reverse (p,)`` are moved by the
-    reversed translation (module docstring, item 0) instead of ``odom``, and dropped after the update unless their
-    branch's Bayes factor reaches ``min_bf`` (0: always kept). Returns ``(PFState, PFInfo, kept)``, ``kept`` a
-    bool: some particle was reversed and its branch kept."""
+    resampling; bit-identical when no particle is reversed and no scale differs from 1) where the particles
+    ``reverse (p,)`` are moved by the reversed translation (module docstring, item 0) instead of ``odom``, and
+    dropped after the update unless their branch's Bayes factor reaches ``min_bf`` (0: always kept).
+
+    ``scale (p,)`` (module docstring, item 5): particle ``j``'s predicted displacement is ``scale[j]`` times the
+    motion model's (``x_j + scale_j * (pf.predict(x)_j - x_j)`` in position; heading as predicted), and the scales
+    are resampled with their particles. ``wide (p,)`` (item 6): these particles are predicted with
+    ``cfg.alphas * wide_mult`` (its own key, ``fold_in(key, 8)``; skipped under ``lax.cond`` when none is wide).
+
+    Returns ``(PFState, PFInfo, kept)``, ``kept`` a bool: some particle was reversed and its branch kept; with
+    ``scale`` ``(PFState, PFInfo, kept, scale (p,))``, the scales after resampling."""
     pf._check_step_shapes(state, odom, edges)
     k_pred, k_res = jax.random.split(key)
     half = jnp.where(reverse, jnp.float32(jnp.pi), 0.0)
     turned = state.poses.at[:, 2].add(half)
     poses, odom_ok = pf.predict(k_pred, turned, odom, cfg)
+    if wide is not None:
+        cfg_w = eqx.tree_at(lambda c: c.alphas, cfg, cfg.alphas * wide_mult)
+        poses = jax.lax.cond(jnp.any(wide), lambda: jnp.where(
+            wide[:, None], pf.predict(jax.random.fold_in(key, 8), turned, odom, cfg_w)[0], poses), lambda: poses)
     poses = poses.at[:, 2].set(jnp.where(reverse, wrap_angle(poses[:, 2] - half), poses[:, 2]))
+    if scale is not None:
+        moved = state.poses[:, :2] + scale[:, None] * (poses[:, :2] - state.poses[:, :2])
+        poses = poses.at[:, :2].set(jnp.where((scale == 1.0)[:, None], poses[:, :2], moved))
     log_w, best, status = pf.update(field, poses, state.log_w, edges, cfg)
     lse = jax.scipy.special.logsumexp
     ninf = jnp.float32(-jnp.inf)
@@ -229,10 +305,18 @@ def filter_step(key: Key, state: pf.PFState, odom, edges: EdgePoints, field: Dis
     updated = pf.PFState(poses, log_w)
     mean, cov, spread = pf.estimate(updated)
     ess = pf.effective_sample_size(log_w)
-    new_state, did = pf._maybe_resample(k_res, updated, ess, cfg)
+    if scale is None:
+        new_state, did = pf._maybe_resample(k_res, updated, ess, cfg)
+    else:  # the same systematic resampling, with the scales following their particles
+        p = poses.shape[0]
+        did = ess < cfg.ess_frac * p
+        idx = jax.lax.cond(did, lambda: pf.systematic_resampling(k_res, jnp.exp(log_w), p),
+                           lambda: jnp.arange(p, dtype=jnp.int32))
+        new_state = pf.PFState(poses[idx], jnp.where(did, -jnp.log(jnp.float32(p)), log_w).astype(jnp.float32))
+        scale = scale[idx]
     status = status | jnp.where(odom_ok, 0, pf.STATUS_BAD_ODOMETRY).astype(jnp.int32)
     info = pf.PFInfo(mean, cov, spread, ess, did, jnp.sum(edges.valid).astype(jnp.int32), best, status)
-    return new_state, info, kept
+    return (new_state, info, kept) if scale is None else (new_state, info, kept, scale)
 
 
 def step(key: Key, state: MCLState, odom, edges: EdgePoints, field: DistanceField, cfg: pf.PFConfig,
@@ -252,7 +336,17 @@ def step(key: Key, state: MCLState, odom, edges: EdgePoints, field: DistanceFiel
     slow = jnp.hypot(odom[0], odom[1]) <= rc.reverse_max_trans  # False for NaN (unknown) motion
     enough = jnp.sum(edges.valid).astype(jnp.float32) >= rc.min_points
     reverse = (jax.random.uniform(jax.random.fold_in(k_mask, 1), (p,)) < rc.reverse_frac) & slow & enough
-    s, info, reversed_kept = filter_step(k_pf, state.pf, odom, edges, field, cfg, reverse, rc.reverse_min_bf)
+    # item 6 (the static switch keeps the default program the plain one)
+    wide = jax.random.uniform(jax.random.fold_in(k_mask, 2), (p,)) < rc.wide_frac if rc.wide_motion else None
+    if state.scale is None or not rc.odom_scale:
+        s, info, reversed_kept = filter_step(k_pf, state.pf, odom, edges, field, cfg, reverse, rc.reverse_min_bf,
+                                             wide=wide, wide_mult=rc.wide_mult)
+        scale = None
+    else:  # random walk of each particle's odometry scale (module docstring, item 5), then the filter step
+        walk = rc.scale_walk * jax.random.normal(jax.random.fold_in(key, 7), (p,), jnp.float32)
+        scale = jnp.clip(state.scale + walk, 1.0 - SCALE_LIMIT, 1.0 + SCALE_LIMIT)
+        s, info, reversed_kept, scale = filter_step(k_pf, state.pf, odom, edges, field, cfg, reverse,
+                                                    rc.reverse_min_bf, scale, wide, rc.wide_mult)
     fit, n = fit_at(field, info.estimate, edges, rc.inlier_m)
     seen = n.astype(jnp.float32) >= rc.min_points
     first = ~jnp.isfinite(state.w_slow)
@@ -284,9 +378,10 @@ def step(key: Key, state: MCLState, odom, edges: EdgePoints, field: DistanceFiel
     localized = assess(info.spread, info.ess / p, fit_ema, rc.loc_spread_m, rc.loc_ess_frac, rc.loc_fit, con_ema,
                        rc.loc_constraint)
     new = MCLState(pf.PFState(poses.astype(jnp.float32), log_w.astype(jnp.float32)), w_slow, w_fast, fit_ema,
-                   jnp.asarray(con_ema, jnp.float32))
+                   jnp.asarray(con_ema, jnp.float32), scale)
+    odom_scale = jnp.float32(1.0) if scale is None else jnp.sum(jnp.exp(log_w) * scale).astype(jnp.float32)
     return new, MCLInfo(info, jnp.where(seen, fit, 0.0), seen, fit_ema, injected, localized, con, con_ema,
-                        reversed_kept)
+                        reversed_kept, odom_scale)
 
 
 def run(key: Key, state: MCLState, odoms, edges: EdgePoints, field: DistanceField, cfg: pf.PFConfig,
