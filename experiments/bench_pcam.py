@@ -122,8 +122,11 @@ def opencv_default_loop(frames_bgr, cfg: pcam.PcamConfig, forced_t=None):
     ``max(p_grey, chroma_weight * clip(min(g, g_ref) / chroma_dark, 0, 1) * p_chroma)``, ``t > p``, region
     growing from the block's / group's floor cells (a cell joins from a floor neighbour it matches within
     ``local_threshold``, or from any floor neighbour when its PCAM is below ``core_fraction * t``; with
-    ``core_chroma`` its grey PCAM, and its weighted chroma term under ``local_threshold``), FM = not floor, Algorithm 1's update. ``forced_t`` ``(T,)``: each frame's threshold
-    given (the output check) instead of carried."""
+    ``core_chroma`` its grey PCAM, and its weighted chroma term under ``local_threshold``; core cells are floor
+    cells), the link test's grey denominator at least ``max(min_sample, link_min)``, a cell entered through a link
+    either floor or (``link_gate``) grey PCAM under ``link_gate * t`` with its chroma term under ``t``, FM = not
+    floor, Algorithm 1's update. ``forced_t`` ``(T,)``: each frame's threshold given (the output check) instead of
+    carried."""
     size, (rows, cols) = cfg.size, cfg.cell_grid()  # the detector compares sub-column cells
     ks = cfg.subcols
     t, v = float(cfg.threshold), float(cfg.ref_variance)
@@ -151,14 +154,19 @@ def opencv_default_loop(frames_bgr, cfg: pcam.PcamConfig, forced_t=None):
     if cfg.texture and (float(cfg.texture_weight) > 0 or float(cfg.spread_weight) > 0):
         raise ValueError("opencv_default_loop: only the texture link guard is transcribed (texture_weight and "
                          "spread_weight must be 0)")
+    if float(cfg.link_smooth) > 0:
+        raise ValueError("opencv_default_loop: link_smooth is not transcribed (must be 0)")
     tex_link = float(cfg.texture_link) if cfg.texture else 0.0
+    gate, ms_link = float(cfg.link_gate), max(ms, float(cfg.link_min))
     tex_min = float(cfg.texture_min)
     gw_bgr = gw[::-1]
 
-    def combined(g, gs, ch, cs):
-        p = _rel(g, gs, ms)
+    def parts(g, gs, ch, cs, floor_den=ms):  # (grey PCAM, weighted chroma term)
         trust = np.clip(np.minimum(g, gs) / dark, 0.0, 1.0) if dark > 0 else 1.0
-        return np.maximum(p, w_c * trust * _rel(ch, cs, 1e-3).max(-1)) if w_c > 0 else p
+        return _rel(g, gs, floor_den), (w_c * trust * _rel(ch, cs, 1e-3).max(-1) if w_c > 0 else 0.0 * g)
+
+    def combined(g, gs, ch, cs, floor_den=ms):
+        return np.maximum(*parts(g, gs, ch, cs, floor_den))
 
     out = np.empty((len(frames_bgr),) + tuple(cfg.grid), np.int8)
     ts = np.empty(len(frames_bgr))
@@ -194,13 +202,16 @@ def opencv_default_loop(frames_bgr, cfg: pcam.PcamConfig, forced_t=None):
             s_gray = reduce(gray[r0:r1, c0:c1])
             s_chroma = reduce(chroma[r0:r1, c0:c1].reshape(-1, 2), axis=0)
             sample_ok = True
-        p = combined(gray, s_gray, chroma, s_chroma)
+        p_gray, p_other = parts(gray, s_gray, chroma, s_chroma)
+        p = np.maximum(p_gray, p_other)
         floor = t > p
+        enter = floor | ((t * gate > p_gray) & (t > p_other))  # the cells a link may enter
         core = t * core_f > p
         if cfg.core_chroma:  # core: grey near the sample and the weighted chroma term within the neighbour threshold
             trust = np.clip(np.minimum(gray, s_gray) / dark, 0.0, 1.0) if dark > 0 else 1.0
             chroma_ok = w_c * trust * _rel(chroma, s_chroma, 1e-3).max(-1) < lt if w_c > 0 else True
             core = (t * core_f > _rel(gray, s_gray, ms)) & chroma_ok
+        core = core & floor
         # region growing (cfg.connect): breadth-first from the block's / group's floor cells
         grown = group & floor if cfg.connect else floor.copy()
         queue = list(zip(*np.nonzero(grown))) if cfg.connect else []
@@ -208,8 +219,8 @@ def opencv_default_loop(frames_bgr, cfg: pcam.PcamConfig, forced_t=None):
             i, j = queue.pop()
             for di, dj in NEIGHBOURS:  # cell (a, b) enters from (i, j) = (a + di, b + dj)
                 a, b = i - di, j - dj
-                if (0 <= a < rows and 0 <= b < cols and floor[a, b] and not grown[a, b]
-                        and (core[a, b] or (combined(gray[a, b], gray[i, j], chroma[a, b], chroma[i, j]) < lt
+                if (0 <= a < rows and 0 <= b < cols and enter[a, b] and not grown[a, b]
+                        and (core[a, b] or (combined(gray[a, b], gray[i, j], chroma[a, b], chroma[i, j], ms_link) < lt
                                             and (tex_link == 0 or tex_link * abs(tex_g[a, b] - tex_g[i, j])
                                                  / max(tex_g[a, b], tex_g[i, j], tex_min) * 100.0 < lt)))):
                     grown[a, b] = True

@@ -12,7 +12,9 @@ Protocol:
     over its frames; over datasets, the mean of the dataset means (each dataset weighs the same);
   * candidates: a grid over the default method's knobs (consensus sample, grey + faded chroma PCAM, region growing;
     ``GRID``; one vmapped call per structure) times the sub-column count ``SUBCOLS`` (1 = the paper's 37 x 5 cells;
-    static, so one search each), at a fixed threshold (one frame each, no carried state);
+    static, so one search each), at a fixed threshold (one frame each, no carried state); plus the link grid
+    ``LINK_GRID`` (the link knobs ``LINK_KNOBS`` over a subset of GRID's values; GRID has them off): the two grids'
+    candidates form one table, chosen from by one rule;
   * choice rule (``RULE = "paper_then_mean"``, fixed before the held-out scores of this grid were seen): among the
     candidates at least as good as the paper's method on every choosing dataset, the best mean over the choosing
     datasets (worst dataset as tie-break); if none is, the best worst dataset. The other rules (the earlier
@@ -22,8 +24,9 @@ Protocol:
     six held-out scores (the sub-column count is chosen per fold like every knob). The structure searched carries
     the link guard ``LINK_GUARD`` (fixed beforehand on the demo's synthetic scene). The rule's choice on all six is
     the shipped ``PcamConfig()`` (``default``; its per-dataset figures are in-sample, labelled so); the previous
-    default at the paper's cells (``PcamConfig.paper_cells()``, ``previous_default``), the unguarded choice
-    (``PcamConfig.subcolumns()``), the earlier
+    default (``PcamConfig.texture_guarded()``, ``texture_guarded``; held out: the same rule over GRID alone,
+    ``search.no_link_lodo``), the one before at the paper's cells (``PcamConfig.paper_cells()``,
+    ``previous_default``), the unguarded choice (``PcamConfig.subcolumns()``), the earlier
     PCL-tuned one
     (``PcamConfig.fixed_sample()``) and the paper's method (``PcamConfig.paper()``: t = 40, single bottom-middle
     sample cell, grey only) are reported beside it on every dataset, the paper's fixed threshold chosen
@@ -87,8 +90,21 @@ TEXTURE_BASE = {"threshold": [60.0, 80.0], "chroma_weight": [2.0, 6.0], "chroma_
                 "agree_threshold": [10.0, 20.0], "local_threshold": [10.0, 20.0], "core_fraction": [0.3, 0.5],
                 "centre_penalty": [0.0, 1.0], "min_sample": [25.0]}
 TEXTURE_KNOBS = {"texture_weight": [0.0, 0.5, 1.0], "texture_link": [0.0, 0.1]}
+#: the link knobs (issue 13, home's carpet: a lighting gradient of 15 -> 75 grey levels along the floor, noisy dark
+#: sub-cells): ``link_gate`` widens the grey gate of cells entered through a link, ``link_min`` floors the link's
+#: grey denominator, ``link_smooth`` compares 3-cell segments across the move; off (1, 0, 0) in GRID
+LINK_KNOBS = ("link_gate", "link_min", "link_smooth")
+LINK_OFF = {"link_gate": 1.0, "link_min": 0.0, "link_smooth": 0.0}
+#: the second grid searched beside GRID (its candidates join GRID's in one table, chosen by the same rule): the
+#: link knobs over a subset of GRID's values (fixed before this grid's held-out scores were seen; the link knob
+#: values were tried in-sample on all six datasets first: see the report of issue 13)
+LINK_GRID = {"threshold": [60.0, 80.0], "chroma_weight": [2.0], "chroma_dark": [60.0, 120.0],
+             "agree_threshold": [10.0], "local_threshold": [10.0, 15.0], "core_fraction": [0.3, 0.5],
+             "centre_penalty": [0.0, 1.0], "min_sample": [25.0],
+             "link_gate": [1.0, 2.0], "link_min": [0.0, 60.0], "link_smooth": [0.0, 1.0]}
 SMOKE = {"threshold": [60.0], "chroma_weight": [2.0], "chroma_dark": [60.0], "agree_threshold": [10.0],
-         "local_threshold": [10.0], "core_fraction": [0.5], "centre_penalty": [1.0], "min_sample": [25.0]}
+         "local_threshold": [10.0], "core_fraction": [0.5], "centre_penalty": [1.0], "min_sample": [25.0],
+         "link_gate": [1.0, 2.0], "link_min": [0.0, 60.0], "link_smooth": [0.0]}
 SMOKE_SUBCOLS = [5]
 #: fixed before the texture grid's held-out scores were seen: the best mean over the choosing datasets among the
 #: candidates at least as good as the paper's method on every one of them (best worst dataset when none is)
@@ -96,7 +112,7 @@ RULE = "paper_then_mean"
 #: the default before the sub-columns (issue 13's starting point: LODO 0.759, in-sample 0.850), reported beside
 PREVIOUS_DEFAULT = {"subcols": 1, "texture": False, "texture_link": 0.0, "threshold": 80.0, "chroma_weight": 2.0, "chroma_dark": 120.0,
                     "agree_threshold": 20.0, "local_threshold": 10.0, "core_fraction": 0.3, "centre_penalty": 1.0,
-                    "min_sample": 25.0}
+                    "min_sample": 25.0, "link_gate": 1.0, "link_min": 0.0, "link_smooth": 0.0}
 RULES = ("paper_then_mean", "paper_then_worst", "worst", "mean")
 
 
@@ -171,7 +187,7 @@ def search_table(frames_rgb, base: pcam.PcamConfig, grid: dict, subcols, accs, p
         cm = _INPUTS(frames_rgb, b)
         fms = np.asarray(_search_fn(b, knobs)(cm, jnp.asarray(combos)))  # (K, F, R, C)
         tables.append(per_dataset(np.array([accs(f) for f in fms])))
-        labels += [{"subcols": k, **dict(zip(knobs, map(float, c)))} for c in combos]
+        labels += [{"subcols": k, **LINK_OFF, **dict(zip(knobs, map(float, c)))} for c in combos]
     return labels, np.concatenate(tables)
 
 
@@ -305,7 +321,8 @@ def main(argv=None):
 
     # the shipped default, the rule's all-six choice (in-sample) and the earlier ones
     out["default"] = scored(default)
-    out["subcolumns"] = scored(pcam.PcamConfig.subcolumns())  # the default without its link guard
+    out["texture_guarded"] = scored(pcam.PcamConfig.texture_guarded())  # the default before the link knobs
+    out["subcolumns"] = scored(pcam.PcamConfig.subcolumns())  # texture_guarded without its link guard
     if not smoke:  # the earlier methods and the ablation without connectivity
         out["previous_default"] = scored(pcam.PcamConfig(**PREVIOUS_DEFAULT))
         out["fixed_sample"] = scored(pcam.PcamConfig.fixed_sample())  # the earlier default, tuned on the PCL frames
@@ -314,14 +331,19 @@ def main(argv=None):
 
     # grid search (knobs x sub-columns) + leave-one-dataset-out, with and without connectivity
     grid, subcols = (SMOKE, SMOKE_SUBCOLS) if smoke else (GRID, SUBCOLS)
-    base = dataclasses.replace(default, rule="fixed", **LINK_GUARD)
+    base = dataclasses.replace(default, rule="fixed", **LINK_GUARD, **LINK_OFF)  # GRID: the link knobs off
     rgb = np.stack([f[2] for f in frames])
     labels, table = search_table(rgb, base, grid, subcols, accs, per_dataset)
+    n_main = len(labels)
+    if not smoke:  # the link grid: its candidates join the table (one set of candidates, one rule)
+        link_labels, link_table = search_table(rgb, base, LINK_GRID, subcols, accs, per_dataset)
+        labels, table = labels + link_labels, np.concatenate([table, link_table])
     by_rule = {r: lodo(table, paper_ds, order, r) for r in RULES}
     res = by_rule[RULE]
     best = choose(table, paper_ds, RULE)
     out["search"] = {
-        "knobs": list(KNOBS), "grid": grid, "subcols": subcols, "configs": len(labels), "rule": RULE,
+        "knobs": list(KNOBS) + list(LINK_KNOBS), "grid": grid, "link_grid": None if smoke else LINK_GRID,
+        "subcols": subcols, "configs": len(labels), "rule": RULE,
         "lodo": {d: {"chosen": labels[r["chosen_row"]], "accuracy": r["accuracy"],
                      "paper": out["paper"]["per_dataset"][d]} for d, r in res["per_dataset"].items()},
         "lodo_mean": res["mean"], "lodo_min": res["min"],
@@ -331,6 +353,11 @@ def main(argv=None):
         "all_datasets_choice": labels[best], "all_datasets_choice_in_sample": dict(zip(order, table[best].tolist())),
         "all_datasets_choice_in_sample_mean": float(table[best].mean()),
     }
+    # the same protocol without the link grid (GRID alone, link knobs off): what the link knobs bring, held out
+    if n_main < len(labels):
+        l0 = lodo(table[:n_main], paper_ds, order, RULE)
+        out["search"]["no_link_lodo_mean"] = l0["mean"]
+        out["search"]["no_link_lodo"] = {d: x["accuracy"] for d, x in l0["per_dataset"].items()}
     # the same protocol at the paper's cells only (subcols = 1): what the sub-columns bring, held out
     one = np.array([lb["subcols"] == 1 for lb in labels])
     if one.any():
@@ -357,7 +384,7 @@ def main(argv=None):
             "in_sample_best_mean_without": float(t_without.mean(1).max()),
             "in_sample_best_mean_with": float(t_with.mean(1).max())}
     chosen = default  # the shipped default must be the rule's all-six choice, with the link guard searched
-    shipped = {"subcols": chosen.subcols, **{k: float(np.asarray(getattr(chosen, k))) for k in KNOBS}}
+    shipped = {"subcols": chosen.subcols, **{k: float(np.asarray(getattr(chosen, k))) for k in KNOBS + LINK_KNOBS}}
     guard_ok = chosen.texture and all(np.isclose(float(np.asarray(getattr(chosen, k))), v)
                                       for k, v in LINK_GUARD.items() if k != "texture")
     out["default_is_all_datasets_choice"] = bool(guard_ok and all(np.isclose(shipped[k], labels[best][k])
@@ -390,16 +417,23 @@ def main(argv=None):
 
     prev = out.get("previous_default", {"per_dataset_in_sample": {d: float("nan") for d in order},
                                         "mean_in_sample": float("nan")})
-    print(f"{'dataset':<14} {'paper':>6} {'previous(in)':>12} {'default(in)':>11} {'LODO':>6}  chosen when held out")
+    tg, nl = out["texture_guarded"], out["search"].get("no_link_lodo", {d: float("nan") for d in order})
+    print(f"{'dataset':<14} {'paper':>6} {'cells(in)':>9} {'guarded(in)':>11} {'(LODO)':>6} {'default(in)':>11} "
+          f"{'LODO':>6}  chosen when held out")
     for d in order:
         r = out["search"]["lodo"][d]
-        print(f"{d:<14} {out['paper']['per_dataset'][d]:6.3f} {prev['per_dataset_in_sample'][d]:12.3f} "
+        print(f"{d:<14} {out['paper']['per_dataset'][d]:6.3f} {prev['per_dataset_in_sample'][d]:9.3f} "
+              f"{tg['per_dataset_in_sample'][d]:11.3f} {nl[d]:6.3f} "
               f"{out['default']['per_dataset_in_sample'][d]:11.3f} {r['accuracy']:6.3f}  {r['chosen']}")
-    print(f"{'mean':<14} {out['paper']['mean']:6.3f} {prev['mean_in_sample']:12.3f} "
-          f"{out['default']['mean_in_sample']:11.3f} {res['mean']:6.3f}")
+    print(f"{'mean':<14} {out['paper']['mean']:6.3f} {prev['mean_in_sample']:9.3f} {tg['mean_in_sample']:11.3f} "
+          f"{out['search'].get('no_link_lodo_mean', float('nan')):6.3f} {out['default']['mean_in_sample']:11.3f} "
+          f"{res['mean']:6.3f}")
+    print("(cells: PcamConfig.paper_cells(); guarded: PcamConfig.texture_guarded(), the previous default, its LODO "
+          "the same rule over GRID alone; default: PcamConfig())")
     print("LODO by rule:", {r: round(v["mean"], 3) for r, v in by_rule.items()},
           "| no connectivity:", round(out["search"].get("no_connect_lodo_mean", float("nan")), 3),
-          "| paper's cells only (subcols 1):", round(out["search"].get("subcols1_lodo_mean", float("nan")), 3))
+          "| paper's cells only (subcols 1):", round(out["search"].get("subcols1_lodo_mean", float("nan")), 3),
+          "| without the link grid:", round(out["search"].get("no_link_lodo_mean", float("nan")), 3))
     if "texture_ablation" in out:
         ta = out["texture_ablation"]
         print(f"texture ablation (small grid, LODO): without {ta['lodo_mean_without']:.3f}, "

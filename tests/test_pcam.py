@@ -345,6 +345,25 @@ def _np_default_method(cm, t, cfg):
     def change(a, ref):  # PCAM of cell a against reference cell ref (percent)
         return combine(g[a], g[ref], ch[a], ch[ref])
 
+    R, C = g.shape
+    lm, sm = max(ms, float(cfg.link_min)), float(cfg.link_smooth)
+
+    def across(x, a, vertical):  # a link's value of cell a: blended with its 3-cell segment across the move
+        if sm <= 0:
+            return x[a]
+        r, c = a
+        seg = ([x[r, min(max(c + d, 0), C - 1)] for d in (-1, 0, 1)] if vertical
+               else [x[min(max(r + d, 0), R - 1), c] for d in (-1, 0, 1)])
+        return (1 - sm) * x[a] + sm * (seg[0] + seg[1] + seg[2]) / 3
+
+    def link_change(a, ref):  # a link's PCAM: grey denominator floored at max(min_sample, link_min)
+        v = a[0] != ref[0]
+        ga, gr = across(g, a, v), across(g, ref, v)
+        ca, cr = across(ch, a, v), across(ch, ref, v)
+        p = abs(ga - gr) / max(gr, lm) * 100
+        _, q = parts(ga, gr, ca, cr)
+        return max(p, q) if w > 0 else p
+
     R, C = g.shape  # C = output columns x subcols: the detector compares sub-column cells
     k = cfg.subcols
     mid = (C - 1) / 2
@@ -367,10 +386,12 @@ def _np_default_method(cm, t, cfg):
         return np.ones((R, C // k), np.int8)
     p_all = np.zeros((R, C))
     core = np.zeros((R, C), bool)
+    linked = np.zeros((R, C), bool)  # what a link may enter: t > p, or grey within link_gate * t and chroma within t
     for r in range(R):
         for c in range(C):
             p_all[r, c] = combine(g[r, c], s_g, ch[r, c], s_c)
             pg, pq = parts(g[r, c], s_g, ch[r, c], s_c)
+            linked[r, c] = t > p_all[r, c] or (t * float(cfg.link_gate) > pg and t > (pq if w > 0 else 0.0))
             if cfg.core_chroma:  # grey close to the sample and the chroma term under the neighbour threshold
                 core[r, c] = t * float(cfg.core_fraction) > pg and (w <= 0 or pq < float(cfg.local_threshold))
             else:
@@ -386,10 +407,10 @@ def _np_default_method(cm, t, cfg):
             lt = float(cfg.local_threshold)
             if inside and tl > 0:  # the gradient energy may not jump (percent of the larger, floored)
                 jump = abs(grad[n] - grad[m]) / max(grad[n], grad[m], float(cfg.texture_min)) * 100
-                link = change(n, m) < lt and tl * jump < lt
+                link = link_change(n, m) < lt and tl * jump < lt
             else:
-                link = inside and change(n, m) < lt
-            if inside and n not in grown and floor[n] and (core[n] or link):
+                link = inside and link_change(n, m) < lt
+            if inside and n not in grown and ((floor[n] and core[n]) or (linked[n] and link)):
                 grown.add(n)
                 frontier.append(n)
     fm = np.ones((R, C // k), np.int8)
@@ -404,15 +425,17 @@ _DETECT_MEANS = jax.jit(jax.vmap(pcam.detect_means, in_axes=(0, None, None)))
 _DETECT = jax.jit(pcam.detect)
 
 
-@pytest.mark.parametrize("which", ["default", "fixed_sample", "subcolumns"])
+@pytest.mark.parametrize("which", ["default", "fixed_sample", "subcolumns", "smoothed"])
 def test_default_method_matches_numpy_transcription(shared_data, rng, which):
     from floorjax.io import datasets as D
 
     cfg = {"default": pcam.PcamConfig, "fixed_sample": pcam.PcamConfig.fixed_sample,
-           "subcolumns": pcam.PcamConfig.subcolumns}[which]()
+           "subcolumns": pcam.PcamConfig.subcolumns,
+           "smoothed": lambda: pcam.PcamConfig.subcolumns(link_smooth=0.5, link_gate=3.0, link_min=40.0)}[which]()
     assert cfg.connect and cfg.sample_mode == ("fixed" if which == "fixed_sample" else "consensus")
     assert (cfg.subcols > 1) == (which != "fixed_sample")
     assert (cfg.texture and float(cfg.texture_link) > 0) == (which == "default")  # the link guard is exercised
+    assert (float(cfg.link_gate) > 1 and float(cfg.link_min) > float(cfg.min_sample)) == (which in ("default", "smoothed"))
     if which != "fixed_sample":  # the transcription must exercise every term of the default
         assert float(cfg.chroma_weight) > 0 and float(cfg.chroma_dark) > 0 and float(cfg.core_fraction) > 0
         assert cfg.core_chroma
@@ -573,3 +596,34 @@ def test_texture_terms_reject_a_striped_box_of_floor_colour():
     assert fm[:3, 2].min() == 1 and fm[3:].max() == 0
     with pytest.raises(ValueError, match="cell_features"):
         pcam.detect_means(jnp.asarray(pcam.colour_grid_means(img, cell)), 40.0, cell)
+
+
+def test_link_gate_follows_a_lighting_gradient_and_keeps_a_grey_wall_out():
+    # a reddish floor lit from far away: grey 100 at the far rows down to 40 at the near ones (x 2.5 along the
+    # floor, ~4 % per cell row), a grey wall (no chroma) of the far floor's grey level on the left
+    grey = np.linspace(100, 40, 24)[:, None]
+    img = np.full((48, 64, 3), 200.0, np.float32)
+    img[24:, :, 0], img[24:, :, 1], img[24:, :, 2] = 1.3 * grey, 0.9 * grey, 0.7 * grey
+    img[24:, :16] = 100.0
+    img = img.astype(np.uint8)
+    base = pcam.PcamConfig(size=(48, 64), grid=(24, 4), subcols=1, texture=False, texture_link=0.0,
+                           core_fraction=0.0, sample_rows=2, min_support=2.0, agree_threshold=20.0,
+                           chroma_weight=2.0, chroma_dark=0.0, min_sample=25.0, link_min=0.0, link_gate=1.0,
+                           local_threshold=10.0)
+    fm = np.asarray(_DETECT(img, 60.0, base).filtered)
+    # without the gate the far floor, > 60 % brighter than the near sample, is cut off however smooth the way
+    assert fm[:3, 1:].min() == 1 and fm[-2:, 1:].max() == 0 and fm[:, 0].min() == 1
+    gated = np.asarray(_DETECT(img, 60.0, dataclasses.replace(base, link_gate=3.0)).filtered)
+    assert gated[:, 1:].max() == 0  # the whole floor
+    assert gated[:, 0].min() == 1  # the grey wall: within 3 t in grey, but every link into it jumps in chroma
+    with pytest.raises(ValueError, match="cfg.link_gate"):
+        pcam.validate(dataclasses.replace(base, link_gate=0.5))
+    with pytest.raises(ValueError, match="cfg.link_smooth"):
+        pcam.validate(dataclasses.replace(base, link_smooth=2.0))
+
+
+def test_texture_guarded_is_the_previous_default():
+    prev, now = pcam.PcamConfig.texture_guarded(), pcam.PcamConfig()
+    assert float(prev.link_gate) == 1.0 and float(prev.link_min) == 0.0 and float(prev.chroma_dark) == 60.0
+    assert float(prev.centre_penalty) == 1.0 and prev.subcols == now.subcols == 5 and prev.texture
+    assert float(now.link_gate) == 2.0 and float(now.link_min) == 60.0 and float(now.chroma_dark) == 120.0

@@ -104,11 +104,13 @@ def test_entry_thresholds_against_neighbouring_floats(rng):
     assert np.isinf(np.asarray(bn.strictly_above(jnp.float32(jnp.nan))))
 
 
-_CONFIGS = {  # between them: consensus / fixed sample, core chroma on / off, connect off, texture, the vote
+_CONFIGS = {  # between them: consensus / fixed sample, core chroma on / off, connect off, texture, the vote, the
+    # link knobs (the default's link gate and link denominator; a wider gate and the segment smoothing)
     "default": pcam.PcamConfig(size=(60, 80), grid=(12, 5)),
     "paper": pcam.PcamConfig.paper(size=(60, 80), grid=(12, 5)),
     "fixed_texture_vote": pcam.PcamConfig.fixed_sample(size=(60, 80), grid=(12, 5), subcols=3, vote=0.6, texture=True,
-                                                       texture_weight=1.0, spread_weight=0.5, texture_link=0.5),
+                                                       texture_weight=1.0, spread_weight=0.5, texture_link=0.5,
+                                                       link_gate=3.0, link_min=50.0, link_smooth=0.5),
 }
 
 

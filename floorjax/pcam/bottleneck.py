@@ -1,10 +1,11 @@
 """PCAM's floor mask for every threshold at once: the minimax (bottleneck) map of one frame's region fill.
 
 :func:`floorjax.pcam.detector.detect_means` calls a cell floor when the fill from the sample group reaches it at
-threshold ``t``: a cell is *entered* from a 4-neighbour when ``t > p`` (its combined PCAM) and either the local
-link to that neighbour holds (``local_threshold``, independent of ``t``) or it is a *core* cell
-(``t * core_fraction > q``, with ``q`` the grey PCAM and the chroma test when ``core_chroma``, else ``q = p``);
-seeds are the sample group's cells with ``t > p``. Every one of these tests is monotone in ``t`` (true from some
+threshold ``t``: a cell is *entered* from a 4-neighbour when the local link to that neighbour holds
+(``local_threshold``, independent of ``t``) and :func:`floorjax.pcam.detector.link_test` does (``t > p``, its
+combined PCAM, or with ``link_gate`` its grey PCAM under ``link_gate * t`` and the rest under ``t``), or when
+``t > p`` and it is a *core* cell (``t * core_fraction > q``, with ``q`` the grey PCAM and the chroma test when
+``core_chroma``, else ``q = p``); seeds are the sample group's cells with ``t > p``. Every one of these tests is monotone in ``t`` (true from some
 float32 value up), so each has an exact float32 *entry threshold* ``e``: the test holds if and only if
 ``t >= e`` (:func:`strictly_above` for ``t > p``, :func:`product_entry` for ``t * c > q``; both found by
 bisection with the test itself, so float32 rounding and subnormal flushing are taken into account). A cell is
@@ -136,16 +137,7 @@ def _solve(seed, enter):
         m = _both_ways(m.T, down, up).T  # along whole columns
         return _both_ways(m, right, left)  # along whole rows
 
-    def cond(c):
-        m, prev, i = c
-        return jnp.any(m != prev) & (i < seed.size)
-
-    def body(c):
-        m, _, i = c
-        return sweep(m), m, i + 1
-
-    m, _, _ = jax.lax.while_loop(cond, body, (sweep(seed), seed, jnp.int32(0)))
-    return m
+    return pcam._fixpoint(sweep, seed)  # the detector's fixed-point loop (one owner)
 
 
 class FillScores(NamedTuple):
@@ -180,12 +172,16 @@ def _vote_entry(b: Float[Array, "R Cs"], cfg: pcam.PcamConfig) -> Float[Array, "
     return jnp.where(jnp.any(passes), picked, _INF)
 
 
-def _connected(p, q, chroma_ok, links, block, core_fraction):
+def _connected(p, q, chroma_ok, links, block, core_fraction, pg, po, link_gate):
     """The fill's bottleneck map from the PCAM ``p``, the core test's ``q`` (and ``chroma_ok``), the four link
-    masks and the seed block: entering a cell needs ``t > p`` and (the link or ``t * core_fraction > q``)."""
+    masks, the seed block and the link gate's terms (``pg`` / ``po``: the grey / other parts of ``p``): a seed needs
+    ``t > p``; a cell is entered through a link when :func:`floorjax.pcam.detector.link_test` holds, as a core cell
+    when ``t > p`` and ``t * core_fraction > q``. The link test contains ``t > p``, so its entry threshold is at most
+    ``floor_e`` (equal with ``link_gate = 1``)."""
     floor_e = strictly_above(p)
-    core_e = jnp.where(chroma_ok, product_entry(q, core_fraction), _INF)
-    enter = [jnp.maximum(floor_e, jnp.where(ok, -_INF, core_e)) for ok in links]
+    link_e = least_passing(lambda t: pcam.link_test(t, p, pg, po, link_gate), p.shape)
+    core_e = jnp.maximum(floor_e, jnp.where(chroma_ok, product_entry(q, core_fraction), _INF))
+    enter = [jnp.where(ok, link_e, core_e) for ok in links]
     return bottleneck_map(jnp.where(block, floor_e, _INF), enter)
 
 
@@ -207,7 +203,8 @@ def fill_scores(colour_means: Float[Array, "R Cs K"], cfg: pcam.PcamConfig) -> F
         # where they would be recomputed at every step (measured ~10x slower). Under vmap the conditional becomes
         # a select: call fill_scores unbatched (lax.map / scan), as the sweep stage does
         b = jax.lax.cond(sample_ok & jnp.any(block), _connected, lambda *a: jnp.full(p.shape, _INF),
-                         p, fi.core_change, fi.core_ok, links, block, cfg.core_fraction)
+                         p, fi.core_change, fi.core_ok, links, block, cfg.core_fraction, fi.gray_change,
+                         fi.other_change, cfg.link_gate)
     else:
         b = strictly_above(p)  # floor = t > p
     b = jnp.where(sample_ok, b, _INF)

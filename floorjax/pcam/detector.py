@@ -71,6 +71,14 @@ Options beyond the paper (off in :meth:`PcamConfig.paper`, the plain transcripti
   magnitude and grey spread, computed in the same fused pass); ``texture_weight`` / ``spread_weight`` add the
   relative change of the gradient energy / grey std against the sample to the cell test (:func:`texture_term`),
   ``texture_link`` blocks a region-growing link where the gradient energy jumps between the two cells.
+* the link knobs (issue 13: home's carpet is lit unevenly, 15 grey levels in front of the camera and 50-75 a few
+  metres on, so the far carpet is 100-300 % off a dark sample, and its noisy dark sub-cells differ from their
+  neighbours by more than 10 % of a small grey level): ``link_gate`` (on by default, 2) lets a cell entered
+  through a region-growing link (not a seed, not a core cell) differ from the sample in grey by up to
+  ``link_gate * t`` (its chroma / texture terms still under ``t``: lighting changes the grey level, not the
+  chromaticity; :func:`link_floor`); ``link_min`` (on by default, 60) floors the grey denominator of the link test
+  (a link between dark cells is judged on grey-level differences, 6 levels at 10 %, not on a percentage of 15);
+  ``link_smooth`` (off by default) blends each value a link compares with its 3-cell segment across the move.
 
 Everything here is a pure function of one frame (or one sequence); stacks use :func:`detect_stack` (a ``vmap``),
 independent sequences ``jax.vmap(run, in_axes=(0, 0, None))``; nothing is jitted inside.
@@ -122,14 +130,18 @@ class PcamConfig(eqx.Module):
     real datasets: each of the paper's 5 output columns split into 5 sub-columns (37 x 25 cells compared, an
     output cell floor when at least half of its sub-columns are); a consensus sample over the bottom 8 cell rows
     (the sample segment is not assumed floor; ``NO_SAMPLE`` when fewer than 4 x 5 cells agree within 10 %); grey
-    PCAM combined with 2 x the chromaticity PCAM faded in cells darker than grey level 60; region growing from the
-    sample group with a 10 % neighbour threshold and a link guard (``texture_link`` 0.2: no growing across a jump
-    in gradient energy, fixed beforehand on the demo's synthetic box, whose blurred edge the fill climbs without
-    it); cells whose grey is within 0.5 t of the sample and whose chroma term is within the neighbour threshold
-    always join; initial ``t = 60``, Algorithm 1's update. Cell accuracy over the six real datasets 0.886 held out
-    (leave-one-dataset-out, the same rule per fold), 0.919 in-sample; paper 0.67. :meth:`paper_cells` is the
-    previous default (the paper's 37 x 5 cells: 0.77 held out), :meth:`subcolumns` the choice without the link
-    guard, :meth:`paper` the plain transcription, :meth:`fixed_sample` an earlier default (tuned on the PCL frames).
+    PCAM combined with 2 x the chromaticity PCAM faded in cells darker than grey level 120; region growing from the
+    sample group with a 10 % neighbour threshold (its grey denominator at least 60 grey levels, ``link_min``) and a
+    link guard (``texture_link`` 0.2: no growing across a jump in gradient energy, fixed beforehand on the demo's
+    synthetic box, whose blurred edge the fill climbs without it); a cell entered through a link may differ from
+    the sample in grey by up to 2 t (``link_gate``); cells whose grey is within 0.5 t of the sample and whose chroma
+    term is within the neighbour threshold always join; no centre penalty; initial ``t = 60``, Algorithm 1's
+    update. Cell accuracy over the six real datasets 0.920 held out (leave-one-dataset-out, the same rule per
+    fold; home 0.722, still the weak one: dark furniture of the dark carpet's colour), 0.933 in-sample; paper
+    0.67. :meth:`texture_guarded` is the previous default (0.886 held out, 0.919 in-sample), :meth:`paper_cells`
+    the one before (the paper's
+    37 x 5 cells: 0.77 held out), :meth:`subcolumns` :meth:`texture_guarded` without the link guard,
+    :meth:`paper` the plain transcription, :meth:`fixed_sample` an earlier default (tuned on the PCL frames).
 
     Static fields set shapes or Python branches (changing them recompiles); numeric knobs
     are float32 array leaves (sweepable with ``vmap``).
@@ -177,6 +189,11 @@ class PcamConfig(eqx.Module):
         the sample as a change too, 0 only more; ``texture_min``: floor of their denominators (grey levels).
       texture_link: weight of the gradient-energy jump (percent of the larger of the two cells) a region-growing
         link must keep under ``local_threshold`` (0 = off).
+      link_gate: with ``connect``, a cell entered through a link needs its grey PCAM under ``link_gate * t`` (and
+        its chroma / texture terms under ``t``) instead of its combined PCAM under ``t`` (1 = off; >= 1).
+      link_min: floor of the grey denominator of the link test (grey levels; ``max(min_sample, link_min)``).
+      link_smooth: ``w`` in ``[0, 1]``: each value a link compares is ``(1 - w) x + w * mean3(x)`` over the cell's
+        3-cell segment across the move (0 = the cells themselves).
     """
 
     size: tuple[int, int] = eqx.field(static=True, default=(300, 535))
@@ -196,12 +213,12 @@ class PcamConfig(eqx.Module):
     t_max: Float[Array, ""] = eqx.field(converter=_leaf, default=150.0)
     min_sample: Float[Array, ""] = eqx.field(converter=_leaf, default=25.0)
     chroma_weight: Float[Array, ""] = eqx.field(converter=_leaf, default=2.0)
-    chroma_dark: Float[Array, ""] = eqx.field(converter=_leaf, default=60.0)
+    chroma_dark: Float[Array, ""] = eqx.field(converter=_leaf, default=120.0)
     local_threshold: Float[Array, ""] = eqx.field(converter=_leaf, default=10.0)
     core_fraction: Float[Array, ""] = eqx.field(converter=_leaf, default=0.5)
     agree_threshold: Float[Array, ""] = eqx.field(converter=_leaf, default=10.0)
     min_support: Float[Array, ""] = eqx.field(converter=_leaf, default=4.0)
-    centre_penalty: Float[Array, ""] = eqx.field(converter=_leaf, default=1.0)
+    centre_penalty: Float[Array, ""] = eqx.field(converter=_leaf, default=0.0)
     subcols: int = eqx.field(static=True, default=5)
     texture: bool = eqx.field(static=True, default=True)
     texture_weight: Float[Array, ""] = eqx.field(converter=_leaf, default=0.0)
@@ -210,6 +227,9 @@ class PcamConfig(eqx.Module):
     texture_down: Float[Array, ""] = eqx.field(converter=_leaf, default=1.0)
     texture_link: Float[Array, ""] = eqx.field(converter=_leaf, default=0.2)
     vote: Float[Array, ""] = eqx.field(converter=_leaf, default=0.5)
+    link_gate: Float[Array, ""] = eqx.field(converter=_leaf, default=2.0)
+    link_min: Float[Array, ""] = eqx.field(converter=_leaf, default=60.0)
+    link_smooth: Float[Array, ""] = eqx.field(converter=_leaf, default=0.0)
 
     @classmethod
     def paper(cls, **kw) -> PcamConfig:
@@ -217,16 +237,25 @@ class PcamConfig(eqx.Module):
         Algorithm 1's update. Keyword arguments override fields."""
         base = {"sample": None, "sample_reduce": "mean", "sample_mode": "fixed", "connect": False, "chroma_weight": 0.0,
                 "min_sample": 1.0, "chroma_dark": 0.0, "rule": "algorithm", "threshold": 40.0, "local_threshold": 1e9,
-                "core_fraction": 0.0, "subcols": 1, "texture": False}
+                "core_fraction": 0.0, "subcols": 1, "texture": False, "link_gate": 1.0, "link_min": 0.0, "link_smooth": 0.0}
+        base.update(kw)
+        return cls(**base)
+
+    @classmethod
+    def texture_guarded(cls, **kw) -> PcamConfig:
+        """The previous default (before the link knobs): chroma faded under grey 60, centre penalty 1, no link gate
+        (``link_gate`` 1) and the link's grey denominator at ``min_sample`` (``link_min`` 0); 0.886 held out, 0.919
+        in-sample (home 0.695). Keyword arguments override fields."""
+        base = {"chroma_dark": 60.0, "centre_penalty": 1.0, "link_gate": 1.0, "link_min": 0.0, "link_smooth": 0.0}
         base.update(kw)
         return cls(**base)
 
     @classmethod
     def subcolumns(cls, **kw) -> PcamConfig:
-        """The default without its link guard (``texture`` off, ``texture_link`` 0): the rule's choice over the same
-        grid without the guard (0.874 held out, 0.918 in-sample); it climbs a blurred box edge on the demo's
-        synthetic approach. Keyword arguments override fields."""
-        base = {"texture": False, "texture_link": 0.0}
+        """:meth:`texture_guarded` without its link guard (``texture`` off, ``texture_link`` 0): the rule's choice
+        over the same grid without the guard (0.874 held out, 0.918 in-sample); it climbs a blurred box edge on the
+        demo's synthetic approach. Keyword arguments override fields."""
+        base = {"texture": False, "texture_link": 0.0, "chroma_dark": 60.0, "centre_penalty": 1.0, "link_gate": 1.0, "link_min": 0.0, "link_smooth": 0.0}
         base.update(kw)
         return cls(**base)
 
@@ -236,7 +265,7 @@ class PcamConfig(eqx.Module):
         under grey 120, core cells within 0.3 t, ``t = 80`` (0.850 in-sample, 0.759 held out as that landing chose
         it). Keyword arguments override fields."""
         base = {"subcols": 1, "texture": False, "texture_link": 0.0, "threshold": 80.0, "chroma_dark": 120.0,
-                "agree_threshold": 20.0, "core_fraction": 0.3}
+                "agree_threshold": 20.0, "core_fraction": 0.3, "centre_penalty": 1.0, "link_gate": 1.0, "link_min": 0.0, "link_smooth": 0.0}
         base.update(kw)
         return cls(**base)
 
@@ -248,7 +277,7 @@ class PcamConfig(eqx.Module):
         base = {"sample_mode": "consensus", "sample_rows": 8, "threshold": 60.0, "local_threshold": 10.0,
                 "chroma_weight": 0.0, "chroma_dark": 0.0, "core_fraction": 0.3, "min_sample": 25.0,
                 "agree_threshold": 10.0, "centre_penalty": 0.0, "min_support": 4.0, "core_chroma": False,
-                "subcols": 1, "texture": False}
+                "subcols": 1, "texture": False, "link_gate": 1.0, "link_min": 0.0, "link_smooth": 0.0}
         base.update(kw)
         return cls(**base)
 
@@ -258,7 +287,8 @@ class PcamConfig(eqx.Module):
         6 x chroma PCAM at full weight, region growing with a 20 % neighbour threshold, cells below 0.5 t always
         join, ``t = 60``. Keyword arguments override fields."""
         base = {"sample_mode": "fixed", "threshold": 60.0, "min_sample": 1.0, "chroma_weight": 6.0, "chroma_dark": 0.0,
-                "local_threshold": 20.0, "core_fraction": 0.5, "core_chroma": False, "subcols": 1, "texture": False}
+                "local_threshold": 20.0, "core_fraction": 0.5, "core_chroma": False, "subcols": 1, "texture": False,
+                "centre_penalty": 1.0, "link_gate": 1.0, "link_min": 0.0, "link_smooth": 0.0}
         base.update(kw)
         return cls(**base)
 
@@ -317,6 +347,9 @@ def validate(cfg: PcamConfig) -> PcamConfig:
     check_range("cfg.chroma_weight", cfg.chroma_weight, 0.0)
     check_range("cfg.chroma_dark", cfg.chroma_dark, 0.0)
     check_range("cfg.ref_variance", cfg.ref_variance, 0.0)
+    check_range("cfg.link_gate", cfg.link_gate, 1.0)
+    check_range("cfg.link_min", cfg.link_min, 0.0)
+    check_range("cfg.link_smooth", cfg.link_smooth, 0.0, 1.0)
     return cfg
 
 
@@ -637,7 +670,9 @@ def combined_change(gray, chroma, ref_gray, ref_chroma, cfg: PcamConfig, tex=Non
 
 
 def _local_change(gray, chroma, dr, dc, cfg: PcamConfig):
-    """PCAM of each cell against its neighbour at ``(+dr, +dc)`` (the neighbour's value is the reference)."""
+    """PCAM of each cell against its neighbour at ``(+dr, +dc)`` (the neighbour's value is the reference; the grey
+    denominator floored at ``max(cfg.min_sample, cfg.link_min)``)."""
+    cfg = dataclasses.replace(cfg, min_sample=jnp.maximum(cfg.min_sample, cfg.link_min))
     return combined_change(gray, chroma, _shift(gray, dr, dc, 1.0), _shift(chroma, dr, dc, 1.0 / 3.0), cfg)
 
 
@@ -693,6 +728,25 @@ def _spread_lines(m: Bool[Array, "N K"], back: Int[Array, "K N+1"], fwd: Int[Arr
     return jnp.any(reach & m.T[:, None, :], axis=-1).T  # reach[k, i, g]: g reaches i on line k
 
 
+def _fixpoint(sweep, seed):
+    """``sweep`` applied from ``seed`` until nothing changes: the one fixed-point loop of the region fills (the boolean
+    fill :func:`_grow_region` and the min-max map of :func:`floorjax.pcam.bottleneck.bottleneck_map`). ``sweep``
+    maps an array of ``seed``'s shape and dtype to one (monotone: it only adds / lowers); a ``lax.while_loop`` runs
+    it once, then again while the result changes, at most ``seed.size`` further times (a path turns fewer times
+    than it has cells). Returns the last result."""
+
+    def cond(c):
+        m, prev, i = c
+        return jnp.any(m != prev) & (i < seed.size)
+
+    def body(c):
+        m, _, i = c
+        return sweep(m), m, i + 1
+
+    m, _, _ = jax.lax.while_loop(cond, body, (sweep(seed), seed, jnp.int32(0)))
+    return m
+
+
 def _grow_region(seed: Bool[Array, "R C"], enter) -> Bool[Array, "R C"]:
     """The cells reachable from ``seed`` ``(R, C)`` bool by 4-neighbour moves, where ``enter`` (four ``(R, C)`` bool
     masks in the order of ``_NEIGHBOURS``: from below ``(+1, 0)``, above ``(-1, 0)``, the right ``(0, +1)``, the left
@@ -710,16 +764,28 @@ def _grow_region(seed: Bool[Array, "R C"], enter) -> Bool[Array, "R C"]:
         m = _spread_lines(m, up, down)  # along whole columns
         return _spread_lines(m.T, left, right).T  # along whole rows
 
-    def cond(c):
-        m, prev, i = c
-        return jnp.any(m != prev) & (i < seed.size)
+    return _fixpoint(sweep, seed)
 
-    def body(c):
-        m, _, i = c
-        return sweep(m), m, i + 1
 
-    m, _, _ = jax.lax.while_loop(cond, body, (sweep(seed), seed, jnp.int32(0)))
-    return m
+def _mean3(x, axis: int):
+    """Mean of each cell and its two neighbours along ``axis`` (0 rows, 1 columns; edge cells repeat themselves)."""
+    n = x.shape[axis]
+    pad = [(0, 0)] * x.ndim
+    pad[axis] = (1, 1)
+    xp = jnp.pad(x, pad, mode="edge")
+    parts = [jax.lax.slice_in_dim(xp, a, a + n, axis=axis) for a in range(3)]
+    return (parts[0] + parts[1] + parts[2]) / 3.0
+
+
+def _across(gray, chroma, dr: int, cfg: PcamConfig):
+    """The cell values a link compares: with ``cfg.link_smooth = w > 0`` each blended ``(1 - w) x + w * mean3(x)``
+    across the move (a vertical link compares row segments of 3 cells, a horizontal one column segments), so a
+    noisy textured floor does not cut the growth at every other cell; ``w = 0``: the cells themselves."""
+    axis = 1 if dr else 0
+    w = cfg.link_smooth
+    g = jnp.where(w > 0, (1.0 - w) * gray + w * _mean3(gray, axis), gray)
+    c = jnp.where(w > 0, (1.0 - w) * chroma + w * _mean3(chroma, axis), chroma)
+    return g, c
 
 
 def neighbour_links(gray: Float[Array, "R C"], chroma: Float[Array, "R C 2"], cfg: PcamConfig,
@@ -728,7 +794,8 @@ def neighbour_links(gray: Float[Array, "R C"], chroma: Float[Array, "R C 2"], cf
     entered from that neighbour (its grey / chroma within ``cfg.local_threshold`` percent of the neighbour's and,
     with the texture cue, no jump in gradient energy between the two). The one owner of the link rule: the fill
     (:func:`connect_to_sample`) and the all-thresholds fill (:mod:`floorjax.pcam.bottleneck`) both call it."""
-    links = [_local_change(gray, chroma, dr, dc, cfg) < cfg.local_threshold for dr, dc in _NEIGHBOURS]
+    links = [_local_change(*_across(gray, chroma, dr, cfg), dr, dc, cfg) < cfg.local_threshold
+             for dr, dc in _NEIGHBOURS]
     if tex is not None:  # and the texture does not jump between the two cells
         links = [ok & (cfg.texture_link * _texture_jump(tex, dr, dc, cfg) < cfg.local_threshold)
                  for ok, (dr, dc) in zip(links, _NEIGHBOURS)]
@@ -771,6 +838,10 @@ class FillInputs(NamedTuple):
       pcam: ``(R, C)`` percentage change (eq. 2, combined with chroma / texture as configured).
       core_change: ``(R, C)`` the core test's change (grey only with ``cfg.core_chroma``, else ``pcam``).
       core_ok: ``(R, C)`` bool, the core test's chroma part (all True without ``cfg.core_chroma``).
+      gray_change: ``(R, C)`` the grey part of ``pcam`` (eq. 2 on the grey level alone).
+      other_change: ``(R, C)`` the rest of ``pcam`` (weighted chroma / texture terms, 0 without them), so
+        ``pcam = max(gray_change, other_change)``; a cell entered through a link at threshold ``t`` needs
+        ``t > pcam``, or ``t * cfg.link_gate > gray_change`` and ``t > other_change`` (:func:`link_floor`).
     """
 
     gray: Float[Array, "R C"]
@@ -782,6 +853,8 @@ class FillInputs(NamedTuple):
     pcam: Float[Array, "R C"]
     core_change: Float[Array, "R C"]
     core_ok: Bool[Array, "R C"]
+    gray_change: Float[Array, "R C"]
+    other_change: Float[Array, "R C"]
 
 
 def fill_inputs(colour_means: Float[Array, "R C K"], cfg: PcamConfig) -> FillInputs:
@@ -808,13 +881,32 @@ def fill_inputs(colour_means: Float[Array, "R C K"], cfg: PcamConfig) -> FillInp
         s_tex = None if tex is None else _sample_value(tex, cfg)
         sample_ok = jnp.bool_(True)
     p = combined_change(gray, chroma, s_gray, s_chroma, cfg, tex, s_tex)
+    p_gray = _relative_change(gray, s_gray, cfg.min_sample)  # the grey part of p
+    p_other = jnp.where(cfg.chroma_weight > 0, chroma_term(gray, chroma, s_gray, s_chroma, cfg), 0.0)
+    if tex is not None:
+        p_other = jnp.maximum(p_other, texture_term(tex, s_tex, cfg))
     if cfg.core_chroma:  # core: grey near the sample and chroma within the neighbour threshold of it
         core_ok = jnp.where(cfg.chroma_weight > 0,
                             chroma_term(gray, chroma, s_gray, s_chroma, cfg) < cfg.local_threshold, True)
         core_change = _relative_change(gray, s_gray, cfg.min_sample)
     else:
         core_ok, core_change = jnp.ones(p.shape, bool), p
-    return FillInputs(gray, chroma, tex, block, s_gray, sample_ok, p, core_change, core_ok)
+    return FillInputs(gray, chroma, tex, block, s_gray, sample_ok, p, core_change, core_ok, p_gray, p_other)
+
+
+def link_floor(fi: FillInputs, threshold, cfg: PcamConfig) -> Bool[Array, "R C"]:
+    """``(R, C)`` bool: the cells a region-growing link may enter at ``threshold`` (percent): ``t > pcam`` or, with
+    ``cfg.link_gate > 1``, grey within ``link_gate * t`` of the sample and the chroma / texture terms within ``t``
+    (the grey level of a floor changes along it with the lighting; its chromaticity much less). Seeds and core
+    cells still need ``t > pcam``. Monotone in ``t``; ``link_gate = 1``: exactly ``t > pcam``."""
+    return link_test(threshold, fi.pcam, fi.gray_change, fi.other_change, cfg.link_gate)
+
+
+def link_test(threshold, pcam, gray_change, other_change, link_gate):
+    """:func:`link_floor`'s test on its arrays (broadcast; the one owner, :mod:`floorjax.pcam.bottleneck` bisects
+    it): ``t > pcam  |  (t * link_gate > gray_change  &  t > other_change)``."""
+    t = jnp.asarray(threshold, jnp.float32)
+    return (t > pcam) | ((t * link_gate > gray_change) & (t > other_change))
 
 
 def detect_means(colour_means: Float[Array, "R C K"], threshold, cfg: PcamConfig) -> Detection:
@@ -831,9 +923,12 @@ def detect_means(colour_means: Float[Array, "R C K"], threshold, cfg: PcamConfig
     t = jnp.asarray(threshold, jnp.float32)
     floor = t > fi.pcam
     if cfg.connect:  # core cells (close to the sample) enter from any floor neighbour
-        core = (t * cfg.core_fraction > fi.core_change) & fi.core_ok
+        core = (t * cfg.core_fraction > fi.core_change) & fi.core_ok & floor
         extra = {} if fi.tex is None else {"tex": fi.tex}  # texture links only when the cue is on
-        floor = connect_to_sample(floor, cfg, fi.gray, fi.chroma, core, seed_cells=fi.block, **extra)
+        # a link enters the wider link_floor (the grey gate widened by link_gate), seeds and core cells need floor;
+        # link_floor contains floor, so with link_gate 1 this is the plain fill of the floor cells
+        floor = connect_to_sample(link_floor(fi, t, cfg), cfg, fi.gray, fi.chroma, core, seed_cells=fi.block & floor,
+                                  **extra)
     block, sample_ok, s_gray, gray, p = fi.block, fi.sample_ok, fi.s_gray, fi.gray, fi.pcam
     floor = floor & sample_ok
     only_sample = ~jnp.any(floor & ~block)
