@@ -215,7 +215,7 @@ def main(argv=None) -> int:
     # the paper's labelling, the work the peer does: no obstacle model, no ROI, no connectivity (floorjax's region
     # growing, ``connected=True`` by default, is extra work the peer does not do)
     cfg = S.SegmentConfig(obstacle_k=0, min_mass_fraction=0.0, erode=0, use_roi=False, compare="mahalanobis",
-                          connected=False)
+                          connected=False, smooth=0, row_bands=0)
     failures = []
 
     # shared models for the labelling benchmark (fitted by floorjax once)

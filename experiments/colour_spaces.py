@@ -19,9 +19,10 @@ Protocol:
 * Variants: the configurations of the fixes, each scored with the same protocol (before/after table).
 * Knob families (:data:`FAMILIES`, LAB): the new knobs are chosen leave-one-dataset-out *jointly with the
   threshold* (for each held-out dataset the best (setting, threshold) on the other five): ``selection.no_veto``
-  (``luminance_scale`` x ``bridge_radius``: colour's own figure, the headline) and ``selection.veto`` (a depth veto
-  ``veto_height`` >= 10 cm on top of the shipped colour model: the pixel's own depth then vetoes floor labels,
-  which depth-made truth rewards by construction, so it is reported apart and never as colour's figure). The
+  (``luminance_scale`` x ``smooth`` x ``row_bands``, ``bridge_radius`` 2: colour's own figure, the headline) and
+  ``selection.veto`` (a depth veto ``veto_height`` >= 10 cm on top of the shipped colour model: the pixel's own
+  depth then vetoes floor labels, which depth-made truth rewards by construction, so it is reported apart and
+  never as colour's figure). The
   shipped defaults are the in-sample choice of ``selection.no_veto`` (veto off); its held-out mean is the figure.
 
 Writes ``results/colour_spaces.json`` (:func:`_results.write`) and overlays ``<--out>/overlays/`` (default
@@ -73,7 +74,11 @@ def variants() -> dict:
     return {
         "shipped": base,
         # the shipped config of the last session: plain Gaussians (no luminance tolerance), plain connectivity
-        "previous_shipped": r(base, luminance_scale=1.0, bridge_radius=0),
+        "previous_shipped": r(base, luminance_scale=1.0, bridge_radius=0, smooth=0, row_bands=0),
+        # the shipped config of the last session (SegmentConfig.unsmoothed): raw features, unbalanced training pixels
+        "unsmoothed": r(base, smooth=0, row_bands=0, luminance_scale=3.0),
+        "no_smoothing": r(base, smooth=0),
+        "no_row_balance": r(base, row_bands=0),
         # the trainer's rule of the last session, next to the frozen truth's (1.5 cm + 3 sigma): its untrained pixels
         # are a different (smaller) set, so compare its F-untrained with care
         "train_1.5cm_3sigma": r(base, floor_tolerance=0.015, noise_sigmas=3.0),
@@ -94,10 +99,10 @@ def variants() -> dict:
 #: plane (values >= 10 cm, far from the truth's 1.5 cm + 3 sigma rule): depth-made truth rewards it by construction,
 #: so it is reported apart, never as colour's figure.
 FAMILIES = {
-    "no_veto": {"luminance_scale": (1.0, 2.0, 3.0, 4.0), "bridge_radius": (0, 2)},
+    "no_veto": {"luminance_scale": (2.0, 3.0, 4.0), "smooth": (0, 1), "row_bands": (0, 8)},
     "veto": {"veto_height": (0.10, 0.15, 0.20, 0.30)},
 }
-SMOKE_FAMILIES = {"no_veto": {"luminance_scale": (1.0, 3.0)}, "veto": {"veto_height": (0.10,)}}
+SMOKE_FAMILIES = {"no_veto": {"smooth": (0, 1)}, "veto": {"veto_height": (0.10,)}}
 
 
 def family_grid(fields: dict) -> list[dict]:
@@ -119,7 +124,7 @@ def lodo_family(res_by_setting: list, spaces=("lab",)) -> dict:
     grid = [(i, j) for i in range(len(per)) for j in range(len(THRESHOLDS))]
 
     def setting(i):
-        return {k: float(v) for k, v in res_by_setting[i][0].items()}
+        return {k: (v if isinstance(v, str) else float(v)) for k, v in res_by_setting[i][0].items()}
 
     rows = {}
     for d in dss:

@@ -29,7 +29,10 @@ from floorjax.core.camera import RGBDFrame, project
 from floorjax.core.geometry import Plane
 from floorjax.depth import planes as P
 
-CFG = S.SegmentConfig(space="lab", threshold=3.5, erode=1, stride=1, min_points=4.0,
+# raw features (smooth 0): on this 48 x 64 scene a 3 x 3 mean mixes the floor's one-pixel border with the walls and
+# the box, a large share of its floor (measured: F 0.92, recall 0.85 with smooth 1; 1.0 raw); smoothing has its own
+# tests below and is scored on the real 640 x 480 frames (experiments/colour_spaces.py)
+CFG = S.SegmentConfig(space="lab", threshold=3.5, erode=1, stride=1, min_points=4.0, smooth=0,
                       map=FloorMapConfig(rows=80, cols=200, resolution=0.05, x_min=0.0, y_min=-2.0))
 PAPER = dataclasses.replace(CFG, obstacle_k=0)  # the paper's method: no obstacle colour model
 SEG = jax.jit(S.segment_frame)
@@ -705,3 +708,75 @@ def test_validate_new_knobs():
         with pytest.raises(ValueError, match=name):
             S.validate(S.SegmentConfig(**{name: bad}))
     S.validate(S.SegmentConfig(veto_height=float("inf"), luminance_scale=1.0))
+
+
+# ------------------------------------------------- smoothed features and row-balanced training (issue 13)
+def test_box_mean_matches_numpy(rng):
+    """box_mean == the mean over the window clipped to the image (numpy slices), per channel, r = 1 and 2."""
+    x = rng.random((7, 9, 3)).astype(np.float32) * 255
+    for r in (1, 2):
+        want = np.array([[x[max(i - r, 0):i + r + 1, max(j - r, 0):j + r + 1].reshape(-1, 3).mean(0)
+                          for j in range(9)] for i in range(7)])
+        assert_close(S.box_mean(jnp.asarray(x), r), want, rtol=1e-5, atol=1e-3)
+
+
+def test_frame_features_smooth_is_box_mean_of_features(rng):
+    from floorjax.colour import spaces as colour
+
+    rgb = jnp.asarray(rng.integers(0, 256, (6, 8, 3), dtype=np.uint8))
+    raw = colour.features(rgb, "lab")
+    np.testing.assert_array_equal(np.asarray(S.frame_features(rgb, S.SegmentConfig(smooth=0))), np.asarray(raw))
+    assert_close(S.frame_features(rgb, S.SegmentConfig(smooth=1)), S.box_mean(raw, 1), rtol=1e-6, atol=1e-4)
+
+
+def test_row_balance_weights_match_numpy(rng):
+    """Each band with mask pixels gets the same total weight N / B' unless capped; 0 off the mask; one empty band."""
+    h, w, bands = 24, 10, 6
+    dens = np.repeat([0.05, 0.0, 0.3, 0.6, 0.9, 1.0], 4)[:, None]
+    mask = rng.random((h, w)) < dens
+    got = np.asarray(S.row_balance_weights(jnp.asarray(mask), bands))
+    band = np.arange(h) * bands // h
+    n_b = np.array([mask[band == b].sum() for b in range(bands)], float)
+    want_b = np.minimum(mask.sum() / ((n_b > 0).sum() * np.maximum(n_b, 1)), S.ROW_WEIGHT_CAP)
+    assert_close(got, mask * want_b[band][:, None], rtol=1e-6, atol=1e-6)
+    totals = np.array([got[band == b].sum() for b in range(bands)])
+    uncapped = (n_b > 0) & (want_b < S.ROW_WEIGHT_CAP)
+    assert n_b[1] == 0 and totals[1] == 0 and uncapped.sum() >= 4
+    assert_close(totals[uncapped], np.full(uncapped.sum(), mask.sum() / (n_b > 0).sum()), rtol=1e-5)
+
+
+def test_row_bands_give_the_far_floor_a_usable_gaussian(getkey):
+    """Far floor of its own colour in the top band (16 training pixels) under 896 near-floor pixels of two colours:
+    unweighted, its cluster holds 2 % of the mass and is dropped by ``min_mass_fraction`` 0.1; with ``row_bands`` 8
+    the band weighs as much as a near band (capped) and the far colour keeps a usable Gaussian."""
+    from floorjax.colour import gaussians as G
+
+    r = np.random.default_rng(1)
+    h, w = 32, 32
+    feats = np.zeros((h, w, 3), np.float32)
+    near_a, near_b, far = np.array([60.0, 140, 130]), np.array([90.0, 150, 140]), np.array([140.0, 120, 110])
+    feats[:] = np.where((np.arange(w) % 2 == 0)[None, :, None], near_a, near_b)
+    feats += r.normal(0, 1.5, feats.shape).astype(np.float32)
+    train = np.zeros((h, w), bool)
+    train[4:] = True
+    train[1, 8:24] = True
+    feats[1, 8:24] = far + r.normal(0, 1.5, (16, 3))
+    cfg = S.SegmentConfig(k=3, stride=1, fit_samples=0, min_points=4.0)
+    key = getkey()
+    for bands, want in ((0, False), (8, True)):
+        c = dataclasses.replace(cfg, row_bands=bands)
+        g = S.fit_model(key, jnp.asarray(feats), jnp.asarray(train), c).gaussians
+        use = np.asarray(G.usable(g, cfg.min_mass_fraction))
+        near_far = np.linalg.norm(np.asarray(g.mean) - far, axis=1) < 3.0
+        assert bool(np.any(use & near_far)) is want, (bands, np.asarray(g.mean), np.asarray(g.mass), use)
+
+
+def test_unsmoothed_preset_and_new_knob_checks():
+    old, new = S.SegmentConfig.unsmoothed(), S.SegmentConfig()
+    assert (old.smooth, old.row_bands, float(old.luminance_scale), float(old.threshold)) == (
+        0, 0, 3.0, S.UNSMOOTHED_THRESHOLDS["lab"])
+    assert (new.smooth, new.row_bands, float(new.luminance_scale)) == (1, 8, 4.0)
+    assert float(S.SegmentConfig.unsmoothed("hsv").threshold) == S.UNSMOOTHED_THRESHOLDS["hsv"]
+    for name in ("smooth", "row_bands"):
+        with pytest.raises(ValueError, match=name):
+            S.validate(S.SegmentConfig(**{name: -1}))

@@ -603,7 +603,8 @@ def test_colour_stage_matches_direct_segmentation_and_sklearn():
 
     frames = _colour_frames()
     ds = sweep.Dataset(["a", "b", "c"], lambda i: frames[i])
-    cfg = S.SegmentConfig(k=2, stride=1, use_roi=False, obstacle_k=0, space="lab", connected=False)  # per-pixel reference below
+    cfg = S.SegmentConfig(k=2, stride=1, use_roi=False, obstacle_k=0, space="lab", connected=False, smooth=0,
+                          row_bands=0)  # per-pixel reference below
     key = jax.random.key(11)
     # hsv and lab: HSV distances are compared x10 (the paper's grids), LAB as they are
     points = [{"space": "hsv", "threshold": 30.0}, {"space": "lab", "threshold": 1.5},

@@ -42,7 +42,7 @@ def add_arguments(p) -> None:
     p.add_argument("--space", choices=("rgb", "hsv", "lab"), default="lab", help="colour space (default lab)")
     p.add_argument("--threshold", type=float, default=None,
                    help="Mahalanobis threshold (default: the library's per-space default, "
-                        "floorjax.colour.segment.DEFAULT_THRESHOLDS: rgb 4.25, hsv 5.25, lab 4.5)")
+                        "floorjax.colour.segment.DEFAULT_THRESHOLDS: rgb 4.25, hsv 6.75, lab 8.25)")
     p.add_argument("--k", type=int, default=3, help="k-means clusters of floor colour (default 3)")
     p.add_argument("--obstacle-k", type=int, default=3,
                    help="clusters of the obstacle colour model taught by depth, 0 = off (default 3)")

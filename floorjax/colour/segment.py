@@ -8,6 +8,8 @@ the ROI but never labels a pixel itself.
    eq. 2 (:func:`floor_pixels`). The floor plane and walls come from :func:`floorjax.depth.planes.detect_planes`.
 2. Colour model (section 2.4): k-means (k-means++ from a key) on the floor pixels' colour features in
    ``cfg.space`` (every ``stride``-th pixel; k-means on ``fit_samples`` of them), clusters -> Gaussians with masses.
+   floorjax's additions: the features averaged over a small window (``smooth``, :func:`frame_features`) and the
+   training pixels weighted so every band of image rows counts alike (``row_bands``, :func:`row_balance_weights`).
 3. ROI (section 2.5, :mod:`floorjax.colour.roi`): below the floor's horizon and between the wall planes that bound
    the depth floor (:func:`floorjax.colour.roi.bounding_walls`).
 4. Labelling (section 2.6): floor where the minimum Mahalanobis distance is below ``threshold``, inside the ROI,
@@ -37,6 +39,7 @@ from typing import NamedTuple
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Bool, Float, Int, Key
 
 from floorjax.colour import gaussians as G
@@ -90,7 +93,16 @@ class SegmentConfig(eqx.Module):
     the morphological opening of the floor-coloured pixels, so a floor-coloured bridge thinner than
     ``2 bridge_radius + 1`` pixels, a chair leg's shadow or a sideboard's plinth, does not join what lies beyond it;
     the labels are then grown back by the radius; the core is floor-coloured pixels whose window is mostly
-    floor-coloured, :func:`median_window`, so a thin separator is never filled in); the map size in ``map``.
+    floor-coloured, :func:`median_window`, so a thin separator is never filled in); ``smooth`` (pixels, 0 = off: the
+    colour features are averaged over a ``(2 smooth + 1)^2`` window before any model sees them,
+    :func:`frame_features`: the sensor's colour noise, large on dark and far floor, otherwise widens the floor
+    Gaussians onto dark furniture and scatters obstacle-coloured specks over the floor that cut it apart);
+    ``row_bands`` (0 = off: the floor model's training pixels are weighted so each of ``row_bands`` horizontal
+    image bands holds the same weight, :func:`row_balance_weights`: the far floor, few rows and a thin depth band,
+    gets Gaussians of its own instead of the near floor taking all ``k``; the obstacle model is never balanced);
+    the map size in ``map``. ``smooth`` 1 and ``row_bands`` 8 were chosen with ``luminance_scale`` and the
+    threshold on the six real datasets and scored leave-one-dataset-out (``experiments/colour_spaces.py``
+    ``selection.no_veto``); :meth:`unsmoothed` is the previous default.
 
     Array leaves (sweepable): ``threshold`` (Mahalanobis units), ``reg`` (covariance regulariser, feature units
     squared), ``floor_tolerance`` (metres) and ``noise_sigmas`` (sigmas of the Kinect depth noise added to it,
@@ -128,6 +140,8 @@ class SegmentConfig(eqx.Module):
     seed_erode: int = eqx.field(static=True, default=2)
     obstacle_below: bool = eqx.field(static=True, default=True)
     bridge_radius: int = eqx.field(static=True, default=2)
+    row_bands: int = eqx.field(static=True, default=8)
+    smooth: int = eqx.field(static=True, default=1)
     threshold: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=8.0)
     reg: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=1.0)
     floor_tolerance: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=0.010)
@@ -137,13 +151,23 @@ class SegmentConfig(eqx.Module):
     obstacle_height: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=0.05)
     noise_sigmas: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=0.0)
     obstacle_sigmas: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=0.0)
-    luminance_scale: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=3.0)
+    luminance_scale: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=4.0)
     veto_height: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=float("inf"))
     roi: RoiConfig = RoiConfig()
     map: FloorMapConfig = FloorMapConfig()
 
     def kmeans_config(self) -> KMeansConfig:
         return KMeansConfig(k=self.k, max_iter=self.max_iter, tol=self.tol)
+
+    @classmethod
+    def unsmoothed(cls, space: str = "lab", **kw) -> SegmentConfig:
+        """The previous default: raw (unsmoothed) colour features and unbalanced training pixels (``smooth`` 0,
+        ``row_bands`` 0), ``luminance_scale`` 3, at its own thresholds (:data:`UNSMOOTHED_THRESHOLDS`); LAB F
+        0.913 all / 0.786 untrained held out. Keyword arguments override fields."""
+        colour._check_space(space)
+        base = {"smooth": 0, "row_bands": 0, "luminance_scale": 3.0, "threshold": UNSMOOTHED_THRESHOLDS[space]}
+        base.update(kw)
+        return cls(space=space, **base)
 
 
 def validate(cfg: SegmentConfig) -> SegmentConfig:
@@ -172,6 +196,10 @@ def validate(cfg: SegmentConfig) -> SegmentConfig:
     check_range("obstacle_sigmas", cfg.obstacle_sigmas, 0.0)
     check_range("luminance_scale", cfg.luminance_scale, 1.0)
     check_range("veto_height", cfg.veto_height, 0.0, lo_open=True)
+    if cfg.smooth < 0:
+        raise ValueError(f"smooth: expected >= 0, got {cfg.smooth}")
+    if cfg.row_bands < 0:
+        raise ValueError(f"row_bands: expected >= 0, got {cfg.row_bands}")
     if cfg.bridge_radius < 0:
         raise ValueError(f"bridge_radius: expected >= 0, got {cfg.bridge_radius}")
     return cfg
@@ -250,17 +278,66 @@ def obstacle_pixels(depth, intr: Intrinsics, floor: Plane, roi_mask, cfg: Segmen
                                below=cfg.obstacle_below) & roi_mask & keep
 
 
+def frame_features(rgb, cfg: SegmentConfig) -> Float[Array, "h w 3"]:
+    """The colour features every model of the frame sees: :func:`floorjax.colour.spaces.features` in
+    ``cfg.space``, averaged over a ``(2 smooth + 1)^2`` window when ``cfg.smooth > 0`` (static; :func:`box_mean`:
+    the sensor's colour noise, large in dark and far floor, averaged out before the Gaussians see it)."""
+    feats = colour.features(rgb, cfg.space)
+    return box_mean(feats, cfg.smooth) if cfg.smooth > 0 else feats
+
+
+def box_mean(x: Float[Array, "h w c"], r: int) -> Float[Array, "h w c"]:
+    """Mean of every channel over the ``(2 r + 1)^2`` window of each pixel, the window clipped to the image
+    (static ``r``; separable sums, so the cost does not grow with ``r`` squared)."""
+    x = jnp.asarray(x, jnp.float32)
+    n = 2 * r + 1
+    pad = ((r, r), (r, r), (0, 0))
+    s = jax.lax.reduce_window(x, 0.0, jax.lax.add, (n, 1, 1), (1, 1, 1), (pad[0], (0, 0), (0, 0)))
+    s = jax.lax.reduce_window(s, 0.0, jax.lax.add, (1, n, 1), (1, 1, 1), ((0, 0), pad[1], (0, 0)))
+    h, w = x.shape[:2]
+
+    def counts(m):  # window sizes along one axis (static numpy: no constant folding in XLA)
+        i = np.arange(m)
+        return (np.minimum(i + r, m - 1) - np.maximum(i - r, 0) + 1).astype(np.float32)
+
+    inv = (1.0 / np.outer(counts(h), counts(w))).astype(np.float32)
+    return s * jnp.asarray(inv)[..., None]
+
+
 def _subsample(x: Float[Array, "h w d"], m: Bool[Array, "h w"], stride: int):
     xs = x[::stride, ::stride].reshape(-1, x.shape[-1])
     ms = m[::stride, ::stride].reshape(-1)
     return xs, ms.astype(jnp.float32)
 
 
+ROW_WEIGHT_CAP = 8.0
+"""The largest weight :func:`row_balance_weights` gives a training pixel (a band with few pixels is not blown up
+into a cluster of its own noise)."""
+
+
+def row_balance_weights(mask: Bool[Array, "h w"], bands: int) -> Float[Array, "h w"]:
+    """Per-pixel weights that give each of ``bands`` (static) equal horizontal bands of the image the same total
+    weight among the ``mask`` pixels: ``N / (B' n_b)`` for a pixel of band ``b`` (``N`` mask pixels, ``n_b`` of them
+    in band ``b``, ``B'`` bands holding any), capped at :data:`ROW_WEIGHT_CAP`; 0 off the mask. The floor far away
+    covers few rows and few training pixels (the depth band thins out with range), so unweighted k-means spends its
+    clusters on the near floor and the far floor, often darker or lit differently, gets no Gaussian of its own."""
+    h = mask.shape[0]
+    band = jnp.minimum(jnp.arange(h) * bands // h, bands - 1)
+    m = mask.astype(jnp.float32)
+    n_b = jnp.zeros((bands,), jnp.float32).at[band].add(jnp.sum(m, axis=1))
+    nonempty = jnp.maximum(jnp.sum(n_b > 0), 1).astype(jnp.float32)
+    w_b = jnp.minimum(jnp.sum(n_b) / (nonempty * jnp.maximum(n_b, 1.0)), ROW_WEIGHT_CAP)
+    return m * w_b[band][:, None]
+
+
 def fit_model(key: Key, feats: Float[Array, "h w 3"], train: Bool[Array, "h w"], cfg: SegmentConfig) -> G.FitResult:
     """The frame's Gaussian colour model from the training (floor) pixels' features (every ``stride`` pixel):
     k-means on ``cfg.fit_samples`` of them drawn with ``key`` (:func:`floorjax.colour.gaussians.fit_sampled`), the
-    Gaussians' means, covariances and masses from all of them."""
+    Gaussians' means, covariances and masses from all of them; with ``cfg.row_bands`` the pixels weighted by
+    :func:`row_balance_weights` (masses are then weights, summing to the pixel count unless capped)."""
     pts, wts = _subsample(feats, train, cfg.stride)
+    if cfg.row_bands > 0:
+        wts = wts * row_balance_weights(train[::cfg.stride, ::cfg.stride], cfg.row_bands).reshape(-1)
     return G.fit_sampled(key, pts, wts, cfg.kmeans_config(), samples=cfg.fit_samples, reg=cfg.reg,
                          min_points=cfg.min_points)
 
@@ -418,10 +495,11 @@ def label_frame(feats: Float[Array, "h w 3"], model: G.Gaussians, roi_mask: Bool
 
 
 def fit_obstacles(key: Key, feats, obstacle_mask, cfg: SegmentConfig) -> G.Gaussians | None:
-    """The obstacle colour model (``cfg.obstacle_k`` Gaussians) or None when disabled."""
+    """The obstacle colour model (``cfg.obstacle_k`` Gaussians) or None when disabled (never row-balanced: the
+    obstacles are not a surface seen over a range of rows)."""
     if cfg.obstacle_k <= 0:
         return None
-    ocfg = dataclasses.replace(cfg, k=cfg.obstacle_k)
+    ocfg = dataclasses.replace(cfg, k=cfg.obstacle_k, row_bands=0)
     return fit_model(key, feats, obstacle_mask, ocfg).gaussians
 
 
@@ -442,7 +520,7 @@ def segment_frame(key: Key, frame: RGBDFrame, floor: Plane, walls: Walls, cfg: S
     """
     fok = floor.is_valid() if floor_ok is None else (jnp.asarray(floor_ok) & floor.is_valid())
     train = training_pixels(frame.depth, frame.intrinsics, floor, cfg, fok)
-    feats = colour.features(frame.rgb, cfg.space)
+    feats = frame_features(frame.rgb, cfg)
     k_floor, k_obs = jax.random.split(key)
     fit = fit_model(k_floor, feats, train, cfg)
     g = fit.gaussians if model is None else model
@@ -493,7 +571,7 @@ def segment_sequence(key: Key, frames: RGBDFrame, floors: Plane, walls: Walls, c
         k, fr, fl, ok, wl = xs
         w = wl if batched_walls else walls
         train = training_pixels(fr.depth, fr.intrinsics, fl, cfg, ok & fl.is_valid())
-        feats = colour.features(fr.rgb, cfg.space)
+        feats = frame_features(fr.rgb, cfg)
         k_floor, k_obs = jax.random.split(k)
         fit = fit_model(k_floor, feats, train, cfg)
         state, upd = G.model_step(state, fit.gaussians, model_cfg)
@@ -511,13 +589,18 @@ def segment_sequence(key: Key, frames: RGBDFrame, floors: Plane, walls: Walls, c
 
 
 # -------------------------------------------------------------------------------------------------- sweeps
-DEFAULT_THRESHOLDS = {"rgb": 4.25, "hsv": 5.25, "lab": 4.5}
+DEFAULT_THRESHOLDS = {"rgb": 4.25, "hsv": 6.75, "lab": 8.25}
 """Default thresholds per space, Mahalanobis units (HSV not x10), of :class:`SegmentConfig` with its other defaults
-(connectivity through the 5x5 median, luminance-tolerant floor and obstacle models, the obstacle model on): the
-best mean F over the six real datasets' frozen truth (``experiments/colour_spaces.py``, ``results/colour_spaces.json``
-``variants.shipped.per_space.<space>.in_sample_threshold``, in-sample); leave-one-dataset-out picks LAB 4.25-5.5
-for the held-out datasets, and the held-out mean F is the figure to quote. The plain Gaussians of the last session
-(``luminance_scale`` 1) sat near 8 (RGB 12, HSV 7.5, LAB 8.25): their distances along luminance are sqrt 3 larger."""
+(features smoothed over 3x3, training rows balanced over 8 bands, connectivity through the 5x5 median,
+luminance-tolerant floor and obstacle models, the obstacle model on): the best mean F over the six real datasets'
+frozen truth (``experiments/colour_spaces.py``, ``results/colour_spaces.json``
+``variants.shipped.per_space.<space>.in_sample_threshold``, in-sample); the held-out mean F is the figure to quote.
+LAB's F is nearly flat above 5 (the obstacle model and the connectivity decide most pixels, the row-balanced
+Gaussians are wider), so its choice sits high; :data:`UNSMOOTHED_THRESHOLDS` are the previous default's."""
+
+
+UNSMOOTHED_THRESHOLDS = {"rgb": 4.25, "hsv": 5.25, "lab": 4.5}
+"""The thresholds of :meth:`SegmentConfig.unsmoothed` (the previous default's :data:`DEFAULT_THRESHOLDS`)."""
 
 
 def default_config(space: str = "lab", **kw) -> SegmentConfig:

@@ -235,10 +235,9 @@ def _colour_prepare(frame, cfg, key):
     """The frame's labelling distance (``(h, w)``, HSV already x :data:`~floorjax.colour.segment.HSV_DISTANCE_SCALE`)
     from its own key (k-means++ seeding of the floor and obstacle models)."""
     from floorjax.colour import segment as S
-    from floorjax.colour import spaces as colour
 
     k_floor, k_obs = jax.random.split(key)
-    feats = colour.features(frame["rgb"], cfg.space)
+    feats = S.frame_features(frame["rgb"], cfg)
     fit = S.fit_model(k_floor, feats, frame["train"], cfg)
     obs = S.fit_obstacles(k_obs, feats, frame["obstacle"], cfg)
     dist = S.floor_distance(feats, fit.gaussians, frame["roi"], cfg, obs, frame["train"]) * S.distance_scale(cfg.space)
