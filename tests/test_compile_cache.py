@@ -14,6 +14,9 @@ def _pcam(tmp_path, cache, *extra):
     img = tmp_path / "f_rgb.png"
     env = {k: v for k, v in os.environ.items() if k != "FLOORJAX_NO_CACHE"}
     env["FLOORJAX_CACHE_DIR"] = str(cache)
+    # store every program: with the default 0.2 s floor, a program that compiled just under it in the first run and
+    # just over it in the second (a loaded machine) would be written then and look like a miss
+    env["FLOORJAX_CACHE_MIN_COMPILE_S"] = "0"
     cmd = [sys.executable, "-m", "floorjax.cli", "pcam", str(img), "--json", *extra]
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
     assert res.returncode == 0, res.stderr

@@ -3,7 +3,8 @@
 :func:`enable` points JAX's on-disk cache at a per-user folder (``$FLOORJAX_CACHE_DIR``, else
 ``$XDG_CACHE_HOME/floorjax/xla``, else ``~/.cache/floorjax/xla``). The command line and the demo call it unless
 ``--no-cache`` is given or ``FLOORJAX_NO_CACHE=1`` is set; a notebook can call it too. Only compilations that
-took at least ``min_compile_seconds`` are stored (tiny programs cost more to write than to compile).
+took at least ``min_compile_seconds`` are stored (tiny programs cost more to write than to compile;
+``$FLOORJAX_CACHE_MIN_COMPILE_S`` overrides the default 0.2 s, e.g. 0 to store every program).
 """
 
 from __future__ import annotations
@@ -24,10 +25,19 @@ def disabled_by_env() -> bool:
     return os.environ.get("FLOORJAX_NO_CACHE", "").strip().lower() in ("1", "true", "yes")
 
 
-def enable(path=None, *, min_compile_seconds: float = 0.2) -> Path | None:
+def enable(path=None, *, min_compile_seconds: float | None = None) -> Path | None:
     """Turn the persistent compilation cache on at ``path`` (default :func:`default_dir`); returns the folder, or
-    None when the folder cannot be created (then nothing changes: the run just compiles as usual)."""
+    None when the folder cannot be created (then nothing changes: the run just compiles as usual).
+    ``min_compile_seconds`` (default ``$FLOORJAX_CACHE_MIN_COMPILE_S``, else 0.2): only programs that took at least
+    this long to compile are stored."""
     import jax
+
+    if min_compile_seconds is None:
+        env = os.environ.get("FLOORJAX_CACHE_MIN_COMPILE_S", "").strip()
+        try:
+            min_compile_seconds = float(env) if env else 0.2
+        except ValueError:
+            raise ValueError(f"FLOORJAX_CACHE_MIN_COMPILE_S: expected a number of seconds, got {env!r}") from None
 
     folder = Path(path) if path is not None else default_dir()
     try:
