@@ -23,9 +23,11 @@ Peers, in the same process, on the same frames and configs, computing the same m
     work hoisted by hand: PCAM's cell means, colour's fitted model and distance image per frame and group);
   * ``loop``: a Python loop over all configs calling ``jax.jit(one_config)`` on the same precomputed features,
     each result fetched to the host (what one writes without the engine);
-  * colour only, with ``--pipeline-loop``: a loop over configs of the jitted single-config
-    pipeline from the frames (fit, distance and scores per config: nothing hoisted), what one writes without the
-    engine or a hand-made split.
+  * colour only, the single-config pipeline from the frames (fit, distance and scores: nothing hoisted by hand),
+    what one writes without the engine or a hand-made split: ``jax.jit(jax.vmap(pipeline))`` over each group's
+    thresholds (vmap leaves the threshold-independent fit unbatched, so it runs once per group: the strong peer),
+    and a loop over configs of ``jax.jit(pipeline)`` (a fit per config and frame; ``--no-pipeline-loop`` skips it,
+    the slowest row).
 The engine computes the features itself (once per frame and static group) in every run; the hoisted peers get
 them for free, so each is also reported with the features computed once and counted (end to end, the same work
 as the engine). Every figure is timed over all configs (nothing extrapolated), after compilation, the median of
@@ -48,6 +50,7 @@ config and frame, to 1e-6 relative; NaN where the peer has NaN).
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import os
 import statistics
@@ -321,12 +324,14 @@ def colour_bench(args, failures: list) -> tuple[list[Row], dict]:
     vmapped = jax.jit(jax.vmap(one_config, in_axes=(0, None, None)))
     looped = jax.jit(one_config)
     piped = jax.jit(pipeline)
+    piped_vmap = jax.jit(jax.vmap(pipeline, in_axes=(0, None, None, None)))
     cfgs = {g: with_static(cfg, {"space": g[0], "k": g[1]}) for g in groups}
     thr = {g: np.asarray([points[ci]["threshold"] for ci in idx], np.float32) for g, idx in groups.items()}
     for g in groups:  # compile everything first
         fe = block(prepare(stack, keys, cfgs[g]))
         block(vmapped(jnp.asarray(thr[g]), fe, cfgs[g]))
         block(looped(thr[g][0], fe, cfgs[g]))
+        block(piped_vmap(jnp.asarray(thr[g]), stack, keys, cfgs[g]))
         if args.pipeline_loop:
             block(piped(thr[g][0], stack, keys, cfgs[g]))
     t_prepare, feats = timed(lambda: {g: prepare(stack, keys, cfgs[g]) for g in groups}, repeat)
@@ -337,15 +342,21 @@ def colour_bench(args, failures: list) -> tuple[list[Row], dict]:
     def run_loop():
         return [jax.tree_util.tree_map(np.asarray, looped(t, feats[g], cfgs[g])) for g in groups for t in thr[g]]
 
+    def run_pipeline_vmap():
+        return {g: jax.tree_util.tree_map(np.asarray, piped_vmap(jnp.asarray(thr[g]), stack, keys, cfgs[g]))
+                for g in groups}
+
     def run_pipeline_loop():
         return [jax.tree_util.tree_map(np.asarray, piped(t, stack, keys, cfgs[g])) for g in groups for t in thr[g]]
 
     t_vmap, vm = timed(run_vmap, repeat)
     t_loop, _ = timed(run_loop, repeat)
+    t_pipe_vmap, pvm = timed(run_pipeline_vmap, repeat)
     t_pipe = once(run_pipeline_loop)[0] if args.pipeline_loop else None
     diff = 0.0
     for g, idx in groups.items():
         diff = max(diff, compare(table, vm[g], idx, ids, failures, f"colour {g}"))
+        diff = max(diff, compare(table, pvm[g], idx, ids, failures, f"colour {g} (pipeline vmap)"))
 
     name = f"colour sweep {n_cfg} cfg ({len(spaces)} spaces x k {list(ks)} x {n_thr} thr) x {len(frames)} frames"
     extra = {"colour_configs": n_cfg, "colour_frames": len(frames), "colour_frame_source": src,
@@ -362,8 +373,10 @@ def colour_bench(args, failures: list) -> tuple[list[Row], dict]:
         Row(name, t_sweep, "features once + loop of jit(one_config) (end to end, as the engine)",
             plus(t_prepare, t_loop)),
     ]
+    rows.append(Row(name, t_sweep, "jit(vmap(pipeline)) per group from the frames (nothing hoisted by hand; the "
+                    "fit runs once per group, unbatched)", t_pipe_vmap))
     if t_pipe is not None:
-        rows.append(Row(name, t_sweep, "loop over configs of the jitted single-config pipeline (fit + scores per "
+        rows.append(Row(name, t_sweep, "loop over configs of jit(pipeline) from the frames (fit + scores per "
                         "config)", t_pipe))
     return rows, extra
 
@@ -380,8 +393,8 @@ def main(argv=None):
                    "paper's 37 x 5 cells; default: the detector's default config)")
     p.add_argument("--colour-frames", type=int, default=5)
     p.add_argument("--colour-stride", type=int, default=2, help="keep every n-th pixel of the real colour frames")
-    p.add_argument("--pipeline-loop", action="store_true", help="colour: also time the loop of the whole "
-                   "single-config pipeline (a model fit per config and frame: slow)")
+    p.add_argument("--pipeline-loop", action=argparse.BooleanOptionalAction, default=True, help="colour: time "
+                   "the loop of the whole single-config pipeline (a model fit per config and frame: slow)")
     p.add_argument("--colour-thresholds", type=int, default=20, help="thresholds per colour space")
     p.add_argument("--skip-colour", action="store_true")
     p.add_argument("--skip-pcam", action="store_true")
