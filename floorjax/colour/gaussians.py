@@ -186,17 +186,22 @@ def whitening(g: Gaussians) -> tuple[Float[Array, "k d d"], Float[Array, "k d"],
     return W, c, ok
 
 
-def _whitened_sq(W: Float[Array, "k d d"], c: Float[Array, "k d"], x: Float[Array, "*p d"]) -> Float[Array, "*p k"]:
-    """``|W x + c|^2`` per Gaussian, the lower-triangular products unrolled element-wise (XLA fuses them)."""
-    d = W.shape[-1]
-    xs = [x[..., None, j] for j in range(d)]  # (..., 1) each, broadcast over k
+def _whitened_sq_one(W: Float[Array, "d d"], c: Float[Array, " d"], xs) -> Float[Array, "*p"]:
+    """``|W x + c|^2`` for one Gaussian, ``xs`` the ``d`` feature channels (``(...)`` each): the lower-triangular
+    products unrolled element-wise (XLA fuses them)."""
     acc = None
-    for i in range(d):
-        y = c[:, i]
+    for i in range(W.shape[-1]):
+        y = c[i]
         for j in range(i + 1):
-            y = y + W[:, i, j] * xs[j]
+            y = y + W[i, j] * xs[j]
         acc = y * y if acc is None else acc + y * y
     return acc
+
+
+def _whitened_sq(W: Float[Array, "k d d"], c: Float[Array, "k d"], x: Float[Array, "*p d"]) -> Float[Array, "*p k"]:
+    """``|W x + c|^2`` per Gaussian (:func:`_whitened_sq_one` for each, stacked on a last axis)."""
+    xs = [x[..., j] for j in range(W.shape[-1])]
+    return jnp.stack([_whitened_sq_one(W[k], c[k], xs) for k in range(W.shape[0])], axis=-1)
 
 
 def mahalanobis_sq(x: Float[Array, "*p d"], g: Gaussians) -> Float[Array, "*p k"]:
@@ -254,11 +259,23 @@ def min_mahalanobis(x: Float[Array, "*p d"], g: Gaussians, *, min_mass_fraction=
     """
     use = usable(g, min_mass_fraction)
     g = g._replace(valid=use)
-    m2 = mahalanobis_sq(x, g)  # (..., k), +inf for unusable slots
-    idx = jnp.argmin(m2, axis=-1).astype(jnp.int32)
-    best = jnp.min(m2, axis=-1)
+    W, c, ok = whitening(g)
+    ok = ok & use
+    ld = log_det(g)
+    x = jnp.asarray(x, jnp.float32)
+    xs = [x[..., j] for j in range(W.shape[-1])]
+    # one (...) array per Gaussian and a running minimum: the (..., k) array and its reductions over the size-k
+    # minor axis cost 4-6x as much on XLA:CPU (the labelling hot path); the first minimum wins, as jnp.argmin
+    best = idx = nll = None
+    for k in range(W.shape[0]):
+        acc = jnp.where(ok[k], _whitened_sq_one(W[k], c[k], xs), jnp.inf)
+        if best is None:
+            best, idx, nll = acc, jnp.zeros(acc.shape, jnp.int32), acc + ld[k]
+        else:
+            idx = jnp.where(acc < best, jnp.int32(k), idx)
+            best = jnp.minimum(best, acc)
+            nll = jnp.minimum(nll, acc + ld[k])
     dist = jnp.where(jnp.isfinite(best), jnp.sqrt(jnp.where(jnp.isfinite(best), best, 0.0)), jnp.inf)
-    nll = jnp.min(m2 + log_det(g), axis=-1)
     return MinDistance(dist, idx, nll)
 
 
