@@ -125,7 +125,9 @@ def opencv_default_loop(frames_bgr, cfg: pcam.PcamConfig, forced_t=None):
     ``core_chroma`` its grey PCAM, and its weighted chroma term under ``local_threshold``; core cells are floor
     cells), the link test's grey denominator at least ``max(min_sample, link_min)``, a cell entered through a link
     either floor or (``link_gate``) grey PCAM under ``link_gate * t`` with its chroma term under ``t``, FM = not
-    floor, Algorithm 1's update. ``forced_t`` ``(T,)``: each frame's threshold given (the output check) instead of
+    floor, the edge cue when ``cfg.edge_stride`` (stride-``s`` edge energies per cell, their anisotropy against the
+    group's median, faded above ``edge_dark``; the ``edge_link`` barrier; ``seed_mode``), Algorithm 1's update.
+    ``forced_t`` ``(T,)``: each frame's threshold given (the output check) instead of
     carried."""
     size, (rows, cols) = cfg.size, cfg.cell_grid()  # the detector compares sub-column cells
     ks = cfg.subcols
@@ -157,6 +159,15 @@ def opencv_default_loop(frames_bgr, cfg: pcam.PcamConfig, forced_t=None):
     if float(cfg.link_smooth) > 0:
         raise ValueError("opencv_default_loop: link_smooth is not transcribed (must be 0)")
     tex_link = float(cfg.texture_link) if cfg.texture else 0.0
+    # the edge cue (cfg.edge_stride s > 0): per cell the mean |Y(u + s) - Y(u)| along rows (E_v) and columns (E_h)
+    # (the last s columns / image rows backward), anisotropy a = (E_v - E_h) / max(E_v + E_h, 1) blended with its
+    # 3-cell vertical mean (edge_smooth), the sample's a the group's (lower) median; the cell term edge_weight *
+    # max(a - a_s, 0) * 100 * (1 - clip(min(g, g_s) / edge_dark, 0, 1)) joins the chroma term; the barrier: no
+    # entry where edge_link * max(a - a_from, 0) * 100 >= local_threshold; seeds by cfg.seed_mode
+    es = cfg.edge_stride if cfg.texture else 0
+    e_w, e_dark, e_sm, e_link = (float(getattr(cfg, k)) for k in ("edge_weight", "edge_dark", "edge_smooth",
+                                                                    "edge_link"))
+    seed_mode = cfg.seed_mode
     gate, ms_link = float(cfg.link_gate), max(ms, float(cfg.link_min))
     tex_min = float(cfg.texture_min)
     gw_bgr = gw[::-1]
@@ -188,21 +199,51 @@ def opencv_default_loop(frames_bgr, cfg: pcam.PcamConfig, forced_t=None):
             g[r_top:-1] += np.abs(np.diff(y, axis=0))
             gr = cv2.resize(g, (size[1], size[0]), interpolation=cv2.INTER_AREA)[top:]
             tex_g = np.add.reduceat(np.add.reduceat(gr, e0[:-1], axis=0), e1[:-1], axis=1) / area[..., 0]
+        if es:
+            h_in = f.shape[0]
+            r_top = max(0, int(top * h_in / size[0]) - 2)
+            y = f[r_top:].astype(np.float64) @ gw_bgr
+            edge_cells = []
+            for axis in (1, 0):  # E_v: differences along a row; E_h: along a column
+                n_ax = y.shape[axis]
+                fwd = np.abs(np.take(y, np.arange(es, n_ax), axis) - np.take(y, np.arange(n_ax - es), axis))
+                d = np.concatenate([fwd, np.take(fwd, np.arange(n_ax - 2 * es, n_ax - es), axis)], axis=axis)
+                full = np.zeros((h_in, f.shape[1]))
+                full[r_top:] = d
+                er = cv2.resize(full, (size[1], size[0]), interpolation=cv2.INTER_AREA)[top:]
+                edge_cells.append(np.add.reduceat(np.add.reduceat(er, e0[:-1], axis=0), e1[:-1], axis=1)
+                                  / area[..., 0])
+            ev, eh = edge_cells
+            aniso = (ev - eh) / np.maximum(ev + eh, 1.0)
+            if e_sm > 0:
+                ap = np.pad(aniso, ((1, 1), (0, 0)), mode="edge")
+                aniso = (1.0 - e_sm) * aniso + e_sm * (ap[:-2] + ap[1:-1] + ap[2:]) / 3.0
         group = np.zeros((rows, cols), bool)
+        chosen = np.zeros((rows, cols), bool)
         if consensus:  # consensus sample over the bottom k rows
             g, ch = gray[rows - k:].reshape(-1), chroma[rows - k:].reshape(-1, 2)
             agree = combined(g[None, :], g[:, None], ch[None, :, :], ch[:, None, :]) < agree_t
             best = int(np.argmax(agree.sum(1) - penalty * off - tie))
             sel = agree[best]
             group[rows - k:] = sel.reshape(k, cols)
+            chosen[rows - k + best // cols, best % cols] = True
             s_gray, s_chroma = g[sel].mean(), ch[sel].mean(0)
             sample_ok = sel.sum() >= min_support * ks
+            if es:
+                a_sel = np.sort(aniso[rows - k:].reshape(-1)[sel])
+                a_ref = a_sel[(len(a_sel) - 1) // 2] if len(a_sel) else 0.0
         else:  # the fixed sample block
             group[r0:r1, c0:c1] = True
+            chosen = group.copy()
+            if es:
+                a_ref = reduce(aniso[r0:r1, c0:c1])
             s_gray = reduce(gray[r0:r1, c0:c1])
             s_chroma = reduce(chroma[r0:r1, c0:c1].reshape(-1, 2), axis=0)
             sample_ok = True
         p_gray, p_other = parts(gray, s_gray, chroma, s_chroma)
+        if es:  # the edge-orientation term joins the chroma term
+            fade = 1.0 - np.clip(np.minimum(gray, s_gray) / e_dark, 0.0, 1.0) if e_dark > 0 else 1.0
+            p_other = np.maximum(p_other, e_w * np.maximum(aniso - a_ref, 0.0) * 100.0 * fade)
         p = np.maximum(p_gray, p_other)
         floor = t > p
         enter = floor | ((t * gate > p_gray) & (t > p_other))  # the cells a link may enter
@@ -214,12 +255,25 @@ def opencv_default_loop(frames_bgr, cfg: pcam.PcamConfig, forced_t=None):
         core = core & floor
         # region growing (cfg.connect): breadth-first from the block's / group's floor cells
         grown = group & floor if cfg.connect else floor.copy()
+        if cfg.connect and seed_mode == "best":
+            grown = chosen & floor
+        elif cfg.connect and seed_mode == "component":  # group cells connected to the chosen one through floor
+            comp, todo = chosen & floor, list(zip(*np.nonzero(chosen & floor)))
+            while todo:
+                i, j = todo.pop()
+                for di, dj in NEIGHBOURS:
+                    a, b = i - di, j - dj
+                    if 0 <= a < rows and 0 <= b < cols and floor[a, b] and not comp[a, b]:
+                        comp[a, b] = True
+                        todo.append((a, b))
+            grown = grown & comp
         queue = list(zip(*np.nonzero(grown))) if cfg.connect else []
         while queue:
             i, j = queue.pop()
             for di, dj in NEIGHBOURS:  # cell (a, b) enters from (i, j) = (a + di, b + dj)
                 a, b = i - di, j - dj
                 if (0 <= a < rows and 0 <= b < cols and enter[a, b] and not grown[a, b]
+                        and (not es or e_link * max(aniso[a, b] - aniso[i, j], 0.0) * 100.0 < lt)
                         and (core[a, b] or (combined(gray[a, b], gray[i, j], chroma[a, b], chroma[i, j], ms_link) < lt
                                             and (tex_link == 0 or tex_link * abs(tex_g[a, b] - tex_g[i, j])
                                                  / max(tex_g[a, b], tex_g[i, j], tex_min) * 100.0 < lt)))):

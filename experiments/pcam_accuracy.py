@@ -32,8 +32,10 @@ Protocol:
     sample cell, grey only) are reported beside it on every dataset, the paper's fixed threshold chosen
     leave-one-dataset-out too;
   * ablations, held out: the same grid and rule at the paper's cells only (``search.subcols1_lodo_mean``), without
-    the connectivity / region growing (``connect=False``), and the texture cue (``texture_ablation``: a 2-value
-    subset of the grid with and without the texture knobs ``TEXTURE_KNOBS``);
+    the connectivity / region growing (``connect=False``), the texture cue (``texture_ablation``: a 2-value
+    subset of the grid with and without the texture knobs ``TEXTURE_KNOBS``), and the edge-orientation cue
+    (``edge_ablation``: the grid ``EDGE_GRID`` of the edge knobs ``EDGE_KNOBS`` at stride ``EDGE_STRIDE`` joined to
+    the table, the same rule; it lowered the held-out mean, so its candidates do not choose the default);
   * the mono corridor (``../shared/data/mono/corridor``, 84 images, no truth): each method run as one sequence,
     the fraction of frames whose bottom-centre cells (bottom 3 rows, middle column) are floor; PNG overlays of a
     few frames under ``--out`` (default ``<results>/pcam_accuracy/``).
@@ -102,6 +104,26 @@ LINK_GRID = {"threshold": [60.0, 80.0], "chroma_weight": [2.0], "chroma_dark": [
              "agree_threshold": [10.0], "local_threshold": [10.0, 15.0], "core_fraction": [0.3, 0.5],
              "centre_penalty": [0.0, 1.0], "min_sample": [25.0],
              "link_gate": [1.0, 2.0], "link_min": [0.0, 60.0], "link_smooth": [0.0, 1.0]}
+#: the edge-orientation knobs (issue 13, home frames 3-5: a dark sideboard and chair of the dark carpet's grey and
+#: colour, where the chroma term has faded out; their fronts / shadowed sides carry vertical edges, the carpet's
+#: texture is isotropic): ``edge_weight`` the cell test on the stride-``EDGE_STRIDE`` edge anisotropy against the
+#: sample's, ``edge_dark`` the grey level above which it fades (the complement of ``chroma_dark``), ``edge_smooth``
+#: the anisotropy blended with its 3-cell vertical segment; off (0, 0, 0, stride 0) in GRID and LINK_GRID
+EDGE_KNOBS = ("edge_weight", "edge_dark", "edge_smooth")
+EDGE_OFF = {"edge_weight": 0.0, "edge_dark": 0.0, "edge_smooth": 0.0}
+EDGE_STRIDE = 3
+#: the edge ablation's grid (its candidates joined to the table, the same rule, held out: ``edge_ablation``): the
+#: edge knobs over the link default's neighbourhood, 96 values x SUBCOLS = 384 candidates (fixed after in-sample
+#: tries of the edge knobs on all six datasets, before this grid's held-out scores were seen)
+EDGE_GRID = {"threshold": [60.0, 80.0], "chroma_weight": [2.0], "chroma_dark": [60.0, 120.0],
+             "agree_threshold": [10.0], "local_threshold": [10.0], "core_fraction": [0.3, 0.5],
+             "centre_penalty": [0.0], "min_sample": [25.0],
+             "link_gate": [2.0], "link_min": [60.0], "link_smooth": [0.0],
+             "edge_weight": [3.0, 5.0, 8.0], "edge_dark": [60.0, 120.0], "edge_smooth": [0.0, 1.0]}
+SMOKE_EDGE = {"threshold": [60.0], "chroma_weight": [2.0], "chroma_dark": [60.0], "agree_threshold": [10.0],
+              "local_threshold": [10.0], "core_fraction": [0.5], "centre_penalty": [0.0], "min_sample": [25.0],
+              "link_gate": [2.0], "link_min": [60.0], "link_smooth": [0.0],
+              "edge_weight": [5.0], "edge_dark": [60.0], "edge_smooth": [1.0]}
 SMOKE = {"threshold": [60.0], "chroma_weight": [2.0], "chroma_dark": [60.0], "agree_threshold": [10.0],
          "local_threshold": [10.0], "core_fraction": [0.5], "centre_penalty": [1.0], "min_sample": [25.0],
          "link_gate": [1.0, 2.0], "link_min": [0.0, 60.0], "link_smooth": [0.0]}
@@ -187,7 +209,8 @@ def search_table(frames_rgb, base: pcam.PcamConfig, grid: dict, subcols, accs, p
         cm = _INPUTS(frames_rgb, b)
         fms = np.asarray(_search_fn(b, knobs)(cm, jnp.asarray(combos)))  # (K, F, R, C)
         tables.append(per_dataset(np.array([accs(f) for f in fms])))
-        labels += [{"subcols": k, **LINK_OFF, **dict(zip(knobs, map(float, c)))} for c in combos]
+        labels += [{"subcols": k, "edge_stride": base.edge_stride, **LINK_OFF, **EDGE_OFF,
+                    **dict(zip(knobs, map(float, c)))} for c in combos]
     return labels, np.concatenate(tables)
 
 
@@ -338,6 +361,7 @@ def main(argv=None):
     if not smoke:  # the link grid: its candidates join the table (one set of candidates, one rule)
         link_labels, link_table = search_table(rgb, base, LINK_GRID, subcols, accs, per_dataset)
         labels, table = labels + link_labels, np.concatenate([table, link_table])
+    n_no_edge = len(labels)
     by_rule = {r: lodo(table, paper_ds, order, r) for r in RULES}
     res = by_rule[RULE]
     best = choose(table, paper_ds, RULE)
@@ -353,9 +377,30 @@ def main(argv=None):
         "all_datasets_choice": labels[best], "all_datasets_choice_in_sample": dict(zip(order, table[best].tolist())),
         "all_datasets_choice_in_sample_mean": float(table[best].mean()),
     }
+    # the edge cue, an ablation (issue 13, home): the edge grid's candidates joined to the table, the same rule,
+    # held out. Its held-out mean fell below the table's (0.900 vs 0.920: the cue helps home in-sample only, and
+    # its extra candidates are overfit when another dataset is held out), so it does not choose the default
+    edge_labels, edge_table = search_table(rgb, dataclasses.replace(base, edge_stride=EDGE_STRIDE),
+                                           SMOKE_EDGE if smoke else EDGE_GRID, subcols, accs, per_dataset)
+    e_labels, e_table = labels + edge_labels, np.concatenate([table, edge_table])
+    le = lodo(e_table, paper_ds, order, RULE)
+    e_best = choose(e_table, paper_ds, RULE)
+    out["edge_ablation"] = {
+        "knobs": list(EDGE_KNOBS), "edge_stride": EDGE_STRIDE, "grid": SMOKE_EDGE if smoke else EDGE_GRID,
+        "subcols": subcols, "edge_configs": len(edge_labels), "configs_with_edge": len(e_labels),
+        "lodo_mean_with_edge": le["mean"], "lodo_min_with_edge": le["min"],
+        "lodo_with_edge": {d: x["accuracy"] for d, x in le["per_dataset"].items()},
+        "lodo_chosen_with_edge": {d: e_labels[x["chosen_row"]] for d, x in le["per_dataset"].items()},
+        "lodo_mean_without": res["mean"], "lodo_without": {d: x["accuracy"] for d, x in res["per_dataset"].items()},
+        "all_datasets_choice_with_edge": e_labels[e_best],
+        "all_datasets_choice_with_edge_in_sample": dict(zip(order, e_table[e_best].tolist())),
+        "all_datasets_choice_with_edge_in_sample_mean": float(e_table[e_best].mean()),
+        "edge_grid_best_in_sample": dict(zip(order, edge_table[int(np.argmax(edge_table.mean(1)))].tolist())),
+        "edge_grid_best_home_in_sample": float(edge_table[:, order.index("home")].max())
+        if "home" in order else None}
     # the same protocol without the link grid (GRID alone, link knobs off): what the link knobs bring, held out
-    if n_main < len(labels):
-        l0 = lodo(table[:n_main], paper_ds, order, RULE)
+    if n_main < n_no_edge:
+        l0 = lodo(table[:n_main], paper_ds, order, RULE)  # GRID alone
         out["search"]["no_link_lodo_mean"] = l0["mean"]
         out["search"]["no_link_lodo"] = {d: x["accuracy"] for d, x in l0["per_dataset"].items()}
     # the same protocol at the paper's cells only (subcols = 1): what the sub-columns bring, held out
@@ -384,7 +429,9 @@ def main(argv=None):
             "in_sample_best_mean_without": float(t_without.mean(1).max()),
             "in_sample_best_mean_with": float(t_with.mean(1).max())}
     chosen = default  # the shipped default must be the rule's all-six choice, with the link guard searched
-    shipped = {"subcols": chosen.subcols, **{k: float(np.asarray(getattr(chosen, k))) for k in KNOBS + LINK_KNOBS}}
+    shipped = {"subcols": chosen.subcols, "edge_stride": chosen.edge_stride,
+               **{k: float(np.asarray(getattr(chosen, k))) for k in KNOBS + LINK_KNOBS + EDGE_KNOBS}}
+    # (the edge knobs of the shipped default are off, as in every candidate of the table)
     guard_ok = chosen.texture and all(np.isclose(float(np.asarray(getattr(chosen, k))), v)
                                       for k, v in LINK_GUARD.items() if k != "texture")
     out["default_is_all_datasets_choice"] = bool(guard_ok and all(np.isclose(shipped[k], labels[best][k])
@@ -434,6 +481,11 @@ def main(argv=None):
           "| no connectivity:", round(out["search"].get("no_connect_lodo_mean", float("nan")), 3),
           "| paper's cells only (subcols 1):", round(out["search"].get("subcols1_lodo_mean", float("nan")), 3),
           "| without the link grid:", round(out["search"].get("no_link_lodo_mean", float("nan")), 3))
+    ea = out["edge_ablation"]
+    print(f"edge ablation (LODO, the edge grid's {ea['edge_configs']} candidates joined): with "
+          f"{ea['lodo_mean_with_edge']:.3f} {ea['lodo_with_edge']}, without {ea['lodo_mean_without']:.3f}; "
+          f"all-six choice with them in-sample {ea['all_datasets_choice_with_edge_in_sample_mean']:.3f} "
+          f"(home {ea['all_datasets_choice_with_edge_in_sample'].get('home', float('nan')):.3f})")
     if "texture_ablation" in out:
         ta = out["texture_ablation"]
         print(f"texture ablation (small grid, LODO): without {ta['lodo_mean_without']:.3f}, "
@@ -446,7 +498,7 @@ def main(argv=None):
     if "synthetic" in out:
         print("synthetic (apart):", out["synthetic"])
     failed = []
-    every = [*table.ravel(), *out["default"]["per_frame"], *paper_acc]
+    every = [*table.ravel(), *edge_table.ravel(), *out["default"]["per_frame"], *paper_acc]
     if "mono_corridor" in out and not all(0.0 <= v["bottom_centre_floor_fraction"] <= 1.0
                                           for v in out["mono_corridor"].values() if isinstance(v, dict)):
         failed.append("a corridor fraction outside [0, 1]")

@@ -111,6 +111,9 @@ _CONFIGS = {  # between them: consensus / fixed sample, core chroma on / off, co
     "fixed_texture_vote": pcam.PcamConfig.fixed_sample(size=(60, 80), grid=(12, 5), subcols=3, vote=0.6, texture=True,
                                                        texture_weight=1.0, spread_weight=0.5, texture_link=0.5,
                                                        link_gate=3.0, link_min=50.0, link_smooth=0.5),
+    # the edge cue: the orientation term, its fade, the smoothing, the barrier and the component seeds
+    "edge_component": pcam.PcamConfig(size=(60, 80), grid=(12, 5), edge_stride=3, edge_weight=3.0, edge_dark=60.0,
+                                      edge_smooth=1.0, edge_link=0.3, seed_mode="component"),
 }
 
 
@@ -164,6 +167,8 @@ def test_detect_at_is_detect_means_on_random_means(rng, name):
         g = cm @ np.asarray(pcam.GRAY_WEIGHTS)
         cm = np.concatenate([cm, (g * g + rng.uniform(0, 300, g.shape))[..., None],
                              rng.uniform(0, 30, g.shape)[..., None]], axis=-1)
+        if pcam.n_features(cfg) == pcam.N_EDGE_FEATURES:  # and the two edge energies
+            cm = np.concatenate([cm, rng.uniform(0, 30, (*g.shape, 2))], axis=-1)
     fm = _check_against_detect_means(rng, jnp.asarray(cm.astype(np.float32)), cfg)
     assert 0.02 < (fm == 0).mean() < 0.98  # thresholds on both sides of the floor / obstacle split
 

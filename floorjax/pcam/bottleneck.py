@@ -32,6 +32,7 @@ are finite, non-negative float32 (the detector's are positive).
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -172,17 +173,29 @@ def _vote_entry(b: Float[Array, "R Cs"], cfg: pcam.PcamConfig) -> Float[Array, "
     return jnp.where(jnp.any(passes), picked, _INF)
 
 
-def _connected(p, q, chroma_ok, links, block, core_fraction, pg, po, link_gate):
+def _connected(p, q, chroma_ok, links, bars, block, chosen, core_fraction, pg, po, link_gate, *, seed_mode="group"):
     """The fill's bottleneck map from the PCAM ``p``, the core test's ``q`` (and ``chroma_ok``), the four link
     masks, the seed block and the link gate's terms (``pg`` / ``po``: the grey / other parts of ``p``): a seed needs
     ``t > p``; a cell is entered through a link when :func:`floorjax.pcam.detector.link_test` holds, as a core cell
     when ``t > p`` and ``t * core_fraction > q``. The link test contains ``t > p``, so its entry threshold is at most
-    ``floor_e`` (equal with ``link_gate = 1``)."""
+    ``floor_e`` (equal with ``link_gate = 1``). ``bars``: :func:`floorjax.pcam.detector.edge_barriers` (no entry
+    where False, at any threshold) or None. ``chosen`` / ``seed_mode`` (static): the seeds of
+    :func:`floorjax.pcam.detector.fill_seeds` (``"component"``: a group cell seeds from the threshold at which it is
+    connected to the chosen cell through floor cells, a bottleneck map of its own)."""
     floor_e = strictly_above(p)
     link_e = least_passing(lambda t: pcam.link_test(t, p, pg, po, link_gate), p.shape)
     core_e = jnp.maximum(floor_e, jnp.where(chroma_ok, product_entry(q, core_fraction), _INF))
     enter = [jnp.where(ok, link_e, core_e) for ok in links]
-    return bottleneck_map(jnp.where(block, floor_e, _INF), enter)
+    if bars is not None:
+        enter = [jnp.where(b, e, _INF) for e, b in zip(enter, bars)]
+    if seed_mode == "best":
+        start = jnp.where(chosen, floor_e, _INF)
+    elif seed_mode == "component":
+        comp = bottleneck_map(jnp.where(chosen, floor_e, _INF), [floor_e] * 4)
+        start = jnp.where(block, jnp.maximum(floor_e, comp), _INF)
+    else:
+        start = jnp.where(block, floor_e, _INF)
+    return bottleneck_map(start, enter)
 
 
 def fill_scores(colour_means: Float[Array, "R Cs K"], cfg: pcam.PcamConfig) -> FillScores:
@@ -198,13 +211,15 @@ def fill_scores(colour_means: Float[Array, "R Cs K"], cfg: pcam.PcamConfig) -> F
     p, block, sample_ok = fi.pcam, fi.block, fi.sample_ok
     if cfg.connect:
         links = pcam.neighbour_links(fi.gray, fi.chroma, cfg, fi.tex)
+        bars = pcam.edge_barriers(fi.tex, cfg)
         # the entry thresholds and the map behind a conditional (skipped without a sample): its operands are
         # materialised there, so XLA:CPU cannot fuse the PCAM's producers into the bisections and the line scans,
         # where they would be recomputed at every step (measured ~10x slower). Under vmap the conditional becomes
         # a select: call fill_scores unbatched (lax.map / scan), as the sweep stage does
-        b = jax.lax.cond(sample_ok & jnp.any(block), _connected, lambda *a: jnp.full(p.shape, _INF),
-                         p, fi.core_change, fi.core_ok, links, block, cfg.core_fraction, fi.gray_change,
-                         fi.other_change, cfg.link_gate)
+        connected = functools.partial(_connected, seed_mode=cfg.seed_mode)  # static: not an operand
+        b = jax.lax.cond(sample_ok & jnp.any(block), connected, lambda *a: jnp.full(p.shape, _INF),
+                         p, fi.core_change, fi.core_ok, links, bars, block, fi.chosen, cfg.core_fraction,
+                         fi.gray_change, fi.other_change, cfg.link_gate)
     else:
         b = strictly_above(p)  # floor = t > p
     b = jnp.where(sample_ok, b, _INF)

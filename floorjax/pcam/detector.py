@@ -79,6 +79,15 @@ Options beyond the paper (off in :meth:`PcamConfig.paper`, the plain transcripti
   chromaticity; :func:`link_floor`); ``link_min`` (on by default, 60) floors the grey denominator of the link test
   (a link between dark cells is judged on grey-level differences, 6 levels at 10 %, not on a percentage of 15);
   ``link_smooth`` (off by default) blends each value a link compares with its 3-cell segment across the move.
+* the edge-orientation cue (issue 13, home frames 3-5: a dark sideboard and chair of the dark carpet's grey and
+  colour, where the chroma term has faded out; all off by default, ``experiments/pcam_accuracy.py`` ->
+  ``edge_ablation``: it lifts home in-sample, 0.72 -> 0.78, but lowers the held-out mean): ``edge_stride`` adds two
+  stride-``s`` edge energies to :func:`cell_features` (the same fused pass), :func:`cell_orientation` their
+  anisotropy (furniture fronts, legs and shadowed sides have vertical edges, a carpet's texture is isotropic);
+  ``edge_weight`` / ``edge_dark`` / ``edge_smooth`` the cell test against the sample group's median anisotropy,
+  faded out in bright cells, blended with its vertical 3-cell segment (:func:`edge_term`); ``edge_link`` a barrier
+  the fill does not cross, core cells included (:func:`edge_barriers`); ``seed_mode`` seeds the fill from the
+  chosen candidate alone or from the group cells connected to it through floor cells (:func:`fill_seeds`).
 
 Everything here is a pure function of one frame (or one sequence); stacks use :func:`detect_stack` (a ``vmap``),
 independent sequences ``jax.vmap(run, in_axes=(0, 0, None))``; nothing is jitted inside.
@@ -114,6 +123,7 @@ STATUS = StatusFlags(
 DARK_SAMPLE, ALL_FLOOR, NO_FLOOR_BUT_SAMPLE, CLIPPED, NO_SAMPLE = (
     STATUS.DARK_SAMPLE, STATUS.ALL_FLOOR, STATUS.NO_FLOOR_BUT_SAMPLE, STATUS.CLIPPED, STATUS.NO_SAMPLE)
 SAMPLE_MODES = ("fixed", "consensus")
+SEED_MODES = ("group", "best", "component")
 
 RULES = ("fixed", "algorithm", "text")
 
@@ -194,6 +204,24 @@ class PcamConfig(eqx.Module):
       link_min: floor of the grey denominator of the link test (grey levels; ``max(min_sample, link_min)``).
       link_smooth: ``w`` in ``[0, 1]``: each value a link compares is ``(1 - w) x + w * mean3(x)`` over the cell's
         3-cell segment across the move (0 = the cells themselves).
+      edge_stride: with ``texture``, the pixel stride ``s`` of the edge-orientation channels of
+        :func:`cell_features` (static; 0 = off, the features keep their 5 channels): per cell the mean
+        ``|Y(u + s, v) - Y(u, v)|`` (vertical edges) and ``|Y(u, v + s) - Y(u, v)|`` (horizontal edges), in the same
+        fused pass; :func:`cell_orientation` turns them into the cell's edge anisotropy ``a`` in ``[-1, 1]``.
+      seed_mode: the region growing's seeds (static; :func:`fill_seeds`): ``"group"`` the sample block / consensus
+        group (the default), ``"best"`` the chosen candidate cell alone, ``"component"`` the group cells connected
+        to it through floor cells. The sample value is the whole group's either way.
+      edge_weight: weight of the orientation term (:func:`edge_term`): ``edge_weight * max(a - a_sample, 0) *
+        100`` percent, so a cell whose edges are more vertical than the sample's (furniture fronts, legs, wood grain;
+        a carpet's fine texture is isotropic) is not floor at ``t`` below it (0 = off; needs ``edge_stride > 0``).
+      edge_dark: grey level (0..255) above which the orientation term fades linearly to 0 (the darker of the two
+        cells compared sets it: the complement of ``chroma_dark``, the structure cue where the colour cue is noise);
+        0 = the term at full weight everywhere.
+      edge_link: weight of the anisotropy jump a region-growing link must keep under ``local_threshold``:
+        ``edge_link * max(a - a_from, 0) * 100`` (a cell much more vertical than its neighbour, the edge of a
+        sideboard or a leg, is not entered from it; a floor whose seams turn vertical slowly still is; 0 = off).
+      edge_smooth: ``w`` in ``[0, 1]``: each cell's anisotropy is ``(1 - w) a + w * mean3(a)`` over the cell and the
+        cells above and below it (a vertical edge runs through a column of cells; noise does not), 0 = the cell's.
     """
 
     size: tuple[int, int] = eqx.field(static=True, default=(300, 535))
@@ -230,6 +258,12 @@ class PcamConfig(eqx.Module):
     link_gate: Float[Array, ""] = eqx.field(converter=_leaf, default=2.0)
     link_min: Float[Array, ""] = eqx.field(converter=_leaf, default=60.0)
     link_smooth: Float[Array, ""] = eqx.field(converter=_leaf, default=0.0)
+    edge_stride: int = eqx.field(static=True, default=0)
+    seed_mode: str = eqx.field(static=True, default="group")
+    edge_weight: Float[Array, ""] = eqx.field(converter=_leaf, default=0.0)
+    edge_smooth: Float[Array, ""] = eqx.field(converter=_leaf, default=0.0)
+    edge_link: Float[Array, ""] = eqx.field(converter=_leaf, default=0.0)
+    edge_dark: Float[Array, ""] = eqx.field(converter=_leaf, default=0.0)
 
     @classmethod
     def paper(cls, **kw) -> PcamConfig:
@@ -338,6 +372,8 @@ def validate(cfg: PcamConfig) -> PcamConfig:
         raise ValueError(f"cfg.sample_mode: expected one of {SAMPLE_MODES}, got {cfg.sample_mode!r}")
     if not (isinstance(cfg.sample_rows, (int, np.integer)) and cfg.sample_rows >= 1):
         raise ValueError(f"cfg.sample_rows: expected an int >= 1, got {cfg.sample_rows!r}")
+    if cfg.seed_mode not in SEED_MODES:
+        raise ValueError(f"cfg.seed_mode: expected one of {SEED_MODES}, got {cfg.seed_mode!r}")
     if cfg.sample_reduce not in ("mean", "median"):
         raise ValueError(f"cfg.sample_reduce: expected 'mean' or 'median', got {cfg.sample_reduce!r}")
     check_range("cfg.threshold", cfg.threshold, 0.0, lo_open=True)
@@ -350,6 +386,15 @@ def validate(cfg: PcamConfig) -> PcamConfig:
     check_range("cfg.link_gate", cfg.link_gate, 1.0)
     check_range("cfg.link_min", cfg.link_min, 0.0)
     check_range("cfg.link_smooth", cfg.link_smooth, 0.0, 1.0)
+    if not (isinstance(cfg.edge_stride, (int, np.integer)) and cfg.edge_stride >= 0):
+        raise ValueError(f"cfg.edge_stride: expected an int >= 0 (0 = off), got {cfg.edge_stride!r}")
+    if cfg.edge_stride and not cfg.texture:
+        raise ValueError(f"cfg.edge_stride: expected 0 when cfg.texture is False (the edge channels are texture "
+                         f"features), got {cfg.edge_stride}")
+    check_range("cfg.edge_weight", cfg.edge_weight, 0.0)
+    check_range("cfg.edge_smooth", cfg.edge_smooth, 0.0, 1.0)
+    check_range("cfg.edge_link", cfg.edge_link, 0.0)
+    check_range("cfg.edge_dark", cfg.edge_dark, 0.0)
     return cfg
 
 
@@ -522,8 +567,26 @@ def grid_means(frames, cfg: PcamConfig) -> Float[Array, "*t R C"]:
     return to_gray(colour_grid_means(frames, cfg))
 
 
-#: channels of :func:`cell_features`: mean R, G, B, mean grey squared, mean grey gradient magnitude
+#: channels of :func:`cell_features`: mean R, G, B, mean grey squared, mean grey gradient magnitude (and, with
+#: ``cfg.edge_stride``, ``N_EDGE_FEATURES``: the two stride-``s`` edge energies)
 N_FEATURES = 5
+N_EDGE_FEATURES = 7
+
+
+def n_features(cfg: PcamConfig) -> int:
+    """Channels of :func:`cell_inputs` for ``cfg``: 3 (colour), 5 (``texture``) or 7 (``texture`` with
+    ``edge_stride``)."""
+    if not cfg.texture:
+        return 3
+    return N_EDGE_FEATURES if cfg.edge_stride else N_FEATURES
+
+
+def _stride_diff(y, s: int, axis: int):
+    """``|y(i + s) - y(i)|`` along ``axis`` (the last ``s`` positions take the backward difference ``|y(i) -
+    y(i - s)|``, so every position has a value and the shape is kept; needs ``s < y.shape[axis]``)."""
+    n = y.shape[axis]
+    d = jnp.abs(jax.lax.slice_in_dim(y, s, n, axis=axis) - jax.lax.slice_in_dim(y, 0, n - s, axis=axis))
+    return jnp.concatenate([d, jax.lax.slice_in_dim(d, n - 2 * s, n - s, axis=axis)], axis=axis)
 
 
 def cell_features(frames, cfg: PcamConfig, *, order: str = "rgb") -> Float[Array, "*t R C 5"]:
@@ -532,9 +595,11 @@ def cell_features(frames, cfg: PcamConfig, *, order: str = "rgb") -> Float[Array
     Channels (last axis): mean R, G, B (exactly :func:`colour_grid_means`), mean of the squared grey level
     (``cell std = sqrt(E[Y^2] - E[Y]^2)``, grey levels) and mean grey gradient magnitude ``|dY/dx| + |dY/dy|``
     (forward differences at the input resolution, grey levels per input pixel; the last column / row has no forward
-    neighbour and contributes 0 there). All are area means with the same fused resize + cell weights as the colour
-    means. ``frames`` ``(H, W, 3)`` / ``(T, H, W, 3)`` as for :func:`colour_grid_means`; returns ``(..., R, C, 5)``
-    float32."""
+    neighbour and contributes 0 there). With ``cfg.edge_stride = s > 0`` two more channels: the mean vertical-edge
+    energy ``|Y(u + s, v) - Y(u, v)|`` and horizontal-edge energy ``|Y(u, v + s) - Y(u, v)|`` (grey levels, ``u`` the
+    column; the last ``s`` columns / image rows take the backward difference). All are area means with the same
+    fused resize + cell weights as the colour means, in one pass over the band. ``frames`` ``(H, W, 3)`` /
+    ``(T, H, W, 3)`` as for :func:`colour_grid_means`; returns ``(..., R, C, n_features(cfg))`` float32."""
     _check_frames(frames, cfg)
     if order not in ("rgb", "bgr"):
         raise ValueError(f"order: expected 'rgb' or 'bgr', got {order!r}")
@@ -543,7 +608,11 @@ def cell_features(frames, cfg: PcamConfig, *, order: str = "rgb") -> Float[Array
     frames = jnp.asarray(frames)
     h, w = frames.shape[-3], frames.shape[-2]
     my, mx, h0, h1 = fused_weights((h, w), tuple(cfg.size), cfg.cell_grid())
-    e1 = min(h1 + 1, h)  # one row below the band for the vertical difference
+    es = cfg.edge_stride
+    if es and (es >= w or es >= h - h0):
+        raise ValueError(f"cfg.edge_stride: expected fewer than the image's {w} columns and the {h - h0} rows of its "
+                         f"cell band, got {es}")
+    e1 = min(h1 + max(1, es), h)  # rows below the band for the vertical differences
     x = frames[..., h0:e1, :, :].astype(jnp.float32)
     wts = np.asarray(GRAY_WEIGHTS[::-1] if order == "bgr" else GRAY_WEIGHTS, np.float32)
     # (..., e1 - h0, W); unrolled over the 3 channels: a reduction over a size-3 minor axis is ~15x slower on XLA:CPU
@@ -553,9 +622,14 @@ def cell_features(frames, cfg: PcamConfig, *, order: str = "rgb") -> Float[Array
     gy = jnp.abs(jnp.diff(y, axis=-2))
     if e1 == h1:  # the band reaches the last image row: no forward neighbour there
         gy = jnp.concatenate([gy, jnp.zeros_like(gy[..., :1, :])], axis=-2)
-    y = y[..., : h1 - h0, :]
-    stats = jnp.stack([y * y, gx[..., : h1 - h0, :] + gy[..., : h1 - h0, :]], axis=-1)  # (..., n, W, 2)
-    stats = stats.reshape(*stats.shape[:-2], w * 2)
+    chans = [y[..., : h1 - h0, :] ** 2, gx[..., : h1 - h0, :] + gy[..., : h1 - h0, :]]
+    if es:  # the stride-s edge energies (vertical edges: differences along a row; horizontal: along a column)
+        if e1 - h0 <= es:
+            raise ValueError(f"cfg.edge_stride: expected fewer than the {e1 - h0} rows of the cell band, got {es}")
+        chans += [_stride_diff(y[..., : h1 - h0, :], es, -1), _stride_diff(y, es, -2)[..., : h1 - h0, :]]
+    nc = len(chans)
+    stats = jnp.stack(chans, axis=-1)  # (..., n, W, nc)
+    stats = stats.reshape(*stats.shape[:-2], w * nc)
     # rows as explicit weighted adds of the few input rows of each cell row, columns as one small GEMM (as in
     # _colour_grid_means: a dense (R x n) matmul over the band is ~10x slower on XLA:CPU for these shapes)
     parts = []
@@ -567,11 +641,11 @@ def cell_features(frames, cfg: PcamConfig, *, order: str = "rgb") -> Float[Array
         parts.append(acc)
     z = jnp.stack(parts, axis=-2)  # (..., R, W * 2)
     rows, cols = cfg.cell_grid()
-    kx = np.kron(mx.T, np.eye(2))  # (W * 2, C * 2): the two channels kept apart
+    kx = np.kron(mx.T, np.eye(nc))  # (W * nc, C * nc): the channels kept apart
     n_pad = -(-kx.shape[1] // 16) * 16
     kx = jnp.asarray(np.pad(kx, ((0, 0), (0, n_pad - kx.shape[1]))), jnp.float32)
-    cells = jnp.matmul(z, kx, precision=jax.lax.Precision.HIGHEST)[..., : cols * 2]
-    return jnp.concatenate([colour, cells.reshape(*cells.shape[:-1], cols, 2)], axis=-1)
+    cells = jnp.matmul(z, kx, precision=jax.lax.Precision.HIGHEST)[..., : cols * nc]
+    return jnp.concatenate([colour, cells.reshape(*cells.shape[:-1], cols, nc)], axis=-1)
 
 
 def cell_inputs(frames, cfg: PcamConfig, *, order: str = "rgb"):
@@ -580,11 +654,23 @@ def cell_inputs(frames, cfg: PcamConfig, *, order: str = "rgb"):
     return cell_features(frames, cfg, order=order) if cfg.texture else colour_grid_means(frames, cfg, order=order)
 
 
-def cell_texture(features: Float[Array, "... 5"]) -> Float[Array, "... 2"]:
-    """``(..., 2)`` texture of :func:`cell_features` rows: (mean gradient magnitude, grey std), grey levels."""
+def cell_texture(features: Float[Array, "... K"]) -> Float[Array, "... 2"]:
+    """``(..., 2)`` texture of :func:`cell_features` rows: (mean gradient magnitude, grey std), grey levels; with
+    the 7-channel features (``edge_stride``) ``(..., 3)``: and the edge anisotropy :func:`cell_orientation`."""
     gray = to_gray(features[..., :3])
     std = jnp.sqrt(jnp.maximum(features[..., 3] - gray * gray, 0.0))
-    return jnp.stack([features[..., 4], std], axis=-1)
+    parts = [features[..., 4], std]
+    if features.shape[-1] == N_EDGE_FEATURES:
+        parts.append(cell_orientation(features))
+    return jnp.stack(parts, axis=-1)
+
+
+def cell_orientation(features: Float[Array, "*batch 7"]) -> Float[Array, "*batch"]:
+    """Edge anisotropy of 7-channel :func:`cell_features` rows, ``a = (E_v - E_h) / max(E_v + E_h, 1)`` in
+    ``[-1, 1]`` (``E_v`` the vertical-edge energy, ``E_h`` the horizontal; the denominator floored at 1 grey level
+    so a flat cell is 0): about 0 for isotropic texture and noise, towards 1 for vertical structure."""
+    ev, eh = features[..., 5], features[..., 6]
+    return (ev - eh) / jnp.maximum(ev + eh, 1.0)
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -650,10 +736,21 @@ def chroma_term(gray, chroma, ref_gray, ref_chroma, cfg: PcamConfig):
 def texture_term(tex, ref_tex, cfg: PcamConfig):
     """The weighted texture part of :func:`combined_change` (percent): ``max(texture_weight * q_grad,
     spread_weight * q_std)`` with ``q = max(d, texture_down * (-d)) / max(ref, texture_min) * 100``, ``d = tex -
-    ref`` (``texture_down = 1``: symmetric; 0: only more texture than the reference counts)."""
-    d = tex - ref_tex
-    q = jnp.maximum(d, cfg.texture_down * -d) / jnp.maximum(ref_tex, cfg.texture_min) * 100.0
+    ref`` (``texture_down = 1``: symmetric; 0: only more texture than the reference counts); with the 3-channel
+    texture (``cfg.edge_stride``) only its first two channels are read (:func:`edge_term` is the third's)."""
+    d = tex[..., :2] - ref_tex[..., :2]
+    q = jnp.maximum(d, cfg.texture_down * -d) / jnp.maximum(ref_tex[..., :2], cfg.texture_min) * 100.0
     return jnp.maximum(cfg.texture_weight * q[..., 0], cfg.spread_weight * q[..., 1])
+
+
+def edge_term(gray, tex, ref_gray, ref_tex, cfg: PcamConfig):
+    """The edge-orientation part of :func:`combined_change` (percent, broadcast): ``edge_weight * max(a - a_ref, 0)
+    * 100 * f`` with ``a`` :func:`cell_orientation` (``tex[..., 2]``; one-sided: only more vertical structure than
+    the reference counts) and ``f = 1 - clip(min(gray, ref_gray) / edge_dark, 0, 1)`` (``edge_dark`` 0: ``f = 1``):
+    the cue takes over where the chroma term fades out, in dark cells."""
+    dark = jnp.maximum(cfg.edge_dark, 1e-3)
+    f = jnp.where(cfg.edge_dark > 0, 1.0 - jnp.clip(jnp.minimum(gray, ref_gray) / dark, 0.0, 1.0), 1.0)
+    return cfg.edge_weight * jnp.maximum(tex[..., 2] - ref_tex[..., 2], 0.0) * 100.0 * f
 
 
 def combined_change(gray, chroma, ref_gray, ref_chroma, cfg: PcamConfig, tex=None, ref_tex=None):
@@ -666,6 +763,8 @@ def combined_change(gray, chroma, ref_gray, ref_chroma, cfg: PcamConfig, tex=Non
     p = jnp.where(cfg.chroma_weight > 0, jnp.maximum(p, chroma_term(gray, chroma, ref_gray, ref_chroma, cfg)), p)
     if tex is not None:
         p = jnp.maximum(p, texture_term(tex, ref_tex, cfg))
+        if tex.shape[-1] == 3:
+            p = jnp.maximum(p, edge_term(gray, tex, ref_gray, ref_tex, cfg))
     return p
 
 
@@ -683,14 +782,17 @@ def _texture_jump(tex, dr, dc, cfg: PcamConfig):
     return jnp.abs(g - gn) / jnp.maximum(jnp.maximum(g, gn), cfg.texture_min) * 100.0
 
 
-def consensus_sample(gray: Float[Array, "R C"], chroma: Float[Array, "R C 2"], cfg: PcamConfig, tex=None):
+def consensus_sample(gray: Float[Array, "R C"], chroma: Float[Array, "R C 2"], cfg: PcamConfig, tex=None, *,
+                     return_chosen: bool = False):
     """The consensus sample group (module docstring): ``(group (R, C) bool, sample_gray (), sample_chroma (2,),
-    ok ())``. ``ok`` is False when the group has fewer than ``cfg.min_support`` cells."""
+    ok ())``, then ``sample_texture`` when ``tex`` is given (its mean over the group; the anisotropy channel its
+    median) and the chosen candidate ``(R, C)`` bool one-hot with ``return_chosen``. ``ok`` is False when the group
+    has fewer than ``cfg.min_support`` cells."""
     rows, cols = gray.shape
     k = min(cfg.sample_rows, rows)  # a grid with fewer rows: all of them
     g = gray[rows - k:].reshape(-1)
     ch = chroma[rows - k:].reshape(-1, 2)
-    tx = None if tex is None else tex[rows - k:].reshape(-1, 2)
+    tx = None if tex is None else tex[rows - k:].reshape(-1, tex.shape[-1])
     # p[i, j]: candidate j against reference i (the same combined PCAM the detector uses)
     p = combined_change(g[None, :], ch[None, :, :], g[:, None], ch[:, None, :], cfg)
     agree = p < cfg.agree_threshold
@@ -704,10 +806,22 @@ def consensus_sample(gray: Float[Array, "R C"], chroma: Float[Array, "R C 2"], c
     n = jnp.sum(sel)
     w = sel.astype(jnp.float32) / jnp.maximum(n, 1).astype(jnp.float32)
     group = jnp.zeros((rows, cols), bool).at[rows - k:].set(sel.reshape(k, cols))
+    chosen = jnp.zeros((rows, cols), bool).at[rows - k:].set((jnp.arange(k * cols) == best).reshape(k, cols))
     ok = n.astype(jnp.float32) >= cfg.min_support * cfg.subcols  # min_support counts output cells
-    if tx is None:
-        return group, jnp.sum(w * g), jnp.sum(w[:, None] * ch, axis=0), ok
-    return group, jnp.sum(w * g), jnp.sum(w[:, None] * ch, axis=0), ok, jnp.sum(w[:, None] * tx, axis=0)
+    out = (group, jnp.sum(w * g), jnp.sum(w[:, None] * ch, axis=0), ok)
+    if tx is not None:
+        s_tex = jnp.sum(w[:, None] * tx, axis=0)
+        if tx.shape[-1] == 3:  # the anisotropy reference: the group's median (a border row cannot pull it)
+            s_tex = s_tex.at[2].set(_masked_median(tx[:, 2], sel))
+        out = out + (s_tex,)
+    return out + (chosen,) if return_chosen else out
+
+
+def _masked_median(x: Float[Array, " N"], sel: Bool[Array, " N"]) -> Float[Array, ""]:
+    """The (lower) median of ``x[sel]`` (0 when nothing is selected), by one sort."""
+    n = jnp.sum(sel)
+    xs = jnp.sort(jnp.where(sel, x, jnp.inf))
+    return jnp.where(n > 0, xs[jnp.maximum(n - 1, 0) // 2], 0.0)
 
 
 def _blocked_before(enter: Bool[Array, "N K"]) -> Int[Array, "K N+1"]:
@@ -802,6 +916,20 @@ def neighbour_links(gray: Float[Array, "R C"], chroma: Float[Array, "R C 2"], cf
     return links
 
 
+def edge_barriers(tex: Float[Array, "R C 3"] | None, cfg: PcamConfig) -> list[Bool[Array, "R C"]] | None:
+    """The edge barriers of the fill: four ``(R, C)`` masks in the order of ``_NEIGHBOURS``, False where a cell is
+    much more vertical than the neighbour it would be entered from (``cfg.edge_link * max(a - a_from, 0) * 100 >=
+    cfg.local_threshold``, ``a`` the anisotropy :func:`cell_orientation`): no entry there, not even for a core cell
+    (the shadowed side of a sideboard of the carpet's grey; the core test passes every dark cell of a dark room).
+    ``None`` without the 3-channel texture (``cfg.edge_stride`` 0). The one owner: the fill and
+    :mod:`floorjax.pcam.bottleneck` call it."""
+    if tex is None or tex.shape[-1] != 3:
+        return None
+    a = tex[..., 2]
+    return [cfg.edge_link * jnp.maximum(a - _shift(a, dr, dc, 1.0), 0.0) * 100.0 < cfg.local_threshold
+            for dr, dc in _NEIGHBOURS]
+
+
 def connect_to_sample(floor: Bool[Array, "R C"], cfg: PcamConfig, gray=None, chroma=None, core=None,
                       seed_cells=None, tex=None) -> Bool[Array, "R C"]:
     """Floor cells 4-connected to the sample block through floor cells (region growing, :func:`_grow_region`).
@@ -818,6 +946,9 @@ def connect_to_sample(floor: Bool[Array, "R C"], cfg: PcamConfig, gray=None, chr
         links = neighbour_links(gray, chroma, cfg, tex)
         if core is not None:  # "core" cells (close to the sample) enter from any floor neighbour
             links = [ok | core for ok in links]
+        bars = edge_barriers(tex, cfg)
+        if bars is not None:  # no entry across an edge barrier (core cells included)
+            links = [ok & b for ok, b in zip(links, bars)]
     else:
         links = [jnp.ones(floor.shape, bool)] * 4
     return _grow_region(seed, [floor & ok for ok in links])
@@ -842,6 +973,8 @@ class FillInputs(NamedTuple):
       other_change: ``(R, C)`` the rest of ``pcam`` (weighted chroma / texture terms, 0 without them), so
         ``pcam = max(gray_change, other_change)``; a cell entered through a link at threshold ``t`` needs
         ``t > pcam``, or ``t * cfg.link_gate > gray_change`` and ``t > other_change`` (:func:`link_floor`).
+      chosen: ``(R, C)`` bool, the chosen consensus candidate (one cell; the sample block in ``"fixed"`` mode): the
+        seed of ``cfg.seed_mode`` ``"best"`` / ``"component"`` (:func:`fill_seeds`).
     """
 
     gray: Float[Array, "R C"]
@@ -855,12 +988,16 @@ class FillInputs(NamedTuple):
     core_ok: Bool[Array, "R C"]
     gray_change: Float[Array, "R C"]
     other_change: Float[Array, "R C"]
+    chosen: Bool[Array, "R C"]
 
 
 def fill_inputs(colour_means: Float[Array, "R C K"], cfg: PcamConfig) -> FillInputs:
     """The threshold-free part of :func:`detect_means` (the same ``colour_means``; shapes are checked there): the
     sample, PCAM and the core test's terms. :mod:`floorjax.pcam.bottleneck` builds its all-thresholds fill on it."""
     tex = cell_texture(colour_means) if cfg.texture else None
+    if tex is not None and tex.shape[-1] == 3:  # the anisotropy blended with its 3-cell vertical segment
+        a, w = tex[..., 2], cfg.edge_smooth
+        tex = jnp.concatenate([tex[..., :2], ((1.0 - w) * a + w * _mean3(a, 0))[..., None]], axis=-1)
     colour_means = colour_means[..., :3]
     gray = to_gray(colour_means)
     # chromaticity of the cell means; (R+G+B) clamped before dividing (a black cell has chroma 1/3, 1/3)
@@ -870,11 +1007,13 @@ def fill_inputs(colour_means: Float[Array, "R C K"], cfg: PcamConfig) -> FillInp
     r0, r1, c0, c1 = cfg.sample_block()
     block = jnp.zeros(gray.shape, bool).at[r0:r1, c0:c1].set(True)
     s_tex = None
+    chosen = block
     if cfg.sample_mode == "consensus":
         if tex is None:
-            block, s_gray, s_chroma, sample_ok = consensus_sample(gray, chroma, cfg)
+            block, s_gray, s_chroma, sample_ok, chosen = consensus_sample(gray, chroma, cfg, return_chosen=True)
         else:
-            block, s_gray, s_chroma, sample_ok, s_tex = consensus_sample(gray, chroma, cfg, tex)
+            block, s_gray, s_chroma, sample_ok, s_tex, chosen = consensus_sample(gray, chroma, cfg, tex,
+                                                                                 return_chosen=True)
     else:
         s_gray = _sample_value(gray[..., None], cfg)[0]
         s_chroma = _sample_value(chroma, cfg)
@@ -885,13 +1024,28 @@ def fill_inputs(colour_means: Float[Array, "R C K"], cfg: PcamConfig) -> FillInp
     p_other = jnp.where(cfg.chroma_weight > 0, chroma_term(gray, chroma, s_gray, s_chroma, cfg), 0.0)
     if tex is not None:
         p_other = jnp.maximum(p_other, texture_term(tex, s_tex, cfg))
+        if tex.shape[-1] == 3:
+            p_other = jnp.maximum(p_other, edge_term(gray, tex, s_gray, s_tex, cfg))
     if cfg.core_chroma:  # core: grey near the sample and chroma within the neighbour threshold of it
         core_ok = jnp.where(cfg.chroma_weight > 0,
                             chroma_term(gray, chroma, s_gray, s_chroma, cfg) < cfg.local_threshold, True)
         core_change = _relative_change(gray, s_gray, cfg.min_sample)
     else:
         core_ok, core_change = jnp.ones(p.shape, bool), p
-    return FillInputs(gray, chroma, tex, block, s_gray, sample_ok, p, core_change, core_ok, p_gray, p_other)
+    return FillInputs(gray, chroma, tex, block, s_gray, sample_ok, p, core_change, core_ok, p_gray, p_other, chosen)
+
+
+def fill_seeds(fi: FillInputs, floor: Bool[Array, "R C"], cfg: PcamConfig) -> Bool[Array, "R C"]:
+    """The region growing's seeds among the ``floor`` cells (``t > pcam``): ``cfg.seed_mode`` ``"group"`` the sample
+    block / group, ``"best"`` the chosen candidate alone, ``"component"`` the group cells 4-connected to the chosen
+    candidate through floor cells (plain connectivity, no link test): a part of the group cut off by cells that are
+    not floor (the edge band of a sideboard of the carpet's grey) does not seed the fill."""
+    if cfg.seed_mode == "best":
+        return fi.chosen & floor
+    seeds = fi.block & floor
+    if cfg.seed_mode == "component":
+        seeds = seeds & _grow_region(fi.chosen & floor, [floor] * 4)
+    return seeds
 
 
 def link_floor(fi: FillInputs, threshold, cfg: PcamConfig) -> Bool[Array, "R C"]:
@@ -916,9 +1070,9 @@ def detect_means(colour_means: Float[Array, "R C K"], threshold, cfg: PcamConfig
     if tuple(colour_means.shape[:2]) != cfg.cell_grid():
         raise ValueError(f"colour_means: expected cell means on cfg.cell_grid() {cfg.cell_grid()} (R, C * subcols, "
                          f"channels), got shape {tuple(colour_means.shape)}")
-    if cfg.texture and colour_means.shape[-1] != N_FEATURES:
-        raise ValueError(f"colour_means: cfg.texture needs the {N_FEATURES}-channel cell_features (R, C, "
-                         f"{N_FEATURES}), got shape {tuple(colour_means.shape)}")
+    if cfg.texture and colour_means.shape[-1] != n_features(cfg):
+        raise ValueError(f"colour_means: cfg.texture needs the {n_features(cfg)}-channel cell_features (R, C, "
+                         f"{n_features(cfg)}), got shape {tuple(colour_means.shape)}")
     fi = fill_inputs(colour_means, cfg)
     t = jnp.asarray(threshold, jnp.float32)
     floor = t > fi.pcam
@@ -927,8 +1081,8 @@ def detect_means(colour_means: Float[Array, "R C K"], threshold, cfg: PcamConfig
         extra = {} if fi.tex is None else {"tex": fi.tex}  # texture links only when the cue is on
         # a link enters the wider link_floor (the grey gate widened by link_gate), seeds and core cells need floor;
         # link_floor contains floor, so with link_gate 1 this is the plain fill of the floor cells
-        floor = connect_to_sample(link_floor(fi, t, cfg), cfg, fi.gray, fi.chroma, core, seed_cells=fi.block & floor,
-                                  **extra)
+        floor = connect_to_sample(link_floor(fi, t, cfg), cfg, fi.gray, fi.chroma, core,
+                                  seed_cells=fill_seeds(fi, floor, cfg), **extra)
     block, sample_ok, s_gray, gray, p = fi.block, fi.sample_ok, fi.s_gray, fi.gray, fi.pcam
     floor = floor & sample_ok
     only_sample = ~jnp.any(floor & ~block)
