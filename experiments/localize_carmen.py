@@ -14,8 +14,11 @@ Protocol (every log in ../shared/data/carmen; :func:`floorjax.localize.carmen.pr
 * **filter**: ``carmen.filter_config`` (robust weights, gain ``carmen.LOG_FILTER_GAIN``), augmented-MCL injection,
   the reversal hypothesis (``reverse_frac`` 5 % of the particles moved by the reversed translation on slow, seen
   steps, kept on a Bayes factor >= 10: priors fixed before measuring, not tuned on any log; ``--reverse-frac 0`` for
-  the ablation) and self-assessment (:class:`floorjax.localize.recovery.RecoveryConfig()`; ``--no-recovery`` for
-  the plain filter). Two options of the recovery module, off by default, for ablations under another ``--name``
+  the ablation), the dead-reckoning anchor (recovery item 7: half the injected particles around the last confirmed
+  pose composed with the odometry since; ``--anchor-frac 0`` for the ablation, the previous default; 0.5 chosen
+  leave-one-log-out on dev seeds 3-9, never on the headline seeds: issue 12's report) and self-assessment
+  (:class:`floorjax.localize.recovery.RecoveryConfig()`; ``--no-recovery`` for the plain filter). Two options of
+  the recovery module, off by default, for ablations under another ``--name``
   (issue 12's diagnosis of csail: along-track lags where the camera window cannot constrain the position):
   ``--wide-frac F`` (a share F of the particles predicted with 3x the alphas, recovery item 6;
   ``results/localize_carmen_wide.json`` with F = 0.1, tracking only: rejected by the leave-one-log-out rule below
@@ -29,8 +32,10 @@ Protocol (every log in ../shared/data/carmen; :func:`floorjax.localize.carmen.pr
   over the seeds (``lost``: the majority) with ``<key>_seed_range`` ``[min, max]``; per-seed figures under
   ``by_seed``.
 * **self-assessment** (``recovery.assess``: spread, ESS fraction, recent fit, recent geometric constraint
-  ``recovery.constraint_at``): its thresholds never feed back into
-  the filter, so for each log they are chosen on the *other* logs' runs (:func:`choose_thresholds`: the largest mean
+  ``recovery.constraint_at``): its thresholds feed back into the filter only through the dead-reckoning anchor
+  (which confirms poses with the library thresholds, ``RecoveryConfig()``: chosen in an earlier session on all six
+  logs with the anchor off), so for each log the reported verdict's thresholds are chosen on the *other* logs' runs
+  (:func:`choose_thresholds`: the largest mean
   declared-localized fraction with false confidence <= ``ASSESS_MAX_FALSE`` on every other log's tracking run and <=
   ``ASSESS_MAX_FALSE_KIDNAPPED`` on their kidnapped runs, ``KIDNAP_OFFSETS``) and the held-out log's verdict is
   recomputed with them (every seed's run of the other logs is a training run): ``localized_fraction`` /
@@ -104,6 +109,8 @@ def summarize(info, truth, p):
                localized_fraction=float(loc.mean()), false_confidence=float(np.mean(loc & bad)), particles=p)
     if hasattr(info, "injected"):
         out["mean_injected_fraction"] = float(np.mean(info.injected))
+        out["mean_anchor_injected_fraction"] = float(np.mean(info.anchor_injected))
+        out["anchor_steps"] = int(np.sum(np.asarray(info.anchor_injected) > 0))
     return est, err, loc, out
 
 
@@ -158,6 +165,9 @@ def main(argv=None):
                          "initial spread; default: off)")
     ap.add_argument("--scale-walk", type=float, default=None,
                     help="switch on RecoveryConfig.odom_scale with this scale_walk (per step; default: off)")
+    ap.add_argument("--anchor-frac", type=float, default=None,
+                    help="RecoveryConfig.anchor_frac (share of the injected particles drawn around the dead-reckoning "
+                         "anchor; default: the library's; 0: off)")
     ap.add_argument("--no-box", action="store_true")
     ap.add_argument("--max-steps", type=int, default=None, help="cap the tracking length (a documented subset)")
     ap.add_argument("--out", default="/tmp/floorjax_localize", help="folder for TUM trajectories")
@@ -172,7 +182,8 @@ def main(argv=None):
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
     over = {k: v for k, v in (("reverse_frac", args.reverse_frac), ("wide_frac", args.wide_frac),
-                              ("scale_std", args.scale_std), ("scale_walk", args.scale_walk)) if v is not None}
+                              ("scale_std", args.scale_std), ("scale_walk", args.scale_walk),
+                              ("anchor_frac", args.anchor_frac)) if v is not None}
     if args.wide_frac is not None:  # the options of recovery's module docstring, items 5 and 6 (off by default)
         over["wide_motion"] = True
     if args.scale_std is not None or args.scale_walk is not None:
@@ -217,6 +228,7 @@ def main(argv=None):
              "alphas_fit_kept_fraction": kept, "few_edges_fraction": float(np.mean(np.asarray(seq.edges.num_valid) < 8)),
              "seeds": list(args.seeds),
              "reverse_frac": None if rc is None else float(rc.reverse_frac),
+             "anchor_frac": None if rc is None else float(rc.anchor_frac),
              "wide_frac": None if rc is None or not rc.wide_motion else float(rc.wide_frac),
              "odom_scale": None if rc is None or not rc.odom_scale else [float(rc.scale_std), float(rc.scale_walk)]}
         per_seed[name], traces[name] = {}, []
@@ -323,7 +335,7 @@ def _run_seed(name, seq, cfg, rc, args, T, seed, out_dir, cache):
 #: first seed; ``<key>_seed_range`` is ``[min, max]`` over the seeds
 MEDIAN_KEYS = ("ate_rmse_m", "max_error_m", "within_0_5m", "lost", "localized_fraction", "false_confidence",
                "localized_fraction_library_thresholds", "false_confidence_library_thresholds",
-               "mean_injected_fraction", "converged")
+               "mean_injected_fraction", "mean_anchor_injected_fraction", "converged")
 
 
 def _median_over_seeds(runs):

@@ -143,9 +143,10 @@ def test_localize_cli_json_and_trajectory(shared_data, tmp_path, capsys):
     assert set(out) == {"ate_rmse_m", "max_error_m", "final_error_m", "final_heading_error_deg", "final_spread_m",
                         "converged", "updates", "particles", "odometry", "split", "within_0_5m", "lost",
                         "localized_fraction", "false_confidence", "odometry_gaps", "recovery", "odom_skipped",
-                        "scans_dropped", "reverse_frac", "reversed_steps"}
+                        "scans_dropped", "reverse_frac", "reversed_steps", "anchor_frac", "anchor_steps"}
     assert out["odometry"] == "simulated" and out["split"] == "even-odd" and out["recovery"] is True
     assert out["reverse_frac"] == pytest.approx(0.05) and 0 <= out["reversed_steps"] <= 6
+    assert out["anchor_frac"] == pytest.approx(0.5) and 0 <= out["anchor_steps"] <= 6
     assert 0 <= out["false_confidence"] <= out["localized_fraction"] <= 1 and isinstance(out["lost"], bool)
     assert out["updates"] == 6 and out["particles"] == 300 and isinstance(out["converged"], bool)
     assert out["max_error_m"] >= out["ate_rmse_m"] >= 0
@@ -173,6 +174,7 @@ def test_localize_cli_json_and_trajectory(shared_data, tmp_path, capsys):
     assert out["final_spread_m"] == pytest.approx(float(info.pf.spread[-1]), abs=1e-6)
     assert out["final_heading_error_deg"] == pytest.approx(float(np.rad2deg(lib_err.heading[-1])), abs=1e-3)
     assert out["converged"] == bool(carmen.converged(lib_err.position[-1], lib_err.heading[-1], info.pf.spread[-1]))
+    assert out["anchor_steps"] == int(np.sum(np.asarray(info.anchor_injected) > 0))
     loc = np.asarray(info.localized)
     assert out["localized_fraction"] == pytest.approx(float(loc.mean()))
     assert out["false_confidence"] == pytest.approx(float(np.mean(loc & (lib_err.position > 1.0))))

@@ -185,3 +185,93 @@ def test_recovery_step_with_odometry_scales():
     w = np.exp(np.asarray(c2.pf.log_w, np.float64))
     assert float(ic.odom_scale) == pytest.approx(float(np.sum(w * np.asarray(c2.scale))), abs=2e-3)
     assert 0.9 < float(ic.odom_scale) < 1.1 and c2.scale.shape == (500,)
+
+
+_anchor_update = jax.jit(rec._anchor_update)
+
+
+def test_anchor_follows_confirmed_estimates_and_dead_reckons_between():
+    # numpy reference: the anchor is the last estimate confirmed by a second localized step, composed with the
+    # odometry since (a gap: no move, anchor_gap_m metres); unset (NaN) before the first confirmation
+    rc = rec.RecoveryConfig()
+    st = pf.PFState(jnp.zeros((4, 3)), jnp.full(4, -np.log(4.0), jnp.float32))
+    s = rec.init(st)
+    rng = np.random.default_rng(0)
+    loc = [False, True, True, False, False, True, False, True, True, True]
+    odoms = rng.normal(0.0, [0.8, 0.2, 0.3], (len(loc), 3)).astype(np.float32)
+    odoms[6] = np.nan  # a gap
+    ests = rng.normal(0.0, [3.0, 3.0, 1.0], (len(loc), 3)).astype(np.float32)
+    anchor, dist, prev = np.full(3, np.nan), 0.0, np.full(3, np.nan)
+    for t, ok in enumerate(loc):
+        u = odoms[t] if np.all(np.isfinite(odoms[t])) else np.zeros(3)
+        m = np.hypot(u[0], u[1]) if np.all(np.isfinite(odoms[t])) else float(rc.anchor_gap_m)
+        if ok and np.all(np.isfinite(prev)):
+            anchor, dist = _compose_np(prev[None], u[None])[0], m
+        else:
+            anchor, dist = _compose_np(anchor[None], u[None])[0], dist + m
+        prev = ests[t] if ok else np.full(3, np.nan)
+        a, d, pe = _anchor_update(s, jnp.asarray(odoms[t]), jnp.asarray(ests[t]), jnp.asarray(ok), rc)
+        s = s._replace(anchor=a, anchor_dist=d, prev_est=pe)
+        if t < 2:
+            assert not np.any(np.isfinite(np.asarray(a))), t
+        else:
+            np.testing.assert_allclose(np.asarray(a)[:2], anchor[:2], atol=1e-4, err_msg=str(t))
+            assert abs((float(a[2]) - anchor[2] + np.pi) % (2 * np.pi) - np.pi) < 1e-5, t
+            assert float(d) == pytest.approx(dist, abs=1e-4), t
+        np.testing.assert_array_equal(np.isfinite(np.asarray(pe)), ok)
+
+
+#: robot-frame points of the corner seen from (8.6, 1.0, 0) in the box field: end wall x = 9.975, side wall y = 1.975
+_CORNER = np.concatenate([np.stack([np.full(8, 1.375), np.linspace(-0.4, 0.4, 8)], -1),
+                          np.stack([np.linspace(0.6, 1.2, 8), np.full(8, 0.975)], -1)])
+
+
+def _lost_at_wrong_pose(p=2000):
+    """Particles 5.6 m from the truth (8.6, 1.0, 0) facing a side wall, fit averages set so injection fires."""
+    st = pf.init_gaussian(jax.random.key(3), p, jnp.asarray([3.0, 1.0, np.pi / 2]), jnp.asarray([0.02, 0.02, 0.01]))
+    return rec.MCLState(st, jnp.float32(0.9), jnp.float32(0.9), jnp.float32(0.9))
+
+
+def test_anchor_injection_recovers_a_filter_that_went_wrong():
+    # the corner ahead of the truth (end wall 1.375 m ahead, side wall 0.975 m left; one straight wall alone fits
+    # anywhere along any wall); the cloud sits at a wrong pose that local injection (0.5 m, 0.3 rad around the
+    # estimate) cannot reach; with the anchor at the truth (dead-reckoned, 1 m travelled) the filter comes back,
+    # without it (anchor_frac 0) or with the anchor unset it stays lost
+    field = _box_field()
+    cfg = pf.PFConfig(alphas=(0.02, 0.02, 0.02, 0.02))
+    free = jnp.asarray([[5.0, 1.0]], jnp.float32)
+    wall = EdgePoints(jnp.asarray(_CORNER, jnp.float32), jnp.ones(16, bool))
+    truth = np.array([8.6, 1.0, 0.0])
+    res = {}
+    for name, frac, anchored in (("anchor", 0.5, True), ("off", 0.0, True), ("unset", 0.5, False)):
+        st = _lost_at_wrong_pose()
+        if anchored:
+            st = st._replace(anchor=jnp.asarray(truth, jnp.float32), anchor_dist=jnp.float32(1.0))
+        rc = rec.RecoveryConfig(anchor_frac=frac)
+        injected = []
+        for k in range(8):
+            st, info = _rec_step(jax.random.key(20 + k), st, jnp.zeros(3), wall, field, cfg, rc, free)
+            injected.append(float(info.anchor_injected))
+        res[name] = (float(np.hypot(*(np.asarray(info.pf.estimate)[:2] - truth[:2]))), max(injected))
+    assert res["anchor"][0] < 0.2 and res["anchor"][1] > 0.0, res
+    assert res["off"][0] > 2.0 and res["off"][1] == 0.0, res
+    assert res["unset"][0] > 2.0 and res["unset"][1] == 0.0, res
+
+
+def test_anchor_off_or_unset_is_the_plain_step():
+    # anchor_frac 0, or no anchor yet: the same values as the step without the anchor (same keys, same draws)
+    field = _box_field()
+    cfg = pf.PFConfig()
+    free = jnp.asarray([[5.0, 1.0]], jnp.float32)
+    wall = EdgePoints(jnp.asarray(_CORNER, jnp.float32), jnp.ones(16, bool))
+    st = _lost_at_wrong_pose()
+    off = rec.RecoveryConfig(anchor_frac=0.0)
+    a, ia = _rec_step(jax.random.key(5), st, jnp.zeros(3), wall, field, cfg, off, free)
+    b, ib = _rec_step(jax.random.key(5), st, jnp.zeros(3), wall, field, cfg, rec.RecoveryConfig(anchor_frac=1.0), free)
+    assert float(ia.injected) > 0.0
+    for x, y in zip(jax.tree.leaves((a.pf, ia)), jax.tree.leaves((b.pf, ib))):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    c, ic = _rec_step(jax.random.key(5), st._replace(anchor=jnp.asarray([8.6, 1.0, 0.0], jnp.float32)), jnp.zeros(3),
+                      wall, field, cfg, off, free)
+    np.testing.assert_array_equal(np.asarray(c.pf.poses), np.asarray(a.pf.poses))
+    assert float(ic.anchor_dist) == 0.0 and np.isnan(float(ia.anchor_dist))

@@ -20,12 +20,14 @@ box: uniform 4 x 4 m and +-10 degrees around it, global: uniform over free space
 
 JSON: ``{"ate_rmse_m", "max_error_m", "final_error_m", "final_heading_error_deg", "final_spread_m", "converged",
 "updates", "particles", "odometry", "split", "within_0_5m", "lost", "localized_fraction", "false_confidence",
-"odometry_gaps", "recovery", "reverse_frac", "reversed_steps"}`` (converged = final position error < 0.3 m, heading
-error < 5 degrees and weighted RMS spread < 0.5 m; lost = final error > 1 m; localized_fraction = steps the filter
-declares itself localized; false_confidence = steps declared localized with error > 1 m; odometry_gaps = steps whose
-motion was unknown; reverse_frac = the share of particles the recovery moves by the reversed translation each step,
-a robot that logs backing up as forward motion, :mod:`floorjax.localize.recovery`; reversed_steps = steps on which
-that reversed branch won).
+"odometry_gaps", "recovery", "reverse_frac", "reversed_steps", "anchor_frac", "anchor_steps"}`` (converged = final
+position error < 0.3 m, heading error < 5 degrees and weighted RMS spread < 0.5 m; lost = final error > 1 m;
+localized_fraction = steps the filter declares itself localized; false_confidence = steps declared localized with
+error > 1 m; odometry_gaps = steps whose motion was unknown; reverse_frac = the share of particles the recovery
+moves by the reversed translation each step, a robot that logs backing up as forward motion,
+:mod:`floorjax.localize.recovery`; reversed_steps = steps on which that reversed branch won; anchor_frac = the share
+of the injected particles the recovery draws around its dead-reckoning anchor, the last confirmed pose composed with
+the odometry since; anchor_steps = steps on which it injected there).
 
 A folder written by ``floorjax synth`` runs the RGB-D pipeline instead (:mod:`floorjax.localize.sequence`):
 floor calibration from frame 0 (its chessboard when there is one, else its recorded floor plane), ground edges
@@ -115,6 +117,10 @@ def run(args) -> int:
              "reverse_frac": None if rc is None else round(float(rc.reverse_frac), 6),
              # steps on which the reversed branch won (the odometry's direction was overruled; 0 without recovery)
              "reversed_steps": 0 if rc is None else int(np.sum(np.asarray(info.reversed_kept))),
+             # the dead-reckoning anchor (share of the injected particles drawn around the last confirmed pose,
+             # dead-reckoned; None: no recovery) and the steps on which it injected (0 without recovery)
+             "anchor_frac": None if rc is None else round(float(rc.anchor_frac), 6),
+             "anchor_steps": 0 if rc is None else int(np.sum(np.asarray(info.anchor_injected) > 0)),
              # what the reader left out, so a short log is visible in the JSON (floorjax.io.carmen.CarmenLog)
              "odom_skipped": int(log.odom_skipped),
              "scans_dropped": int(log.scans_dropped)}

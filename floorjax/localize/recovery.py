@@ -64,7 +64,24 @@ with a **reversal hypothesis** in the predict) and then
    them. Switched on by the static ``RecoveryConfig.wide_motion`` (off by default). Measured (issue 12's report,
    ``results/localize_carmen_wide.json``, tracking, 3 seeds, leave-one-log-out alphas): the leave-one-log-out
    choice between off and ``wide_frac 0.1`` keeps it off for five of six logs and picks it for aces, where it is
-   worse (0.56 m against 0.19 m); it fattens the cloud on blind steps and lets aliased poses in.
+   worse (0.56 m against 0.19 m); it fattens the cloud on blind steps and lets aliased poses in;
+7. **the dead-reckoning anchor** (issue 12, infinite-corridor): a filter that goes wrong on a turn (after a 61 degree
+   turn the cloud fitted a 45-degree-wrong pose at fit 0.87 and never came back) has no particle near the right
+   answer, and injection around its own estimate (item 2) searches the wrong place. The filter therefore keeps an
+   **anchor**: the last pose it trusted, dead-reckoned with the logged odometry since. A step's estimate is trusted
+   once it is *confirmed*, i.e. that step and the next are both declared localized (item 3; a single localized step
+   right after a turn is not enough: that was the 45-degree-wrong pose); the anchor is then the confirmed estimate
+   composed with the next step's odometry, and on every other step the old anchor composed with the step's odometry
+   (unknown motion: no move, ``anchor_gap_m`` metres counted); it expires after ``anchor_max_m`` metres (an old
+   anchor is wider than a local search and lands on aliases). A share ``anchor_frac`` of the non-global injected
+   particles is drawn around the anchor (robot frame) with standard deviations ``anchor_std + anchor_growth * d``,
+   ``d`` the metres travelled since the anchor was set (heading capped at pi), so a filter that went wrong gets
+   particles at the odometry's answer, spread as wide as dead reckoning has drifted. It only acts when injection
+   fires (the fit dropped, item 2) and while an anchor is set (never before the first confirmed pose: box and global
+   starts search as before). ``MCLInfo.anchor_injected`` is the fraction of the particles injected around it each
+   step, ``MCLInfo.anchor_dist`` its distance. ``anchor_frac`` 0 (off) leaves the step the same program's values as
+   without it. Default 0.5 (chosen leave-one-log-out on dev seeds, ``RecoveryConfig``); measured in issue 12's report
+   (``results/localize_carmen.json``; the ablation ``--anchor-frac 0`` is the previous default).
 
 Vectorised over particles (no Python loop), pure, PRNG keys from the caller; ``run`` is a ``lax.scan``.
 """
@@ -104,8 +121,11 @@ class RecoveryConfig(eqx.Module):
     :func:`constraint_at`; 0: not used), ``scale_std`` / ``scale_walk`` (the odometry translation scale's initial
     spread and per-step random walk, module docstring item 5; used when the static ``odom_scale`` is True),
     ``wide_frac`` / ``wide_mult`` (share of the particles predicted with ``wide_mult`` times the alphas, item 6;
-    used when the static ``wide_motion`` is True). With both switches off (the default) the step is the same
-    program as without these options.
+    used when the static ``wide_motion`` is True), ``anchor_frac`` (share of the injected particles drawn around
+    the dead-reckoning anchor, item 7; 0: none), ``anchor_std (3,)`` (metres, metres, radians) and
+    ``anchor_growth (3,)`` (the same per metre travelled since the anchor), ``anchor_gap_m`` (metres counted for a
+    step of unknown motion), ``anchor_max_m`` (metres: the anchor expires beyond). With both switches off and
+    ``anchor_frac`` 0 the step is the same program as without these options.
     """
 
     odom_scale: bool = eqx.field(static=True, default=False)
@@ -132,7 +152,8 @@ class RecoveryConfig(eqx.Module):
     # kidnapped runs) applied to all six CARMEN logs with real odometry, 3 seeds each, reversal hypothesis on
     # (results/localize_carmen.json self_assessment.all_logs; in-sample for all six: the experiment's headline
     # uses the leave-one-log-out choice instead). The constraint cue (loc_constraint) was offered to the rule and
-    # not chosen (0: off)
+    # not chosen (0: off). With the anchor on (issue 12, later run) the same rule on all six picks spread 0.15; kept
+    # at 0.2: the anchor confirms poses with these thresholds and results/localize_carmen.json was run with 0.2
     loc_spread_m: Float[Array, ""] = eqx.field(converter=_f32, default=0.2)
     loc_ess_frac: Float[Array, ""] = eqx.field(converter=_f32, default=0.0)
     loc_fit: Float[Array, ""] = eqx.field(converter=_f32, default=0.8)
@@ -145,6 +166,20 @@ class RecoveryConfig(eqx.Module):
     # from a motion model three times as wide (experiments/localize_carmen.py --wide-frac 0.1)
     wide_frac: Float[Array, ""] = eqx.field(converter=_f32, default=0.1)
     wide_mult: Float[Array, ""] = eqx.field(converter=_f32, default=3.0)
+    # the dead-reckoning anchor (module docstring, item 7): priors fixed before measuring, not tuned on any log --
+    # half the injected particles around the anchor, its spread the local injection's plus 10 % of the distance
+    # travelled in position and 0.05 rad per metre in heading (a few times the fitted odometry noise: the anchor
+    # must cover the drift, not track it), a gap (unknown motion) counted as 1 m. On by default: chosen
+    # leave-one-log-out against 0 (off) on dev seeds 3-9 (not the headline seeds 0-2), fewest lost runs then the
+    # geometric-mean tracking ATE over the other logs (fhw excluded); every held-out log chose 0.5 (issue 12's report)
+    anchor_frac: Float[Array, ""] = eqx.field(converter=_f32, default=0.5)
+    anchor_std: Float[Array, "3"] = eqx.field(converter=_f32, default=(0.5, 0.5, 0.3))  # noqa: UP037 (jaxtyping)
+    anchor_growth: Float[Array, "3"] = eqx.field(converter=_f32, default=(0.1, 0.1, 0.05))  # noqa: UP037 (jaxtyping)
+    anchor_gap_m: Float[Array, ""] = eqx.field(converter=_f32, default=1.0)
+    # the anchor expires after this many metres (set after a dev-seed run on aces, seed 8, not the headline seeds:
+    # a 66 m old anchor spread its particles 7 m wide and pulled the filter 8 m off; beyond ~10 m the dead
+    # reckoning's spread, 1.5 m, is no better than a local search)
+    anchor_max_m: Float[Array, ""] = eqx.field(converter=_f32, default=10.0)
 
 
 #: the odometry translation scale stays within ``1 +- SCALE_LIMIT`` (module docstring, item 5)
@@ -167,13 +202,23 @@ def validate(rc: RecoveryConfig) -> RecoveryConfig:
     check_range("rc.scale_walk", rc.scale_walk, 0.0, 0.05)
     check_range("rc.wide_frac", rc.wide_frac, 0.0, 1.0)
     check_range("rc.wide_mult", rc.wide_mult, 1.0)
+    check_range("rc.anchor_frac", rc.anchor_frac, 0.0, 1.0)
+    check_range("rc.anchor_std", rc.anchor_std, 0.0)
+    check_range("rc.anchor_growth", rc.anchor_growth, 0.0)
+    check_range("rc.anchor_gap_m", rc.anchor_gap_m, 0.0)
+    check_range("rc.anchor_max_m", rc.anchor_max_m, 0.0)
     return rc
+
+
+_NAN3 = np.full(3, np.nan, np.float32)
 
 
 class MCLState(NamedTuple):
     """:class:`~floorjax.localize.particle_filter.PFState` plus the averages of the fit and of the geometric
-    constraint (scalars, float32) and each particle's odometry translation scale ``scale (p,)`` (module docstring,
-    item 5; None: no scale, the plain motion model)."""
+    constraint (scalars, float32), each particle's odometry translation scale ``scale (p,)`` (module docstring,
+    item 5; None: no scale, the plain motion model) and the dead-reckoning anchor (item 7): ``anchor (3,)`` (map
+    frame; NaN: unset), ``anchor_dist`` (metres travelled since it was set) and ``prev_est (3,)`` (the previous
+    step's estimate when that step was declared localized, else NaN)."""
 
     pf: pf.PFState
     w_slow: Float[Array, ""]
@@ -181,6 +226,9 @@ class MCLState(NamedTuple):
     fit_ema: Float[Array, ""]
     constraint_ema: Float[Array, ""] = np.float32(0.0)
     scale: Float[Array, " p"] | None = None
+    anchor: Float[Array, "3"] = _NAN3  # noqa: UP037 (jaxtyping)
+    anchor_dist: Float[Array, ""] = np.float32(0.0)
+    prev_est: Float[Array, "3"] = _NAN3  # noqa: UP037 (jaxtyping)
 
 
 class MCLInfo(NamedTuple):
@@ -188,8 +236,10 @@ class MCLInfo(NamedTuple):
     step saw fewer than ``min_points`` points), ``seen`` (bool, it did), ``fit_ema``, ``injected`` (fraction of
     particles replaced this step), ``localized`` (bool, the filter's own verdict), ``constraint`` (points,
     :func:`constraint_at`, 0 when unseen), ``constraint_ema``, ``reversed_kept`` (bool: the reversal
-    hypothesis won this step, module docstring item 0) and ``odom_scale`` (the particles' weighted mean odometry
-    translation scale after the step, item 5; 1 without scale)."""
+    hypothesis won this step, module docstring item 0), ``odom_scale`` (the particles' weighted mean odometry
+    translation scale after the step, item 5; 1 without scale), ``anchor_injected`` (fraction of the particles
+    injected around the dead-reckoning anchor this step, item 7) and ``anchor_dist`` (metres travelled since the
+    anchor was set; NaN while unset)."""
 
     pf: pf.PFInfo
     fit: Float[Array, ""]
@@ -201,6 +251,8 @@ class MCLInfo(NamedTuple):
     constraint_ema: Float[Array, ""]
     reversed_kept: Bool[Array, ""]
     odom_scale: Float[Array, ""] = np.float32(1.0)
+    anchor_injected: Float[Array, ""] = np.float32(0.0)
+    anchor_dist: Float[Array, ""] = np.float32(np.nan)
 
 
 def init(state: pf.PFState, key: Key | None = None, scale_std=0.0) -> MCLState:
@@ -215,7 +267,9 @@ def init(state: pf.PFState, key: Key | None = None, scale_std=0.0) -> MCLState:
     if key is not None:
         scale = jnp.clip(1.0 + _f32(scale_std) * jax.random.normal(key, (p,), jnp.float32),
                          1.0 - SCALE_LIMIT, 1.0 + SCALE_LIMIT)
-    return MCLState(state, nan, nan, jnp.float32(0.0), jnp.float32(0.0), scale if key is not None else None)
+    nan3 = jnp.full((3,), jnp.nan, jnp.float32)
+    return MCLState(state, nan, nan, jnp.float32(0.0), jnp.float32(0.0), scale if key is not None else None, nan3,
+                    jnp.float32(0.0), nan3)
 
 
 def free_space_points(omap: OccupancyMap, max_points: int = 200_000, seed: int = 0) -> np.ndarray:
@@ -259,8 +313,10 @@ def assess(spread, ess_frac, fit_ema, loc_spread_m, loc_ess_frac, loc_fit, const
     ``ess_frac >= loc_ess_frac`` (effective sample size over the particle count), ``fit_ema >= loc_fit`` and, when
     given, ``constraint_ema >= loc_constraint`` (points, :func:`constraint_at`).
 
-    :func:`step` uses it; it never feeds back into the filter, so a run's verdict under other thresholds can be
-    recomputed from its ``MCLInfo`` (the experiment chooses thresholds that way, leave-one-log-out)."""
+    :func:`step` uses it; it feeds back into the filter only through the dead-reckoning anchor (module docstring,
+    item 7: an estimate is confirmed by two localized steps under the config's own thresholds), so a run's verdict
+    under other thresholds can be recomputed from its ``MCLInfo`` (the experiment chooses thresholds that way,
+    leave-one-log-out) while the anchor keeps the ones the run was made with."""
     ok = (spread < loc_spread_m) & (ess_frac >= loc_ess_frac) & (fit_ema >= loc_fit)
     return ok if constraint_ema is None else ok & (constraint_ema >= loc_constraint)
 
@@ -357,14 +413,32 @@ def step(key: Key, state: MCLState, odom, edges: EdgePoints, field: DistanceFiel
     ratio = jnp.where(w_slow > 0, w_fast / jnp.where(w_slow > 0, w_slow, 1.0), 1.0)
     rate = jnp.where(seen & jnp.isfinite(ratio), jnp.clip(1.0 - ratio, 0.0, rc.max_inject), 0.0)
 
-    # fresh particles: local (around the estimate, robot frame) or global (free space, any heading)
+    # the self-assessment first (it reads the update only, never the injection)
+    fit_ema = state.fit_ema + rc.fit_rate * (jnp.where(seen, fit, 0.0) - state.fit_ema)
+    con = jnp.where(seen, constraint_at(field, info.estimate, edges, rc.inlier_m), 0.0)
+    con_ema = state.constraint_ema + rc.fit_rate * (con - state.constraint_ema)
+    localized = assess(info.spread, info.ess / p, fit_ema, rc.loc_spread_m, rc.loc_ess_frac, rc.loc_fit, con_ema,
+                       rc.loc_constraint)
+    anchor, anchor_dist, prev_est = _anchor_update(state, odom, info.estimate, localized, rc)
+
+    # fresh particles: local (around the estimate, robot frame), around the dead-reckoning anchor (item 7) or
+    # global (free space, any heading)
     local = Pose2(info.estimate).compose(Pose2(rc.local_std * jax.random.normal(k_loc, (p, 3), jnp.float32))).xyt
     gi = jax.random.randint(k_glob, (p,), 0, free_xy.shape[0])
     gxy = free_xy[gi] + (jax.random.uniform(k_th, (p, 2), jnp.float32) - 0.5) * field.resolution
     gth = jax.random.uniform(jax.random.fold_in(k_th, 1), (p, 1), jnp.float32, -jnp.pi, jnp.pi)
     glob = jnp.concatenate([gxy, gth], -1)
-    fresh = jnp.where((jax.random.uniform(k_kind, (p,)) < rc.global_frac)[:, None], glob, local)
+    kind = jax.random.uniform(k_kind, (p,))
+    fresh = jnp.where((kind < rc.global_frac)[:, None], glob, local)
     mask = jax.random.uniform(k_mask, (p,)) < rate
+    # a share anchor_frac of the non-global fresh particles is drawn around the anchor instead (while it is set)
+    use_anchor = (mask & (kind >= rc.global_frac) & jnp.all(jnp.isfinite(anchor))
+                  & (jax.random.uniform(jax.random.fold_in(k_kind, 1), (p,)) < rc.anchor_frac))
+    a_std = rc.anchor_std + rc.anchor_growth * jnp.where(jnp.isfinite(anchor_dist), anchor_dist, 0.0)
+    a_std = a_std.at[2].set(jnp.minimum(a_std[2], jnp.pi))
+    around = Pose2(jnp.where(jnp.isfinite(anchor), anchor, 0.0)).compose(
+        Pose2(a_std * jax.random.normal(jax.random.fold_in(k_loc, 1), (p, 3), jnp.float32))).xyt
+    fresh = jnp.where(use_anchor[:, None], around, fresh)
     poses = jnp.where(mask[:, None], fresh, s.poses)
     poses = poses.at[:, 2].set(wrap_angle(poses[:, 2]))
     mean_lw = -jnp.log(jnp.float32(p))
@@ -372,16 +446,32 @@ def step(key: Key, state: MCLState, odom, edges: EdgePoints, field: DistanceFiel
     log_w = log_w - jax.scipy.special.logsumexp(log_w)
     injected = jnp.mean(mask.astype(jnp.float32))
 
-    fit_ema = state.fit_ema + rc.fit_rate * (jnp.where(seen, fit, 0.0) - state.fit_ema)
-    con = jnp.where(seen, constraint_at(field, info.estimate, edges, rc.inlier_m), 0.0)
-    con_ema = state.constraint_ema + rc.fit_rate * (con - state.constraint_ema)
-    localized = assess(info.spread, info.ess / p, fit_ema, rc.loc_spread_m, rc.loc_ess_frac, rc.loc_fit, con_ema,
-                       rc.loc_constraint)
     new = MCLState(pf.PFState(poses.astype(jnp.float32), log_w.astype(jnp.float32)), w_slow, w_fast, fit_ema,
-                   jnp.asarray(con_ema, jnp.float32), scale)
+                   jnp.asarray(con_ema, jnp.float32), scale, anchor, anchor_dist, prev_est)
     odom_scale = jnp.float32(1.0) if scale is None else jnp.sum(jnp.exp(log_w) * scale).astype(jnp.float32)
     return new, MCLInfo(info, jnp.where(seen, fit, 0.0), seen, fit_ema, injected, localized, con, con_ema,
-                        reversed_kept, odom_scale)
+                        reversed_kept, odom_scale, jnp.mean(use_anchor.astype(jnp.float32)),
+                        jnp.where(jnp.all(jnp.isfinite(anchor)), anchor_dist, jnp.nan).astype(jnp.float32))
+
+
+def _anchor_update(state: MCLState, odom, estimate, localized, rc: RecoveryConfig):
+    """The dead-reckoning anchor after a step (module docstring, item 7): ``(anchor (3,), anchor_dist, prev_est
+    (3,))``. The previous step's estimate is *confirmed* when that step and this one are both declared localized;
+    the anchor is then that estimate composed with this step's odometry (distance: this step's translation), else
+    the old anchor composed with it (distance accumulated; unknown motion: no move, ``rc.anchor_gap_m`` metres);
+    it expires (NaN) once the distance exceeds ``rc.anchor_max_m``.
+    ``prev_est`` is this step's estimate when it is declared localized (NaN otherwise)."""
+    known = jnp.all(jnp.isfinite(odom))
+    u = jnp.where(known, odom, 0.0).astype(jnp.float32)
+    step_m = jnp.where(known, jnp.hypot(u[0], u[1]), rc.anchor_gap_m)
+    confirm = localized & jnp.all(jnp.isfinite(state.prev_est))
+    base = jnp.where(confirm, state.prev_est, state.anchor)
+    anchor = Pose2(jnp.where(jnp.isfinite(base), base, 0.0)).compose(Pose2(u)).xyt
+    anchor = jnp.where(jnp.all(jnp.isfinite(base)), anchor, jnp.nan).astype(jnp.float32)
+    dist = jnp.where(confirm, step_m, state.anchor_dist + step_m).astype(jnp.float32)
+    anchor = jnp.where(dist <= rc.anchor_max_m, anchor, jnp.nan).astype(jnp.float32)  # expired
+    prev_est = jnp.where(localized, estimate, jnp.nan).astype(jnp.float32)
+    return anchor, dist, prev_est
 
 
 def run(key: Key, state: MCLState, odoms, edges: EdgePoints, field: DistanceField, cfg: pf.PFConfig,
