@@ -28,9 +28,9 @@ training mask and reference. ``python experiments/bench_colour.py [--frames 8] [
 
 ``--smoke``: 2 frames, the sampled variant only, a 3-frame whole-experiment row, one timed call each; writes
 ``results/bench_colour_smoke.json``. Every run exits 1 when its own checks fail: floorjax's and the peer's F on the
-same models differ by more than ``F_TOL``, the histogram scores differ from the per-threshold comparison
-(:func:`floorjax.core.metrics.scores_by_threshold`), or the fitted models' labels agree on less than
-``AGREE_MIN`` of the pixels (LAB, RGB).
+same models differ by more than ``F_TOL``, :func:`floorjax.colour.segment.threshold_scores` differs from the
+per-threshold comparison (:func:`floorjax.core.metrics.scores_by_threshold`), or the fitted models' labels agree on
+less than ``AGREE_MIN`` of the pixels (LAB, RGB).
 """
 
 from __future__ import annotations
@@ -175,9 +175,9 @@ def compare_models(real, key, cfg, fit, samples, th=3.5):
 
 def fj_label(rgb, models: G.Gaussians, thresholds, truth, known):
     """Batched labelling sweep: rgb (b, h, w, 3); models per (b, s) Gaussians; thresholds (s, t). Per space the
-    features once (uint8 sRGB table, unrolled 3x3 product, vectorised cube root), the minimum Mahalanobis distance
-    once (whitening maps precomputed per mixture) and every threshold's counts from one histogram
-    (:func:`floorjax.colour.segment.threshold_scores`)."""
+    features (planar channels, multiply-only sRGB curve and cube root, unrolled 3x3 product), the minimum
+    Mahalanobis distance (whitening maps precomputed per mixture) and every threshold's counts
+    (:func:`floorjax.colour.segment.threshold_scores`: one variadic reduction) in one fused pass per space."""
 
     def one(img, mdl, t, k):
         out = []
@@ -252,7 +252,7 @@ def main(argv=None) -> int:
     hist = S.threshold_scores(d0, th[2], truth_b[0], known_b[0])
     if not (np.array_equal(np.asarray(ref.tp), np.asarray(hist.tp)) and np.array_equal(np.asarray(ref.fp),
                                                                                          np.asarray(hist.fp))):
-        failures.append("label: histogram counts differ from metrics.scores_by_threshold")
+        failures.append("label: threshold_scores counts differ from metrics.scores_by_threshold")
 
     start_row()
     t_fj = timeit(label_fn, rgb_b, mdl, th, truth_b, known_b, repeat=max(repeat, 5))

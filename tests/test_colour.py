@@ -114,6 +114,11 @@ def test_fast_cbrt_and_srgb_table():
     c = np.arange(256) / 255.0
     ref = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
     assert np.max(np.abs(colour._SRGB_LUT - ref)) <= 6e-8
+    # the multiply-only curve of the uint8 path is the float64 curve at every level within 6 float32 ulps
+    lin = np.asarray(jax.jit(colour._srgb_u8_to_linear)(jnp.arange(256, dtype=jnp.float32))).astype(np.float64)
+    assert lin[0] == 0.0
+    assert np.max(np.abs(lin[1:] / ref[1:] - 1.0)) < 7e-7
+    assert np.max(np.abs(lin - colour._SRGB_LUT) / np.spacing(colour._SRGB_LUT)) <= 6
     # uint8 (table) and float (curve) paths of the features agree
     u = np.random.default_rng(3).integers(0, 256, (40, 50, 3), dtype=np.uint8)
     a = np.asarray(colour.features(u, "lab"))

@@ -439,6 +439,23 @@ def test_threshold_scores_equal_per_threshold_comparison(rng):
     assert np.array_equal(np.asarray(ref.f), np.asarray(got.f[1]))
 
 
+def test_threshold_scores_more_thresholds_than_one_reduction(rng):
+    """Thresholds beyond one fused reduction (``_SCORE_CHUNK``) are counted in further chunks: the same counts as
+    numpy's per-threshold comparison; no threshold gives empty fields."""
+    d = (rng.random((19, 21)) * 6).astype(np.float32)
+    t = rng.random((19, 21)) < 0.5
+    m = rng.random((19, 21)) < 0.9
+    ths = rng.permutation(np.linspace(0.0, 6.0, 2 * S._SCORE_CHUNK + 3)).astype(np.float32)
+    got = jax.jit(S.threshold_scores)(jnp.asarray(d), jnp.asarray(ths), jnp.asarray(t), jnp.asarray(m))
+    pred = d[None] < ths[:, None, None]
+    assert np.array_equal(np.asarray(got.tp), np.sum(pred & (t & m)[None], axis=(1, 2)))
+    assert np.array_equal(np.asarray(got.fp), np.sum(pred & (~t & m)[None], axis=(1, 2)))
+    assert np.array_equal(np.asarray(got.fn), np.sum(~pred & (t & m)[None], axis=(1, 2)))
+    assert np.array_equal(np.asarray(got.tn), np.sum(~pred & (~t & m)[None], axis=(1, 2)))
+    none = S.threshold_scores(jnp.asarray(d), jnp.zeros((0,), jnp.float32), jnp.asarray(t), jnp.asarray(m))
+    assert none.tp.shape == (0,) and none.f.shape == (0,)
+
+
 def test_sequence_learning(scene, getkey):
     frame, floor, walls, truth = scene
     frames = jax.tree_util.tree_map(lambda x: jnp.stack([x, x, x]), frame)

@@ -275,7 +275,9 @@ def min_mahalanobis(x: Float[Array, "*p d"], g: Gaussians, *, min_mass_fraction=
             idx = jnp.where(acc < best, jnp.int32(k), idx)
             best = jnp.minimum(best, acc)
             nll = jnp.minimum(nll, acc + ld[k])
-    dist = jnp.where(jnp.isfinite(best), jnp.sqrt(jnp.where(jnp.isfinite(best), best, 0.0)), jnp.inf)
+    # +inf where no Gaussian is usable or the features are NaN (NaN < inf is False); ``best`` read once, so XLA
+    # does not recompute the whole per-pixel chain in a second consumer of it
+    dist = jnp.sqrt(jnp.where(best < jnp.inf, best, jnp.inf))
     return MinDistance(dist, idx, nll)
 
 

@@ -628,17 +628,21 @@ def distance_scale(space: str) -> float:
     return HSV_DISTANCE_SCALE if space == "hsv" else 1.0
 
 
+_SCORE_CHUNK = 16  # thresholds per fused reduction of :func:`threshold_scores`
+
+
 def threshold_scores(distance: Float[Array, "*s"], thresholds: Float[Array, " t"], truth: Bool[Array, "*s"],
                      mask: Bool[Array, "*s"]) -> metrics.Scores:
     """:func:`floorjax.core.metrics.scores_by_threshold` (the prediction ``distance < th`` for every threshold,
-    each field ``(t,)``) by a histogram instead of ``t`` full-image comparisons and reductions.
+    each field ``(t,)``) as one fused pass over the pixels instead of ``t`` full-image comparisons and reductions.
 
-    Each evaluated pixel gets its bucket ``k = #{sorted thresholds <= distance}`` (``k <= r`` exactly when
-    ``distance < s_r``, duplicates included) and one integer histogram over (bucket, truth) is taken
-    (``jnp.bincount``, a scatter-add); the counts at each threshold are prefix sums of it. Counts are int32 (exact),
-    so the scores equal the per-threshold comparison's. NaN distances count as ``+inf`` (never floor), as ``NaN <
-    th`` is False. Thresholds need not be sorted (they are sorted inside and the result is put back in their
-    order). Works under ``vmap``.
+    Per pixel the ``2 t + 2`` indicators ``(d < th_j) & truth & mask``, ``(d < th_j) & ~truth & mask`` and the
+    positives/negatives ``truth & mask``, ``~truth & mask`` are summed by one variadic ``lax.reduce`` (int32, exact):
+    XLA:CPU computes the distance once per pixel and vectorises the loop, where a histogram (``jnp.bincount``, a
+    serial scatter-add) or a ``(t, n)`` comparison reduced over its pixel axis (the distance recomputed per
+    threshold) cost 4-30x as much. Thresholds are taken ``_SCORE_CHUNK`` at a time (one reduction each).
+    Counts are exact, so the scores equal the per-threshold comparison's; NaN distances are never floor (``NaN <
+    th`` is False). Thresholds need not be sorted or distinct. Works under ``vmap``.
 
     Args:
       distance: any shape; thresholds ``(t,)``; truth, mask: bool, distance's shape (mask: evaluated pixels).
@@ -648,18 +652,30 @@ def threshold_scores(distance: Float[Array, "*s"], thresholds: Float[Array, " t"
     m = jnp.reshape(mask, (-1,))
     th = jnp.asarray(thresholds, jnp.float32)
     nt = th.shape[0]
-    order = jnp.argsort(th)
-    s = th[order]
-    d = jnp.where(jnp.isnan(d), jnp.inf, d)
-    k = jnp.sum(d[:, None] >= s[None, :], axis=1, dtype=jnp.int32)  # 0..nt
-    nb = nt + 1
-    code = jnp.where(m, k + nb * t.astype(jnp.int32), 2 * nb)
-    h = jnp.bincount(code, length=2 * nb + 1)
-    cf, ct = jnp.cumsum(h[:nb]), jnp.cumsum(h[nb:2 * nb])
-    inv = jnp.argsort(order)
+    pos, neg = t & m, ~t & m
+    i32 = jnp.int32
+
+    def add(a, b):
+        return tuple(x + y for x, y in zip(a, b))
+
+    def counts(ops):
+        return jax.lax.reduce(tuple(o.astype(i32) for o in ops), (i32(0),) * len(ops), add, (0,))
+
+    tp, fp = [], []
+    for lo in range(0, max(nt, 1), _SCORE_CHUNK):  # static; the first chunk also counts the positives/negatives
+        ops = []
+        for j in range(lo, min(nt, lo + _SCORE_CHUNK)):
+            p = d < th[j]
+            ops += [p & pos, p & neg]
+        c = counts(ops + ([pos, neg] if lo == 0 else []))
+        tp += c[0:len(ops):2]
+        fp += c[1:len(ops):2]
+        if lo == 0:
+            npos, nneg = c[len(ops)], c[len(ops) + 1]
     f32 = jnp.float32
-    tp, fp = ct[:nt][inv].astype(f32), cf[:nt][inv].astype(f32)
-    npos, nneg = ct[nt].astype(f32), cf[nt].astype(f32)
+    tp = jnp.stack(tp).astype(f32) if tp else jnp.zeros((0,), f32)
+    fp = jnp.stack(fp).astype(f32) if fp else jnp.zeros((0,), f32)
+    npos, nneg = npos.astype(f32), nneg.astype(f32)
     return metrics.from_counts(tp, fp, npos - tp, nneg - fp)
 
 

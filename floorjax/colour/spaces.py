@@ -56,26 +56,30 @@ def _as_unit_float(rgb) -> Float[Array, "*b 3"]:
     return rgb.astype(jnp.float32)
 
 
-def rgb_to_hsv(rgb: Float[Array, "*b 3"]) -> Float[Array, "*b 3"]:
-    """Float RGB in [0, 1] -> HSV as OpenCV's float32 ``COLOR_RGB2HSV``: H degrees [0, 360), S, V in [0, 1].
-
-    Grey pixels (max == min) get H = 0 and black pixels S = 0, as in OpenCV; no NaN for any input in range.
-    """
-    rgb = _as_unit_float(rgb)
-    r, g, b = rgb[..., 0], rgb[..., 1], rgb[..., 2]
+def _hsv_channels(r, g, b) -> tuple[Float[Array, "*b"], Float[Array, "*b"], Float[Array, "*b"]]:
+    """H (degrees), S and V (:func:`rgb_to_hsv`'s values) as three planar ``(...)`` arrays from planar float
+    ``r, g, b`` on any common scale (V comes out on that scale: [0, 1] for unit floats, 0..255 for uint8 levels).
+    One division for H (the hue sector's numerator and offset are selected first) and one for S."""
     v = jnp.maximum(jnp.maximum(r, g), b)
     mn = jnp.minimum(jnp.minimum(r, g), b)
     diff = v - mn
     s = jnp.where(v > 0, diff / jnp.where(v > 0, v, 1.0), 0.0)
     dsafe = jnp.where(diff > 0, diff, 1.0)  # safe value before the division, then where
-    h = jnp.where(
-        v == r,
-        60.0 * (g - b) / dsafe,
-        jnp.where(v == g, 120.0 + 60.0 * (b - r) / dsafe, 240.0 + 60.0 * (r - g) / dsafe),
-    )
+    num = jnp.where(v == r, g - b, jnp.where(v == g, b - r, r - g))
+    offset = jnp.where(v == r, 0.0, jnp.where(v == g, 120.0, 240.0))
+    h = offset + 60.0 * num / dsafe
     h = jnp.where(diff > 0, h, 0.0)
     h = jnp.where(h < 0, h + 360.0, h)
-    return jnp.stack([h, s, v], axis=-1)
+    return h, s, v
+
+
+def rgb_to_hsv(rgb: Float[Array, "*b 3"]) -> Float[Array, "*b 3"]:
+    """Float RGB in [0, 1] -> HSV as OpenCV's float32 ``COLOR_RGB2HSV``: H degrees [0, 360), S, V in [0, 1].
+
+    Grey pixels (max == min) get H = 0 and black pixels S = 0, as in OpenCV; no NaN for any input in range.
+    """
+    x = _as_unit_float(rgb)
+    return jnp.stack(_hsv_channels(x[..., 0], x[..., 1], x[..., 2]), axis=-1)
 
 
 def _srgb_to_linear(c):
@@ -84,60 +88,122 @@ def _srgb_to_linear(c):
 
 def _srgb_table() -> np.ndarray:
     """The sRGB -> linear curve at the 256 levels of uint8 input, evaluated in float64 and rounded once to
-    float32 (so a lookup is the curve to within half an ulp for uint8 input; the float32 ``pow`` path is within
-    a few ulps)."""
+    float32: the reference :func:`_srgb_u8_to_linear` is checked against at every level (``tests/test_colour.py``)."""
     c = np.arange(256, dtype=np.float64) / 255.0
     return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4).astype(np.float32)
 
 
 _SRGB_LUT = _srgb_table()
+# w^(-1/5) on w = (c + 0.055) / 1.055 in [w(11 / 255), 1]: a cubic least-squares first guess (within 2.9 %),
+# highest power first (np.polyfit of w^-0.2 on 2,000 points of the interval, rounded to float32)
+_SRGB_ROOT5_GUESS = (-1.265059471130371, 2.814563751220703, -2.319678544998169, 1.7548965215682983)
 
 
-def _linear_rgb(rgb) -> Float[Array, "*b 3"]:
-    """Linear RGB in [0, 1]: a 256-entry table lookup (gather) for uint8 input, the sRGB curve for float input."""
+def _srgb_u8_to_linear(u: Float[Array, "*b"]) -> Float[Array, "*b"]:
+    """The sRGB curve at uint8 levels ``u`` (float32 0..255): ``u / (255 * 12.92)`` up to level 10, else
+    ``w^2.4 = (w z)^3`` with ``w = (u / 255 + 0.055) / 1.055`` and ``z = w^(-1/5)`` from a cubic first guess and
+    three Newton steps ``z <- z (6 - w z^5) / 5``: multiplications only, so XLA fuses it into its consumers
+    (a 256-entry table gather costs XLA:CPU ~3 ns a lookup and stays a separate pass; the float ``pow`` an
+    "expensive" libm call). Within 6 float32 ulps (6e-7 relative) of the float64 curve at every level (checked
+    against :data:`_SRGB_LUT` at all 256 in ``tests/test_colour.py``)."""
+    w = u * jnp.float32(1.0 / 269.025) + jnp.float32(14.025 / 269.025)
+    z = jnp.float32(_SRGB_ROOT5_GUESS[0])
+    for c in _SRGB_ROOT5_GUESS[1:]:
+        z = z * w + jnp.float32(c)
+    for _ in range(3):
+        z2 = z * z
+        z = z * (6.0 - w * (z2 * z2 * z)) * 0.2
+    y = w * z
+    return jnp.where(u > 10.5, y * y * y, u * jnp.float32(1.0 / (255.0 * 12.92)))
+
+
+def _linear_rgb(rgb) -> tuple[Float[Array, "*b"], Float[Array, "*b"], Float[Array, "*b"]]:
+    """Linear R, G, B in [0, 1] as three planar ``(...)`` arrays: :func:`_srgb_u8_to_linear` for uint8 input,
+    the sRGB curve (``pow``) for float input."""
     rgb = jnp.asarray(rgb)
     if rgb.dtype == jnp.uint8:
         if rgb.shape[-1:] != (3,):
             raise ValueError(f"rgb: expected shape (..., 3), got {tuple(rgb.shape)}")
-        return jnp.asarray(_SRGB_LUT)[rgb.astype(jnp.int32)]
-    return _srgb_to_linear(_as_unit_float(rgb))
+        return tuple(_srgb_u8_to_linear(rgb[..., i].astype(jnp.float32)) for i in range(3))
+    lin = _srgb_to_linear(_as_unit_float(rgb))
+    return lin[..., 0], lin[..., 1], lin[..., 2]
+
+
+_CBRT_MAGIC = 0x548C2B4B  # bits of a first guess of t^(-1/3): MAGIC - bits(t) / 3 (within ~10 %)
 
 
 def fast_cbrt(t: Float[Array, "*b"]) -> Float[Array, "*b"]:
-    """Cube root of positive float32 ``t`` (callers clamp to ``t >= 0.008856``): a bit-level first guess
-    (the float's exponent divided by 3, within ~5 %) and three Newton steps ``y -= (y^3 - t) / (3 y^2)``, all
-    element-wise so XLA fuses and vectorises it (``jnp.cbrt`` is a scalar libm call per element on XLA:CPU).
-    Relative error <= 2 float32 ulps for ``t`` in [1e-3, 1e3] (``tests/test_colour.py``)."""
+    """Cube root of positive float32 ``t`` (callers clamp to ``t >= 0.008856``) with multiplications only, so XLA
+    fuses it with its producers and consumers into one vectorised loop (``jnp.cbrt`` is a scalar libm call per
+    element on XLA:CPU; a division, integer or float, is an "expensive" op that XLA does not duplicate into
+    several consumers, so a Newton iteration with divisions is split into many materialised passes).
+
+    A bit-level first guess of ``z = t^(-1/3)`` (``MAGIC - bits(t) / 3``), three Newton steps
+    ``z <- z (4 - t z^3) / 3``, then ``y = t z^2`` and one Newton step on ``y^3 = t`` with ``1 / (3 y^2)`` taken as
+    ``z^2 / 3``. Relative error <= 2 float32 ulps for ``t`` in [1e-3, 1e3] (``tests/test_colour.py``)."""
     t = jnp.asarray(t, jnp.float32)
     i = jax.lax.bitcast_convert_type(t, jnp.int32)
-    y = jax.lax.bitcast_convert_type(i // 3 + 709921077, jnp.float32)
+    q = (i.astype(jnp.float32) * (1.0 / 3.0)).astype(jnp.int32)  # bits / 3 in float32: close enough for a guess
+    z = jax.lax.bitcast_convert_type(jnp.int32(_CBRT_MAGIC) - q, jnp.float32)
     for _ in range(3):
-        y2 = y * y
-        y = y - (y2 * y - t) / (3.0 * y2)
-    return y
+        z = z * (4.0 - t * (z * z * z)) * (1.0 / 3.0)
+    z2 = z * z
+    y = t * z2
+    return y - (y * y * y - t) * z2 * (1.0 / 3.0)
 
 
 def _lab_f(t):
     return jnp.where(t > _LAB_T, fast_cbrt(jnp.maximum(t, _LAB_T)), 7.787 * t + 16.0 / 116.0)
 
 
-def rgb_to_lab(rgb: Float[Array, "*b 3"]) -> Float[Array, "*b 3"]:
-    """Float RGB in [0, 1] (or uint8 in [0, 255]) -> CIELAB (D65, sRGB gamma) as OpenCV's float32
-    ``COLOR_RGB2Lab``: L in [0, 100].
-
-    uint8 input takes the sRGB curve from a 256-entry table (:func:`_srgb_table`); the 3x3 product with the
-    sRGB -> XYZ matrix (white point folded in) is unrolled into element-wise multiply-adds."""
-    lin = _linear_rgb(rgb)
-    r, g, b = lin[..., 0], lin[..., 1], lin[..., 2]
+def _lab_channels(rgb) -> tuple[Float[Array, "*b"], Float[Array, "*b"], Float[Array, "*b"]]:
+    """CIELAB L, a, b (:func:`rgb_to_lab`'s values) as three planar ``(...)`` arrays."""
+    r, g, b = _linear_rgb(rgb)
     xyz = [
         (m[0] / wp) * r + (m[1] / wp) * g + (m[2] / wp) * b for m, wp in zip(_RGB2XYZ, _WHITE_D65)
     ]
     fx, fy, fz = _lab_f(xyz[0]), _lab_f(xyz[1]), _lab_f(xyz[2])
     y = xyz[1]
     L = jnp.where(y > _LAB_T, 116.0 * fy - 16.0, 903.3 * y)
-    a = 500.0 * (fx - fy)
-    b = 200.0 * (fy - fz)
-    return jnp.stack([L, a, b], axis=-1)
+    return L, 500.0 * (fx - fy), 200.0 * (fy - fz)
+
+
+def rgb_to_lab(rgb: Float[Array, "*b 3"]) -> Float[Array, "*b 3"]:
+    """Float RGB in [0, 1] (or uint8 in [0, 255]) -> CIELAB (D65, sRGB gamma) as OpenCV's float32
+    ``COLOR_RGB2Lab``: L in [0, 100].
+
+    uint8 input takes the sRGB curve from :func:`_srgb_u8_to_linear`; the 3x3 product with the
+    sRGB -> XYZ matrix (white point folded in) is unrolled into element-wise multiply-adds; the cube root is
+    :func:`fast_cbrt`."""
+    return jnp.stack(_lab_channels(rgb), axis=-1)
+
+
+def _feature_channels(rgb, space: str) -> tuple[Float[Array, "*b"], Float[Array, "*b"], Float[Array, "*b"]]:
+    """:func:`features` as its three channels, each a planar ``(...)`` float32 array (the same values).
+
+    The per-pixel consumers (:func:`floorjax.colour.gaussians.min_mahalanobis`) read one channel at a time: with
+    the per-channel scale applied before :func:`features` stacks them, XLA resolves the stack + slice and fuses the
+    conversion into the consumer instead of materialising and re-slicing the interleaved ``(..., 3)`` array."""
+    _check_space(space)
+    rgb = jnp.asarray(rgb)
+    if space == "lab":
+        L, a, b = _lab_channels(rgb if rgb.dtype == jnp.uint8 else _as_unit_float(rgb))
+        return L * jnp.float32(255.0 / 100.0), a + 128.0, b + 128.0
+    if rgb.dtype == jnp.uint8:
+        # the 0..255 levels as floats: (u / 255) * 255 == u exactly in float32 for every uint8 u, and HSV's ratios
+        # are scale-free (no division by 255 to materialise)
+        if rgb.shape[-1:] != (3,):
+            raise ValueError(f"rgb: expected shape (..., 3), got {tuple(rgb.shape)}")
+        u = tuple(rgb[..., i].astype(jnp.float32) for i in range(3))
+        if space == "rgb":
+            return u
+        h, s, v = _hsv_channels(*u)
+        return h * 0.5, s * 255.0, v
+    x = _as_unit_float(rgb)
+    if space == "rgb":
+        return tuple(x[..., i] * 255.0 for i in range(3))
+    h, s, v = _hsv_channels(x[..., 0], x[..., 1], x[..., 2])
+    return h * 0.5, s * 255.0, v * 255.0
 
 
 def features(rgb, space: str) -> Float[Array, "*b 3"]:
@@ -150,15 +216,7 @@ def features(rgb, space: str) -> Float[Array, "*b 3"]:
     Returns:
       ``(..., 3)`` float32: RGB 0..255; HSV (H/2, 255 S, 255 V); Lab (2.55 L, a + 128, b + 128).
     """
-    _check_space(space)
-    x = _as_unit_float(rgb)
-    if space == "rgb":
-        return x * 255.0
-    if space == "hsv":
-        hsv = rgb_to_hsv(x)
-        return hsv * jnp.asarray([0.5, 255.0, 255.0], jnp.float32)
-    lab = rgb_to_lab(rgb if jnp.asarray(rgb).dtype == jnp.uint8 else x)
-    return lab * jnp.asarray([255.0 / 100.0, 1.0, 1.0], jnp.float32) + jnp.asarray([0.0, 128.0, 128.0], jnp.float32)
+    return jnp.stack(_feature_channels(rgb, space), axis=-1)
 
 
 _LUMINANCE_AXES = {"rgb": (1.0, 1.0, 1.0), "hsv": (0.0, 0.0, 1.0), "lab": (1.0, 0.0, 0.0)}
