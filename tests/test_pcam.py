@@ -83,6 +83,41 @@ def test_grid_means_small_random_and_rgb_order(rng):
     assert_close(cm @ np.array(pcam.GRAY_WEIGHTS), ours, atol=1e-3)
 
 
+
+def _fused_means_f64(rgb, size, grid):
+    """float64 reference of the fused map: ``My @ x[h0:h1] @ Mx.T`` per channel."""
+    my, mx, h0, h1 = pcam.fused_weights(rgb.shape[:2], size, grid)
+    return np.einsum("rh,hwk,cw->rck", my, rgb[h0:h1].astype(np.float64), mx)
+
+
+@pytest.mark.parametrize("in_hw,size,grid,dtype", [
+    ((48, 64), (30, 50), (6, 4), "uint16"),  # rows 8/5: weights k / 40 with k in 1..5, sums fit uint16
+    ((97, 64), (30, 40), (2, 4), None),      # 97/30: k in 1..30, 255 * sum(k) > 2**16: the float rows
+    ((20, 64), (30, 40), (6, 4), None),      # rows upscaled: the 2-tap weights, the float rows
+])
+def test_integer_row_sums_equal_the_fused_map(rng, in_hw, size, grid, dtype):
+    ib = pcam._int_row_bands(in_hw, size, grid)
+    assert (ib is None) if dtype is None else (np.dtype(ib[2]) == np.dtype(dtype))
+    img = rng.integers(0, 256, in_hw + (3,), dtype=np.uint8)
+    img[-3:] = 255  # saturated rows: the largest integer sums
+    cfg = pcam.PcamConfig.paper(size=size, grid=grid)
+    ref = _fused_means_f64(img, size, grid)
+    ours = np.asarray(pcam.colour_grid_means(img, cfg))
+    assert np.max(np.abs(ours - ref)) <= 1e-4  # float rounding of a 0..255 mean
+    # float frames of the same values take the float rows: the same means to float rounding
+    assert np.max(np.abs(np.asarray(pcam.colour_grid_means(img.astype(np.float32), cfg)) - ours)) <= 1e-4
+
+
+def test_integer_row_sums_on_real_frame(real_bgr):
+    rgb = np.ascontiguousarray(real_bgr[..., ::-1])
+    for cfg in (pcam.PcamConfig.paper(), pcam.PcamConfig()):  # 37 x 5 and 37 x 25 cells of 480 x 640 -> 300 x 535
+        assert pcam._int_row_bands(rgb.shape[:2], cfg.size, cfg.cell_grid()) is not None  # the integer rows
+        ref = _fused_means_f64(rgb, cfg.size, cfg.cell_grid())
+        assert np.max(np.abs(np.asarray(pcam.colour_grid_means(rgb, cfg)) - ref)) <= 1e-4
+        feats = np.asarray(pcam.cell_features(rgb, dataclasses.replace(cfg, texture=True)))
+        assert np.max(np.abs(feats[..., :3] - ref)) <= 1e-4
+
+
 # ------------------------------------------------------------------------------------- plain transcription
 def _transcription(frames_rgb, cfg_kw, rule, t0, v, n_steps=None):
     """Plain Python transcription of the paper (Algorithm 1 and the text rule), loops over cells and frames."""

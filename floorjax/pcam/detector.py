@@ -513,7 +513,9 @@ def colour_grid_means(frames, cfg: PcamConfig, *, order: str = "rgb") -> Float[A
     Returns:
       ``(R, C, 3)`` or ``(T, R, C, 3)`` float32. One fused linear map per axis (resize weights composed with the
       cell averaging): the row map as weighted adds of input rows (it is banded), the column map as one matmul,
-      over the whole stack.
+      over the whole stack. uint8 frames area-downscaled by a rational factor (480 -> 300 rows: 8 / 5) sum their
+      rows exactly in integers first (:func:`_int_row_bands`); the means equal the float map's to float rounding
+      (tested to 1e-4 grey levels).
     """
     _check_frames(frames, cfg)
     if order not in ("rgb", "bgr"):
@@ -529,6 +531,62 @@ def _row_bands(in_hw: tuple[int, int], size: tuple[int, int], grid: tuple[int, i
     return tuple(tuple((h0 + int(h), float(my[r, h])) for h in np.nonzero(my[r])[0]) for r in range(my.shape[0]))
 
 
+@functools.lru_cache(maxsize=64)
+def _int_row_bands(in_hw: tuple[int, int], size: tuple[int, int], grid: tuple[int, int]):
+    """The fused row map as small integers, or ``None``: ``(bands, scales, dtype)`` with, per cell row ``r``,
+    ``bands[r] = ((input_row, k), ...)`` and ``my[r, h] = k / scales[r]`` exactly.
+
+    When the rows are area-downscaled by a rational factor ``s = h_in / h_out = p / q`` (reduced), a resized row
+    covers input pixels in multiples of ``1 / q``, so the weight of input row ``h`` in cell row ``r`` (``n_r`` resized
+    rows) is ``k / (s * n_r * q)`` with an integer ``k`` in ``0 .. q`` (``q`` for rows inside the cell, less at its two
+    ends). The uint8 rows then sum exactly in integers (``dtype`` uint16: ``255 * sum(k) < 2**16``; the float32
+    conversion of the sum is exact too) and one float scale per cell row follows. ``None`` when the map is not of
+    that form (upscaling) or the sums would not fit uint16 (a large ``q`` or tall cells: int32 sums, measured, are
+    slower on XLA:CPU than the float rows)."""
+    from fractions import Fraction
+
+    (hi, wi), (ho, wo) = in_hw, size
+    if not (hi >= ho and wi >= wo):  # the 2-tap upscale weights are not area sums
+        return None
+    q = Fraction(hi, ho).denominator
+    n = np.diff(cell_edges(size[0] - size[0] // 2, grid[0]))
+    bands, scales, total = [], [], 0
+    for r, band in enumerate(_row_bands(in_hw, size, grid)):
+        scale = hi / ho * int(n[r]) * q
+        ks = [(row, round(w * scale)) for row, w in band]
+        if any(abs(k - w * scale) > 1e-6 * scale for (_, w), (_, k) in zip(band, ks)):
+            return None
+        ks = [(row, k) for row, k in ks if k > 0]  # weights of ~1e-16 (rounding in the composed map) are no pixel
+        bands.append(tuple(ks))
+        scales.append(scale)
+        total = max(total, sum(k for _, k in ks))
+    if 255 * total >= 2**16:  # int32 sums are exact too, but measured slower than the float rows on XLA:CPU
+        return None
+    return tuple(bands), np.asarray(scales, np.float64), jnp.uint16
+
+
+def _int_band_sums(flat, bands, dtype):
+    """``(..., R, K)`` integer weighted row sums ``sum_h k_h * flat[..., h, :]`` of uint8 ``(..., H, K)`` rows, one per
+    cell row of ``bands`` (:func:`_int_row_bands`): the run of rows with the band's largest ``k`` (the rows inside
+    the cell) as one integer sum times ``k``, the end rows as ``k * row``."""
+    parts = []
+    for band in bands:
+        kmax = max(k for _, k in band)
+        inner = [row for row, k in band if k == kmax]
+        if inner == list(range(inner[0], inner[-1] + 1)):
+            acc = jnp.sum(flat[..., inner[0]:inner[-1] + 1, :], axis=-2, dtype=dtype)
+            acc = acc if kmax == 1 else acc * dtype(kmax)
+            rest = [(row, k) for row, k in band if k != kmax]
+        else:
+            acc, rest = None, band
+        for row, k in rest:
+            term = flat[..., row, :].astype(dtype)
+            term = term if k == 1 else term * dtype(k)
+            acc = term if acc is None else acc + term
+        parts.append(acc)
+    return jnp.stack(parts, axis=-2)
+
+
 def _colour_grid_means(frames, size, grid):
     frames = jnp.asarray(frames)
     h, w = frames.shape[-3], frames.shape[-2]
@@ -536,6 +594,20 @@ def _colour_grid_means(frames, size, grid):
     rows, cols = grid
     lead = frames.shape[:-3]
     flat = frames.reshape(*lead, h, w * 3)
+    # columns: one small GEMM; kron with the 3x3 identity keeps the channels apart
+    kx = np.kron(mx.T, np.eye(3))  # (W*3, C*3)
+    n_pad = -(-kx.shape[1] // 16) * 16  # zero columns up to a multiple of 16: ~2x faster XLA:CPU GEMM (15 -> 16)
+    kx = jnp.asarray(np.pad(kx, ((0, 0), (0, n_pad - kx.shape[1]))), jnp.float32)
+    ib = _int_row_bands((h, w), tuple(size), tuple(grid)) if frames.dtype == jnp.uint8 else None
+    if ib is not None:
+        # uint8 frames, rational area downscale: each cell row's input rows summed exactly in integers (uint16: half
+        # the bytes of float32, no per-row float multiply), one float conversion, the column GEMM, then the cell row's
+        # scale on the small (R, C * 3) result; ~2x faster than the float rows below, equal to float rounding
+        bands, scales, dtype = ib
+        z = _int_band_sums(flat, bands, dtype).astype(jnp.float32)  # (*lead, R, W*3)
+        y = jnp.matmul(z, kx, precision=jax.lax.Precision.HIGHEST)[..., : cols * 3]
+        y = y * jnp.asarray(1.0 / scales, jnp.float32)[:, None]
+        return y.reshape(*lead, rows, cols, 3)
     # rows: each cell row is a weighted sum of a few input rows (the fused map is banded); written as explicit
     # adds of whole rows, XLA fuses the uint8 -> float32 conversion into one pass over the bottom half
     # (a dense (R x H) matmul is several times slower on CPU for these skinny shapes)
@@ -547,10 +619,6 @@ def _colour_grid_means(frames, size, grid):
             acc = term if acc is None else acc + term
         parts.append(acc)
     z = jnp.stack(parts, axis=-2)  # (*lead, R, W*3)
-    # columns: one small GEMM; kron with the 3x3 identity keeps the channels apart
-    kx = np.kron(mx.T, np.eye(3))  # (W*3, C*3)
-    n_pad = -(-kx.shape[1] // 16) * 16  # zero columns up to a multiple of 16: ~2x faster XLA:CPU GEMM (15 -> 16)
-    kx = jnp.asarray(np.pad(kx, ((0, 0), (0, n_pad - kx.shape[1]))), jnp.float32)
     y = jnp.matmul(z, kx, precision=jax.lax.Precision.HIGHEST)[..., : cols * 3]
     return y.reshape(*lead, rows, cols, 3)
 
@@ -628,8 +696,10 @@ def cell_features(frames, cfg: PcamConfig, *, order: str = "rgb") -> Float[Array
             raise ValueError(f"cfg.edge_stride: expected fewer than the {e1 - h0} rows of the cell band, got {es}")
         chans += [_stride_diff(y[..., : h1 - h0, :], es, -1), _stride_diff(y, es, -2)[..., : h1 - h0, :]]
     nc = len(chans)
-    stats = jnp.stack(chans, axis=-1)  # (..., n, W, nc)
-    stats = stats.reshape(*stats.shape[:-2], w * nc)
+    # channel-major rows (..., n, nc * W): stacking on a minor axis of size nc (interleaving the channels) makes the
+    # elementwise pass over the band ~1.3x slower on XLA:CPU
+    stats = jnp.stack(chans, axis=-2)  # (..., n, nc, W)
+    stats = stats.reshape(*stats.shape[:-2], nc * w)
     # rows as explicit weighted adds of the few input rows of each cell row, columns as one small GEMM (as in
     # _colour_grid_means: a dense (R x n) matmul over the band is ~10x slower on XLA:CPU for these shapes)
     parts = []
@@ -639,13 +709,14 @@ def cell_features(frames, cfg: PcamConfig, *, order: str = "rgb") -> Float[Array
             term = stats[..., row - h0, :] * np.float32(wt)
             acc = term if acc is None else acc + term
         parts.append(acc)
-    z = jnp.stack(parts, axis=-2)  # (..., R, W * 2)
+    z = jnp.stack(parts, axis=-2)  # (..., R, nc * W)
     rows, cols = cfg.cell_grid()
-    kx = np.kron(mx.T, np.eye(nc))  # (W * nc, C * nc): the channels kept apart
+    kx = np.kron(np.eye(nc), mx.T)  # (nc * W, nc * C): block diagonal, the channels kept apart
     n_pad = -(-kx.shape[1] // 16) * 16
     kx = jnp.asarray(np.pad(kx, ((0, 0), (0, n_pad - kx.shape[1]))), jnp.float32)
-    cells = jnp.matmul(z, kx, precision=jax.lax.Precision.HIGHEST)[..., : cols * nc]
-    return jnp.concatenate([colour, cells.reshape(*cells.shape[:-1], cols, nc)], axis=-1)
+    cells = jnp.matmul(z, kx, precision=jax.lax.Precision.HIGHEST)[..., : nc * cols]
+    cells = jnp.swapaxes(cells.reshape(*cells.shape[:-1], nc, cols), -1, -2)  # (..., R, C, nc)
+    return jnp.concatenate([colour, cells], axis=-1)
 
 
 def cell_inputs(frames, cfg: PcamConfig, *, order: str = "rgb"):
