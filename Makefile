@@ -25,12 +25,17 @@ install: $(STAMP)
 demo: $(STAMP)
 	$(PY) -m floorjax.cli demo --out $(OUT) $(if $(DATA),--data $(DATA))
 
-# Two pytest processes, and tests/conftest.py frees compiled programs after every module: each XLA:CPU executable
+# Two pytest runs, and tests/conftest.py frees compiled programs after every module: each XLA:CPU executable
 # holds ~6 memory maps, and the whole suite in one process reached the kernel's limit (vm.max_map_count), where XLA
 # crashed inside a compile (segfault / abort late in the run).
+# Each run spreads its test files over TEST_WORKERS processes (pytest-xdist): most of the suite is XLA compiling on
+# one thread, so one worker per core nearly halves the wall time on 2 cores. Whole files go to one worker
+# (--dist loadfile) so module fixtures, such as the experiments' smoke runs, run once. TEST_WORKERS=0: no workers.
+TEST_WORKERS ?= 2
+XDIST := $(if $(filter 0,$(TEST_WORKERS)),,-n $(TEST_WORKERS) --dist loadfile)
 test: $(STAMP)
-	$(PY) -m pytest -q --ignore-glob='tests/test_sweep*.py'
-	$(PY) -m pytest -q tests/test_sweep*.py
+	$(PY) -m pytest -q $(XDIST) --ignore-glob='tests/test_sweep*.py'
+	$(PY) -m pytest -q $(XDIST) tests/test_sweep*.py
 
 bench: $(STAMP)
 	$(PY) -m pip install --quiet -e ".[test,bench]" || echo "open3d unavailable: Open3D peers will be skipped"
