@@ -139,3 +139,21 @@ def test_luminance_axis_is_where_greys_move(space):
     assert np.abs(across).max() < 1e-3 * np.abs(d).max() and (d @ u).min() > 0
     with pytest.raises(ValueError, match="space"):
         colour.luminance_axis("xyz")
+
+
+_PLANES = jax.jit(colour.feature_planes, static_argnums=1)
+_FEATURES = jax.jit(colour.features, static_argnums=1)
+
+
+@pytest.mark.parametrize("space", colour.SPACES)
+def test_feature_planes_are_features_bit_for_bit(u8_img, float_img, space):
+    """feature_planes (the fit path's planar layout) == features' channels exactly, uint8 and float, jitted; uint8
+    RGB features are the levels themselves (numpy)."""
+    for img in (u8_img, float_img):
+        want = np.asarray(_FEATURES(img, space))
+        got = [np.asarray(p) for p in _PLANES(img, space)]
+        assert all(g.shape == img.shape[:-1] and g.dtype == np.float32 for g in got)
+        np.testing.assert_array_equal(np.stack(got, axis=-1).view(np.uint32), want.view(np.uint32))
+    if space == "rgb":
+        np.testing.assert_array_equal(np.asarray(_FEATURES(u8_img, "rgb")), u8_img.astype(np.float32))
+        np.testing.assert_array_equal(np.asarray(colour.features(float_img, "rgb")), float_img * np.float32(255))

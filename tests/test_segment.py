@@ -797,3 +797,29 @@ def test_unsmoothed_preset_and_new_knob_checks():
     for name in ("smooth", "row_bands"):
         with pytest.raises(ValueError, match=name):
             S.validate(S.SegmentConfig(**{name: -1}))
+
+
+@jax.jit
+def _fit_both(key, rgb, train, cfg):
+    """fit_model on frame_features vs on fit_features (strided=True), and both feature sets, one compilation."""
+    feats = S.frame_features(rgb, cfg)
+    strided = S.fit_features(rgb, feats, cfg)
+    full = S.fit_model(key, feats, train, cfg).gaussians
+    part = S.fit_model(key, strided, train, cfg, strided=True).gaussians
+    return feats[::cfg.stride, ::cfg.stride], strided, full, part
+
+
+@pytest.mark.parametrize("smooth", [0, 1])
+def test_fit_features_are_the_strided_frame_features(rng, smooth):
+    """fit_features == frame_features[::stride, ::stride] bit for bit (unsmoothed: converted at those pixels only),
+    and fit_model on them (strided=True) == fit_model on the full features, odd image sizes included."""
+    rgb = jnp.asarray(rng.integers(0, 256, (15, 21, 3), dtype=np.uint8))
+    train = jnp.asarray(rng.random((15, 21)) < 0.7)
+    cfg = S.SegmentConfig(space="lab", smooth=smooth, stride=2, min_points=2.0, fit_samples=64, row_bands=2)
+    want, got, full, part = _fit_both(jax.random.key(0), rgb, train, cfg)
+    assert got.shape == (8, 11, 3)
+    np.testing.assert_array_equal(np.asarray(got).view(np.uint32), np.asarray(want).view(np.uint32))
+    for a, b in zip(jax.tree_util.tree_leaves(full), jax.tree_util.tree_leaves(part)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    with pytest.raises(ValueError, match="feats"):
+        S.fit_model(jax.random.key(0), want[:-1], train, cfg, strided=True)

@@ -304,9 +304,26 @@ def box_mean(x: Float[Array, "h w c"], r: int) -> Float[Array, "h w c"]:
     return s * jnp.asarray(inv)[..., None]
 
 
-def _subsample(x: Float[Array, "h w d"], m: Bool[Array, "h w"], stride: int):
-    xs = x[::stride, ::stride].reshape(-1, x.shape[-1])
-    ms = m[::stride, ::stride].reshape(-1)
+def fit_features(rgb, feats: Float[Array, "h w 3"], cfg: SegmentConfig) -> Float[Array, "hs ws 3"]:
+    """The features the fit reads, at every ``cfg.stride`` pixel (``feats[::s, ::s]``, the same values bit for bit),
+    to pass to :func:`fit_model` / :func:`fit_obstacles` with ``strided=True``.
+
+    Unsmoothed (``cfg.smooth == 0``) they are converted from ``rgb[::s, ::s]`` (planar,
+    :func:`floorjax.colour.spaces.feature_planes`): ``s^2`` times fewer conversions, and ``feats`` keeps only
+    fused consumers (the per-pixel distance), so the full frame's interleaved features are never written out. Smoothed,
+    the window needs every pixel's features: ``feats`` strided."""
+    s = cfg.stride
+    if cfg.smooth > 0:
+        return feats[::s, ::s]
+    return jnp.stack(colour.feature_planes(jnp.asarray(rgb)[::s, ::s], cfg.space), axis=-1)
+
+
+def _subsample(x: Float[Array, "h w d"], m: Bool[Array, "h w"], stride: int, strided: bool = False):
+    ms = m[::stride, ::stride]
+    if strided and x.shape[:2] != ms.shape:
+        raise ValueError(f"feats: expected the strided shape {ms.shape} (strided=True), got {tuple(x.shape[:2])}")
+    xs = (x if strided else x[::stride, ::stride]).reshape(-1, x.shape[-1])
+    ms = ms.reshape(-1)
     return xs, ms.astype(jnp.float32)
 
 
@@ -330,12 +347,15 @@ def row_balance_weights(mask: Bool[Array, "h w"], bands: int) -> Float[Array, "h
     return m * w_b[band][:, None]
 
 
-def fit_model(key: Key, feats: Float[Array, "h w 3"], train: Bool[Array, "h w"], cfg: SegmentConfig) -> G.FitResult:
+def fit_model(key: Key, feats: Float[Array, "h w 3"], train: Bool[Array, "h w"], cfg: SegmentConfig, *,
+              strided: bool = False) -> G.FitResult:
     """The frame's Gaussian colour model from the training (floor) pixels' features (every ``stride`` pixel):
     k-means on ``cfg.fit_samples`` of them drawn with ``key`` (:func:`floorjax.colour.gaussians.fit_sampled`), the
     Gaussians' means, covariances and masses from all of them; with ``cfg.row_bands`` the pixels weighted by
-    :func:`row_balance_weights` (masses are then weights, summing to the pixel count unless capped)."""
-    pts, wts = _subsample(feats, train, cfg.stride)
+    :func:`row_balance_weights` (masses are then weights, summing to the pixel count unless capped).
+    ``strided`` (static): ``feats`` is already ``feats[::stride, ::stride]`` (:func:`fit_features`); ``train`` is
+    always full resolution."""
+    pts, wts = _subsample(feats, train, cfg.stride, strided)
     if cfg.row_bands > 0:
         wts = wts * row_balance_weights(train[::cfg.stride, ::cfg.stride], cfg.row_bands).reshape(-1)
     return G.fit_sampled(key, pts, wts, cfg.kmeans_config(), samples=cfg.fit_samples, reg=cfg.reg,
@@ -494,13 +514,13 @@ def label_frame(feats: Float[Array, "h w 3"], model: G.Gaussians, roi_mask: Bool
     return dist < cfg.threshold, dist
 
 
-def fit_obstacles(key: Key, feats, obstacle_mask, cfg: SegmentConfig) -> G.Gaussians | None:
+def fit_obstacles(key: Key, feats, obstacle_mask, cfg: SegmentConfig, *, strided: bool = False) -> G.Gaussians | None:
     """The obstacle colour model (``cfg.obstacle_k`` Gaussians) or None when disabled (never row-balanced: the
-    obstacles are not a surface seen over a range of rows)."""
+    obstacles are not a surface seen over a range of rows). ``strided``: as :func:`fit_model`'s."""
     if cfg.obstacle_k <= 0:
         return None
     ocfg = dataclasses.replace(cfg, k=cfg.obstacle_k, row_bands=0)
-    return fit_model(key, feats, obstacle_mask, ocfg).gaussians
+    return fit_model(key, feats, obstacle_mask, ocfg, strided=strided).gaussians
 
 
 def segment_frame(key: Key, frame: RGBDFrame, floor: Plane, walls: Walls, cfg: SegmentConfig, *,
@@ -521,11 +541,13 @@ def segment_frame(key: Key, frame: RGBDFrame, floor: Plane, walls: Walls, cfg: S
     fok = floor.is_valid() if floor_ok is None else (jnp.asarray(floor_ok) & floor.is_valid())
     train = training_pixels(frame.depth, frame.intrinsics, floor, cfg, fok)
     feats = frame_features(frame.rgb, cfg)
+    fit_feats = fit_features(frame.rgb, feats, cfg)
     k_floor, k_obs = jax.random.split(key)
-    fit = fit_model(k_floor, feats, train, cfg)
+    fit = fit_model(k_floor, fit_feats, train, cfg, strided=True)
     g = fit.gaussians if model is None else model
     roi = _roi(frame.intrinsics, floor, walls, cfg, fok, frame.depth, train)
-    obs = fit_obstacles(k_obs, feats, obstacle_pixels(frame.depth, frame.intrinsics, floor, roi.mask, cfg), cfg)
+    obs = fit_obstacles(k_obs, fit_feats, obstacle_pixels(frame.depth, frame.intrinsics, floor, roi.mask, cfg), cfg,
+                        strided=True)
     veto = depth_veto(frame.depth, frame.intrinsics, floor, cfg) & fok
     labels, dist = label_frame(feats, g, roi.mask, cfg, obs, train, veto)
     model_ok = jnp.any(G.usable(g, cfg.min_mass_fraction))
@@ -572,11 +594,13 @@ def segment_sequence(key: Key, frames: RGBDFrame, floors: Plane, walls: Walls, c
         w = wl if batched_walls else walls
         train = training_pixels(fr.depth, fr.intrinsics, fl, cfg, ok & fl.is_valid())
         feats = frame_features(fr.rgb, cfg)
+        fit_feats = fit_features(fr.rgb, feats, cfg)
         k_floor, k_obs = jax.random.split(k)
-        fit = fit_model(k_floor, feats, train, cfg)
+        fit = fit_model(k_floor, fit_feats, train, cfg, strided=True)
         state, upd = G.model_step(state, fit.gaussians, model_cfg)
         roi = _roi(fr.intrinsics, fl, w, cfg, ok, fr.depth, train)
-        obs = fit_obstacles(k_obs, feats, obstacle_pixels(fr.depth, fr.intrinsics, fl, roi.mask, cfg), cfg)
+        obs = fit_obstacles(k_obs, fit_feats, obstacle_pixels(fr.depth, fr.intrinsics, fl, roi.mask, cfg), cfg,
+                            strided=True)
         veto = depth_veto(fr.depth, fr.intrinsics, fl, cfg) & ok & fl.is_valid()
         labels, _ = label_frame(feats, state.gaussians, roi.mask, cfg, obs, train, veto)
         model_ok = jnp.any(G.usable(state.gaussians, cfg.min_mass_fraction))

@@ -219,6 +219,21 @@ def features(rgb, space: str) -> Float[Array, "*b 3"]:
     return jnp.stack(_feature_channels(rgb, space), axis=-1)
 
 
+def feature_planes(rgb, space: str) -> tuple[Float[Array, "*b"], Float[Array, "*b"], Float[Array, "*b"]]:
+    """:func:`features` as its three channels, each a planar ``(...)`` float32 array, bit-identical to
+    ``features(rgb, space)[..., i]``, materialised (an ``optimization_barrier``): for callers that keep the features
+    (the fit path, :func:`floorjax.colour.segment.fit_features`). XLA writes the three planes in one vectorised
+    loop; computing the interleaved ``(..., 3)`` array instead costs 2-4x as much on XLA:CPU (each output element
+    selects its channel, so the shared subexpressions are recomputed per channel and the loop is not vectorised).
+    Per-pixel consumers that fuse the conversion (the labelling graph) should call :func:`features` instead.
+
+    Args:
+      rgb: ``(..., 3)`` uint8 [0, 255] or float [0, 1], RGB order.
+      space: static, one of ``"rgb" "hsv" "lab"``.
+    """
+    return jax.lax.optimization_barrier(_feature_channels(rgb, space))
+
+
 _LUMINANCE_AXES = {"rgb": (1.0, 1.0, 1.0), "hsv": (0.0, 0.0, 1.0), "lab": (1.0, 0.0, 0.0)}
 
 

@@ -238,8 +238,9 @@ def _colour_prepare(frame, cfg, key):
 
     k_floor, k_obs = jax.random.split(key)
     feats = S.frame_features(frame["rgb"], cfg)
-    fit = S.fit_model(k_floor, feats, frame["train"], cfg)
-    obs = S.fit_obstacles(k_obs, feats, frame["obstacle"], cfg)
+    fit_feats = S.fit_features(frame["rgb"], feats, cfg)  # unsmoothed: converted at the fit's pixels only
+    fit = S.fit_model(k_floor, fit_feats, frame["train"], cfg, strided=True)
+    obs = S.fit_obstacles(k_obs, fit_feats, frame["obstacle"], cfg, strided=True)
     dist = S.floor_distance(feats, fit.gaussians, frame["roi"], cfg, obs, frame["train"]) * S.distance_scale(cfg.space)
     return {"dist": dist, "truth": frame["truth"], "known": frame["known"],
             "model_ok": fit.ok, "num_train": jnp.sum(frame["train"]).astype(jnp.float32)}
