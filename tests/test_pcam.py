@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import assert_close
+from helpers import assert_close, np_block_means
 
 from floorjax.pcam import detector as pcam
 
@@ -560,15 +560,6 @@ def test_grey_box_on_tinted_floor_is_not_a_core_cell():
 IDENT = {"size": (48, 64), "grid": (6, 4)}  # the resize is the identity: cells are exact pixel blocks
 
 
-def _np_block_means(x, rows, cols):
-    """Numpy reference: per-block means of the bottom half of ``x`` (H, W[, K]) cut into ``rows x cols`` blocks."""
-    b = x[x.shape[0] // 2:]
-    e0 = (np.arange(rows + 1) * b.shape[0]) // rows
-    e1 = (np.arange(cols + 1) * b.shape[1]) // cols
-    return np.array([[b[e0[i]:e0[i + 1], e1[j]:e1[j + 1]].mean(axis=(0, 1)) for j in range(cols)]
-                     for i in range(rows)])
-
-
 def test_cell_features_match_numpy_blocks(rng):
     cfg = pcam.PcamConfig(**IDENT, subcols=2, texture=True)
     img = rng.integers(0, 256, (48, 64, 3), dtype=np.uint8)
@@ -580,11 +571,11 @@ def test_cell_features_match_numpy_blocks(rng):
     grad = np.zeros_like(y)
     grad[:, :-1] += np.abs(np.diff(y, axis=1))
     grad[:-1] += np.abs(np.diff(y, axis=0))  # the last row has no forward neighbour
-    assert_close(feats[..., :3], _np_block_means(x, 6, 8), atol=1e-3)
-    assert_close(feats[..., 4], _np_block_means(grad, 6, 8), atol=1e-3)
+    assert_close(feats[..., :3], np_block_means(x, 6, 8), atol=1e-3)
+    assert_close(feats[..., 4], np_block_means(grad, 6, 8), atol=1e-3)
     std = np.array([[blk.std() for blk in np.array_split(row, 8, axis=1)] for row in np.array_split(y[24:], 6)])
     tex = np.asarray(pcam.cell_texture(jnp.asarray(feats)))
-    assert_close(tex[..., 0], _np_block_means(grad, 6, 8), atol=1e-3)
+    assert_close(tex[..., 0], np_block_means(grad, 6, 8), atol=1e-3)
     assert_close(tex[..., 1], std, atol=2e-2)
     # BGR order gives the same features of the same picture
     assert_close(np.asarray(pcam.cell_features(img[..., ::-1], cfg, order="bgr")), feats, atol=1e-3)

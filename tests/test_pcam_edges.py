@@ -11,20 +11,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import assert_close
+from helpers import assert_close, np_block_means
 
 from floorjax.pcam import detector as pcam
 
 IDENT = {"size": (48, 64), "grid": (6, 4)}  # the resize is the identity: cells are exact pixel blocks
 _DETECT = jax.jit(pcam.detect)
-
-
-def _np_block_means(x, rows, cols):
-    b = x[x.shape[0] // 2:]
-    e0 = (np.arange(rows + 1) * b.shape[0]) // rows
-    e1 = (np.arange(cols + 1) * b.shape[1]) // cols
-    return np.array([[b[e0[i]:e0[i + 1], e1[j]:e1[j + 1]].mean(axis=(0, 1)) for j in range(cols)]
-                     for i in range(rows)])
 
 
 def _np_stride_diff(y, s, axis):
@@ -43,8 +35,8 @@ def test_edge_channels_match_numpy_blocks(rng):
     plain = np.asarray(pcam.cell_features(img, dataclasses.replace(cfg, edge_stride=0)))
     assert_close(feats[..., :5], plain, atol=1e-3)  # the first five channels are the 5-channel features
     y = img.astype(np.float64) @ np.array(pcam.GRAY_WEIGHTS)
-    ev = _np_block_means(_np_stride_diff(y, 3, 1), 6, 8)  # differences along a row: vertical edges
-    eh = _np_block_means(_np_stride_diff(y, 3, 0), 6, 8)  # the band reaches the last row: backward there
+    ev = np_block_means(_np_stride_diff(y, 3, 1), 6, 8)  # differences along a row: vertical edges
+    eh = np_block_means(_np_stride_diff(y, 3, 0), 6, 8)  # the band reaches the last row: backward there
     assert_close(feats[..., 5], ev, atol=1e-3)
     assert_close(feats[..., 6], eh, atol=1e-3)
     a = np.asarray(pcam.cell_orientation(jnp.asarray(feats)))
