@@ -14,7 +14,9 @@ Protocol:
     ``GRID``; one vmapped call per structure) times the sub-column count ``SUBCOLS`` (1 = the paper's 37 x 5 cells;
     static, so one search each), at a fixed threshold (one frame each, no carried state); plus the link grid
     ``LINK_GRID`` (the link knobs ``LINK_KNOBS`` over a subset of GRID's values; GRID has them off): the two grids'
-    candidates form one table, chosen from by one rule;
+    candidates form one table, chosen from by one rule (LINK_GRID's ``link_gate`` 4, ``GATE_ADDED``, joined in the
+    second pass of issue 13; the protocol without it: ``search.gate2_lodo``; ``search.fold_ties``: per fold, the
+    candidates tied with the chosen one on the choosing datasets and the range of their held-out scores);
   * choice rule (``RULE = "paper_then_mean"``, fixed before the held-out scores of this grid were seen): among the
     candidates at least as good as the paper's method on every choosing dataset, the best mean over the choosing
     datasets (worst dataset as tie-break); if none is, the best worst dataset. The other rules (the earlier
@@ -24,7 +26,8 @@ Protocol:
     six held-out scores (the sub-column count is chosen per fold like every knob). The structure searched carries
     the link guard ``LINK_GUARD`` (fixed beforehand on the demo's synthetic scene). The rule's choice on all six is
     the shipped ``PcamConfig()`` (``default``; its per-dataset figures are in-sample, labelled so); the previous
-    default (``PcamConfig.texture_guarded()``, ``texture_guarded``; held out: the same rule over GRID alone,
+    default (``PcamConfig.link_gated()``, ``link_gated``: ``link_gate`` 2; held out: ``search.gate2_lodo``), the one
+    before (``PcamConfig.texture_guarded()``, ``texture_guarded``; held out: the same rule over GRID alone,
     ``search.no_link_lodo``), the one before at the paper's cells (``PcamConfig.paper_cells()``,
     ``previous_default``), the unguarded choice (``PcamConfig.subcolumns()``), the earlier
     PCL-tuned one
@@ -103,7 +106,11 @@ LINK_OFF = {"link_gate": 1.0, "link_min": 0.0, "link_smooth": 0.0}
 LINK_GRID = {"threshold": [60.0, 80.0], "chroma_weight": [2.0], "chroma_dark": [60.0, 120.0],
              "agree_threshold": [10.0], "local_threshold": [10.0, 15.0], "core_fraction": [0.3, 0.5],
              "centre_penalty": [0.0, 1.0], "min_sample": [25.0],
-             "link_gate": [1.0, 2.0], "link_min": [0.0, 60.0], "link_smooth": [0.0, 1.0]}
+             "link_gate": [1.0, 2.0, 4.0], "link_min": [0.0, 60.0], "link_smooth": [0.0, 1.0]}
+#: the link_gate value LINK_GRID gained in the second pass of issue 13 (home frames 3-5: the far carpet, 3-5 x the
+#: near carpet's grey, is cut off at 2 t; measured in-sample on all six datasets first, 2 and 4 are equal on the
+#: other five at every threshold tried): the protocol without it is reported as ``search.gate2_lodo``
+GATE_ADDED = 4.0
 #: the edge-orientation knobs (issue 13, home frames 3-5: a dark sideboard and chair of the dark carpet's grey and
 #: colour, where the chroma term has faded out; their fronts / shadowed sides carry vertical edges, the carpet's
 #: texture is isotropic): ``edge_weight`` the cell test on the stride-``EDGE_STRIDE`` edge anisotropy against the
@@ -118,15 +125,15 @@ EDGE_STRIDE = 3
 EDGE_GRID = {"threshold": [60.0, 80.0], "chroma_weight": [2.0], "chroma_dark": [60.0, 120.0],
              "agree_threshold": [10.0], "local_threshold": [10.0], "core_fraction": [0.3, 0.5],
              "centre_penalty": [0.0], "min_sample": [25.0],
-             "link_gate": [2.0], "link_min": [60.0], "link_smooth": [0.0],
+             "link_gate": [4.0], "link_min": [60.0], "link_smooth": [0.0],
              "edge_weight": [3.0, 5.0, 8.0], "edge_dark": [60.0, 120.0], "edge_smooth": [0.0, 1.0]}
 SMOKE_EDGE = {"threshold": [60.0], "chroma_weight": [2.0], "chroma_dark": [60.0], "agree_threshold": [10.0],
               "local_threshold": [10.0], "core_fraction": [0.5], "centre_penalty": [0.0], "min_sample": [25.0],
-              "link_gate": [2.0], "link_min": [60.0], "link_smooth": [0.0],
+              "link_gate": [4.0], "link_min": [60.0], "link_smooth": [0.0],
               "edge_weight": [5.0], "edge_dark": [60.0], "edge_smooth": [1.0]}
 SMOKE = {"threshold": [60.0], "chroma_weight": [2.0], "chroma_dark": [60.0], "agree_threshold": [10.0],
          "local_threshold": [10.0], "core_fraction": [0.5], "centre_penalty": [1.0], "min_sample": [25.0],
-         "link_gate": [1.0, 2.0], "link_min": [0.0, 60.0], "link_smooth": [0.0]}
+         "link_gate": [1.0, 4.0], "link_min": [0.0, 60.0], "link_smooth": [0.0]}
 SMOKE_SUBCOLS = [5]
 #: fixed before the texture grid's held-out scores were seen: the best mean over the choosing datasets among the
 #: candidates at least as good as the paper's method on every one of them (best worst dataset when none is)
@@ -251,14 +258,15 @@ def dataset_means(acc_frames: np.ndarray, datasets: list[str], order: list[str])
     return np.stack([acc_frames[..., ds == d].mean(-1) for d in order], -1)
 
 
-def choose(table: np.ndarray, paper: np.ndarray, rule: str = RULE) -> int:
-    """Row of a ``(K, D)`` table of per-dataset accuracies chosen by ``rule`` (``paper`` ``(D,)``: the paper's method
-    on the same datasets): ``"mean"`` the best mean; ``"worst"`` the best worst dataset (mean breaks ties);
-    ``"paper_then_worst"`` the best worst dataset among the rows at least as good as the paper on every dataset
-    (all rows when none is)."""
+def choice_scores(table: np.ndarray, paper: np.ndarray, rule: str = RULE) -> np.ndarray:
+    """``(K,)`` score of every row of a ``(K, D)`` table of per-dataset accuracies under ``rule`` (``paper`` ``(D,)``:
+    the paper's method on the same datasets); :func:`choose` takes the first row of the highest score: ``"mean"``
+    the best mean; ``"worst"`` the best worst dataset (mean breaks ties); ``"paper_then_worst"`` the best worst
+    dataset among the rows at least as good as the paper on every dataset (all rows when none is);
+    ``"paper_then_mean"`` the best mean among them (worst breaks ties)."""
     mean, worst = table.mean(1), table.min(1)
     if rule == "mean":
-        return int(np.argmax(mean))
+        return mean
     score = worst + 1e-3 * mean
     if rule in ("paper_then_worst", "paper_then_mean"):
         feasible = np.all(table >= paper[None] - 1e-9, axis=1)
@@ -266,7 +274,12 @@ def choose(table: np.ndarray, paper: np.ndarray, rule: str = RULE) -> int:
             score = np.where(feasible, mean + 1e-3 * worst if rule == "paper_then_mean" else score, -np.inf)
     elif rule != "worst":
         raise ValueError(f"rule: expected one of {RULES}, got {rule!r}")
-    return int(np.argmax(score))
+    return score
+
+
+def choose(table: np.ndarray, paper: np.ndarray, rule: str = RULE) -> int:
+    """Row of a ``(K, D)`` table chosen by ``rule`` (:func:`choice_scores`; ties: the first listed)."""
+    return int(np.argmax(choice_scores(table, paper, rule)))
 
 
 def lodo(table: np.ndarray, paper: np.ndarray, order: list[str], rule: str = RULE) -> dict:
@@ -279,6 +292,21 @@ def lodo(table: np.ndarray, paper: np.ndarray, order: list[str], rule: str = RUL
         rows[d] = {"chosen_row": k, "accuracy": float(table[k, i])}
     return {"per_dataset": rows, "mean": float(np.mean([r["accuracy"] for r in rows.values()])),
             "min": float(min(r["accuracy"] for r in rows.values()))}
+
+
+def fold_ties(table: np.ndarray, paper: np.ndarray, order: list[str], res: dict, rule: str = RULE) -> dict:
+    """Per held-out dataset of a :func:`lodo` result ``res`` (made with ``rule``): how many rows tie with the chosen
+    one on the choosing datasets' score (:func:`choice_scores`; :func:`choose` keeps the first listed) and the
+    range of the held-out accuracy among them: how much of a held-out figure the tie-break decides."""
+    out = {}
+    for i, d in enumerate(order):
+        others = [j for j in range(len(order)) if j != i]
+        score = choice_scores(table[:, others], paper[others], rule)
+        k = res["per_dataset"][d]["chosen_row"]
+        tied = np.nonzero(score >= score[k] - 1e-12)[0]
+        out[d] = {"tied_rows": len(tied), "held_out_min": float(table[tied, i].min()),
+                  "held_out_max": float(table[tied, i].max())}
+    return out
 
 
 def _leaves(cfg) -> dict:
@@ -344,6 +372,7 @@ def main(argv=None):
 
     # the shipped default, the rule's all-six choice (in-sample) and the earlier ones
     out["default"] = scored(default)
+    out["link_gated"] = scored(pcam.PcamConfig.link_gated())  # the previous default (link_gate 2)
     out["texture_guarded"] = scored(pcam.PcamConfig.texture_guarded())  # the default before the link knobs
     out["subcolumns"] = scored(pcam.PcamConfig.subcolumns())  # texture_guarded without its link guard
     if not smoke:  # the earlier methods and the ablation without connectivity
@@ -403,6 +432,15 @@ def main(argv=None):
         l0 = lodo(table[:n_main], paper_ds, order, RULE)  # GRID alone
         out["search"]["no_link_lodo_mean"] = l0["mean"]
         out["search"]["no_link_lodo"] = {d: x["accuracy"] for d, x in l0["per_dataset"].items()}
+    # the same protocol without the added link_gate value (the previous candidates): what it brings, held out
+    gate_new = np.array([np.isclose(lb["link_gate"], GATE_ADDED) for lb in labels])
+    if gate_new.any():
+        lg = lodo(table[~gate_new], paper_ds, order, RULE)
+        out["search"]["gate2_lodo_mean"] = lg["mean"]
+        out["search"]["gate2_lodo"] = {d: x["accuracy"] for d, x in lg["per_dataset"].items()}
+    # ties in each fold: the candidates whose choosing score equals the chosen one's (np.argmax keeps the first
+    # listed), and the range of their held-out scores (how much of a held-out figure the tie-break decides)
+    out["search"]["fold_ties"] = fold_ties(table, paper_ds, order, res)
     # the same protocol at the paper's cells only (subcols = 1): what the sub-columns bring, held out
     one = np.array([lb["subcols"] == 1 for lb in labels])
     if one.any():
@@ -475,8 +513,8 @@ def main(argv=None):
     print(f"{'mean':<14} {out['paper']['mean']:6.3f} {prev['mean_in_sample']:9.3f} {tg['mean_in_sample']:11.3f} "
           f"{out['search'].get('no_link_lodo_mean', float('nan')):6.3f} {out['default']['mean_in_sample']:11.3f} "
           f"{res['mean']:6.3f}")
-    print("(cells: PcamConfig.paper_cells(); guarded: PcamConfig.texture_guarded(), the previous default, its LODO "
-          "the same rule over GRID alone; default: PcamConfig())")
+    print("(cells: PcamConfig.paper_cells(); guarded: PcamConfig.texture_guarded(), the default before the link "
+          "knobs, its LODO the same rule over GRID alone; default: PcamConfig())")
     print("LODO by rule:", {r: round(v["mean"], 3) for r, v in by_rule.items()},
           "| no connectivity:", round(out["search"].get("no_connect_lodo_mean", float("nan")), 3),
           "| paper's cells only (subcols 1):", round(out["search"].get("subcols1_lodo_mean", float("nan")), 3),
@@ -486,6 +524,13 @@ def main(argv=None):
           f"{ea['lodo_mean_with_edge']:.3f} {ea['lodo_with_edge']}, without {ea['lodo_mean_without']:.3f}; "
           f"all-six choice with them in-sample {ea['all_datasets_choice_with_edge_in_sample_mean']:.3f} "
           f"(home {ea['all_datasets_choice_with_edge_in_sample'].get('home', float('nan')):.3f})")
+    lg, g2 = out["link_gated"], out["search"].get("gate2_lodo_mean", float("nan"))
+    print(f"previous default PcamConfig.link_gated() (link_gate 2), in-sample: "
+          f"{ {d: round(lg['per_dataset_in_sample'][d], 3) for d in order} } mean {lg['mean_in_sample']:.3f}; the "
+          f"protocol without link_gate {GATE_ADDED}, held out: {g2:.3f}")
+    print("ties per fold (rows tied with the chosen one; held-out range):",
+          {d: (v["tied_rows"], round(v["held_out_min"], 3), round(v["held_out_max"], 3))
+           for d, v in out["search"]["fold_ties"].items()})
     if "texture_ablation" in out:
         ta = out["texture_ablation"]
         print(f"texture ablation (small grid, LODO): without {ta['lodo_mean_without']:.3f}, "

@@ -652,4 +652,8 @@ def test_texture_guarded_is_the_previous_default():
     prev, now = pcam.PcamConfig.texture_guarded(), pcam.PcamConfig()
     assert float(prev.link_gate) == 1.0 and float(prev.link_min) == 0.0 and float(prev.chroma_dark) == 60.0
     assert float(prev.centre_penalty) == 1.0 and prev.subcols == now.subcols == 5 and prev.texture
-    assert float(now.link_gate) == 2.0 and float(now.link_min) == 60.0 and float(now.chroma_dark) == 120.0
+    assert float(now.link_gate) == 4.0 and float(now.link_min) == 60.0 and float(now.chroma_dark) == 120.0
+    gated = pcam.PcamConfig.link_gated()  # the default before link_gate 4: only the gate differs
+    assert float(gated.link_gate) == 2.0
+    assert all(np.array_equal(np.asarray(getattr(gated, f.name)), np.asarray(getattr(now, f.name)))
+               for f in dataclasses.fields(now) if f.name != "link_gate")
