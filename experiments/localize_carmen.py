@@ -10,7 +10,15 @@ Protocol (every log in ../shared/data/carmen; :func:`floorjax.localize.carmen.pr
 * **motion model**: alphas fitted by maximum likelihood (:func:`floorjax.localize.carmen.fit_odometry_alphas`) on
   (odometry, true) increment pairs of the *other* logs (leave-one-log-out, 200 evenly spaced pairs per log so each
   log weighs the same), then scaled by ``carmen.LOG_ODOM_ALPHA_SCALE`` (``carmen.filter_alphas``): the held-out
-  figures. The library default ``LOG_ODOM_ALPHAS`` is the pooled fit of all six.
+  figures. The library default ``LOG_ODOM_ALPHAS`` is the pooled fit of all six. ``--motion-model`` picks the model
+  (default ``carmen.LOG_MOTION_MODEL``): ``thrun`` (rot1, trans, rot2 perturbed; AMCL's noise angles) or ``frame``
+  (issue 12: ``(dx, dy, dtheta)`` perturbed, heading noise decoupled from the direction of travel,
+  :mod:`floorjax.core.odometry`), each fitted by :func:`floorjax.localize.carmen.fit_odometry_alphas` with its
+  ``model`` and scaled by its own multipliers (``carmen.filter_alphas``); ``--alpha-scale`` / ``--gain`` override
+  the multipliers and the gain (dev-seed selection runs, under another ``--name``). ``frame`` with its library
+  multipliers (1, 1, 1, 1; chosen leave-one-log-out on dev seed 3 among five settings) is the ablation
+  ``results/localize_carmen_frame.json`` (``--motion-model frame --name localize_carmen_frame``): box init corridor
+  7/8 and aces 8/8, but tracking worse on csail and infinite-corridor; not the default (``carmen.LOG_MOTION_MODEL``).
 * **filter**: ``carmen.filter_config`` (robust weights, gain ``carmen.LOG_FILTER_GAIN``), augmented-MCL injection,
   the reversal hypothesis (``reverse_frac`` 5 % of the particles moved by the reversed translation on slow, seen
   steps, kept on a Bayes factor >= 10: priors fixed before measuring, not tuned on any log; ``--reverse-frac 0`` for
@@ -148,6 +156,12 @@ def main(argv=None):
     ap.add_argument("--odometry", choices=carmen.ODOMETRY_MODES, default="log")
     ap.add_argument("--split", choices=carmen.SPLITS, default="even-odd")
     ap.add_argument("--weight", choices=["robust", "likelihood", "inverse"], default="robust")
+    ap.add_argument("--motion-model", choices=carmen.MOTION_MODELS, default=carmen.LOG_MOTION_MODEL,
+                    help="motion model on real odometry (default: carmen.LOG_MOTION_MODEL); 'frame': the robot-frame "
+                         "model, heading noise decoupled from the direction of travel (issue 12)")
+    ap.add_argument("--alpha-scale", type=float, nargs=4, default=None,
+                    help="filter multipliers of the fitted alphas (default: the library's for the motion model)")
+    ap.add_argument("--gain", type=float, default=None, help="robust gain (default: the library's for the model)")
     ap.add_argument("--track-particles", type=int, default=3000)
     ap.add_argument("--box-particles", type=int, default=10000)
     ap.add_argument("--starts", type=int, default=8)
@@ -208,21 +222,28 @@ def main(argv=None):
         if name not in seqs:
             continue
         seq = seqs[name]
+        mm = args.motion_model
         if args.odometry == "log" and args.smoke:
-            alphas, kept = np.asarray(carmen.LOG_ODOM_ALPHAS), 1.0
+            alphas, kept = np.asarray(carmen.LOG_ODOM_ALPHAS if mm == "thrun" else carmen.LOG_FRAME_ALPHAS), 1.0
         elif args.odometry == "log":
             others = [n for n in pairs if n != name]
             alphas, kept = carmen.fit_odometry_alphas(np.concatenate([pairs[n][0] for n in others]),
-                                                      np.concatenate([pairs[n][1] for n in others]))
+                                                      np.concatenate([pairs[n][1] for n in others]), model=mm)
         else:
             alphas, kept = np.asarray(carmen.ODOM_ALPHAS), 1.0
-        cfg = carmen.filter_config(args.weight, args.odometry)
+        cfg = carmen.filter_config(args.weight, args.odometry, mm)
         if args.odometry == "log":
-            cfg = dataclasses.replace(cfg, alphas=jnp.asarray(carmen.filter_alphas(alphas), jnp.float32))
+            scaled = carmen.filter_alphas(alphas, mm) if args.alpha_scale is None else \
+                np.asarray(alphas) * np.asarray(args.alpha_scale)
+            cfg = dataclasses.replace(cfg, alphas=jnp.asarray(scaled, jnp.float32))
         else:
             cfg = dataclasses.replace(cfg, alphas=jnp.asarray(alphas, jnp.float32))
+        if args.gain is not None:
+            cfg = dataclasses.replace(cfg, gain=jnp.asarray(args.gain, jnp.float32))
         T = int(seq.truth.shape[0]) if args.max_steps is None else min(args.max_steps, int(seq.truth.shape[0]))
         r = {"odometry": args.odometry, "split": args.split, "steps": int(seq.truth.shape[0]),
+             "motion_model": mm if args.odometry == "log" else "simulation", "motion_noise": cfg.motion_noise,
+             "gain": float(cfg.gain),
              "alphas_fitted": [float(a) for a in alphas], "alphas": [float(a) for a in np.asarray(cfg.alphas)],
              "alphas_fit": "leave-one-log-out" if pairs else ("library (smoke)" if args.smoke else "simulation"),
              "alphas_fit_kept_fraction": kept, "few_edges_fraction": float(np.mean(np.asarray(seq.edges.num_valid) < 8)),

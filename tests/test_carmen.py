@@ -137,14 +137,15 @@ def test_localize_cli_json_and_trajectory(shared_data, tmp_path, capsys):
     assert main(["localize", log, "--updates", "3"]) == 2
     assert "no odometry" in capsys.readouterr().err
     rc = main(["localize", log, "--particles", "300", "--init", "box", "--start", "10", "--updates", "6", "--seed", "4",
-               "--odometry", "simulated", "--trajectory", str(traj), "--json"])
+               "--odometry", "simulated", "--motion-model", "frame", "--trajectory", str(traj), "--json"])
     assert rc == 0
     out = json.loads(capsys.readouterr().out)
     assert set(out) == {"ate_rmse_m", "max_error_m", "final_error_m", "final_heading_error_deg", "final_spread_m",
                         "converged", "updates", "particles", "odometry", "split", "within_0_5m", "lost",
                         "localized_fraction", "false_confidence", "odometry_gaps", "recovery", "odom_skipped",
-                        "scans_dropped", "reverse_frac", "reversed_steps", "anchor_frac", "anchor_steps"}
+                        "scans_dropped", "reverse_frac", "reversed_steps", "anchor_frac", "anchor_steps", "motion_noise"}
     assert out["odometry"] == "simulated" and out["split"] == "even-odd" and out["recovery"] is True
+    assert out["motion_noise"] == "book"  # the simulation's own model, whatever --motion-model says
     assert out["reverse_frac"] == pytest.approx(0.05) and 0 <= out["reversed_steps"] <= 6
     assert out["anchor_frac"] == pytest.approx(0.5) and 0 <= out["anchor_steps"] <= 6
     assert 0 <= out["false_confidence"] <= out["localized_fraction"] <= 1 and isinstance(out["lost"], bool)
@@ -190,7 +191,8 @@ def test_localize_cli_json_and_trajectory(shared_data, tmp_path, capsys):
 def test_filter_config_per_odometry():
     from floorjax.localize import particle_filter as pf
 
-    real = carmen.filter_config("robust", "log")
+    assert carmen.filter_config("robust", "log").motion_noise == carmen.MOTION_NOISE[carmen.LOG_MOTION_MODEL]
+    real = carmen.filter_config("robust", "log", "thrun")
     np.testing.assert_allclose(np.asarray(real.alphas), np.multiply(carmen.LOG_ODOM_ALPHAS, carmen.LOG_ODOM_ALPHA_SCALE),
                                rtol=1e-6)
     assert real.motion_noise == "amcl" and real.weight == "robust"

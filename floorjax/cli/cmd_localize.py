@@ -1,5 +1,6 @@
 """``floorjax localize LOG_OR_FOLDER [--map MAP.yaml] [--particles N] [--init track|box|global] [--start K] [--updates N]
-[--weight robust|likelihood|inverse] [--odometry log|simulated] [--split even-odd|none] [--no-recovery] [--seed S]
+[--weight robust|likelihood|inverse] [--odometry log|simulated] [--motion-model thrun|frame] [--split even-odd|none]
+[--no-recovery] [--seed S]
 [--trajectory OUT.txt] [--json]``.
 
 Runs the ground-edge particle filter on a CARMEN log with the protocols of :mod:`floorjax.localize.carmen`:
@@ -12,18 +13,22 @@ Runs the ground-edge particle filter on a CARMEN log with the protocols of :mod:
   ``--map``): all scans. ``--start K`` / ``--updates N`` count steps of the localization sequence.
 
 Edge observations = laser end points within +-28.5 degrees and 0.6-3.5 m (at most 64). The filter
-(:func:`floorjax.localize.carmen.filter_config`): motion-model alphas ``LOG_ODOM_ALPHAS`` fitted on real odometry
-scaled by ``LOG_ODOM_ALPHA_SCALE`` and robust gain ``LOG_FILTER_GAIN`` (log), or the simulation's 0.05 (simulated),
+(:func:`floorjax.localize.carmen.filter_config`): on real odometry the motion model ``--motion-model`` (default
+``carmen.LOG_MOTION_MODEL``; ``thrun``: alphas ``LOG_ODOM_ALPHAS`` scaled by ``LOG_ODOM_ALPHA_SCALE``, AMCL's noise
+angles, gain ``LOG_FILTER_GAIN``; ``frame``: the robot-frame model of :mod:`floorjax.core.odometry`, heading noise
+decoupled from the direction of travel, ``LOG_FRAME_ALPHAS`` scaled by ``LOG_FRAME_ALPHA_SCALE``, gain
+``LOG_FRAME_FILTER_GAIN``), or the simulation's Thrun model with alphas 0.05 (simulated; ``--motion-model`` ignored),
 ``--weight``, and augmented-MCL recovery with self-assessment (:mod:`floorjax.localize.recovery`, its default
 thresholds; ``--no-recovery`` for the plain filter, then "localized" is spread < 0.3 m). ``--start K`` begins at step K (track: Gaussian around the true pose,
 box: uniform 4 x 4 m and +-10 degrees around it, global: uniform over free space); ``--updates N`` stops after N.
 
 JSON: ``{"ate_rmse_m", "max_error_m", "final_error_m", "final_heading_error_deg", "final_spread_m", "converged",
-"updates", "particles", "odometry", "split", "within_0_5m", "lost", "localized_fraction", "false_confidence",
+"updates", "particles", "odometry", "split", "motion_noise", "within_0_5m", "lost", "localized_fraction", "false_confidence",
 "odometry_gaps", "recovery", "reverse_frac", "reversed_steps", "anchor_frac", "anchor_steps"}`` (converged = final
 position error < 0.3 m, heading error < 5 degrees and weighted RMS spread < 0.5 m; lost = final error > 1 m;
 localized_fraction = steps the filter declares itself localized; false_confidence = steps declared localized with
-error > 1 m; odometry_gaps = steps whose motion was unknown; reverse_frac = the share of particles the recovery
+error > 1 m; motion_noise = the filter's ``PFConfig.motion_noise`` (amcl / frame on real odometry, book
+simulated); odometry_gaps = steps whose motion was unknown; reverse_frac = the share of particles the recovery
 moves by the reversed translation each step, a robot that logs backing up as forward motion,
 :mod:`floorjax.localize.recovery`; reversed_steps = steps on which that reversed branch won; anchor_frac = the share
 of the injected particles the recovery draws around its dead-reckoning anchor, the last confirmed pose composed with
@@ -62,6 +67,9 @@ def add_arguments(parser) -> None:
                         help="robust: outlier mixture (default); likelihood: exp(-C/(n sigma)); inverse: 1/C (paper)")
     parser.add_argument("--odometry", choices=("log", "simulated"), default="log",
                         help="log: the robot's wheel odometry (default); simulated: true motion + model noise (a simulation)")
+    parser.add_argument("--motion-model", choices=("thrun", "frame"), default=None,
+                        help="motion model on real odometry: thrun (rot1, trans, rot2) or frame (dx, dy, dtheta; heading "
+                             "noise decoupled); default carmen.LOG_MOTION_MODEL")
     parser.add_argument("--split", choices=("even-odd", "none"), default=None,
                         help="even-odd: map from even scans, localize on odd ones (default without --map); none: all scans")
     parser.add_argument("--no-recovery", action="store_true", help="plain filter: no particle injection")
@@ -101,7 +109,7 @@ def run(args) -> int:
     if not 1 <= n <= T - args.start:
         raise ValueError(f"--updates: expected 1..{T - args.start} ({T} steps with split {split}, start {args.start}), "
                          f"got {n}")
-    cfg = pf.validate(carmen.filter_config(args.weight, args.odometry))
+    cfg = pf.validate(carmen.filter_config(args.weight, args.odometry, args.motion_model))
     rc = None if args.no_recovery else recovery.validate(recovery.RecoveryConfig())
 
     fn = jax.jit(lambda key, start, s, c, q: carmen.localize_window(key, start, s, c, num_particles=args.particles,
@@ -110,7 +118,7 @@ def run(args) -> int:
     truth = np.asarray(seq.truth[args.start:args.start + n], np.float64)
     header = (f"{path.name}: {n} updates from {what} {args.start}, {args.particles} particles, init {args.init}, "
               f"weight {args.weight}, odometry {args.odometry}, split {split}")
-    extra = {"odometry": args.odometry, "split": split,
+    extra = {"odometry": args.odometry, "split": split, "motion_noise": cfg.motion_noise,
              "odometry_gaps": int(np.sum(~np.asarray(seq.odom_known[args.start:args.start + n])[1:])),
              "recovery": rc is not None,
              # the recovery's reversal hypothesis (share of particles moved backwards each step; None: no recovery)

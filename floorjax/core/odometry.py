@@ -29,7 +29,22 @@ a turn in place is not scattered by an ill-defined heading of travel) (:func:`no
 
 ``alphas = (a1, a2, a3, a4)`` are **standard-deviation** coefficients (rad/rad, rad/m, m/m, m/rad), not the
 variances of the book. The noisy increment is ``(trans' cos rot1', trans' sin rot1', wrap(rot1' + rot2'))``
-(:func:`sample_motion`). The same model simulates odometry (:func:`noisy_odometry`: synthetic sequences, the
+(:func:`sample_motion`). This is ``model="thrun"``, the default.
+
+**Robot-frame model** (``model="frame"``, issue 12, for real wheel odometry). The Thrun model draws rot1 and rot2
+independently, so its heading change ``rot1 + rot2`` carries both rotation noises; on real odometry the errors of
+rot1 (the direction of travel: lateral slip) and rot2 are strongly anti-correlated (the heading change is
+accurate), and the fitted model scatters the heading several times more than the odometry errs. This model
+perturbs the increment ``(dx, dy, dtheta)`` of the previous robot frame directly, with independent Gaussians::
+
+    std(dx) = std(dy) = a3 trans + a4 |dtheta|     (isotropic in position, metres)
+    std(dtheta)       = a1 |dtheta| + a2 trans     (radians)
+
+with ``|dtheta|`` the wrapped heading change (a reversal logged as forward motion has a small ``|dtheta|``: no
+angle folding is needed). The heading noise is decoupled from the direction-of-travel noise; the same
+``alphas (4,)`` slots keep their units (a1 rad/rad, a2 rad/m, a3 m/m, a4 m/rad). Chosen on the logs' even-odd
+increments (issue 12's report): the isotropic form fits the held-out logs as well as separate along-track and
+lateral terms (6 coefficients). :func:`motion_std` / :func:`sample_motion` with ``model="frame"``. The same model simulates odometry (:func:`noisy_odometry`: synthetic sequences, the
 CARMEN benchmark) and moves the particles in the particle filter's predict step
 (:func:`floorjax.localize.particle_filter.predict`, which adds its fixed ``predict_noise`` on top).
 
@@ -50,6 +65,8 @@ from floorjax.core.pose import Pose2, wrap_angle
 MIN_TRANS_M = 1e-4
 #: metres; below this translation the noise terms treat the motion as a turn in place (:func:`noise_angles`)
 NOISE_MIN_TRANS_M = 0.01
+#: the noise models of :func:`motion_std` / :func:`sample_motion` (module docstring)
+MODELS = ("thrun", "frame")
 
 
 def increments(poses: Pose2) -> Pose2:
@@ -141,13 +158,27 @@ def noise_angles(u: Float[Array, "*n 3"]):
     return fold(r1), trans, fold(r2)
 
 
-def motion_std(u: Float[Array, "*n 3"], alphas, *, amcl: bool = False) -> Float[Array, "*n 3"]:
-    """Standard deviations ``(std rot1 rad, std trans m, std rot2 rad)`` of the model for motions ``u (..., 3)``.
+def _check_model(model: str):
+    if model not in MODELS:
+        raise ValueError(f"model: expected one of {MODELS}, got {model!r}")
+
+
+def motion_std(u: Float[Array, "*n 3"], alphas, *, amcl: bool = False, model: str = "thrun") -> Float[Array, "*n 3"]:
+    """Standard deviations of the model for motions ``u (..., 3)``: ``(std rot1 rad, std trans m, std rot2 rad)``
+    (``model="thrun"``) or ``(std dx m, std dy m, std dtheta rad)`` (``model="frame"``; ``amcl`` ignored).
 
     Args:
       alphas: ``(4,)`` ``(a1, a2, a3, a4)``, standard-deviation coefficients (module docstring).
+      amcl: static; AMCL's noise angles (:func:`noise_angles`, Thrun model only).
+      model: static, ``"thrun"`` or ``"frame"`` (module docstring).
     """
+    _check_model(model)
     a = jnp.asarray(alphas, jnp.float32)
+    if model == "frame":
+        trans = jnp.hypot(u[..., 0], u[..., 1])
+        dth = jnp.abs(wrap_angle(u[..., 2]))
+        sxy = a[2] * trans + a[3] * dth
+        return jnp.stack([sxy, sxy, a[0] * dth + a[1] * trans], axis=-1)
     if amcl:
         r1, trans, r2 = noise_angles(u)
     else:
@@ -159,7 +190,7 @@ def motion_std(u: Float[Array, "*n 3"], alphas, *, amcl: bool = False) -> Float[
 
 
 def sample_motion(key: Key, u: Float[Array, "*n 3"], alphas, shape: tuple[int, ...] = (), *,
-                  amcl: bool = False) -> Float[Array, "*s *n 3"]:
+                  amcl: bool = False, model: str = "thrun") -> Float[Array, "*s *n 3"]:
     """Noisy relative motions drawn from the odometry motion model around the true motions ``u (*n, 3)``.
 
     Args:
@@ -167,12 +198,19 @@ def sample_motion(key: Key, u: Float[Array, "*n 3"], alphas, shape: tuple[int, .
       u: ``(*n, 3)`` true relative motions ``(dx m, dy m, dtheta rad)`` in the previous robot frame.
       alphas: ``(4,)`` standard-deviation coefficients ``(a1, a2, a3, a4)``.
       shape: leading sample shape (static), e.g. ``(p,)`` for one draw per particle.
-      amcl: static; the noise terms of :func:`noise_angles` (module docstring), for real odometry.
+      amcl: static; the noise terms of :func:`noise_angles` (module docstring), for real odometry (Thrun model).
+      model: static; ``"thrun"`` (default: perturb ``(rot1, trans, rot2)``) or ``"frame"`` (perturb
+        ``(dx, dy, dtheta)``: ``u + motion_std(u) * N(0, I)``, heading noise decoupled; module docstring).
 
     Returns:
       ``(*shape, *n, 3)`` float32 noisy motions (zero alphas return ``u`` with its angle wrapped).
     """
+    _check_model(model)
     u = jnp.asarray(u, jnp.float32)
+    if model == "frame":
+        std = motion_std(u, alphas, model="frame")
+        v = u + std * jax.random.normal(key, (*shape, *u.shape), jnp.float32)
+        return jnp.concatenate([v[..., :2], wrap_angle(v[..., 2:])], axis=-1)
     rot1, trans, rot2 = decompose(u)
     std = motion_std(u, alphas, amcl=amcl)
     e = jax.random.normal(key, (*shape, *u.shape), jnp.float32)

@@ -56,14 +56,42 @@ LOG_ODOM_ALPHAS = (0.674, 0.0939, 0.0401, 0.1525)
 LOG_ODOM_ALPHA_SCALE = (0.5, 0.5, 1.0, 1.0)
 #: the robust weight's gain on real odometry (``PFConfig.gain``; chosen with ``LOG_ODOM_ALPHA_SCALE``)
 LOG_FILTER_GAIN = 12.0
+#: the motion models of real odometry: ``"thrun"`` (:mod:`floorjax.core.odometry`'s default, with AMCL's noise
+#: angles: ``PFConfig.motion_noise="amcl"``) and ``"frame"`` (the robot-frame model, heading noise decoupled from
+#: the direction of travel: ``motion_noise="frame"``; issue 12)
+MOTION_MODELS = ("thrun", "frame")
+MOTION_NOISE = {"thrun": "amcl", "frame": "frame"}  #: ``PFConfig.motion_noise`` of each model
+#: the model :func:`filter_config` uses on real odometry. ``"frame"`` stays an option (issue 12's report): on dev
+#: seed 3 it tracked aces better and converged from more corridor box starts (7/8 vs 6/8), but tracked intel worse
+#: and converged from fewer csail starts, so it failed the rule "better on csail / infinite-corridor, nothing worse";
+#: the held-out full run (``results/localize_carmen_frame.json``, seeds 0-2) agrees: box corridor 7/8 and aces 8/8,
+#: but tracking ATE csail 0.23 m and infinite-corridor 0.80 m (an excursion at step 466 on every seed) vs 0.175 / 0.173
+LOG_MOTION_MODEL = "thrun"
+#: robot-frame alphas ``(a1..a4)`` (``std dtheta = a1 |dtheta| + a2 trans``, ``std dx = std dy = a3 trans +
+#: a4 |dtheta|``) fitted (:func:`fit_odometry_alphas` ``model="frame"``) like :data:`LOG_ODOM_ALPHAS`: the six logs
+#: pooled, in-sample; the experiment's held-out figures use leave-one-log-out fits
+LOG_FRAME_ALPHAS = (0.1804, 0.0257, 0.0430, 0.1077)
+#: filter multipliers of the robot-frame alphas: chosen leave-one-log-out on tracking ATE of dev seed 3 (geometric
+#: mean over the other logs, fhw excluded) among (1, 1, 1, 1), 0.5 or 1.5 on the heading terms (a1, a2) and 0.5 or 2
+#: on the position terms (a3, a4); every held-out log chose (1, 1, 1, 1): the ML fit itself (issue 12's report)
+LOG_FRAME_ALPHA_SCALE = (1.0, 1.0, 1.0, 1.0)
+#: the robust gain with the robot-frame model (the Thrun model's :data:`LOG_FILTER_GAIN`, not re-tuned)
+LOG_FRAME_FILTER_GAIN = 12.0
 
 
-def filter_alphas(fitted) -> np.ndarray:
-    """The motion-model alphas the filter runs with on real odometry: ``fitted (4,) * LOG_ODOM_ALPHA_SCALE``."""
+def _check_motion_model(model):
+    if model not in MOTION_MODELS:
+        raise ValueError(f"model: expected one of {MOTION_MODELS}, got {model!r}")
+
+
+def filter_alphas(fitted, model: str = "thrun") -> np.ndarray:
+    """The motion-model alphas the filter runs with on real odometry: ``fitted (4,)`` times
+    :data:`LOG_ODOM_ALPHA_SCALE` (``model="thrun"``) or :data:`LOG_FRAME_ALPHA_SCALE` (``"frame"``)."""
+    _check_motion_model(model)
     a = np.asarray(fitted, np.float64)
     if a.shape != (4,):
         raise ValueError(f"fitted: expected 4 alphas, got shape {a.shape}")
-    return a * np.asarray(LOG_ODOM_ALPHA_SCALE)
+    return a * np.asarray(LOG_ODOM_ALPHA_SCALE if model == "thrun" else LOG_FRAME_ALPHA_SCALE)
 
 
 def _wrap(a):
@@ -211,9 +239,14 @@ def subset(log, idx):
                         timestamps=log.timestamps[idx], odom_count=None, odom_first=None, odom_last=None)
 
 
-def fit_odometry_alphas(measured, true, *, min_trans: float = 0.05, trim_z: float = 4.0, iters: int = 3):
+def fit_odometry_alphas(measured, true, *, min_trans: float = 0.05, trim_z: float = 4.0, iters: int = 3,
+                        model: str = "thrun"):
     """Maximum-likelihood alphas ``(a1..a4)`` of the odometry motion model (:mod:`floorjax.core.odometry`) from
     pairs of measured and true increments ``(n, 3)`` (NaN rows skipped).
+
+    ``model="frame"`` fits the robot-frame model instead: residuals ``true - measured`` in ``(dx, dy, dtheta)``
+    (heading wrapped; every pair, ``min_trans`` unused) with the standard deviations of
+    ``motion_std(measured, model="frame")``, the same likelihood, optimiser and trimming.
 
     The model is read as the filter uses it: the true motion's ``(rot1, trans, rot2)`` is Gaussian around the
     measured one with the standard deviations :func:`floorjax.core.odometry.motion_std` of the *measured* motion.
@@ -228,10 +261,13 @@ def fit_odometry_alphas(measured, true, *, min_trans: float = 0.05, trim_z: floa
 
     from floorjax.core.odometry import decompose, noise_angles
 
+    _check_motion_model(model)
     m = np.asarray(measured, np.float64)
     t = np.asarray(true, np.float64)
     ok = np.all(np.isfinite(m), 1) & np.all(np.isfinite(t), 1)
     m, t = m[ok], t[ok]
+    if model == "frame":
+        return _fit_frame_alphas(m, t, trim_z, iters)
     r1m, tm, r2m = (np.asarray(v, np.float64) for v in decompose(jnp.asarray(m, jnp.float32)))
     r1t, tt, r2t = (np.asarray(v, np.float64) for v in decompose(jnp.asarray(t, jnp.float32)))
     n1, _, n2 = (np.asarray(v, np.float64) for v in noise_angles(jnp.asarray(m, jnp.float32)))
@@ -255,6 +291,31 @@ def fit_odometry_alphas(measured, true, *, min_trans: float = 0.05, trim_z: floa
         s = stds(np.exp(x))
         z = np.stack([np.where(use[j], np.abs(e[:, j]) / s[j], 0.0) for j in range(3)], -1)
         keep = np.all(z <= trim_z, axis=1)
+    return np.exp(x), float(keep.mean())
+
+
+def _fit_frame_alphas(m, t, trim_z, iters):
+    """:func:`fit_odometry_alphas` of the robot-frame model on finite pairs ``m, t (n, 3)`` (float64)."""
+    from scipy.optimize import minimize
+
+    tm = np.hypot(m[:, 0], m[:, 1])
+    dth = np.abs(_wrap(m[:, 2]))
+    e = np.stack([t[:, 0] - m[:, 0], t[:, 1] - m[:, 1], _wrap(t[:, 2] - m[:, 2])], -1)
+    fxy, fth = np.stack([tm, dth], -1), np.stack([dth, tm], -1)
+
+    def stds(a):
+        sxy = np.maximum(fxy @ a[[2, 3]], 1e-3)
+        return np.stack([sxy, sxy, np.maximum(fth @ a[[0, 1]], 1e-3)], -1)
+
+    keep = np.ones(len(m), bool)
+    x = np.log(np.full(4, 0.05))
+    for _ in range(iters):
+        def nll(la, keep=keep):
+            s = stds(np.exp(la))
+            return float(np.sum((np.log(s) + 0.5 * (e / s) ** 2)[keep]))
+
+        x = minimize(nll, x, method="L-BFGS-B", bounds=[(-12, 1)] * 4).x
+        keep = np.all(np.abs(e) / stds(np.exp(x)) <= trim_z, axis=1)
     return np.exp(x), float(keep.mean())
 
 
@@ -331,21 +392,27 @@ class CarmenSequence(NamedTuple):
         return self._replace(timestamps=None, scan_index=None, odometry=None, split=None)
 
 
-def filter_config(weight: str = "robust", odometry: str = "log"):
+def filter_config(weight: str = "robust", odometry: str = "log", motion_model: str | None = None):
     """The particle filter's configuration for each weight (:meth:`PFConfig.for_weight`) and odometry: with
-    ``odometry="log"`` the motion model's alphas are those fitted on real wheel odometry (:data:`LOG_ODOM_ALPHAS`,
-    scaled by :func:`filter_alphas`) with AMCL's noise angles (``motion_noise="amcl"``); ``"simulated"`` keeps the
-    simulation's own model."""
+    ``odometry="log"`` the motion model ``motion_model`` (default :data:`LOG_MOTION_MODEL`) with the alphas fitted on
+    real wheel odometry, scaled by :func:`filter_alphas`: ``"thrun"`` :data:`LOG_ODOM_ALPHAS` with AMCL's noise
+    angles (``motion_noise="amcl"``) and gain :data:`LOG_FILTER_GAIN`, ``"frame"`` :data:`LOG_FRAME_ALPHAS`
+    (``motion_noise="frame"``) and gain :data:`LOG_FRAME_FILTER_GAIN`; ``"simulated"`` keeps the simulation's own
+    model (``motion_model`` ignored)."""
     import dataclasses
 
     from floorjax.localize import particle_filter as pf
 
     if odometry not in ODOMETRY_MODES:
         raise ValueError(f"odometry: expected one of {ODOMETRY_MODES}, got {odometry!r}")
+    model = LOG_MOTION_MODEL if motion_model is None else motion_model
+    _check_motion_model(model)
     cfg = pf.PFConfig.for_weight(weight)
     if odometry == "log":
-        cfg = dataclasses.replace(cfg, alphas=jnp.asarray(filter_alphas(LOG_ODOM_ALPHAS), jnp.float32),
-                                  motion_noise="amcl", gain=jnp.asarray(LOG_FILTER_GAIN, jnp.float32))
+        fitted, gain = (LOG_ODOM_ALPHAS, LOG_FILTER_GAIN) if model == "thrun" else (LOG_FRAME_ALPHAS,
+                                                                                  LOG_FRAME_FILTER_GAIN)
+        cfg = dataclasses.replace(cfg, alphas=jnp.asarray(filter_alphas(fitted, model), jnp.float32),
+                                  motion_noise=MOTION_NOISE[model], gain=jnp.asarray(gain, jnp.float32))
     return cfg
 
 

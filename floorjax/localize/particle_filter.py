@@ -109,7 +109,9 @@ class PFConfig(eqx.Module):
       chunk: particles per chunk of the cost computation (bounded memory); ``p <= chunk`` is one chunk.
       motion_noise: ``"book"`` (the motion model's noise terms as written) or ``"amcl"`` (backing up is not a
         half-turn, a turn in place is not scattered by an undefined direction of travel;
-        :func:`floorjax.core.odometry.noise_angles`), the choice for real wheel odometry.
+        :func:`floorjax.core.odometry.noise_angles`), both the Thrun model, or ``"frame"`` (the robot-frame
+        model, ``(dx, dy, dtheta)`` perturbed with heading noise decoupled from the direction of travel,
+        ``odometry.sample_motion(model="frame")``); ``carmen.filter_config`` picks one for real wheel odometry.
       interpolation: ``"bilinear"`` (the default, :func:`floorjax.localize.distance_field.lookup`) or
         ``"nearest"`` (one cell per point, :func:`floorjax.localize.distance_field.lookup_nearest`: about 3x
         cheaper lookups, distances off by at most one cell's change of the field, ``<= resolution * sqrt(2)``).
@@ -157,8 +159,8 @@ def validate(cfg: PFConfig) -> PFConfig:
     """Boundary checks of a concrete config (ValueError naming the field)."""
     if cfg.weight not in WEIGHTS:
         raise ValueError(f"cfg.weight: expected one of {WEIGHTS}, got {cfg.weight!r}")
-    if cfg.motion_noise not in ("book", "amcl"):
-        raise ValueError(f"cfg.motion_noise: expected 'book' or 'amcl', got {cfg.motion_noise!r}")
+    if cfg.motion_noise not in ("book", "amcl", "frame"):
+        raise ValueError(f"cfg.motion_noise: expected 'book', 'amcl' or 'frame', got {cfg.motion_noise!r}")
     if cfg.interpolation not in ("bilinear", "nearest"):
         raise ValueError(f"cfg.interpolation: expected 'bilinear' or 'nearest', got {cfg.interpolation!r}")
     if not isinstance(cfg.chunk, int) or cfg.chunk < 1:
@@ -279,7 +281,8 @@ def predict(key: Key, poses: Float[Array, "p 3"], odom: Float[Array, "3"], cfg: 
     odom = jnp.where(odom_ok, odom, 0.0)
     k_model, k_fixed = jax.random.split(key)
     p = poses.shape[0]
-    local = sample_motion(k_model, odom, cfg.alphas, (p,), amcl=cfg.motion_noise == "amcl")
+    local = sample_motion(k_model, odom, cfg.alphas, (p,), amcl=cfg.motion_noise == "amcl",
+                          model="frame" if cfg.motion_noise == "frame" else "thrun")
     local = local + cfg.predict_noise * jax.random.normal(k_fixed, (p, 3), jnp.float32)
     return Pose2(poses).compose_columns(local[:, 0], local[:, 1], local[:, 2]), odom_ok
 
