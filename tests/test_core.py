@@ -26,6 +26,7 @@ from floorjax.core.camera import (
     pixel_rays,
     project,
 )
+from floorjax.core.pose import sincos, wrap_angle
 
 INTR = Intrinsics(525.0, 525.0, 320.0, 240.0, 64, 48)
 
@@ -164,6 +165,51 @@ def test_pose_group_axioms(a, b):
     # apply agrees with composing a point-pose
     pt = jnp.array([0.3, -0.7])
     assert_close(A.apply(pt), A.compose(Pose2(jnp.array([0.3, -0.7, 0.0]))).translation, atol=1e-4)
+
+
+_sincos = jax.jit(sincos)
+_wrap = jax.jit(wrap_angle)
+
+
+@pytest.mark.parametrize("bound", [np.pi, 100.0, 1e6])
+def test_sincos_matches_float64_sin_cos(bound):
+    """The vectorised float32 sin / cos against numpy's float64 ones: within 1.1e-7 absolute (numpy's own float32
+    sin / cos: 7e-8), quadrant boundaries and the reduction's hard cases included."""
+    rng = np.random.default_rng(0)
+    k = np.arange(-8, 9)
+    x = np.concatenate([rng.uniform(-bound, bound, 200_000), np.linspace(-bound, bound, 20_001),
+                        k * np.pi / 4, np.nextafter(k * np.pi / 4, 100.0)]).astype(np.float32)
+    s, c = (np.asarray(v, np.float64) for v in _sincos(jnp.asarray(x)))
+    x64 = x.astype(np.float64)
+    assert np.max(np.abs(s - np.sin(x64))) <= 1.1e-7
+    assert np.max(np.abs(c - np.cos(x64))) <= 1.1e-7
+
+
+def test_sincos_beyond_1e6_stays_within_the_angles_own_spacing_and_non_finite_is_nan():
+    x = np.random.default_rng(1).uniform(-1e7, 1e7, 100_000).astype(np.float32)
+    s, c = (np.asarray(v, np.float64) for v in _sincos(jnp.asarray(x)))
+    err = np.maximum(np.abs(s - np.sin(x.astype(np.float64))), np.abs(c - np.cos(x.astype(np.float64))))
+    assert np.all(err <= 0.2 * np.spacing(np.abs(x)))
+    s, c = _sincos(jnp.asarray([np.nan, np.inf, -np.inf], jnp.float32))
+    assert np.all(np.isnan(np.asarray(s))) and np.all(np.isnan(np.asarray(c)))
+    # float64 (gradient checks) goes to jnp.sin / jnp.cos; the gradient of the float32 path is cos / -sin
+    with jax.enable_x64(True):
+        s64, _ = sincos(jnp.asarray([0.5], jnp.float64))
+        assert s64.dtype == jnp.float64 and float(s64[0]) == np.sin(0.5)
+    assert_close(jax.grad(lambda t: sincos(t)[0])(jnp.float32(0.3)), np.cos(0.3), atol=1e-7)
+    assert_close(jax.grad(lambda t: sincos(t)[1])(jnp.float32(0.3)), -np.sin(0.3), atol=1e-7)
+
+
+def test_wrap_angle_range_and_reference():
+    x = np.concatenate([np.linspace(-60.0, 60.0, 400_001), np.pi * np.arange(-9, 10)]).astype(np.float32)
+    w = np.asarray(_wrap(jnp.asarray(x)))
+    assert np.all(w >= -np.float32(np.pi)) and np.all(w < np.float32(np.pi))
+    ref = np.mod(x.astype(np.float64) + np.pi, 2 * np.pi) - np.pi  # same angle modulo 2 pi (float64 reference)
+    d = np.abs(w - ref)
+    assert np.all(np.minimum(d, np.abs(d - 2 * np.pi)) <= 1e-5)
+    inside = np.linspace(-3.14, 3.14, 10_001).astype(np.float32)
+    assert np.array_equal(np.asarray(_wrap(jnp.asarray(inside))), inside)  # angles already inside: unchanged
+    assert float(wrap_angle(3)) == 3.0 and np.isnan(float(_wrap(jnp.float32(np.nan))))
 
 
 def test_pose_batching_apply_many():

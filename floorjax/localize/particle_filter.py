@@ -77,7 +77,7 @@ from floorjax.core._checks import check_array, check_range
 from floorjax.core.chunks import chunked_map
 from floorjax.core.occupancy import FREE, OccupancyMap
 from floorjax.core.odometry import sample_motion
-from floorjax.core.pose import Pose2, wrap_angle
+from floorjax.core.pose import Pose2, sincos, wrap_angle
 from floorjax.core.status import OK, StatusFlags
 from floorjax.localize.distance_field import DistanceField, point_distances
 from floorjax.localize.edges import EdgePoints
@@ -364,7 +364,8 @@ def estimate(state: PFState):
     w = jnp.exp(state.log_w)
     w = w / jnp.sum(w)
     xy = jnp.sum(w[:, None] * state.poses[:, :2], axis=0)
-    th = jnp.arctan2(jnp.sum(w * jnp.sin(state.poses[:, 2])), jnp.sum(w * jnp.cos(state.poses[:, 2])))
+    sin, cos = sincos(state.poses[:, 2])
+    th = jnp.arctan2(jnp.sum(w * sin), jnp.sum(w * cos))
     mean = jnp.concatenate([xy, th[None]])
     r = state.poses - mean
     r = r.at[:, 2].set(wrap_angle(r[:, 2]))
