@@ -9,8 +9,11 @@ Protocol:
   with every threshold of the grid, so one segmentation per frame and space).
 * Truth: the frozen files ``tests/data/truth/<dataset>/<frame>.png`` (made once from depth by
   ``experiments/make_floor_truth.py`` with rules floorjax does not use, overlays looked at and corrected); scored
-  on the pixels the truth knows (floor or not floor, never unknown), **all** of them and those **not used to
-  train** the colour model (the floor the paper wants colour to add).
+  on the pixels the truth knows (floor or not floor, never unknown), **all** of them (``f_all``), those **not
+  used to train** the floor colour model (``f_untrained``: the floor the paper wants colour to add) and those
+  used to teach neither the floor nor the obstacle colour model (``f_unseen``: the obstacle model is taught by
+  the depth pixels standing 5 cm off the floor, which the truth calls not floor, so on those pixels a stronger
+  obstacle model scores partly by depth's word; ``f_unseen`` is the figure that cannot).
 * Defaults by leave-one-dataset-out (LODO): for each held-out dataset the threshold (per space, and jointly the
   space and threshold) is the one with the best mean F over the *other* datasets (a dataset's F = the mean over its
   frames, so the three PCL sequence frames weigh as one dataset); the held-out dataset is scored at it. The
@@ -19,11 +22,14 @@ Protocol:
 * Variants: the configurations of the fixes, each scored with the same protocol (before/after table).
 * Knob families (:data:`FAMILIES`, LAB): the new knobs are chosen leave-one-dataset-out *jointly with the
   threshold* (for each held-out dataset the best (setting, threshold) on the other five): ``selection.no_veto``
-  (``luminance_scale`` x ``smooth`` x ``row_bands``, ``bridge_radius`` 2: colour's own figure, the headline) and
+  (``luminance_scale`` x ``smooth`` x ``row_bands`` x ``ratio_smooth``: 24 settings, 12 before this session's
+  ``ratio_smooth``; ``bridge_radius`` 2: colour's own figure, the headline) and
   ``selection.veto`` (a depth veto ``veto_height`` >= 10 cm on top of the shipped colour model: the pixel's own
   depth then vetoes floor labels, which depth-made truth rewards by construction, so it is reported apart and
   never as colour's figure). The
-  shipped defaults are the in-sample choice of ``selection.no_veto`` (veto off); its held-out mean is the figure.
+  shipped defaults are the in-sample choice of ``selection.no_veto`` (veto off; one exception, a tie: with
+  ``ratio_smooth`` in the grid the in-sample best has ``smooth`` 0, F 0.92889 against 0.92879 for the shipped
+  ``smooth`` 1, which is kept); its held-out mean is the figure.
 
 Writes ``results/colour_spaces.json`` (:func:`_results.write`) and overlays ``<--out>/overlays/`` (default
 ``results/colour_spaces/overlays/``). Usage: ``python experiments/colour_spaces.py [--data DIR] [--variants a,b]
@@ -90,6 +96,12 @@ def variants() -> dict:
         "no_connectivity": r(base, connected=False),
         "no_obstacle_erode": r(base, obstacle_erode=0),
         "no_obstacle_model": r(base, obstacle_k=0),
+        # the shipped config of the last session: the floor/obstacle decision per pixel, not over a 5x5 window
+        "no_ratio_smooth": r(base, ratio_smooth=0),
+        # tried this session, not shipped: no connectivity path through colour edges > 8 LAB units per pixel
+        "edge_barrier_8": r(base, edge_barrier=8.0),
+        # tried this session, not shipped: whole-mixture likelihoods (Gaussians weighted by mass) in the comparison
+        "mixture_compare": r(base, compare="mixture"),
     }
 
 
@@ -99,10 +111,10 @@ def variants() -> dict:
 #: plane (values >= 10 cm, far from the truth's 1.5 cm + 3 sigma rule): depth-made truth rewards it by construction,
 #: so it is reported apart, never as colour's figure.
 FAMILIES = {
-    "no_veto": {"luminance_scale": (2.0, 3.0, 4.0), "smooth": (0, 1), "row_bands": (0, 8)},
+    "no_veto": {"luminance_scale": (2.0, 3.0, 4.0), "smooth": (0, 1), "row_bands": (0, 8), "ratio_smooth": (0, 2)},
     "veto": {"veto_height": (0.10, 0.15, 0.20, 0.30)},
 }
-SMOKE_FAMILIES = {"no_veto": {"smooth": (0, 1)}, "veto": {"veto_height": (0.10,)}}
+SMOKE_FAMILIES = {"no_veto": {"ratio_smooth": (0, 2)}, "veto": {"veto_height": (0.10,)}}
 
 
 def family_grid(fields: dict) -> list[dict]:
@@ -130,31 +142,39 @@ def lodo_family(res_by_setting: list, spaces=("lab",)) -> dict:
     for d in dss:
         i, j = max(grid, key=lambda p: np.mean([per[p[0]][o][0, p[1]] for o in dss if o != d]))
         rows[d] = {"setting": setting(i), "threshold": float(THRESHOLDS[j]), "f_all": float(per[i][d][0, j]),
-                   "f_untrained": float(per[i][d][1, j])}
+                   "f_untrained": float(per[i][d][1, j]), "f_unseen": float(per[i][d][2, j])}
     i, j = max(grid, key=lambda p: np.mean([per[p[0]][o][0, p[1]] for o in dss]))
     return {"lodo": rows, "lodo_mean_f_all": float(np.mean([r["f_all"] for r in rows.values()])),
             "lodo_mean_f_untrained": float(np.mean([r["f_untrained"] for r in rows.values()])),
+            "lodo_mean_f_unseen": float(np.mean([r["f_unseen"] for r in rows.values()])),
             "in_sample_setting": setting(i), "in_sample_threshold": float(THRESHOLDS[j]),
-            "in_sample": {d: {"f_all": float(per[i][d][0, j]), "f_untrained": float(per[i][d][1, j])} for d in dss},
+            "in_sample": {d: {"f_all": float(per[i][d][0, j]), "f_untrained": float(per[i][d][1, j]),
+                              "f_unseen": float(per[i][d][2, j])} for d in dss},
             "in_sample_mean_f_all": float(np.mean([per[i][d][0, j] for d in dss])),
             "in_sample_mean_f_untrained": float(np.mean([per[i][d][1, j] for d in dss])),
+            "in_sample_mean_f_unseen": float(np.mean([per[i][d][2, j] for d in dss])),
             "per_setting_in_sample_best": [
                 {"setting": setting(k), "mean_f_all": float(np.max(np.mean([per[k][d][0] for d in dss], 0)))}
                 for k in range(len(per))]}
 
 
 SEG = jax.jit(S.segment_frame)
+OBSTACLES = jax.jit(S.obstacle_pixels)
 DETECT = jax.jit(P.detect_planes)
 
 
-def f_table(dist, truth_floor, known, train):
-    """``(2, T)`` F (all known truth pixels; known pixels not used to train) at every threshold of THRESHOLDS,
-    plus ``(2, T, 2)`` (precision, recall)."""
+def f_table(dist, truth_floor, known, train, taught=None):
+    """``(3, T)`` F at every threshold of THRESHOLDS on (0) all known truth pixels, (1) the known pixels not used to
+    train the floor model (``untrained``), (2) those also not used to teach the obstacle model (``taught``, the
+    depth obstacle pixels, :func:`floorjax.colour.segment.obstacle_pixels`; None: row 2 = row 1) -- the pixels
+    neither colour model saw, so depth's obstacle teachers cannot score there; plus ``(3, T, 2)`` (precision,
+    recall)."""
     d = np.asarray(dist)[known]
     t = truth_floor[known]
     unt = ~np.asarray(train)[known]
-    out, pr = np.zeros((2, len(THRESHOLDS))), np.zeros((2, len(THRESHOLDS), 2))
-    for j, m in enumerate((np.ones_like(t), unt)):
+    uns = unt if taught is None else unt & ~np.asarray(taught)[known]
+    out, pr = np.zeros((3, len(THRESHOLDS))), np.zeros((3, len(THRESHOLDS), 2))
+    for j, m in enumerate((np.ones_like(t), unt, uns)):
         dd, tt = d[m], t[m]
         for i, th in enumerate(THRESHOLDS):
             lab = dd < th
@@ -185,7 +205,8 @@ def score_variant(frames, cfg, key, overlays_dir=None, spaces=SPACES):
         for sp in spaces:
             c = dataclasses.replace(cfg, space=sp)
             seg = SEG(jax.random.fold_in(key, i), fr, fp.floor, fp.walls, c, floor_ok=fp.floor_ok)
-            f, pr = f_table(seg.distance, floor, known, seg.train)
+            taught = OBSTACLES(fr.depth, fr.intrinsics, fp.floor, seg.roi.mask, c) if c.obstacle_k > 0 else None
+            f, pr = f_table(seg.distance, floor, known, seg.train, taught)
             res[(ds, name, sp)] = {"f": f, "pr": pr, "train": int(seg.num_train), "status": int(seg.status),
                                    "train_in_truth_floor": float(np.mean(floor[np.asarray(seg.train) & known]))
                                    if np.any(np.asarray(seg.train) & known) else float("nan")}
@@ -232,7 +253,7 @@ def lodo(res, spaces=SPACES):
             others = np.mean([per[sp][o][0] for o in dss if o != d], axis=0)
             j = int(np.argmax(others))
             rows[d] = {"threshold": float(THRESHOLDS[j]), "f_all": float(per[sp][d][0, j]),
-                       "f_untrained": float(per[sp][d][1, j]),
+                       "f_untrained": float(per[sp][d][1, j]), "f_unseen": float(per[sp][d][2, j]),
                        "precision_recall_all": np.round(prs[sp][d][0, j], 4).tolist(),
                        "precision_recall_untrained": np.round(prs[sp][d][1, j], 4).tolist()}
         ins = int(np.argmax(np.mean([per[sp][d][0] for d in dss], axis=0)))
@@ -240,6 +261,7 @@ def lodo(res, spaces=SPACES):
             "lodo": rows,
             "lodo_mean_f_all": float(np.mean([r["f_all"] for r in rows.values()])),
             "lodo_mean_f_untrained": float(np.mean([r["f_untrained"] for r in rows.values()])),
+            "lodo_mean_f_unseen": float(np.mean([r["f_unseen"] for r in rows.values()])),
             "in_sample_threshold": float(THRESHOLDS[ins]),
             "in_sample": {d: {"f_all": float(per[sp][d][0, ins]), "f_untrained": float(per[sp][d][1, ins])}
                           for d in dss},
@@ -251,9 +273,11 @@ def lodo(res, spaces=SPACES):
         best = max(((sp, j) for sp in spaces for j in range(len(THRESHOLDS))),
                    key=lambda p: np.mean([per[p[0]][o][0, p[1]] for o in dss if o != d]))
         rows[d] = {"space": best[0], "threshold": float(THRESHOLDS[best[1]]),
-                   "f_all": float(per[best[0]][d][0, best[1]]), "f_untrained": float(per[best[0]][d][1, best[1]])}
+                   "f_all": float(per[best[0]][d][0, best[1]]), "f_untrained": float(per[best[0]][d][1, best[1]]),
+                   "f_unseen": float(per[best[0]][d][2, best[1]])}
     out["joint"] = {"lodo": rows, "lodo_mean_f_all": float(np.mean([r["f_all"] for r in rows.values()])),
-                    "lodo_mean_f_untrained": float(np.mean([r["f_untrained"] for r in rows.values()]))}
+                    "lodo_mean_f_untrained": float(np.mean([r["f_untrained"] for r in rows.values()])),
+                    "lodo_mean_f_unseen": float(np.mean([r["f_unseen"] for r in rows.values()]))}
     return out
 
 
@@ -262,12 +286,13 @@ def _print(name, summ):
     for sp, v in summ["per_space"].items():
         cells = " ".join(f"{d[:8]}={r['f_all']:.3f}/{r['f_untrained']:.3f}@{r['threshold']:g}"
                          for d, r in v["lodo"].items())
-        print(f"  {sp}: LODO mean F {v['lodo_mean_f_all']:.3f} (untrained {v['lodo_mean_f_untrained']:.3f}); "
+        print(f"  {sp}: LODO mean F {v['lodo_mean_f_all']:.3f} (untrained {v['lodo_mean_f_untrained']:.3f}, unseen {v['lodo_mean_f_unseen']:.3f}); "
               f"in-sample {v['in_sample_mean_f_all']:.3f}@{v['in_sample_threshold']:g} | {cells}")
     j = summ["joint"]
     cells = " ".join(f"{d[:8]}={r['f_all']:.3f}/{r['f_untrained']:.3f}@{r['space']}{r['threshold']:g}"
                      for d, r in j["lodo"].items())
-    print(f"  joint: LODO mean F {j['lodo_mean_f_all']:.3f} (untrained {j['lodo_mean_f_untrained']:.3f}) | {cells}")
+    print(f"  joint: LODO mean F {j['lodo_mean_f_all']:.3f} (untrained {j['lodo_mean_f_untrained']:.3f}, unseen "
+          f"{j['lodo_mean_f_unseen']:.3f}) | {cells}")
 
 
 def synth_corridors(cfg, key, seeds=(0, 1, 2)):
@@ -365,7 +390,28 @@ def main(argv=None) -> int:
                "variants": {}}
     failures = check_f_table(frames, vs.get("shipped", _base()), key)
     out_dir = Path(args.out)
-    for name, cfg in vs.items():
+    partial = bool(args.variants or args.spaces or args.families is not None) and not args.smoke
+    # a subset run never replaces the full run's figure: it writes colour_spaces_partial.json
+    result_name = "colour_spaces_smoke" if args.smoke else ("colour_spaces_partial" if partial else "colour_spaces")
+
+    def save(complete: bool):  # after every stage, so a run cut short by its timeout still leaves its figures
+        figures["seconds"] = round(time.time() - t0, 1)
+        figures["complete"] = complete
+        figures["checks_failed"] = failures
+        return write(result_name, figures)
+
+    fams = SMOKE_FAMILIES if args.smoke else FAMILIES
+    if args.families is not None:
+        fams = {k: v for k, v in fams.items() if k in args.families.split(",")}
+    figures["selection"] = {}
+    # the shipped variant first, then the knob families (the headline), then the other variants
+    order = [n for n in vs if n == "shipped"] + [None] + [n for n in vs if n != "shipped"]
+    for name in order:
+        if name is None:
+            failures += run_families(frames, fams, key, figures)
+            save(False)
+            continue
+        cfg = vs[name]
         res = score_variant(frames, cfg, key, out_dir / "overlays" if (args.overlays and name == "shipped") else None,
                             spaces=spaces)
         summ = lodo(res, spaces)
@@ -376,10 +422,24 @@ def main(argv=None) -> int:
         figures["variants"][name] = summ
         failures += [f"{name}: {b}" for b in check_results(summ, res)]
         _print(name, summ)
-    fams = SMOKE_FAMILIES if args.smoke else FAMILIES
-    if args.families is not None:
-        fams = {k: v for k, v in fams.items() if k in args.families.split(",")}
-    figures["selection"] = {}
+        save(False)
+    if args.synth and "shipped" in vs:
+        syn = synth_corridors(dataclasses.replace(vs["shipped"], space="lab"), key, seeds)
+        figures["synthetic_corridors_shipped"] = syn
+        print("synthetic:", syn)
+        failures += [f"synthetic {k}: F {v['f_all']:.3f} < {SYNTH_F_MIN}" for k, v in syn.items()
+                     if not v["f_all"] >= SYNTH_F_MIN]
+    path = save(True)
+    print(f"wrote {path} in {figures['seconds']} s")
+    for f in failures:
+        print(f"CHECK FAILED: {f}", file=sys.stderr)
+    return 1 if failures else 0
+
+
+def run_families(frames, fams, key, figures) -> list[str]:
+    """Score every family of :data:`FAMILIES` (LAB) and choose it leave-one-dataset-out (:func:`lodo_family`) into
+    ``figures["selection"]``; returns the failed checks."""
+    failures = []
     for fam, fields in fams.items():
         rv = [(o, score_variant(frames, dataclasses.replace(_base(), **o), key, spaces=("lab",)))
               for o in family_grid(fields)]
@@ -394,22 +454,11 @@ def main(argv=None) -> int:
         cells = " ".join(f"{d[:8]}={r['f_all']:.3f}/{r['f_untrained']:.3f}@{fmt(r['setting'])};{r['threshold']:g}"
                          for d, r in summ["lodo"].items())
         print(f"== selection {fam} ({'x'.join(fields)} x threshold, LAB): LODO mean F {summ['lodo_mean_f_all']:.3f} "
-              f"(untrained {summ['lodo_mean_f_untrained']:.3f}); in-sample {summ['in_sample_mean_f_all']:.3f}/"
+              f"(untrained {summ['lodo_mean_f_untrained']:.3f}, unseen {summ['lodo_mean_f_unseen']:.3f}); "
+              f"in-sample {summ['in_sample_mean_f_all']:.3f}/"
               f"{summ['in_sample_mean_f_untrained']:.3f} at {fmt(summ['in_sample_setting'])};"
               f"{summ['in_sample_threshold']:g} | {cells}")
-    if args.synth and "shipped" in vs:
-        syn = synth_corridors(dataclasses.replace(vs["shipped"], space="lab"), key, seeds)
-        figures["synthetic_corridors_shipped"] = syn
-        print("synthetic:", syn)
-        failures += [f"synthetic {k}: F {v['f_all']:.3f} < {SYNTH_F_MIN}" for k, v in syn.items()
-                     if not v["f_all"] >= SYNTH_F_MIN]
-    figures["seconds"] = round(time.time() - t0, 1)
-    figures["checks_failed"] = failures
-    path = write("colour_spaces_smoke" if args.smoke else "colour_spaces", figures)
-    print(f"wrote {path} in {figures['seconds']} s")
-    for f in failures:
-        print(f"CHECK FAILED: {f}", file=sys.stderr)
-    return 1 if failures else 0
+    return failures
 
 
 if __name__ == "__main__":

@@ -58,6 +58,17 @@ def test_mahalanobis_matches_scipy(data, rng):
     lp = np.array([[multivariate_normal(np.asarray(g.mean[i], np.float64), np.asarray(g.cov[i], np.float64)).logpdf(p)
                     for i in range(3)] for p in q])
     assert_close(md.neg_log_likelihood, (-2.0 * lp - 3 * np.log(2 * np.pi)).min(1), rtol=1e-4, atol=1e-2)
+    # the whole mixture's -2 log sum_k pi_k N_k(x) (pi_k = mass fractions), same constant, against scipy
+    from scipy.special import logsumexp
+
+    g2 = g._replace(mass=jnp.asarray([10.0, 30.0, 60.0]))
+    md2 = G.min_mahalanobis(jnp.asarray(q), g2)
+    want = -2.0 * logsumexp(lp + np.log([0.1, 0.3, 0.6]), axis=1) - 3 * np.log(2 * np.pi)
+    assert_close(md2.mixture_nll, want, rtol=1e-4, atol=1e-2)
+    # an unusable (too light) Gaussian drops out of the mixture and the weights renormalise over the rest
+    md3 = G.min_mahalanobis(jnp.asarray(q), g2, min_mass_fraction=0.2)
+    want3 = -2.0 * logsumexp(lp[:, 1:] + np.log([1 / 3, 2 / 3]), axis=1) - 3 * np.log(2 * np.pi)
+    assert_close(md3.mixture_nll, want3, rtol=1e-4, atol=1e-2)
     # properties: >= 0 and 0 at a mean
     at_mean = np.asarray(G.min_mahalanobis(g.mean, g).distance)
     assert np.all(at_mean < 1e-3) and np.all(got >= 0)
@@ -94,6 +105,9 @@ def test_degenerate_clusters_are_defined():
     # no Gaussian at all: distance +inf, label False
     e = G.empty(3)
     assert np.all(np.isinf(np.asarray(G.min_mahalanobis(jnp.zeros((4, 3)), e).distance)))
+    assert np.all(np.isposinf(np.asarray(G.min_mahalanobis(jnp.zeros((4, 3)), e).mixture_nll)))  # never NaN
+    mix = np.asarray(G.min_mahalanobis(jnp.array([[100.0, 100, 100], [0.0, 0, 0], [np.nan, 0, 0]]), g).mixture_nll)
+    assert np.all(np.isfinite(mix[:2])) and np.isposinf(mix[2])
     assert not np.asarray(G.label(jnp.zeros((4, 3)), e, 1e9)).any()
 
 

@@ -823,3 +823,75 @@ def test_fit_features_are_the_strided_frame_features(rng, smooth):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     with pytest.raises(ValueError, match="feats"):
         S.fit_model(jax.random.key(0), want[:-1], train, cfg, strided=True)
+
+
+# ------------------------------------ windowed floor/obstacle decision and the edge barrier (issue 13, colour)
+def _one(mean, var):
+    from floorjax.colour import gaussians as G
+
+    return G.Gaussians(jnp.asarray([mean], jnp.float32), jnp.asarray([np.diag(var)], jnp.float32),
+                         jnp.ones((1,), jnp.float32), jnp.ones((1,), bool))
+
+
+def test_ratio_smooth_is_the_windowed_likelihood_ratio():
+    """``ratio_smooth``: the floor wins where the window mean of the clipped ``nll_obstacle - nll_floor`` is >= 0,
+    against numpy (d^2 + log det per model, clipped, mean over the window clipped to the image): a one-pixel
+    obstacle-coloured speck in the floor is floor, a 5x5 obstacle-coloured patch keeps its centre; off, the speck
+    is not floor."""
+    h, w = 15, 18
+    feats = np.tile(np.float32([50.0, 0, 0]), (h, w, 1))
+    feats[3, 4] = [80.0, 20, 0]  # a speck
+    feats[8:13, 10:15] = [80.0, 20, 0]  # a patch
+    feats += np.random.default_rng(0).normal(0, 1, feats.shape).astype(np.float32)
+    fl, ob = ([50.0, 0, 0], [30.0, 4, 4]), ([80.0, 20, 0], [60.0, 9, 9])
+    cfg = S.SegmentConfig(luminance_scale=1.0, connected=False, min_mass_fraction=0.0)
+    roi = jnp.ones((h, w), bool)
+
+    def nll(m, v):
+        return np.sum((feats - m) ** 2 / np.asarray(v), -1) + np.sum(np.log(v))
+
+    margin = np.clip(nll(*ob) - nll(*fl), -S.RATIO_CLIP, S.RATIO_CLIP)
+    d_f = np.sqrt(np.sum((feats - fl[0]) ** 2 / np.asarray(fl[1]), -1))
+    for r in (0, 2):
+        got = np.asarray(S.floor_distance(jnp.asarray(feats), _one(*fl), roi, dataclasses.replace(cfg, ratio_smooth=r),
+                                          _one(*ob)))
+        mean = margin if r == 0 else np.array([[margin[max(i - r, 0):i + r + 1, max(j - r, 0):j + r + 1].mean()
+                                                for j in range(w)] for i in range(h)])
+        want = np.where(mean >= 0, d_f, np.inf)
+        assert np.array_equal(np.isinf(got), np.isinf(want))
+        assert_close(got[np.isfinite(got)], want[np.isfinite(want)], rtol=1e-4, atol=1e-4)
+        assert np.isinf(got[3, 4]) == (r == 0) and np.isinf(got[10, 12])
+    # no usable model anywhere: never NaN
+    m = np.asarray(S.ratio_margin(jnp.asarray([np.inf, np.inf, 1.0]), jnp.asarray([np.inf, 2.0, np.inf]), 0.0))
+    assert np.array_equal(m, [-S.RATIO_CLIP, -S.RATIO_CLIP, S.RATIO_CLIP])
+
+
+def test_edge_barrier_cuts_connectivity_at_colour_edges():
+    """Two floor-coloured halves (LAB L 40 | 60, one wide floor Gaussian) seeded on the left: the connectivity
+    crosses their 10-units-per-pixel edge with the barrier off or at 12, not at 8 (the edge pixel on the seeded
+    side is still labelled); :func:`edge_strength` against numpy central differences."""
+    h, w = 10, 24
+    feats = np.zeros((h, w, 3), np.float32)
+    feats[:, : w // 2, 0], feats[:, w // 2:, 0] = 40.0, 60.0
+    g = _one([50.0, 0, 0], [400.0, 1, 1])
+    seeds = np.zeros((h, w), bool)
+    seeds[:, :5] = True
+    roi = jnp.ones((h, w), bool)
+    for r in (0, 2):
+        cfg = S.SegmentConfig(luminance_scale=1.0, obstacle_k=0, seed_erode=0, bridge_radius=r, ratio_smooth=0)
+        got = {b: np.asarray(S.floor_distance(jnp.asarray(feats), g, roi, dataclasses.replace(cfg, edge_barrier=b),
+                                              None, jnp.asarray(seeds))) for b in (float("inf"), 12.0, 8.0)}
+        assert np.all(np.isfinite(got[float("inf")])) and np.all(np.isfinite(got[12.0]))
+        assert np.all(np.isfinite(got[8.0][:, : w // 2])) and np.all(np.isinf(got[8.0][:, w // 2 + r + 1:]))
+    p = np.pad(feats, ((1, 1), (1, 1), (0, 0)), mode="edge")
+    want = 0.5 * np.sqrt(np.sum((p[1:-1, 2:] - p[1:-1, :-2]) ** 2 + (p[2:, 1:-1] - p[:-2, 1:-1]) ** 2, -1))
+    assert_close(S.edge_strength(jnp.asarray(feats)), want, rtol=1e-6, atol=1e-5)
+    assert float(np.max(want)) == 10.0
+
+
+def test_validate_coherence_knobs():
+    for name, bad in (("ratio_smooth", -1), ("edge_barrier", 0.0), ("obstacle_bias", float("nan")),
+                      ("compare", "bayes")):
+        with pytest.raises(ValueError, match=name):
+            S.validate(S.SegmentConfig(**{name: bad}))
+    S.validate(S.SegmentConfig(compare="mixture", edge_barrier=8.0, ratio_smooth=0, obstacle_bias=-1.0))

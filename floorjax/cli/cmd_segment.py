@@ -42,12 +42,15 @@ def add_arguments(p) -> None:
     p.add_argument("--space", choices=("rgb", "hsv", "lab"), default="lab", help="colour space (default lab)")
     p.add_argument("--threshold", type=float, default=None,
                    help="Mahalanobis threshold (default: the library's per-space default, "
-                        "floorjax.colour.segment.DEFAULT_THRESHOLDS: rgb 4.25, hsv 6.75, lab 8.25)")
+                        "floorjax.colour.segment.DEFAULT_THRESHOLDS: rgb 4.5, hsv 7.75, lab 3.5)")
     p.add_argument("--k", type=int, default=3, help="k-means clusters of floor colour (default 3)")
     p.add_argument("--obstacle-k", type=int, default=3,
                    help="clusters of the obstacle colour model taught by depth, 0 = off (default 3)")
     p.add_argument("--min-mass", type=float, default=0.1,
                    help="Gaussians under this fraction of the floor model's mass do not label (default 0.1)")
+    p.add_argument("--ratio-smooth", type=int, default=None,
+                   help="floor vs obstacle colour decided over a (2 N + 1)^2 window, 0 = per pixel "
+                        "(default: SegmentConfig's, 2)")
     p.add_argument("--no-roi", action="store_true", help="label the whole image (no horizon / wall ROI)")
     p.add_argument("--mask", default=None, help="write the floor mask PNG (255 floor, 0 otherwise)")
     p.add_argument("--map", default=None, help="write the top-down floor map PNG (white floor, black seen, grey unknown)")
@@ -78,6 +81,10 @@ def make_config(args, space: str | None = None):
         raise ValueError(f"--resolution: expected a positive number of metres, got {res}")
     sp = space or args.space
     th = getattr(args, "threshold", None)
+    rs = getattr(args, "ratio_smooth", None)
+    if rs is not None and rs < 0:
+        raise ValueError(f"--ratio-smooth: expected >= 0, got {rs}")
+    extra = {} if rs is None else {"ratio_smooth": rs}
     cfg = S.SegmentConfig(
         space=sp, k=args.k, obstacle_k=args.obstacle_k, min_mass_fraction=args.min_mass,
         use_roi=not getattr(args, "no_roi", False),
@@ -85,6 +92,7 @@ def make_config(args, space: str | None = None):
         # 20 m forward, 16 m across, whatever the resolution (ground frame: x forward, y left)
         map=FloorMapConfig(rows=int(round(16.0 / res)), cols=int(round(20.0 / res)), resolution=res,
                            x_min=0.0, y_min=-8.0),
+        **extra,
     )
     return S.validate(cfg)
 
@@ -137,7 +145,7 @@ def run(args) -> int:
     status = int(seg.status)
     out = {
         "input": str(args.input) if args.input else args.rgb, "source": source, "space": cfg.space,
-        "threshold": float(cfg.threshold), "k": cfg.k,
+        "threshold": float(cfg.threshold), "k": cfg.k, "ratio_smooth": cfg.ratio_smooth,
         "floor_plane": np.asarray(fp.floor.coefficients()).tolist(), "floor_found": bool(fp.floor_ok),
         "walls": int(seg.roi.num_walls), "gaussians": gaussians, "floor_pixels": int(seg.num_train),
         "labelled_pixels": int(jnp.sum(seg.labels)), "reference_pixels": int(jnp.sum(truth)),

@@ -226,11 +226,15 @@ class MinDistance(NamedTuple):
     distance ``(...)`` minimum Mahalanobis distance over the usable Gaussians (``+inf`` if none); index ``(...)``
     int32 its argmin (0 where none); neg_log_likelihood ``(...)`` the minimum over the usable Gaussians of
     ``d^2 + log det(cov)``, i.e. ``-2 log N(x)`` up to a constant (``+inf`` if none): the score of the most likely
-    Gaussian, used to compare two mixtures. Under ``jit`` the fields a caller does not use are not computed."""
+    Gaussian, used to compare two mixtures; mixture_nll ``(...)`` ``-2 log sum_k pi_k N_k(x)`` over the usable
+    Gaussians, ``pi_k`` their mass fractions (up to the same constant; ``+inf`` if none): the whole mixture's
+    likelihood, each Gaussian weighted by how much of the training set it holds. Under ``jit`` the fields a caller
+    does not use are not computed."""
 
     distance: Float[Array, "*p"]
     index: Int[Array, "*p"]
     neg_log_likelihood: Float[Array, "*p"]
+    mixture_nll: Float[Array, "*p"]
 
 
 def usable(g: Gaussians, min_mass_fraction: float | Float[Array, ""] = 0.0) -> Bool[Array, " k"]:
@@ -264,11 +268,15 @@ def min_mahalanobis(x: Float[Array, "*p d"], g: Gaussians, *, min_mass_fraction=
     ld = log_det(g)
     x = jnp.asarray(x, jnp.float32)
     xs = [x[..., j] for j in range(W.shape[-1])]
+    m = jnp.where(use, g.mass, 0.0)
+    log_pi = jnp.log(jnp.maximum(m, 1e-30) / jnp.maximum(jnp.sum(m), 1e-12))
     # one (...) array per Gaussian and a running minimum: the (..., k) array and its reductions over the size-k
     # minor axis cost 4-6x as much on XLA:CPU (the labelling hot path); the first minimum wins, as jnp.argmin
     best = idx = nll = None
+    terms = []  # -2 log(pi_k N_k) per Gaussian (up to a constant), for the mixture likelihood
     for k in range(W.shape[0]):
         acc = jnp.where(ok[k], _whitened_sq_one(W[k], c[k], xs), jnp.inf)
+        terms.append(acc + (ld[k] - 2.0 * log_pi[k]))
         if best is None:
             best, idx, nll = acc, jnp.zeros(acc.shape, jnp.int32), acc + ld[k]
         else:
@@ -278,7 +286,14 @@ def min_mahalanobis(x: Float[Array, "*p d"], g: Gaussians, *, min_mass_fraction=
     # +inf where no Gaussian is usable or the features are NaN (NaN < inf is False); ``best`` read once, so XLA
     # does not recompute the whole per-pixel chain in a second consumer of it
     dist = jnp.sqrt(jnp.where(best < jnp.inf, best, jnp.inf))
-    return MinDistance(dist, idx, nll)
+    # log-sum-exp about the smallest term (finite where any Gaussian is): never NaN, +inf where none is usable
+    lo = terms[0]
+    for t in terms[1:]:
+        lo = jnp.minimum(lo, t)
+    lo_f = jnp.where(lo < jnp.inf, lo, 0.0)
+    ssum = sum(jnp.exp(-0.5 * (t - lo_f)) for t in terms)
+    mix = jnp.where(lo < jnp.inf, lo_f - 2.0 * jnp.log(ssum), jnp.inf)
+    return MinDistance(dist, idx, nll, mix)
 
 
 def inflate_along(g: Gaussians, axis: Float[Array, " d"], factor: float | Float[Array, ""]) -> Gaussians:

@@ -15,7 +15,7 @@ the ROI but never labels a pixel itself.
 4. Labelling (section 2.6): floor where the minimum Mahalanobis distance is below ``threshold``, inside the ROI,
    and (``cfg.connected``, floorjax's addition) joined to the depth floor by a path of such pixels
    (:func:`connected_distance`). floorjax's additions: an obstacle colour model (a pixel is floor only where the
-   floor model explains it better), luminance-tolerant Gaussians (``luminance_scale``) and, off by default, a
+   floor model explains it better, over a small window: ``ratio_smooth``), luminance-tolerant Gaussians (``luminance_scale``) and, off by default, a
    depth veto (``veto_height``, :func:`depth_veto`).
 5. Map (section 2.7, :mod:`floorjax.colour.floormap`).
 
@@ -80,8 +80,18 @@ class SegmentConfig(eqx.Module):
     standing off the floor do not teach the model: contact zones of feet, boxes and wall skirting lie within the
     floor tolerance but have the object's colour); ``use_roi``; ``obstacle_k`` (clusters of an obstacle colour
     model taught by the depth pixels standing ``obstacle_height`` off the floor inside the ROI, 0 = off: a pixel
-    is floor only when the floor model explains its colour better); ``compare`` (``"likelihood"``: Gaussian
-    log-likelihood d^2 + log det(cov), or ``"mahalanobis"``: the smaller distance); ``connected``: floor is the
+    is floor only when the floor model explains its colour better); ``compare`` (``"likelihood"``: the most
+    likely Gaussian's d^2 + log det(cov); ``"mixture"``: the whole mixture's likelihood, Gaussians weighted by
+    their masses, :attr:`floorjax.colour.gaussians.MinDistance.mixture_nll`, tried and not shipped:
+    ``experiments/colour_spaces.py`` variant ``mixture_compare``; or ``"mahalanobis"``: the smaller distance);
+    ``ratio_smooth`` (pixels, 0 = off: the floor/obstacle decision is the sign of the log-likelihood ratio,
+    ``-2 log`` units clipped to +-:data:`RATIO_CLIP` (:func:`ratio_margin`), averaged over the pixel's
+    ``(2 ratio_smooth + 1)^2`` window, so a speck of obstacle-like colour inside the carpet or of floor-like colour
+    on a chair does not flip alone; 2 chosen with the other knobs and the threshold on the six real datasets and
+    scored leave-one-dataset-out, ``selection.no_veto``); ``edge_barrier`` (feature units per pixel, ``inf`` =
+    off: no connectivity path crosses a pixel whose colour edge, :func:`edge_strength`, is stronger; tried and not
+    shipped: it cut true far floor as often as floor-coloured furniture, variant ``edge_barrier_8``);
+    ``connected``: floor is the
     colour-floor region connected (8-neighbours) to the depth floor that taught the model (:func:`connected_distance`:
     floor-coloured furniture, desks and walls that no floor-coloured path joins to the floor are not floor);
     ``obstacle_erode`` (pixels: obstacle pixels this close to a depth floor pixel do not teach the obstacle model:
@@ -102,7 +112,8 @@ class SegmentConfig(eqx.Module):
     gets Gaussians of its own instead of the near floor taking all ``k``; the obstacle model is never balanced);
     the map size in ``map``. ``smooth`` 1 and ``row_bands`` 8 were chosen with ``luminance_scale`` and the
     threshold on the six real datasets and scored leave-one-dataset-out (``experiments/colour_spaces.py``
-    ``selection.no_veto``); :meth:`unsmoothed` is the previous default.
+    ``selection.no_veto``; with ``ratio_smooth`` 2 in the grid the in-sample best has ``smooth`` 0 by 0.0001 F, a
+    tie, and ``smooth`` stays 1); :meth:`unsmoothed` is the previous default.
 
     Array leaves (sweepable): ``threshold`` (Mahalanobis units), ``reg`` (covariance regulariser, feature units
     squared), ``floor_tolerance`` (metres) and ``noise_sigmas`` (sigmas of the Kinect depth noise added to it,
@@ -123,7 +134,9 @@ class SegmentConfig(eqx.Module):
     and scored leave-one-dataset-out, ``experiments/colour_spaces.py`` ``selection.no_veto``);
     ``veto_height`` (metres, default ``inf`` = off: :func:`depth_veto`, a pixel whose own depth point stands
     more than this above the plane is never floor and breaks the connectivity paths through it; depth's word on
-    the pixel, not colour's, so a figure with it on is reported apart, ``selection.veto``).
+    the pixel, not colour's, so a figure with it on is reported apart, ``selection.veto``); ``obstacle_bias``
+    (``-2 log`` likelihood units, default 0: the floor wins where ``nll_floor + obstacle_bias <= nll_obstacle``;
+    positive favours the obstacle model).
     """
 
     space: str = eqx.field(static=True, default="lab")
@@ -140,6 +153,8 @@ class SegmentConfig(eqx.Module):
     seed_erode: int = eqx.field(static=True, default=2)
     obstacle_below: bool = eqx.field(static=True, default=True)
     bridge_radius: int = eqx.field(static=True, default=2)
+    edge_barrier: float = eqx.field(static=True, default=float("inf"))
+    ratio_smooth: int = eqx.field(static=True, default=2)
     row_bands: int = eqx.field(static=True, default=8)
     smooth: int = eqx.field(static=True, default=1)
     threshold: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=8.0)
@@ -153,6 +168,7 @@ class SegmentConfig(eqx.Module):
     obstacle_sigmas: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=0.0)
     luminance_scale: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=4.0)
     veto_height: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=float("inf"))
+    obstacle_bias: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=0.0)
     roi: RoiConfig = RoiConfig()
     map: FloorMapConfig = FloorMapConfig()
 
@@ -173,8 +189,8 @@ class SegmentConfig(eqx.Module):
 def validate(cfg: SegmentConfig) -> SegmentConfig:
     """Boundary value checks of a concrete config (ValueError naming the field)."""
     colour._check_space(cfg.space)
-    if cfg.compare not in ("mahalanobis", "likelihood"):
-        raise ValueError(f"compare: expected 'mahalanobis' or 'likelihood', got {cfg.compare!r}")
+    if cfg.compare not in ("mahalanobis", "likelihood", "mixture"):
+        raise ValueError(f"compare: expected 'mahalanobis', 'likelihood' or 'mixture', got {cfg.compare!r}")
     if cfg.obstacle_k < 0:
         raise ValueError(f"obstacle_k: expected >= 0, got {cfg.obstacle_k}")
     if cfg.k < 1:
@@ -196,6 +212,12 @@ def validate(cfg: SegmentConfig) -> SegmentConfig:
     check_range("obstacle_sigmas", cfg.obstacle_sigmas, 0.0)
     check_range("luminance_scale", cfg.luminance_scale, 1.0)
     check_range("veto_height", cfg.veto_height, 0.0, lo_open=True)
+    if not cfg.edge_barrier > 0:
+        raise ValueError(f"edge_barrier: expected > 0 (inf = off), got {cfg.edge_barrier}")
+    if not np.all(np.isfinite(np.asarray(cfg.obstacle_bias))):
+        raise ValueError(f"obstacle_bias: expected a finite number, got {cfg.obstacle_bias}")
+    if cfg.ratio_smooth < 0:
+        raise ValueError(f"ratio_smooth: expected >= 0, got {cfg.ratio_smooth}")
     if cfg.smooth < 0:
         raise ValueError(f"smooth: expected >= 0, got {cfg.smooth}")
     if cfg.row_bands < 0:
@@ -474,20 +496,65 @@ def floor_distance(feats: Float[Array, "h w 3"], model: G.Gaussians, roi_mask: B
     if obstacles is not None:
         obstacles = G.inflate_along(obstacles, lum, cfg.luminance_scale)
         o = G.min_mahalanobis(feats, obstacles)
-        better = (f.neg_log_likelihood <= o.neg_log_likelihood) if cfg.compare == "likelihood" else (d_f <= o.distance)
+        if cfg.compare == "likelihood":
+            nf, no = f.neg_log_likelihood, o.neg_log_likelihood
+        elif cfg.compare == "mixture":
+            nf, no = f.mixture_nll, o.mixture_nll
+        else:
+            nf, no = d_f, o.distance
+        if cfg.ratio_smooth > 0:  # the clipped log-likelihood ratio averaged over a window (spatial coherence)
+            better = box_mean(ratio_margin(nf, no, cfg.obstacle_bias)[..., None], cfg.ratio_smooth)[..., 0] >= 0
+        else:
+            better = nf + cfg.obstacle_bias <= no
         d_f = jnp.where(better, d_f, jnp.inf)
     d_f = jnp.where(roi_mask, d_f, jnp.inf)
     if veto is not None:  # before connectivity: a vetoed pixel also breaks the paths through it
         d_f = jnp.where(veto, jnp.inf, d_f)
     if cfg.connected and seeds is not None:
         r = cfg.bridge_radius
+        barrier = edge_pixels(feats, cfg.edge_barrier) if np.isfinite(cfg.edge_barrier) else None
         if r > 0:  # connect through the core: floor-coloured pixels whose window is mostly floor-coloured
             core = jnp.maximum(d_f, median_window(d_f, r))
+            core = core if barrier is None else jnp.where(barrier, jnp.inf, core)
             D = connected_distance(core, seed_pixels(seeds, cfg.seed_erode) & roi_mask)
             d_f = jnp.maximum(d_f, _window(D, r, jax.lax.min, jnp.inf))
         else:
-            d_f = connected_distance(d_f, seed_pixels(seeds, cfg.seed_erode) & roi_mask)
+            path = d_f if barrier is None else jnp.where(barrier, jnp.inf, d_f)
+            D = connected_distance(path, seed_pixels(seeds, cfg.seed_erode) & roi_mask)
+            d_f = D if barrier is None else jnp.maximum(d_f, _window(D, 1, jax.lax.min, jnp.inf))
     return d_f
+
+
+RATIO_CLIP = 32.0
+"""The bound of :func:`ratio_margin` (``-2 log`` likelihood units): one pixel far out of both models does not
+outvote its window."""
+
+
+def ratio_margin(nll_floor: Float[Array, "h w"], nll_obstacle: Float[Array, "h w"], bias) -> Float[Array, "h w"]:
+    """``nll_obstacle - nll_floor - bias`` clipped to ``[-RATIO_CLIP, RATIO_CLIP]`` (>= 0: the floor model explains
+    the colour better; both ``+inf``, no model: ``-RATIO_CLIP``, never NaN)."""
+    m = nll_obstacle - nll_floor - bias
+    m = jnp.where(jnp.isnan(m), -RATIO_CLIP, m)
+    return jnp.clip(m, -RATIO_CLIP, RATIO_CLIP)
+
+
+def edge_strength(feats: Float[Array, "h w c"]) -> Float[Array, "h w"]:
+    """Colour edge strength per pixel: the Euclidean norm over channels of the central differences along rows and
+    columns, ``sqrt(sum_c (f(x+1) - f(x-1))^2 + (f(y+1) - f(y-1))^2) / 2`` (feature units per pixel; the image
+    border repeats its edge pixel, so it is no edge)."""
+    f = jnp.asarray(feats, jnp.float32)
+    p = jnp.pad(f, ((1, 1), (1, 1), (0, 0)), mode="edge")
+    gx = p[1:-1, 2:] - p[1:-1, :-2]
+    gy = p[2:, 1:-1] - p[:-2, 1:-1]
+    return 0.5 * jnp.sqrt(jnp.sum(gx * gx + gy * gy, axis=-1))
+
+
+def edge_pixels(feats: Float[Array, "h w c"], barrier: float) -> Bool[Array, "h w"]:
+    """Pixels whose :func:`edge_strength` exceeds ``barrier`` (feature units per pixel of ``cfg.space``, e.g. LAB
+    units; static): the connectivity (:func:`floor_distance`) carries no path through them, so floor-coloured
+    furniture that meets the floor along a visible colour edge (a plinth's shadow line, a sofa's base) is not
+    joined to it; the pixels themselves are still labelled by colour when a neighbour is reached."""
+    return edge_strength(feats) > barrier
 
 
 def median_window(x: Float[Array, "h w"], r: int) -> Float[Array, "h w"]:
@@ -613,14 +680,15 @@ def segment_sequence(key: Key, frames: RGBDFrame, floors: Plane, walls: Walls, c
 
 
 # -------------------------------------------------------------------------------------------------- sweeps
-DEFAULT_THRESHOLDS = {"rgb": 4.25, "hsv": 6.75, "lab": 8.25}
+DEFAULT_THRESHOLDS = {"rgb": 4.5, "hsv": 7.75, "lab": 3.5}
 """Default thresholds per space, Mahalanobis units (HSV not x10), of :class:`SegmentConfig` with its other defaults
 (features smoothed over 3x3, training rows balanced over 8 bands, connectivity through the 5x5 median,
-luminance-tolerant floor and obstacle models, the obstacle model on): the best mean F over the six real datasets'
-frozen truth (``experiments/colour_spaces.py``, ``results/colour_spaces.json``
-``variants.shipped.per_space.<space>.in_sample_threshold``, in-sample); the held-out mean F is the figure to quote.
-LAB's F is nearly flat above 5 (the obstacle model and the connectivity decide most pixels, the row-balanced
-Gaussians are wider), so its choice sits high; :data:`UNSMOOTHED_THRESHOLDS` are the previous default's."""
+luminance-tolerant floor and obstacle models, the obstacle model on, the floor/obstacle decision over a 5x5
+window): the best mean F over the six real datasets' frozen truth (``experiments/colour_spaces.py``,
+``results/colour_spaces.json`` ``variants.shipped.per_space.<space>.in_sample_threshold``, in-sample); the
+held-out mean F is the figure to quote. LAB's F is nearly flat above 3.5 (the obstacle model and the
+connectivity decide most pixels: in-sample 0.9288 at 3.5, 0.9285 from 4 to 12); the previous default (window
+off) had rgb 4.25, hsv 6.75, lab 8.25; :data:`UNSMOOTHED_THRESHOLDS` are the default's before that."""
 
 
 UNSMOOTHED_THRESHOLDS = {"rgb": 4.25, "hsv": 5.25, "lab": 4.5}
