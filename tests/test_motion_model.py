@@ -92,7 +92,7 @@ def test_fit_frame_alphas_recovers_the_model():
     fit, kept = carmen.fit_odometry_alphas(meas, true, model="frame")
     assert kept > 0.99
     np.testing.assert_allclose(fit, alphas, rtol=0.15)
-    # the Thrun fit of the same data is a different model (its heading terms do not recover a1, a2)
+    # an unknown model name is refused at the boundary
     with pytest.raises(ValueError, match="model"):
         carmen.fit_odometry_alphas(meas, true, model="xyt")
 

@@ -163,7 +163,8 @@ def noise_angles(u: Float[Array, "*n 3"]):
     return fold(r1), trans, fold(r2)
 
 
-def _check_model(model: str):
+def check_model(model: str):
+    """ValueError unless ``model`` is one of :data:`MODELS`."""
     if model not in MODELS:
         raise ValueError(f"model: expected one of {MODELS}, got {model!r}")
 
@@ -177,7 +178,7 @@ def motion_std(u: Float[Array, "*n 3"], alphas, *, amcl: bool = False, model: st
       amcl: static; AMCL's noise angles (:func:`noise_angles`, Thrun model only).
       model: static, ``"thrun"`` or ``"frame"`` (module docstring).
     """
-    _check_model(model)
+    check_model(model)
     a = jnp.asarray(alphas, jnp.float32)
     if model == "frame":
         trans = jnp.hypot(u[..., 0], u[..., 1])
@@ -210,7 +211,7 @@ def sample_motion(key: Key, u: Float[Array, "*n 3"], alphas, shape: tuple[int, .
     Returns:
       ``(*shape, *n, 3)`` float32 noisy motions (zero alphas return ``u`` with its angle wrapped).
     """
-    _check_model(model)
+    check_model(model)
     u = jnp.asarray(u, jnp.float32)
     if model == "frame":
         std = motion_std(u, alphas, model="frame")

@@ -31,7 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from floorjax.core.occupancy import FREE, OCCUPIED, UNKNOWN, OccupancyMap
-from floorjax.core.odometry import noisy_odometry
+from floorjax.core.odometry import MODELS, check_model, noisy_odometry
 from floorjax.core.pose import Pose2
 from floorjax.localize.edges import EdgePoints
 
@@ -59,13 +59,14 @@ LOG_FILTER_GAIN = 12.0
 #: the motion models of real odometry: ``"thrun"`` (:mod:`floorjax.core.odometry`'s default, with AMCL's noise
 #: angles: ``PFConfig.motion_noise="amcl"``) and ``"frame"`` (the robot-frame model, heading noise decoupled from
 #: the direction of travel: ``motion_noise="frame"``; issue 12)
-MOTION_MODELS = ("thrun", "frame")
+MOTION_MODELS = MODELS
 MOTION_NOISE = {"thrun": "amcl", "frame": "frame"}  #: ``PFConfig.motion_noise`` of each model
 #: the model :func:`filter_config` uses on real odometry. ``"frame"`` stays an option (issue 12's report): on dev
 #: seed 3 it tracked aces better and converged from more corridor box starts (7/8 vs 6/8), but tracked intel worse
 #: and converged from fewer csail starts, so it failed the rule "better on csail / infinite-corridor, nothing worse";
 #: the held-out full run (``results/localize_carmen_frame.json``, seeds 0-2) agrees: box corridor 7/8 and aces 8/8,
-#: but tracking ATE csail 0.23 m and infinite-corridor 0.80 m (an excursion at step 466 on every seed) vs 0.175 / 0.173
+#: but tracking ATE csail 0.22 m vs 0.16 (box 6/8 vs 7/8); infinite-corridor 0.15 m vs 0.18, though one run 1e-7 apart
+#: in the fitted alphas gave 0.80 m (an excursion at step 466 on every seed): its tracking is chaotic at that step
 LOG_MOTION_MODEL = "thrun"
 #: robot-frame alphas ``(a1..a4)`` (``std dtheta = a1 |dtheta| + a2 trans``, ``std dx = std dy = a3 trans +
 #: a4 |dtheta|``) fitted (:func:`fit_odometry_alphas` ``model="frame"``) like :data:`LOG_ODOM_ALPHAS`: the six logs
@@ -79,15 +80,10 @@ LOG_FRAME_ALPHA_SCALE = (1.0, 1.0, 1.0, 1.0)
 LOG_FRAME_FILTER_GAIN = 12.0
 
 
-def _check_motion_model(model):
-    if model not in MOTION_MODELS:
-        raise ValueError(f"model: expected one of {MOTION_MODELS}, got {model!r}")
-
-
 def filter_alphas(fitted, model: str = "thrun") -> np.ndarray:
     """The motion-model alphas the filter runs with on real odometry: ``fitted (4,)`` times
     :data:`LOG_ODOM_ALPHA_SCALE` (``model="thrun"``) or :data:`LOG_FRAME_ALPHA_SCALE` (``"frame"``)."""
-    _check_motion_model(model)
+    check_model(model)
     a = np.asarray(fitted, np.float64)
     if a.shape != (4,):
         raise ValueError(f"fitted: expected 4 alphas, got shape {a.shape}")
@@ -257,11 +253,9 @@ def fit_odometry_alphas(measured, true, *, min_trans: float = 0.05, trim_z: floa
 
     Returns ``(alphas (4,) float64, kept fraction)``.
     """
-    from scipy.optimize import minimize
-
     from floorjax.core.odometry import decompose, noise_angles
 
-    _check_motion_model(model)
+    check_model(model)
     m = np.asarray(measured, np.float64)
     t = np.asarray(true, np.float64)
     ok = np.all(np.isfinite(m), 1) & np.all(np.isfinite(t), 1)
@@ -275,29 +269,16 @@ def fit_odometry_alphas(measured, true, *, min_trans: float = 0.05, trim_z: floa
     rot_ok = (tt > min_trans) & (tm > min_trans)
     feats = [np.stack([n1, tm], -1), np.stack([tm, n1 + n2], -1), np.stack([n2, tm], -1)]
     use = [rot_ok, np.ones_like(rot_ok), rot_ok]
-    keep = np.ones(len(m), bool)
 
     def stds(a):
         return [np.maximum(feats[0] @ a[[0, 1]], 1e-3), np.maximum(feats[1] @ a[[2, 3]], 1e-3),
                 np.maximum(feats[2] @ a[[0, 1]], 1e-3)]
 
-    x = np.log(np.full(4, 0.05))
-    for _ in range(iters):
-        def nll(la):
-            a = np.exp(la)
-            return sum(np.sum((np.log(s) + 0.5 * (e[:, j] / s) ** 2)[use[j] & keep]) for j, s in enumerate(stds(a)))
-
-        x = minimize(nll, x, method="L-BFGS-B", bounds=[(-12, 1)] * 4).x
-        s = stds(np.exp(x))
-        z = np.stack([np.where(use[j], np.abs(e[:, j]) / s[j], 0.0) for j in range(3)], -1)
-        keep = np.all(z <= trim_z, axis=1)
-    return np.exp(x), float(keep.mean())
+    return _trimmed_ml(e, stds, use, trim_z, iters)
 
 
 def _fit_frame_alphas(m, t, trim_z, iters):
     """:func:`fit_odometry_alphas` of the robot-frame model on finite pairs ``m, t (n, 3)`` (float64)."""
-    from scipy.optimize import minimize
-
     tm = np.hypot(m[:, 0], m[:, 1])
     dth = np.abs(_wrap(m[:, 2]))
     e = np.stack([t[:, 0] - m[:, 0], t[:, 1] - m[:, 1], _wrap(t[:, 2] - m[:, 2])], -1)
@@ -305,17 +286,29 @@ def _fit_frame_alphas(m, t, trim_z, iters):
 
     def stds(a):
         sxy = np.maximum(fxy @ a[[2, 3]], 1e-3)
-        return np.stack([sxy, sxy, np.maximum(fth @ a[[0, 1]], 1e-3)], -1)
+        return [sxy, sxy, np.maximum(fth @ a[[0, 1]], 1e-3)]
 
-    keep = np.ones(len(m), bool)
+    return _trimmed_ml(e, stds, [np.ones(len(m), bool)] * 3, trim_z, iters)
+
+
+def _trimmed_ml(e, stds, use, trim_z: float, iters: int):
+    """Maximum-likelihood ``alphas (4,)`` of zero-mean Gaussian residuals ``e (n, 3)`` whose per-part standard
+    deviations are ``stds(alphas)`` (three ``(n,)`` arrays), part ``j`` counted where ``use[j] (n,)``: L-BFGS over
+    ``log alphas``, then the pairs with any used ``|z| > trim_z`` dropped and the fit repeated (``iters`` rounds).
+    Returns ``(alphas, kept fraction)``."""
+    from scipy.optimize import minimize
+
+    keep = np.ones(e.shape[0], bool)
     x = np.log(np.full(4, 0.05))
     for _ in range(iters):
         def nll(la, keep=keep):
-            s = stds(np.exp(la))
-            return float(np.sum((np.log(s) + 0.5 * (e / s) ** 2)[keep]))
+            return sum(np.sum((np.log(s) + 0.5 * (e[:, j] / s) ** 2)[use[j] & keep])
+                       for j, s in enumerate(stds(np.exp(la))))
 
         x = minimize(nll, x, method="L-BFGS-B", bounds=[(-12, 1)] * 4).x
-        keep = np.all(np.abs(e) / stds(np.exp(x)) <= trim_z, axis=1)
+        s = stds(np.exp(x))
+        z = np.stack([np.where(use[j], np.abs(e[:, j]) / s[j], 0.0) for j in range(3)], -1)
+        keep = np.all(z <= trim_z, axis=1)
     return np.exp(x), float(keep.mean())
 
 
@@ -406,7 +399,7 @@ def filter_config(weight: str = "robust", odometry: str = "log", motion_model: s
     if odometry not in ODOMETRY_MODES:
         raise ValueError(f"odometry: expected one of {ODOMETRY_MODES}, got {odometry!r}")
     model = LOG_MOTION_MODEL if motion_model is None else motion_model
-    _check_motion_model(model)
+    check_model(model)
     cfg = pf.PFConfig.for_weight(weight)
     if odometry == "log":
         fitted, gain = (LOG_ODOM_ALPHAS, LOG_FILTER_GAIN) if model == "thrun" else (LOG_FRAME_ALPHAS,
