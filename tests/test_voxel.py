@@ -160,6 +160,60 @@ def test_cumsum_matches_numpy(rng, m):
     np.testing.assert_array_equal(np.asarray(jax.jit(V._cumsum_i32)(jnp.asarray(x))), np.cumsum(x))
 
 
+def test_cumsum_of_all_ones_fills_the_int8_blocks():
+    """Every 64-wide block total is 64, the largest value the int8 second level takes."""
+    x = np.ones(3 * 4096 + 5, np.int32)
+    np.testing.assert_array_equal(np.asarray(jax.jit(V._cumsum_i32)(jnp.asarray(x))), np.cumsum(x))
+
+
+@pytest.mark.parametrize("dims", [(165, 168, 268), (1290, 1290, 1290), (1, 1, 2**31 - 2**11 - 1),
+                                  (2**31 - 2**11 - 1, 1, 1), (46340, 1, 46340)])
+def test_decode_inverts_the_packed_key(rng, dims):
+    """Each voxel's index is decoded from its packed key in float64: exact against ``np.unravel_index`` up to the
+    largest box the key takes (2^31 - 2^11 cells), on random keys and on keys at every radix boundary."""
+    total = int(np.prod(dims))
+    assert total < V._KEY_LIMIT
+    radix = [dims[1] * dims[2], dims[2], 1]
+    edges = [k for r in radix for m in (1, 2, 7, dims[0] - 1) for k in (m * r - 1, m * r, m * r + 1)]
+    keys = np.concatenate([rng.integers(0, total, 2000), [0, total - 1], edges])
+    keys = keys[(keys >= 0) & (keys < total)].astype(np.int32)
+    lo = np.array([3, -2, 5], np.int32)
+    got = jax.jit(V._decode)(jnp.asarray(keys), jnp.asarray(lo), jnp.asarray(dims, jnp.int32))
+    np.testing.assert_array_equal(np.asarray(got), np.stack(np.unravel_index(keys, dims), 1) + lo)
+
+
+def test_unresolved_probing_falls_back_to_the_index_hash(monkeypatch):
+    """The packed table's compacted rounds stop at the round tag's limit; a cloud left unresolved there takes the
+    index hash instead (``packed`` False), with the reference's voxels: forced by capping the rounds at one (none
+    after the first), on a cloud whose 43 collided points fit the compacted slots (``packed`` True uncapped)."""
+    xyz, rgb = _random_cloud(np.random.default_rng(0))
+    rgb = np.where(np.isfinite(xyz), rgb, 0)
+    cloud = PointCloud.from_numpy(xyz, rgb)
+    cfg = V.VoxelConfig(0.3)
+    assert bool(voxel_jit(cloud, cfg).packed)
+    monkeypatch.setattr(V, "_MAX_ROUNDS", 1)
+    grid = jax.jit(lambda c, k: V.voxel_down_sample(c, k))(cloud, cfg)  # a fresh trace reads the cap
+    assert not bool(grid.packed)
+    check_against_reference(grid, xyz, rgb, 0.3, "open3d")
+
+
+def test_odd_capacity_is_padded_to_an_even_one_with_the_same_outputs(rng):
+    """A cloud with an odd number of rows is run padded with one invalid row (faster on XLA:CPU): its outputs keep
+    the input's row counts and equal both the reference and the explicitly padded cloud's (outputs cut to n)."""
+    xyz, rgb = _random_cloud(rng, n=301)
+    rgb = np.where(np.isfinite(xyz), rgb, 0)
+    cfg = V.VoxelConfig(0.1)
+    grid = voxel_jit(PointCloud.from_numpy(xyz, rgb), cfg)
+    assert grid.cloud.capacity == 301 and grid.point_voxel.shape == (301,) and bool(grid.packed)
+    check_against_reference(grid, xyz, rgb, 0.1, "open3d")
+    pad = voxel_jit(PointCloud.from_numpy(np.concatenate([xyz, np.full((1, 3), np.nan, np.float32)]),
+                                          np.concatenate([rgb, np.zeros((1, 3), np.float32)])), cfg)
+    np.testing.assert_array_equal(np.asarray(grid.point_voxel), np.asarray(pad.point_voxel)[:301])
+    for a, b in zip(jax.tree_util.tree_leaves(grid.cloud) + [grid.counts, grid.voxel_index, grid.num_voxels],
+                    jax.tree_util.tree_leaves(pad.cloud) + [pad.counts, pad.voxel_index, pad.num_voxels]):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b)[:301] if np.ndim(b) else np.asarray(b))
+
+
 def test_vmap_equals_loop(rng):
     clouds = [PointCloud.from_numpy(*_random_cloud(rng)) for _ in range(3)]
     stacked = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *clouds)

@@ -189,6 +189,7 @@ class _Frame(NamedTuple):
     ok: Bool[Array, " n"]  # usable: valid, finite, leaf usable
     any_ok: Bool[Array, ""]
     index: object  # float32 points (..., 3) -> int32 grid index (..., 3), the convention's expression
+    index_alt: object  # the same function, written so that XLA cannot merge it with ``index`` (see _accumulate)
     origin: Float[Array, " 3"]  # grid origin (m): the corner of voxel (0, 0, 0)
     leaf32: Float[Array, ""]  # float32 leaf (1 where the leaf is unusable)
     lo: Int[Array, " 3"]  # index of the usable points' min bound (their smallest index per axis)
@@ -213,6 +214,7 @@ def _frame(cloud: PointCloud, cfg: VoxelConfig) -> _Frame:
             return jnp.clip(jnp.floor(p * inv), -(2.0**30), 2.0**30).astype(jnp.int32)
 
         origin = jnp.zeros((3,), jnp.float32)
+        index_alt = index
     else:
         with jax.enable_x64(True):
             leaf = cfg.leaf.astype(jnp.float64) + cfg.leaf_lo[0].astype(jnp.float64) + cfg.leaf_lo[1].astype(jnp.float64)
@@ -220,11 +222,24 @@ def _frame(cloud: PointCloud, cfg: VoxelConfig) -> _Frame:
             vmin = pmin.astype(jnp.float64) - leaf * 0.5  # Open3D: voxel_min_bound = min_bound - voxel_size * 0.5
             origin = vmin.astype(jnp.float32)
 
+        # the divisor is written ``leaf + p * 0`` (exactly the leaf: the points are finite where evaluated) so that
+        # it is no scalar broadcast: XLA turns a division by one into a multiplication by the reciprocal in some
+        # computations (cond branches) and not in others, and the two can floor differently next to a voxel face;
+        # a true division everywhere is Open3D's expression and keeps every evaluation of a point's index the same
         def index(p):
             with jax.enable_x64(True):
-                return jnp.clip(jnp.floor((p.astype(jnp.float64) - vmin) / leaf), 0.0, 2.0**30).astype(jnp.int32)
+                p = p.astype(jnp.float64)
+                return jnp.clip(jnp.floor((p - vmin) / (leaf + p * 0.0)), 0.0, 2.0**30).astype(jnp.int32)
 
-    return _Frame(xyz, ok, any_ok, index, origin, leaf32, index(pmin), index(pmax))
+        with jax.enable_x64(True):
+            neg_vmin = leaf * 0.5 - pmin.astype(jnp.float64)  # exactly -vmin: round-to-nearest is sign-symmetric
+
+        def index_alt(p):  # fl(p + (-vmin)) == fl(p - vmin): the same index, a different HLO expression
+            with jax.enable_x64(True):
+                p = p.astype(jnp.float64)
+                return jnp.clip(jnp.floor((p + neg_vmin) / (leaf + p * 0.0)), 0.0, 2.0**30).astype(jnp.int32)
+
+    return _Frame(xyz, ok, any_ok, index, index_alt, origin, leaf32, index(pmin), index(pmax))
 
 
 def _sorted_keys(idx, ok, n):
@@ -298,6 +313,7 @@ _EMPTY = np.int32(np.iinfo(np.int32).max)  # an empty bucket of the packed-key t
 _KEY_LIMIT = float(2**31 - 2**11)
 _TABLE_LOAD = 1.5  # table buckets per point, rounded up to a power of 2: 2^19 for the Kinect clouds (240-310k points)
 _SLOTS_DIV = 16  # slots for the points left after the first hash round: n / 16 (the Kinect clouds leave 1.4-2.7 %)
+_MAX_ROUNDS = None  # a cap on the probing rounds below the round tag's limit (tests set it to force the fallback)
 
 
 def _table_bits(n: int) -> int:
@@ -330,13 +346,19 @@ def _packed_first(g: _Grid, n: int):
     return _packed_first_keys((rel[:, 0] * g.dims[1] + rel[:, 1]) * g.dims[2] + rel[:, 2], g.ok, n)
 
 
-def _packed_first_keys(key, ok, n: int):
-    """:func:`_packed_first` given the packed int32 keys ``key (n,)`` (any value where not ``ok``)."""
+def _packed_first_keys(key, ok, n: int, fallback=None):
+    """:func:`_packed_first` given the packed int32 keys ``key (n,)`` (any value where not ``ok``).
+
+    ``fallback``: a function returning ``first (n,)`` by another method, called (inside the branch that needs it)
+    where the packed table does not resolve every point; None: ``first`` is then all n (not to be used). Each
+    branch computes its own ``first`` (a pass-through of an outer value out of a ``cond`` costs a copy)."""
     bits = max(4, int(np.ceil(np.log2(_TABLE_LOAD * n + 1))))  # >= 1.5 n buckets: load <= 1 / 3 at 2 points per voxel
     size = 1 << bits
     pbits = max(1, int(np.ceil(np.log2(n + 1))))
     shift = 31 + pbits  # the round tag's position
     max_rounds = (1 << (63 - shift)) - 1
+    if _MAX_ROUNDS is not None:
+        max_rounds = min(max_rounds, _MAX_ROUNDS)
     slots = max(64, n // _SLOTS_DIV)
     home = ((key.astype(jnp.uint32) * jnp.uint32(0x9E3779B1)) >> jnp.uint32(32 - bits)).astype(jnp.int32)
     ar = jnp.arange(n, dtype=jnp.int32)
@@ -365,9 +387,11 @@ def _packed_first_keys(key, ok, n: int):
             _, done, first, _ = jax.lax.while_loop(cond, body, (table, done, first, jnp.int32(1)))
             return first, jnp.all(done)
 
-        table, hit, f = probe(jnp.full((size,), empty), key, home, ar, ~ok, jnp.int32(0))
-        first = jnp.where(hit, f, n)
+        table, hit, f0 = probe(jnp.full((size,), empty), key, home, ar, ~ok, jnp.int32(0))
         left = ok & ~hit
+        if fallback is None:
+            def fallback():
+                return jnp.full((n,), n, jnp.int32)
 
         def compacted():
             slot = jnp.where(left, _cumsum_i32(left.astype(jnp.int32)) - 1, slots)
@@ -375,37 +399,37 @@ def _packed_first_keys(key, ok, n: int):
             live = pts < n
             sub = jnp.where(live, pts, 0)
             f, resolved = rounds(table, key[sub], home[sub], sub, ~live, jnp.full((slots,), n, jnp.int32))
-            return first.at[pts].set(f, mode="drop"), resolved
+            return jax.lax.cond(resolved, lambda: (jnp.where(hit, f0, n).at[pts].set(f, mode="drop"), resolved),
+                                lambda: (fallback(), resolved))
 
-        def too_many():  # the caller falls back to the index hash
-            return first, jnp.asarray(False)
+        def too_many():
+            return fallback(), jnp.asarray(False)
 
         return jax.lax.cond(jnp.sum(left.astype(jnp.int32)) <= slots, compacted, too_many)
 
 
 def _cumsum_i32(x):
-    """Inclusive prefix sum of a 1-D int32 array of 0/1 flags as three levels of 64-wide triangular float32
-    matmuls (exact: every partial sum is an integer < 2^24, checked statically) instead of ``jnp.cumsum``, which
-    XLA:CPU evaluates ~3x slower as an associative scan. ``jnp.cumsum`` for more than 2^24 elements."""
+    """Inclusive prefix sum of a 1-D int32 array of 0/1 flags as three levels of 64-wide triangular int8 x int8 ->
+    int32 matmuls (exact integer arithmetic: the flags and the 64-wide block totals fit int8) instead of
+    ``jnp.cumsum``, which XLA:CPU evaluates ~3x slower as an associative scan; the int8 matmul is ~2x faster than
+    the same in float32 (measured at 307,200 flags). ``jnp.cumsum`` for up to 64 or from 2^31 elements."""
     m = x.shape[0]
     b = 64
-    if m >= 2**24 or m <= b:
+    if m >= 2**31 or m <= b:
         return jnp.cumsum(x.astype(jnp.int32))
-    tri = jnp.triu(jnp.ones((b, b), jnp.float32))
-    hi = jax.lax.Precision.HIGHEST  # exact float32 products on every backend (no TF32 / bf16 passes)
+    tri = jnp.triu(jnp.ones((b, b), jnp.int8))
 
-    def level(v):  # (k * b,) -> inclusive sums within blocks of b, and the block totals (k,)
-        w = jnp.dot(v.reshape(-1, b), tri, precision=hi)
+    def level(v):  # (k * b,) int8 in [0, b] -> inclusive int32 sums within blocks of b, and the block totals (k,)
+        w = jnp.dot(v.reshape(-1, b), tri, preferred_element_type=jnp.int32)
         return w, w[:, -1]
 
     pad = (-m) % (b * b)
-    v = jnp.pad(x.astype(jnp.float32), (0, pad))
-    w1, t1 = level(v)
-    pad2 = (-t1.shape[0]) % b
-    w2, t2 = level(jnp.pad(t1, (0, pad2)))
+    w1, t1 = level(jnp.pad(x.astype(jnp.int8), (0, pad)))
+    t1 = jnp.pad(t1, (0, (-t1.shape[0]) % b))
+    w2, t2 = level(t1.astype(jnp.int8))  # block totals <= b = 64: exact in int8
     off2 = (jnp.cumsum(t2) - t2)[:, None]  # <= m / b^2 blocks: a short scan
-    off1 = (w2 - jnp.pad(t1, (0, pad2)).reshape(-1, b) + off2).reshape(-1)[: t1.shape[0]]
-    return (w1 + off1[:, None]).reshape(-1)[:m].astype(jnp.int32)
+    off1 = (w2 - t1.reshape(-1, b) + off2).reshape(-1)[: w1.shape[0]]
+    return (w1 + off1[:, None]).reshape(-1)[:m]
 
 
 def _columns(cols):
@@ -423,46 +447,53 @@ def _columns(cols):
 class _Keyed(NamedTuple):
     key: Int[Array, " n"]  # packed int32 voxel key (position in the occupied box), 0 on unusable points
     ok: Bool[Array, " n"]  # usable: valid, finite, leaf usable
-    offset: Float[Array, "n 3"]  # point - its voxel's float32 corner (m), 0 on unusable points
     packed: Bool[Array, ""]  # the box has fewer than _KEY_LIMIT cells (the keys are exact)
     frame: _Frame
+    lo: Int[Array, " 3"]  # the occupied box's smallest index per axis
+    dims: Int[Array, " 3"]  # its extent per axis in voxels (the key's radices)
 
 
 def _keyed(cloud: PointCloud, cfg: VoxelConfig) -> _Keyed:
-    """The per-point packed key and corner offset (the per-point grid index is not kept: a voxel's index is
-    recomputed from its first point, per row)."""
+    """The per-point packed int32 key, in one loop over the points (the float64 index is evaluated inside it and
+    not kept; the corner offsets are computed where they are summed, see :func:`_accumulate`)."""
     f = _frame(cloud, cfg)
     ok = f.ok
     dims = jnp.maximum(f.top - f.lo + 1, 1)
     packed = dims[0].astype(jnp.float32) * dims[1].astype(jnp.float32) * dims[2].astype(jnp.float32) < _KEY_LIMIT
-
-    xs = jnp.where(ok[:, None], f.xyz, 0.0)
-    # the int32 index is computed inside a cond (true whenever a point is usable) so that XLA materializes it once
-    # (left to itself it keeps the float64 quotient, 2x the memory, between the loops that use it)
-    idx = jax.lax.cond(f.any_ok, lambda: f.index(xs), lambda: jnp.zeros(xs.shape, jnp.int32))
-    rel = idx - f.lo
+    rel = f.index(jnp.where(ok[:, None], f.xyz, 0.0)) - f.lo
     key = jnp.where(ok, (rel[:, 0] * dims[1] + rel[:, 1]) * dims[2] + rel[:, 2], 0)
-    # the same float32 corner expression is used per voxel (rows), so a voxel's offsets and its corner agree
-    offset = jnp.where(ok[:, None], xs - (f.origin + idx.astype(jnp.float32) * f.leaf32), 0.0)
-    # one (n, 4) output, the key's bits as the 4th column: one loop over the points instead of two (a concatenate,
-    # not _columns: adding 0.0 to the key's bits would flush the denormal ones to zero)
-    both = jnp.concatenate([offset, jax.lax.bitcast_convert_type(key, jnp.float32)[:, None]], axis=1)
-    return _Keyed(jax.lax.bitcast_convert_type(both[:, 3], jnp.int32), ok, both[:, :3], packed, f)
+    return _Keyed(key, ok, packed, f, f.lo, dims)
 
 
-def _voxel_hash(cloud: PointCloud, cfg: VoxelConfig) -> VoxelGrid:
+def _decode(key, lo, dims):
+    """Grid index ``(c, 3)`` int32 of packed keys ``key (c,)`` (``(rx * dy + ry) * dz + rz`` plus ``lo``), in
+    float64: ``floor((key + 1/2) / radix)`` is exact for keys below 2^50 (the quotient is at least ``1 / (2 radix)``
+    from an integer, far more than the rounding of a division or of XLA's multiply by a reciprocal), and the
+    products of integers below 2^53 are exact."""
+    with jax.enable_x64(True):
+        d = dims.astype(jnp.float64)
+        radix = jnp.stack([d[1] * d[2], d[2], jnp.float64(1.0)])
+        k = key.astype(jnp.float64)[:, None] + 0.5
+        rel = jnp.floor(k / radix) - d * jnp.floor(k / (radix * d))
+        return rel.astype(jnp.int32) + lo
+
+
+def _voxel_hash(cloud: PointCloud, cfg: VoxelConfig, cap: int | None = None) -> VoxelGrid:
     n = cloud.capacity
-    cap = n if cfg.capacity is None else cfg.capacity
+    if cap is None:
+        cap = n if cfg.capacity is None else cfg.capacity
     k = _keyed(cloud, cfg)
     ok = k.ok
     # the packed key needs the occupied box below 2^31 - 1 cells (a 3 cm grid over 38 x 38 x 38 km); beyond, the
     # hash of the three indices (slower: three compares per probe) gives the same voxels, flagged in ``packed``
     packed = k.packed
     if n < 2**27:  # the packed entry needs a point index of <= 27 bits (and leaves >= 5 bits of round tag)
-        first, resolved = jax.lax.cond(packed, lambda: _packed_first_keys(k.key, ok, n),
-                                       lambda: (jnp.full((n,), n, jnp.int32), jnp.asarray(False)))
-        packed = packed & resolved
-        first = jax.lax.cond(packed, lambda: first, lambda: _hash_groups(_grid(cloud, cfg).idx, ok, n))
+        def fallback():
+            return _hash_groups(_grid(cloud, cfg).idx, ok, n)
+
+        # one cond per decision, each branch computing its own ``first`` (no pass-through copies)
+        first, packed = jax.lax.cond(packed, lambda: _packed_first_keys(k.key, ok, n, fallback),
+                                     lambda: (fallback(), jnp.asarray(False)))
     else:
         packed = jnp.asarray(False)
         first = _hash_groups(_grid(cloud, cfg).idx, ok, n)
@@ -508,7 +539,13 @@ def _accumulate(cloud: PointCloud, g: _Keyed, rows, first, is_first, c: int, cap
     # is its voxel's first, else 0]: float32 sums of small offsets are accurate to ~1e-9 m; the last column sums
     # to the voxel's first point (one non-zero term, exact below 2^24 points). seg == c (unusable or dropped
     # points) is out of range: dropped
-    cols = [g.offset]
+    # each point's offset from its voxel's float32 corner, computed here, inside the loop that builds the summed
+    # columns (one pass over the points; a separate (n, 3) offset array costs a write and a read). ``index_alt``:
+    # the key's ``index`` would be merged with this one by XLA, which then materializes their shared (n, 3) float64
+    # quotient; the same float32 corner expression is used per voxel (rows), so a voxel's offsets and its corner agree
+    f = g.frame
+    xs = jnp.where(g.ok[:, None], f.xyz, 0.0)
+    cols = [jnp.where(g.ok[:, None], xs - (f.origin + f.index_alt(xs).astype(jnp.float32) * f.leaf32), 0.0)]
     if cloud.rgb is not None:
         cols.append(cloud.rgb.astype(jnp.float32))
     cols.append(jnp.ones((n, 1), jnp.float32))
@@ -522,10 +559,18 @@ def _accumulate(cloud: PointCloud, g: _Keyed, rows, first, is_first, c: int, cap
         first_of_row = sums[:, k + 1].astype(jnp.int32)
     else:  # the point index is not exact in float32: a scatter of its own
         first_of_row = jnp.zeros((c,), jnp.int32).at[jnp.where(is_first, seg, c)].set(ar, mode="drop")
-    # empty rows gather out of range: zeros
-    f = g.frame
-    p_first = f.xyz.at[jnp.where(vvalid, first_of_row, n)].get(mode="fill", fill_value=0.0)
-    vox_index = jnp.where(vvalid[:, None], f.index(p_first), 0)  # the first point's index: its voxel's
+    # each voxel's index: decoded from its first point's packed key (c rows of float64 arithmetic) when the keys are
+    # exact, else the index of its first point (a (c, 3) gather and the float64 index); empty rows gather out of
+    # range: zeros
+    row_first = jnp.where(vvalid, first_of_row, n)
+
+    def by_key():
+        return jnp.where(vvalid[:, None], _decode(g.key.at[row_first].get(mode="fill", fill_value=0), g.lo, g.dims), 0)
+
+    def by_point():
+        return jnp.where(vvalid[:, None], f.index(f.xyz.at[row_first].get(mode="fill", fill_value=0.0)), 0)
+
+    vox_index = jax.lax.cond(g.packed, by_key, by_point)
     inv = 1.0 / jnp.maximum(count, 1.0)[:, None]
     corner = f.origin + vox_index.astype(jnp.float32) * f.leaf32
     centroid = jnp.where(vvalid[:, None], corner + sums[:, :3] * inv, 0.0)
@@ -534,10 +579,19 @@ def _accumulate(cloud: PointCloud, g: _Keyed, rows, first, is_first, c: int, cap
     outs = (centroid, vvalid, rgb, count.astype(jnp.int32), vox_index)
     if c == cap:
         return outs + (jnp.where(keep, seg, -1).astype(jnp.int32),)
-    # the c-row results are materialized first: fused into the pads, XLA:CPU evaluates them on all cap rows (~4 ms)
-    outs = jax.lax.optimization_barrier(outs)
-    outs = tuple(None if x is None else jnp.pad(x, ((0, cap - c),) + ((0, 0),) * (x.ndim - 1)) for x in outs)
+    outs = jax.lax.optimization_barrier(outs)  # (XLA:CPU drops the barrier before fusing: a no-op there)
+    outs = tuple(None if x is None else _pad_rows(x, cap) for x in outs)
     return outs + (jnp.where(keep, seg, -1).astype(jnp.int32),)
+
+
+def _pad_rows(x, rows: int):
+    """``x (c, ...)`` zero-padded to ``rows`` rows, as a pad of the flattened array (the same row-major bytes):
+    XLA:CPU's 2-D pad loop over a minor dimension of 3 is ~1.7x slower than the 1-D one (measured on (77824, 3) ->
+    (307200, 3) float32, the per-row expression fused into either)."""
+    if x.ndim == 1:
+        return jnp.pad(x, (0, rows - x.shape[0]))
+    width = int(np.prod(x.shape[1:]))
+    return jnp.pad(x.reshape(-1), (0, (rows - x.shape[0]) * width)).reshape((rows,) + x.shape[1:])
 
 
 def voxel_down_sample(cloud: PointCloud, cfg: VoxelConfig) -> VoxelGrid:
@@ -550,18 +604,28 @@ def voxel_down_sample(cloud: PointCloud, cfg: VoxelConfig) -> VoxelGrid:
     Returns:
       :class:`VoxelGrid` with output capacity ``cfg.capacity or n``.
 
-    Vectorised, no Python loops. ``method="hash"``: the grid index in float64 (Open3D) straight to int32, from it
-    in one loop each point's int32 key (the index's position in the occupied box) and offset from its voxel's
-    corner, a linear-probing table of int64 (round, key, point) entries built by scatter-min (one round over all
-    points, then a ``while_loop`` over the few collided points compacted into n / 16 slots), voxel rows numbered
-    by a prefix sum over each voxel's first point, and one ``segment_sum`` of [offset, colour, 1, first point] per
-    voxel, into ``min(capacity, n / 4)`` rows when the voxels fit (zero-padded to the capacity: the same outputs
-    as accumulating into ``capacity`` rows, which is done otherwise); each voxel's index is its first point's.
-    Boxes or clouds the packed key cannot take fall back to a hash of the three indices (``packed`` False).
+    Vectorised, no Python loops. ``method="hash"``: in one loop over the points, the grid index in float64 (Open3D)
+    and from it each point's int32 key (the index's position in the occupied box); a linear-probing table of int64
+    (round, key, point) entries built by scatter-min (one round over all points, then a ``while_loop`` over the few
+    collided points compacted into n / 16 slots); voxel rows numbered by a prefix sum over each voxel's first point;
+    one ``segment_sum`` of [offset from the voxel's corner, colour, 1, first point] per voxel (the offsets computed
+    in the loop that builds these columns), into ``min(capacity, n / 4)`` rows when the voxels fit (zero-padded to
+    the capacity: the same outputs as accumulating into ``capacity`` rows, which is done otherwise); each voxel's
+    index decoded from its first point's key (c rows). Boxes or clouds the packed key cannot take fall back to a
+    hash of the three indices (``packed`` False; each voxel's index is then its first point's).
     ``method="sort"``: one sort of packed int64 (voxel, point) keys, then ``segment_sum``. Centroids are
     accumulated as offsets from each voxel's corner, which keeps float32 sums accurate to ~1e-7 m.
     """
     if cfg.method == "hash":
+        n = cloud.capacity
+        if n % 2:
+            # an odd number of rows is padded with one invalid row (same outputs, point_voxel cut back to n): on
+            # XLA:CPU with two threads, the loops over an odd number of points ran ~4x slower (the float64 key loop
+            # 6.1 vs 1.6 ms for 239,075 vs 239,074 or 239,076 points; the whole call 20.0 vs 13.4 ms CPU time)
+            rgb = None if cloud.rgb is None else jnp.pad(cloud.rgb, ((0, 1), (0, 0)))
+            even = PointCloud(jnp.pad(cloud.xyz, ((0, 1), (0, 0))), jnp.pad(cloud.valid, (0, 1)), rgb)
+            grid = _voxel_hash(even, cfg, cap=n if cfg.capacity is None else cfg.capacity)
+            return grid._replace(point_voxel=grid.point_voxel[:n])
         return _voxel_hash(cloud, cfg)
     n = cloud.capacity
     cap = n if cfg.capacity is None else cfg.capacity
