@@ -24,7 +24,11 @@ Protocol (every log in ../shared/data/carmen; :func:`floorjax.localize.carmen.pr
   steps, kept on a Bayes factor >= 10: priors fixed before measuring, not tuned on any log; ``--reverse-frac 0`` for
   the ablation), the dead-reckoning anchor (recovery item 7: half the injected particles around the last confirmed
   pose composed with the odometry since; ``--anchor-frac 0`` for the ablation, the previous default; 0.5 chosen
-  leave-one-log-out on dev seeds 3-9, never on the headline seeds: issue 12's report) and self-assessment
+  leave-one-log-out on dev seeds 3-9, never on the headline seeds: issue 12's report), the odometry-noise
+  adaptation (recovery item 8: the motion model's alphas scaled by the filter's own residuals on confirmed steps;
+  on by default, chosen leave-one-log-out against off on dev seeds 3-5 by the anchor's rule, every held-out log
+  chose on; ``--adapt-noise off`` for the ablation, the previous default; each tracking run reports
+  ``noise_factor_final`` / ``noise_factor_median``, the (rotation, translation) multipliers) and self-assessment
   (:class:`floorjax.localize.recovery.RecoveryConfig()`; ``--no-recovery`` for the plain filter). Two options of
   the recovery module, off by default, for ablations under another ``--name``
   (issue 12's diagnosis of csail: along-track lags where the camera window cannot constrain the position):
@@ -52,7 +56,8 @@ Protocol (every log in ../shared/data/carmen; :func:`floorjax.localize.carmen.pr
   (chosen on all six, in-sample) are kept as ``*_library_thresholds``; ``self_assessment`` records the choices.
 * **tracking**: ``--track-particles`` (3000) Gaussian around the true pose of the first odd scan, to the end: ATE
   RMSE, ``within_0_5m``, ``lost`` (final error > 1 m), first step with error > 1 m, ``localized_fraction`` and
-  ``false_confidence`` (declared localized while error > 1 m).
+  ``false_confidence`` (declared localized while error > 1 m); ``by_seed.<seed>.track.error_m_series`` is the
+  per-step position error (m, 3 decimals; not in the headline).
 * **box init**: ``--box-particles`` (10000) uniform in 4 x 4 m / +-10 degrees around the truth at ``--starts`` (8)
   starts spread evenly over the sequence, ``--updates`` (30) updates; converged = issue-6 criterion.
 
@@ -119,6 +124,9 @@ def summarize(info, truth, p):
         out["mean_injected_fraction"] = float(np.mean(info.injected))
         out["mean_anchor_injected_fraction"] = float(np.mean(info.anchor_injected))
         out["anchor_steps"] = int(np.sum(np.asarray(info.anchor_injected) > 0))
+        f = np.asarray(info.noise_factor)  # item 8: the alphas' multipliers (rotation, translation); ones when off
+        out["noise_factor_final"] = f[-1].round(3).tolist()
+        out["noise_factor_median"] = np.median(f, 0).round(3).tolist()
     return est, err, loc, out
 
 
@@ -182,6 +190,9 @@ def main(argv=None):
     ap.add_argument("--anchor-frac", type=float, default=None,
                     help="RecoveryConfig.anchor_frac (share of the injected particles drawn around the dead-reckoning "
                          "anchor; default: the library's; 0: off)")
+    ap.add_argument("--adapt-noise", choices=["on", "off"], default=None,
+                    help="RecoveryConfig.adapt_noise (the odometry-noise adaptation, recovery item 8; default: the "
+                         "library's)")
     ap.add_argument("--no-box", action="store_true")
     ap.add_argument("--max-steps", type=int, default=None, help="cap the tracking length (a documented subset)")
     ap.add_argument("--out", default="/tmp/floorjax_localize", help="folder for TUM trajectories")
@@ -202,6 +213,8 @@ def main(argv=None):
         over["wide_motion"] = True
     if args.scale_std is not None or args.scale_walk is not None:
         over["odom_scale"] = True
+    if args.adapt_noise is not None:
+        over["adapt_noise"] = args.adapt_noise == "on"
     rc = None if args.no_recovery else rec.validate(rec.RecoveryConfig(**over))
 
     # sequences of every usable log first (the leave-one-log-out alphas need the others' pairs)
@@ -251,6 +264,7 @@ def main(argv=None):
              "reverse_frac": None if rc is None else float(rc.reverse_frac),
              "anchor_frac": None if rc is None else float(rc.anchor_frac),
              "wide_frac": None if rc is None or not rc.wide_motion else float(rc.wide_frac),
+             "adapt_noise": None if rc is None else bool(rc.adapt_noise),
              "odom_scale": None if rc is None or not rc.odom_scale else [float(rc.scale_std), float(rc.scale_walk)]}
         per_seed[name], traces[name] = {}, []
         runs[name] = (seq, cfg, T)
@@ -314,6 +328,7 @@ def _run_seed(name, seq, cfg, rc, args, T, seed, out_dir, cache):
     info = jax.tree.map(np.asarray, fn(jax.random.key(seed), jnp.asarray(0), seq.device(), cfg, rc))
     est, err, _, tr = summarize(info, np.asarray(seq.truth[:T], np.float64), args.track_particles)
     tr.update(steps=T, seconds=time.time() - t0, cpu_seconds=time.process_time() - c0)
+    tr["error_m_series"] = np.round(err.position, 3).tolist()  # per-step position error (m): by_seed only
     traj = out_dir / f"{name}_track_seed{seed}.txt"
     write_tum_trajectory(traj, seq.timestamps[:T], est)
     tr["trajectory"] = str(traj)
@@ -359,10 +374,14 @@ MEDIAN_KEYS = ("ate_rmse_m", "max_error_m", "within_0_5m", "lost", "localized_fr
                "mean_injected_fraction", "mean_anchor_injected_fraction", "converged")
 
 
+#: per-seed series kept under ``by_seed`` only (not copied into the headline)
+PER_SEED_ONLY = ("error_m_series",)
+
+
 def _median_over_seeds(runs):
     """Headline of a run part over seeds: :data:`MEDIAN_KEYS` as the median (``lost``: the majority, a bool), with
     ``<key>_seed_range``; other keys from the first seed; ``first_error_over_1m_step`` as a list per seed."""
-    out = dict(runs[0])
+    out = {k: v for k, v in runs[0].items() if k not in PER_SEED_ONLY}
     for k in MEDIAN_KEYS:
         if not all(k in r for r in runs):
             continue

@@ -143,7 +143,10 @@ def test_localize_cli_json_and_trajectory(shared_data, tmp_path, capsys):
     assert set(out) == {"ate_rmse_m", "max_error_m", "final_error_m", "final_heading_error_deg", "final_spread_m",
                         "converged", "updates", "particles", "odometry", "split", "within_0_5m", "lost",
                         "localized_fraction", "false_confidence", "odometry_gaps", "recovery", "odom_skipped",
-                        "scans_dropped", "reverse_frac", "reversed_steps", "anchor_frac", "anchor_steps", "motion_noise"}
+                        "scans_dropped", "reverse_frac", "reversed_steps", "anchor_frac", "anchor_steps", "motion_noise",
+                        "adapt_noise", "noise_factor_final"}
+    assert out["adapt_noise"] is True and len(out["noise_factor_final"]) == 2
+    assert all(0.1 - 1e-6 <= f <= 3.0 + 1e-6 for f in out["noise_factor_final"])
     assert out["odometry"] == "simulated" and out["split"] == "even-odd" and out["recovery"] is True
     assert out["motion_noise"] == "book"  # the simulation's own model, whatever --motion-model says
     assert out["reverse_frac"] == pytest.approx(0.05) and 0 <= out["reversed_steps"] <= 6

@@ -275,3 +275,107 @@ def test_anchor_off_or_unset_is_the_plain_step():
                       wall, field, cfg, off, free)
     np.testing.assert_array_equal(np.asarray(c.pf.poses), np.asarray(a.pf.poses))
     assert float(ic.anchor_dist) == 0.0 and np.isnan(float(ia.anchor_dist))
+
+
+_noise_update = jax.jit(rec._noise_update)
+
+
+def _noise_ref(ema, prev, est, u, loc, alphas, rc):
+    """numpy reference of the noise adaptation's update (Thrun model, book noise angles: |rot1|, |rot2|)."""
+    if not (loc and np.all(np.isfinite(prev)) and np.all(np.isfinite(u))):
+        return ema
+    w = lambda a: (a + np.pi) % (2 * np.pi) - np.pi
+    c, s = np.cos(prev[2]), np.sin(prev[2])
+    d = est[:2] - prev[:2]
+    e = np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1], w(est[2] - prev[2])])
+    dec = lambda v: (np.arctan2(v[1], v[0]), np.hypot(v[0], v[1]), w(v[2] - np.arctan2(v[1], v[0])))
+    (r1e, te, r2e), (r1u, tu, r2u) = dec(e), dec(u)
+    if tu <= rec.ADAPT_MIN_TRANS_M:
+        return ema
+    a1, a2, a3, a4 = alphas
+    std = np.array([a1 * abs(r1u) + a2 * tu, a3 * tu + a4 * (abs(r1u) + abs(r2u)), a1 * abs(r2u) + a2 * tu])
+    z2 = np.minimum((np.array([w(r1e - r1u), te - tu, w(r2e - r2u)]) / std) ** 2, float(rc.adapt_clip) ** 2)
+    out = ema.copy()
+    out[1] += float(rc.adapt_rate) * (z2[1] - ema[1])
+    if te > rec.ADAPT_MIN_TRANS_M:
+        out[0] += float(rc.adapt_rate) * (0.5 * (z2[0] + z2[2]) - ema[0])
+    return out
+
+
+def test_noise_update_matches_numpy_reference_on_confirmed_steps_only():
+    rc = rec.RecoveryConfig(adapt_noise=True, adapt_rate=0.3)
+    alphas = (0.2, 0.05, 0.04, 0.1)
+    cfg = pf.PFConfig(alphas=alphas, motion_noise="book")
+    rng = np.random.default_rng(1)
+    st = rec.init(pf.PFState(jnp.zeros((4, 3)), jnp.full(4, -np.log(4.0), jnp.float32)))
+    ema = np.ones(2)
+    loc = [True, True, False, True, True, True, True, True]
+    for t, ok in enumerate(loc):
+        prev = np.asarray(st.prev_est, np.float64)
+        u = np.array([rng.uniform(0.3, 2.0), rng.normal(0, 0.1), rng.normal(0, 0.3)])
+        if t == 5:
+            u[:] = np.nan  # unknown motion: no update
+        if t == 6:
+            u = np.array([0.01, 0.0, 0.2])  # too short to read: no update
+        base = prev if np.all(np.isfinite(prev)) else np.zeros(3)
+        c, s = np.cos(base[2]), np.sin(base[2])
+        ut = np.nan_to_num(u) * (1 + rng.normal(0, [0.1, 0.1, 0.2])) if t != 7 else np.array([1.0, 0.0, 1.5])
+        est = np.array([base[0] + c * ut[0] - s * ut[1], base[1] + s * ut[0] + c * ut[1], base[2] + ut[2]])
+        est[2] = (est[2] + np.pi) % (2 * np.pi) - np.pi  # t = 7: a residual far beyond the clip
+        want = _noise_ref(ema, prev, est, u, ok, alphas, rc)
+        got = np.asarray(_noise_update(st, jnp.asarray(u, jnp.float32), jnp.asarray(est, jnp.float32),
+                                       jnp.asarray(ok), cfg, rc))
+        np.testing.assert_allclose(got, want, rtol=2e-4, err_msg=str(t))
+        if t in (0, 2, 3, 5, 6):  # no previous localized estimate, not localized, or motion unusable
+            np.testing.assert_array_equal(got, np.asarray(st.noise_ema), err_msg=str(t))
+        else:
+            assert not np.allclose(got, ema), t
+        ema = want
+        st = st._replace(prev_est=jnp.asarray(est if ok else np.full(3, np.nan), jnp.float32),
+                         noise_ema=jnp.asarray(got))
+
+
+def test_noise_factor_estimates_the_odometry_error_scale():
+    # residuals drawn at 0.3x and 2x the fitted model's standard deviations: the factor learns those scales
+    rc = rec.RecoveryConfig(adapt_noise=True)
+    alphas = np.array([0.2, 0.05, 0.04, 0.1])
+    cfg = pf.PFConfig(alphas=alphas, motion_noise="book")
+    steps = jax.jit(jax.vmap(lambda s, u, e: rec._noise_update(s, u, e, jnp.bool_(True), cfg, rc),
+                             in_axes=(None, 0, 0)))
+    u = np.array([1.5, 0.0, 0.0], np.float32)  # straight: std rot1 = rot2 = a2 * 1.5, std trans = a3 * 1.5
+    rng = np.random.default_rng(2)
+    for k in (0.3, 2.0):
+        st = rec.init(pf.PFState(jnp.zeros((4, 3)), jnp.full(4, -np.log(4.0), jnp.float32)))
+        st = st._replace(prev_est=jnp.zeros(3, jnp.float32))
+        for _ in range(400):
+            r = rng.normal(0.0, k, 3) * np.array([alphas[1] * 1.5, alphas[2] * 1.5, alphas[1] * 1.5])
+            # an estimate whose (rot1, trans, rot2) differ from the odometry's by r
+            est = np.array([(1.5 + r[1]) * np.cos(r[0]), (1.5 + r[1]) * np.sin(r[0]), r[0] + r[2]], np.float32)
+            ema = steps(st, jnp.asarray(u)[None], jnp.asarray(est)[None])[0]
+            st = st._replace(noise_ema=ema)
+        f = np.asarray(rec.noise_factor(st.noise_ema, rc))
+        np.testing.assert_allclose(f, [k, k], rtol=0.3, err_msg=str(k))
+
+
+def test_adapt_noise_predicts_with_the_scaled_alphas_and_off_is_unchanged():
+    # with noise_ema = (0.25, 4) the step is the step of alphas * (0.5, 0.5, 2, 2) (same keys, same draws); off, the
+    # averages stay and the factor is 1; on is the library default
+    field = _box_field()
+    free = jnp.asarray([[5.0, 1.0]], jnp.float32)
+    wall = EdgePoints(jnp.asarray(_CORNER, jnp.float32), jnp.ones(16, bool))
+    st = rec.init(pf.init_gaussian(jax.random.key(4), 256, jnp.asarray([8.6, 1.0, 0.0]), jnp.asarray([0.1, 0.1, 0.05])))
+    st = st._replace(noise_ema=jnp.asarray([0.25, 4.0], jnp.float32))
+    u = jnp.asarray([0.4, 0.02, 0.3])
+    cfg = pf.PFConfig(alphas=(0.1, 0.05, 0.05, 0.1))
+    on = rec.RecoveryConfig(adapt_noise=True, anchor_frac=0.0)
+    off = rec.RecoveryConfig(adapt_noise=False, anchor_frac=0.0)
+    a, ia = _rec_step(jax.random.key(7), st, u, wall, field, cfg, on, free)
+    scaled = pf.PFConfig(alphas=np.asarray(cfg.alphas) * np.array([0.5, 0.5, 2.0, 2.0], np.float32))
+    b, ib = _rec_step(jax.random.key(7), st, u, wall, field, scaled, off, free)
+    np.testing.assert_array_equal(np.asarray(a.pf.poses), np.asarray(b.pf.poses))
+    np.testing.assert_allclose(np.asarray(ia.noise_factor), [0.5, 2.0], rtol=1e-6)
+    np.testing.assert_array_equal(np.asarray(ib.noise_factor), [1.0, 1.0])
+    np.testing.assert_array_equal(np.asarray(b.noise_ema), [0.25, 4.0])
+    # clipped to [adapt_min, adapt_max]
+    np.testing.assert_allclose(np.asarray(rec.noise_factor(jnp.asarray([1e-6, 100.0]), on)), [0.1, 3.0], rtol=1e-6)
+    assert rec.RecoveryConfig().adapt_noise

@@ -1,6 +1,6 @@
 """``floorjax localize LOG_OR_FOLDER [--map MAP.yaml] [--particles N] [--init track|box|global] [--start K] [--updates N]
 [--weight robust|likelihood|inverse] [--odometry log|simulated] [--motion-model thrun|frame] [--split even-odd|none]
-[--no-recovery] [--seed S]
+[--no-recovery] [--adapt-noise on|off] [--seed S]
 [--trajectory OUT.txt] [--json]``.
 
 Runs the ground-edge particle filter on a CARMEN log with the protocols of :mod:`floorjax.localize.carmen`:
@@ -24,7 +24,8 @@ box: uniform 4 x 4 m and +-10 degrees around it, global: uniform over free space
 
 JSON: ``{"ate_rmse_m", "max_error_m", "final_error_m", "final_heading_error_deg", "final_spread_m", "converged",
 "updates", "particles", "odometry", "split", "motion_noise", "within_0_5m", "lost", "localized_fraction", "false_confidence",
-"odometry_gaps", "recovery", "reverse_frac", "reversed_steps", "anchor_frac", "anchor_steps"}`` (converged = final
+"odometry_gaps", "recovery", "reverse_frac", "reversed_steps", "anchor_frac", "anchor_steps", "adapt_noise",
+"noise_factor_final"}`` (converged = final
 position error < 0.3 m, heading error < 5 degrees and weighted RMS spread < 0.5 m; lost = final error > 1 m;
 localized_fraction = steps the filter declares itself localized; false_confidence = steps declared localized with
 error > 1 m; motion_noise = the filter's ``PFConfig.motion_noise`` (amcl / frame on real odometry, book
@@ -32,7 +33,9 @@ simulated); odometry_gaps = steps whose motion was unknown; reverse_frac = the s
 moves by the reversed translation each step, a robot that logs backing up as forward motion,
 :mod:`floorjax.localize.recovery`; reversed_steps = steps on which that reversed branch won; anchor_frac = the share
 of the injected particles the recovery draws around its dead-reckoning anchor, the last confirmed pose composed with
-the odometry since; anchor_steps = steps on which it injected there).
+the odometry since; anchor_steps = steps on which it injected there; adapt_noise = whether the recovery scales the
+motion model's alphas by its own residuals on confirmed steps, ``--adapt-noise`` (recovery item 8), and
+noise_factor_final = the (rotation, translation) multipliers it predicted the last step with).
 
 A folder written by ``floorjax synth`` runs the RGB-D pipeline instead (:mod:`floorjax.localize.sequence`):
 floor calibration from frame 0 (its chessboard when there is one, else its recorded floor plane), ground edges
@@ -73,6 +76,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--split", choices=("even-odd", "none"), default=None,
                         help="even-odd: map from even scans, localize on odd ones (default without --map); none: all scans")
     parser.add_argument("--no-recovery", action="store_true", help="plain filter: no particle injection")
+    parser.add_argument("--adapt-noise", choices=("on", "off"), default=None,
+                        help="the recovery's odometry-noise adaptation (the motion model's alphas scaled by the "
+                             "filter's own residuals on confirmed steps); default: the library's")
     parser.add_argument("--seed", type=int, default=0, help="seeds the filter and the simulated odometry noise")
     parser.add_argument("--trajectory", help="write the estimated trajectory here (TUM format)")
     parser.add_argument("--require-calibration", action="store_true",
@@ -110,7 +116,8 @@ def run(args) -> int:
         raise ValueError(f"--updates: expected 1..{T - args.start} ({T} steps with split {split}, start {args.start}), "
                          f"got {n}")
     cfg = pf.validate(carmen.filter_config(args.weight, args.odometry, args.motion_model))
-    rc = None if args.no_recovery else recovery.validate(recovery.RecoveryConfig())
+    over = {} if args.adapt_noise is None else {"adapt_noise": args.adapt_noise == "on"}
+    rc = None if args.no_recovery else recovery.validate(recovery.RecoveryConfig(**over))
 
     fn = jax.jit(lambda key, start, s, c, q: carmen.localize_window(key, start, s, c, num_particles=args.particles,
                                                                     num_updates=n, init=args.init, recovery=q))
@@ -129,6 +136,10 @@ def run(args) -> int:
              # dead-reckoned; None: no recovery) and the steps on which it injected (0 without recovery)
              "anchor_frac": None if rc is None else round(float(rc.anchor_frac), 6),
              "anchor_steps": 0 if rc is None else int(np.sum(np.asarray(info.anchor_injected) > 0)),
+             # the odometry-noise adaptation: on/off (None: no recovery) and the (rotation, translation)
+             # multipliers of the alphas at the last step (ones when off)
+             "adapt_noise": None if rc is None else bool(rc.adapt_noise),
+             "noise_factor_final": None if rc is None else np.asarray(info.noise_factor)[-1].round(4).tolist(),
              # what the reader left out, so a short log is visible in the JSON (floorjax.io.carmen.CarmenLog)
              "odom_skipped": int(log.odom_skipped),
              "scans_dropped": int(log.scans_dropped)}

@@ -82,6 +82,25 @@ with a **reversal hypothesis** in the predict) and then
    step, ``MCLInfo.anchor_dist`` its distance. ``anchor_frac`` 0 (off) leaves the step the same program's values as
    without it. Default 0.5 (chosen leave-one-log-out on dev seeds, ``RecoveryConfig``); measured in issue 12's report
    (``results/localize_carmen.json``; the ablation ``--anchor-frac 0`` is the previous default).
+8. **odometry-noise adaptation** (issue 12, infinite-corridor / csail): the motion model's alphas are fitted once
+   on pooled logs, but robots differ by 10-20x in odometry error (heading error per step, against the corrected
+   poses of the even-odd sequences: csail 9.4 degrees, intel 4.5, infinite-corridor a few tenths), and the pooled
+   fit is far too wide for a good robot: on infinite-corridor the filter's heading noise is about 25x the logged
+   odometry's real error, so the cloud fans out along every blind corridor stretch and picks aliased poses. The
+   filter therefore measures its own odometry's error online: on every *confirmed* step (this one and the
+   previous declared localized, item 3 -- never the truth) the residual of its estimate's increment against the
+   odometry, divided by the fitted model's standard deviations, is averaged (``noise_ema``: rotation parts and
+   translation part, rate ``adapt_rate``, each residual clipped at ``adapt_clip`` standard deviations), and the
+   next steps predict with the rotation alphas ``(a1, a2)`` and the translation alphas ``(a3, a4)`` times
+   ``sqrt(noise_ema)`` (clipped to ``[adapt_min, adapt_max]``; :func:`noise_factor`). Before the first confirmed
+   step the factors are 1 (the fitted model). The residual is the *estimate's* (never the truth's), so it also
+   carries the estimate's own error; on the confirmed steps of seed-0 runs its heading scale was close to the one
+   the truth gives (RMS of the normalised heading residual, estimate vs truth: intel 0.58 vs 0.59, csail 0.73 vs
+   0.92, aces 0.28 vs 0.22, infinite-corridor 0.07 vs 0.04; issue 12's report). Switched on by the static
+   ``RecoveryConfig.adapt_noise`` (default on: chosen leave-one-log-out against off on dev seeds 3-5, tracking ATE
+   median off -> on: intel 0.098 -> 0.100, csail 0.163 -> 0.163, aces 0.215 -> 0.098, freiburg-079 0.057 ->
+   0.062, infinite-corridor 0.155 -> 0.087, none lost, fhw lost either way; every held-out log chose on);
+   ``MCLInfo.noise_factor`` is the ``(rotation, translation)`` multiplier each step predicted with.
 
 Vectorised over particles (no Python loop), pure, PRNG keys from the caller; ``run`` is a ``lax.scan``.
 """
@@ -96,6 +115,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Key
 
+from floorjax.core import odometry
 from floorjax.core._checks import check_range
 from floorjax.core.occupancy import FREE, OccupancyMap
 from floorjax.core.pose import Pose2, wrap_angle
@@ -130,6 +150,10 @@ class RecoveryConfig(eqx.Module):
 
     odom_scale: bool = eqx.field(static=True, default=False)
     wide_motion: bool = eqx.field(static=True, default=False)
+    # on by default (module docstring, item 8): chosen leave-one-log-out against off on dev seeds 3-5 (not the
+    # headline seeds 0-2), fewest lost runs then the geometric-mean tracking ATE over the other logs (fhw excluded);
+    # every held-out log chose it (issue 12's report)
+    adapt_noise: bool = eqx.field(static=True, default=True)
 
     alpha_slow: Float[Array, ""] = eqx.field(converter=_f32, default=0.05)
     alpha_fast: Float[Array, ""] = eqx.field(converter=_f32, default=0.5)
@@ -180,10 +204,19 @@ class RecoveryConfig(eqx.Module):
     # a 66 m old anchor spread its particles 7 m wide and pulled the filter 8 m off; beyond ~10 m the dead
     # reckoning's spread, 1.5 m, is no better than a local search)
     anchor_max_m: Float[Array, ""] = eqx.field(converter=_f32, default=10.0)
+    # the odometry-noise adaptation (module docstring, item 8; only with adapt_noise): priors fixed before measuring
+    # -- a memory of about 20 confirmed steps, the model between a tenth of and three times the fitted one, each
+    # step's normalised residual clipped at 3 standard deviations (slips and reversals are recovery's business)
+    adapt_rate: Float[Array, ""] = eqx.field(converter=_f32, default=0.05)
+    adapt_min: Float[Array, ""] = eqx.field(converter=_f32, default=0.1)
+    adapt_max: Float[Array, ""] = eqx.field(converter=_f32, default=3.0)
+    adapt_clip: Float[Array, ""] = eqx.field(converter=_f32, default=3.0)
 
 
 #: the odometry translation scale stays within ``1 +- SCALE_LIMIT`` (module docstring, item 5)
 SCALE_LIMIT = 0.25
+#: metres: the shortest step whose residual the noise adaptation reads (item 8; ``fit_odometry_alphas``' min_trans)
+ADAPT_MIN_TRANS_M = 0.05
 
 
 def validate(rc: RecoveryConfig) -> RecoveryConfig:
@@ -207,6 +240,10 @@ def validate(rc: RecoveryConfig) -> RecoveryConfig:
     check_range("rc.anchor_growth", rc.anchor_growth, 0.0)
     check_range("rc.anchor_gap_m", rc.anchor_gap_m, 0.0)
     check_range("rc.anchor_max_m", rc.anchor_max_m, 0.0)
+    check_range("rc.adapt_rate", rc.adapt_rate, 0.0, 1.0)
+    check_range("rc.adapt_min", rc.adapt_min, 0.0, lo_open=True)
+    check_range("rc.adapt_max", rc.adapt_max, float(rc.adapt_min))
+    check_range("rc.adapt_clip", rc.adapt_clip, 0.0, lo_open=True)
     return rc
 
 
@@ -229,6 +266,7 @@ class MCLState(NamedTuple):
     anchor: Float[Array, "3"] = _NAN3  # noqa: UP037 (jaxtyping)
     anchor_dist: Float[Array, ""] = np.float32(0.0)
     prev_est: Float[Array, "3"] = _NAN3  # noqa: UP037 (jaxtyping)
+    noise_ema: Float[Array, "2"] = np.ones(2, np.float32)  # noqa: UP037 (jaxtyping)
 
 
 class MCLInfo(NamedTuple):
@@ -238,8 +276,9 @@ class MCLInfo(NamedTuple):
     :func:`constraint_at`, 0 when unseen), ``constraint_ema``, ``reversed_kept`` (bool: the reversal
     hypothesis won this step, module docstring item 0), ``odom_scale`` (the particles' weighted mean odometry
     translation scale after the step, item 5; 1 without scale), ``anchor_injected`` (fraction of the particles
-    injected around the dead-reckoning anchor this step, item 7) and ``anchor_dist`` (metres travelled since the
-    anchor was set; NaN while unset)."""
+    injected around the dead-reckoning anchor this step, item 7), ``anchor_dist`` (metres travelled since the
+    anchor was set; NaN while unset) and ``noise_factor (2,)`` (the multipliers of the rotation and translation
+    alphas the step predicted with, item 8; ones without ``adapt_noise``)."""
 
     pf: pf.PFInfo
     fit: Float[Array, ""]
@@ -253,6 +292,7 @@ class MCLInfo(NamedTuple):
     odom_scale: Float[Array, ""] = np.float32(1.0)
     anchor_injected: Float[Array, ""] = np.float32(0.0)
     anchor_dist: Float[Array, ""] = np.float32(np.nan)
+    noise_factor: Float[Array, "2"] = np.ones(2, np.float32)  # noqa: UP037 (jaxtyping)
 
 
 def init(state: pf.PFState, key: Key | None = None, scale_std=0.0) -> MCLState:
@@ -389,19 +429,21 @@ def step(key: Key, state: MCLState, odom, edges: EdgePoints, field: DistanceFiel
     """
     k_pf, k_mask, k_kind, k_loc, k_glob, k_th = jax.random.split(key, 6)
     p = state.pf.poses.shape[0]
+    factor = noise_factor(state.noise_ema, rc) if rc.adapt_noise else jnp.ones(2, jnp.float32)
+    cfg_m = eqx.tree_at(lambda c: c.alphas, cfg, cfg.alphas * jnp.repeat(factor, 2)) if rc.adapt_noise else cfg
     slow = jnp.hypot(odom[0], odom[1]) <= rc.reverse_max_trans  # False for NaN (unknown) motion
     enough = jnp.sum(edges.valid).astype(jnp.float32) >= rc.min_points
     reverse = (jax.random.uniform(jax.random.fold_in(k_mask, 1), (p,)) < rc.reverse_frac) & slow & enough
     # item 6 (the static switch keeps the default program the plain one)
     wide = jax.random.uniform(jax.random.fold_in(k_mask, 2), (p,)) < rc.wide_frac if rc.wide_motion else None
     if state.scale is None or not rc.odom_scale:
-        s, info, reversed_kept = filter_step(k_pf, state.pf, odom, edges, field, cfg, reverse, rc.reverse_min_bf,
+        s, info, reversed_kept = filter_step(k_pf, state.pf, odom, edges, field, cfg_m, reverse, rc.reverse_min_bf,
                                              wide=wide, wide_mult=rc.wide_mult)
         scale = None
     else:  # random walk of each particle's odometry scale (module docstring, item 5), then the filter step
         walk = rc.scale_walk * jax.random.normal(jax.random.fold_in(key, 7), (p,), jnp.float32)
         scale = jnp.clip(state.scale + walk, 1.0 - SCALE_LIMIT, 1.0 + SCALE_LIMIT)
-        s, info, reversed_kept, scale = filter_step(k_pf, state.pf, odom, edges, field, cfg, reverse,
+        s, info, reversed_kept, scale = filter_step(k_pf, state.pf, odom, edges, field, cfg_m, reverse,
                                                     rc.reverse_min_bf, scale, wide, rc.wide_mult)
     fit, n = fit_at(field, info.estimate, edges, rc.inlier_m)
     seen = n.astype(jnp.float32) >= rc.min_points
@@ -419,6 +461,8 @@ def step(key: Key, state: MCLState, odom, edges: EdgePoints, field: DistanceFiel
     con_ema = state.constraint_ema + rc.fit_rate * (con - state.constraint_ema)
     localized = assess(info.spread, info.ess / p, fit_ema, rc.loc_spread_m, rc.loc_ess_frac, rc.loc_fit, con_ema,
                        rc.loc_constraint)
+    noise_ema = _noise_update(state, odom, info.estimate, localized, cfg, rc) if rc.adapt_noise else \
+        state.noise_ema
     anchor, anchor_dist, prev_est = _anchor_update(state, odom, info.estimate, localized, rc)
 
     # fresh particles: local (around the estimate, robot frame), around the dead-reckoning anchor (item 7) or
@@ -447,11 +491,53 @@ def step(key: Key, state: MCLState, odom, edges: EdgePoints, field: DistanceFiel
     injected = jnp.mean(mask.astype(jnp.float32))
 
     new = MCLState(pf.PFState(poses.astype(jnp.float32), log_w.astype(jnp.float32)), w_slow, w_fast, fit_ema,
-                   jnp.asarray(con_ema, jnp.float32), scale, anchor, anchor_dist, prev_est)
+                   jnp.asarray(con_ema, jnp.float32), scale, anchor, anchor_dist, prev_est,
+                   jnp.asarray(noise_ema, jnp.float32))
     odom_scale = jnp.float32(1.0) if scale is None else jnp.sum(jnp.exp(log_w) * scale).astype(jnp.float32)
     return new, MCLInfo(info, jnp.where(seen, fit, 0.0), seen, fit_ema, injected, localized, con, con_ema,
                         reversed_kept, odom_scale, jnp.mean(use_anchor.astype(jnp.float32)),
-                        jnp.where(jnp.all(jnp.isfinite(anchor)), anchor_dist, jnp.nan).astype(jnp.float32))
+                        jnp.where(jnp.all(jnp.isfinite(anchor)), anchor_dist, jnp.nan).astype(jnp.float32),
+                        factor.astype(jnp.float32))
+
+
+def noise_factor(noise_ema, rc: RecoveryConfig):
+    """The multipliers ``(rotation, translation) (2,)`` of the alphas (module docstring, item 8): the square root
+    of the averaged squared normalised residuals ``noise_ema (2,)``, clipped to ``[adapt_min, adapt_max]``."""
+    return jnp.clip(jnp.sqrt(jnp.maximum(noise_ema, 0.0)), rc.adapt_min, rc.adapt_max).astype(jnp.float32)
+
+
+def _noise_update(state: MCLState, odom, estimate, localized, cfg: pf.PFConfig, rc: RecoveryConfig):
+    """``noise_ema (2,)`` after a step (module docstring, item 8): on a *confirmed* step (this one and the previous
+    declared localized, motion known and at least ``ADAPT_MIN_TRANS_M`` long) the residual of the estimate's
+    increment ``prev_est^-1 (+) estimate`` against the odometry ``u``, in the motion model's parts (Thrun:
+    ``rot1, trans, rot2``, the rotations only where both translations exceed ``ADAPT_MIN_TRANS_M``; robot frame:
+    ``dx, dy, dtheta``), divided by the *fitted* model's standard deviations
+    (:func:`floorjax.core.odometry.motion_std` with ``cfg.alphas``), squared and clipped at ``adapt_clip ** 2``;
+    the rotation parts' mean and the translation parts' mean are averaged in at rate ``adapt_rate``."""
+    known = jnp.all(jnp.isfinite(odom))
+    u = jnp.where(known, odom, 0.0).astype(jnp.float32)
+    prev_ok = jnp.all(jnp.isfinite(state.prev_est))
+    prev = Pose2(jnp.where(prev_ok, state.prev_est, 0.0))
+    e = prev.inverse().compose(Pose2(estimate)).xyt
+    frame = cfg.motion_noise == "frame"
+    std = odometry.motion_std(u, cfg.alphas, amcl=cfg.motion_noise == "amcl", model="frame" if frame else "thrun")
+    if frame:
+        res = jnp.stack([e[0] - u[0], e[1] - u[1], wrap_angle(e[2] - u[2])])
+        rot_w, tr_w = jnp.asarray([0.0, 0.0, 1.0]), jnp.asarray([0.5, 0.5, 0.0])
+        rot_ok = jnp.bool_(True)
+        _, tu, _ = odometry.decompose(u)
+    else:
+        r1e, te, r2e = odometry.decompose(e)
+        r1u, tu, r2u = odometry.decompose(u)
+        res = jnp.stack([wrap_angle(r1e - r1u), te - tu, wrap_angle(r2e - r2u)])
+        rot_w, tr_w = jnp.asarray([0.5, 0.0, 0.5]), jnp.asarray([0.0, 1.0, 0.0])
+        rot_ok = (te > ADAPT_MIN_TRANS_M) & (tu > ADAPT_MIN_TRANS_M)
+    z2 = jnp.minimum((res / jnp.maximum(std, 1e-4)) ** 2, rc.adapt_clip**2)
+    z = jnp.stack([jnp.sum(rot_w * z2), jnp.sum(tr_w * z2)])
+    ok = localized & prev_ok & known & (tu > ADAPT_MIN_TRANS_M)
+    upd = jnp.stack([ok & rot_ok, ok])
+    ema = state.noise_ema + rc.adapt_rate * (z - state.noise_ema)
+    return jnp.where(upd, ema, state.noise_ema).astype(jnp.float32)
 
 
 def _anchor_update(state: MCLState, odom, estimate, localized, rc: RecoveryConfig):
