@@ -26,7 +26,10 @@ Protocol:
   ``ratio_smooth``; ``bridge_radius`` 2: colour's own figure, the headline) and
   ``selection.veto`` (a depth veto ``veto_height`` >= 10 cm on top of the shipped colour model: the pixel's own
   depth then vetoes floor labels, which depth-made truth rewards by construction, so it is reported apart and
-  never as colour's figure). The
+  never as colour's figure); ``selection.texture`` (issue 13: a texture feature, the local std of L, as a fourth
+  dimension of both Gaussian models, :func:`floorjax.colour.segment.texture_feature`: ``texture`` none / std /
+  logstd x ``texture_radius`` 2 / 3 x ``texture_scale`` 1 / 4, 9 settings, the other knobs at the shipped config;
+  tried and not shipped). The
   shipped defaults are the in-sample choice of ``selection.no_veto`` (veto off; one exception, a tie: with
   ``ratio_smooth`` in the grid the in-sample best has ``smooth`` 0, F 0.92889 against 0.92879 for the shipped
   ``smooth`` 1, which is kept); its held-out mean is the figure.
@@ -102,6 +105,13 @@ def variants() -> dict:
         "edge_barrier_8": r(base, edge_barrier=8.0),
         # tried this session, not shipped: whole-mixture likelihoods (Gaussians weighted by mass) in the comparison
         "mixture_compare": r(base, compare="mixture"),
+        # issue 13, tried and not shipped: the local std of L (7x7, log-compressed, variance weight 4) as a fourth
+        # dimension of both models (the family selection.texture chooses these knobs held out)
+        "texture_logstd": r(base, texture="logstd", texture_radius=3, texture_scale=4.0),
+        # the same feature in the floor/obstacle comparison only (the threshold sees the colour marginal's distance)
+        "texture_ratio_only": r(base, texture="logstd", texture_radius=3, texture_scale=4.0, texture_distance=False),
+        # fine-grain share of the window's contrast (segment.GRAIN_UNITS) instead of its std
+        "texture_grain": r(base, texture="grain", texture_radius=3, texture_scale=4.0),
     }
 
 
@@ -113,16 +123,29 @@ def variants() -> dict:
 FAMILIES = {
     "no_veto": {"luminance_scale": (2.0, 3.0, 4.0), "smooth": (0, 1), "row_bands": (0, 8), "ratio_smooth": (0, 2)},
     "veto": {"veto_height": (0.10, 0.15, 0.20, 0.30)},
+    # issue 13: a texture feature as a fourth dimension of both Gaussian models (segment.texture_feature), its
+    # window and variance weight; the other knobs at the shipped config; "none" (the other two unused) once
+    "texture": {"texture": ("none", "std", "logstd"), "texture_radius": (2, 3), "texture_scale": (1.0, 4.0)},
 }
-SMOKE_FAMILIES = {"no_veto": {"ratio_smooth": (0, 2)}, "veto": {"veto_height": (0.10,)}}
+SMOKE_FAMILIES = {"no_veto": {"ratio_smooth": (0, 2)}, "veto": {"veto_height": (0.10,)},
+                  "texture": {"texture": ("none", "logstd")}}
 
 
 def family_grid(fields: dict) -> list[dict]:
-    """The product of a family's field values as override dicts, in a fixed order."""
+    """The product of a family's field values as override dicts, in a fixed order; settings that differ only in
+    knobs their other fields switch off (``texture_radius``, ``texture_scale`` with ``texture`` ``"none"``) appear
+    once (at the first value of each)."""
     import itertools
 
     names = list(fields)
-    return [dict(zip(names, vals)) for vals in itertools.product(*(fields[n] for n in names))]
+    out = []
+    for vals in itertools.product(*(fields[n] for n in names)):
+        o = dict(zip(names, vals))
+        if o.get("texture") == "none" and any(o[k] != fields[k][0] for k in ("texture_radius", "texture_scale")
+                                              if k in o):
+            continue
+        out.append(o)
+    return out
 
 
 def lodo_family(res_by_setting: list, spaces=("lab",)) -> dict:
@@ -440,24 +463,40 @@ def run_families(frames, fams, key, figures) -> list[str]:
     """Score every family of :data:`FAMILIES` (LAB) and choose it leave-one-dataset-out (:func:`lodo_family`) into
     ``figures["selection"]``; returns the failed checks."""
     failures = []
+    scored = {}
     for fam, fields in fams.items():
         rv = [(o, score_variant(frames, dataclasses.replace(_base(), **o), key, spaces=("lab",)))
               for o in family_grid(fields)]
-        summ = lodo_family(rv)
-        summ["fields"] = {k: list(v) for k, v in fields.items()}
-        figures["selection"][fam] = summ
-        failures += [f"selection {fam}: {b}" for b in check_family(summ)]
+        scored[fam] = rv
+        failures += _select(fam, fields, rv, figures)
+    # the colour selection's grid extended by the texture settings (its "none" is the shipped config, already in
+    # no_veto's grid): both knob sets chosen jointly held out
+    if "no_veto" in scored and "texture" in scored:
+        rv = scored["no_veto"] + [(o, r) for o, r in scored["texture"] if o["texture"] != "none"]
+        failures += _select("no_veto_texture", {**fams["no_veto"], **fams["texture"]}, rv, figures)
+    return failures
 
-        def fmt(o):
-            return ",".join(f"{v:g}" for v in o.values())
 
-        cells = " ".join(f"{d[:8]}={r['f_all']:.3f}/{r['f_untrained']:.3f}@{fmt(r['setting'])};{r['threshold']:g}"
-                         for d, r in summ["lodo"].items())
-        print(f"== selection {fam} ({'x'.join(fields)} x threshold, LAB): LODO mean F {summ['lodo_mean_f_all']:.3f} "
-              f"(untrained {summ['lodo_mean_f_untrained']:.3f}, unseen {summ['lodo_mean_f_unseen']:.3f}); "
-              f"in-sample {summ['in_sample_mean_f_all']:.3f}/"
-              f"{summ['in_sample_mean_f_untrained']:.3f} at {fmt(summ['in_sample_setting'])};"
-              f"{summ['in_sample_threshold']:g} | {cells}")
+def _select(fam, fields, rv, figures) -> list[str]:
+    """:func:`lodo_family` of the scored settings ``rv`` into ``figures["selection"][fam]``, printed; the failed
+    checks."""
+    summ = lodo_family(rv)
+    summ["fields"] = {k: list(v) for k, v in fields.items()}
+    summ["num_settings"] = len(rv)
+    figures["selection"][fam] = summ
+    failures = [f"selection {fam}: {b}" for b in check_family(summ)]
+
+    def fmt(o):
+        return ",".join(v if isinstance(v, str) else f"{v:g}" for v in o.values())
+
+    cells = " ".join(f"{d[:8]}={r['f_all']:.3f}/{r['f_untrained']:.3f}@{fmt(r['setting'])};{r['threshold']:g}"
+                     for d, r in summ["lodo"].items())
+    print(f"== selection {fam} ({'x'.join(fields)} x threshold, {len(rv)} settings, LAB): LODO mean F "
+          f"{summ['lodo_mean_f_all']:.3f} "
+          f"(untrained {summ['lodo_mean_f_untrained']:.3f}, unseen {summ['lodo_mean_f_unseen']:.3f}); "
+          f"in-sample {summ['in_sample_mean_f_all']:.3f}/"
+          f"{summ['in_sample_mean_f_untrained']:.3f} at {fmt(summ['in_sample_setting'])};"
+          f"{summ['in_sample_threshold']:g} | {cells}")
     return failures
 
 

@@ -204,3 +204,25 @@ def test_inflate_along_scales_one_direction_only(data):
     w = G.inflate_along(d, jnp.asarray([1.0, 0.0, 0.0]), 4.0)
     m = np.sqrt(np.asarray(G.mahalanobis_sq(jnp.asarray([[6.0, 0, 0], [0, 0, 9.0]]), w))[:, 0])
     assert_close(m, [1.5, 3.0], rtol=1e-5)
+
+
+def test_marginal_is_the_sub_block_gaussian():
+    """marginal(g, 3) of 4-d Gaussians: Mahalanobis distances on the first 3 dimensions equal scipy's with the
+    inverse of the covariance's 3x3 block (the marginal of a Gaussian); masses and validity kept; bad d raises."""
+    r = np.random.default_rng(5)
+    a = r.normal(size=(2, 4, 4))
+    cov = a @ np.swapaxes(a, -1, -2) + 0.5 * np.eye(4)
+    mean = r.normal(size=(2, 4)) * 3
+    g = G.Gaussians(jnp.asarray(mean, jnp.float32), jnp.asarray(cov, jnp.float32), jnp.asarray([5.0, 7.0]),
+                    jnp.asarray([True, False]))
+    m = G.marginal(g, 3)
+    assert m.mean.shape == (2, 3) and m.cov.shape == (2, 3, 3)
+    np.testing.assert_array_equal(np.asarray(m.mass), [5.0, 7.0])
+    np.testing.assert_array_equal(np.asarray(m.valid), [True, False])
+    x = r.normal(size=(6, 3)) * 3
+    got = np.sqrt(np.asarray(G.mahalanobis_sq(jnp.asarray(x, jnp.float32), m))[:, 0])
+    vi = np.linalg.inv(cov[0, :3, :3])
+    want = [mahalanobis(xi, mean[0, :3], vi) for xi in x]
+    assert_close(got, want, rtol=1e-4, atol=1e-4)
+    with pytest.raises(ValueError, match="d"):
+        G.marginal(g, 5)

@@ -471,6 +471,21 @@ def test_sequence_learning(scene, getkey):
     assert min(f) > 0.9
 
 
+def test_sequence_learning_with_texture(scene, getkey):
+    """The learned model over a sequence carries the texture dimension (4-d Gaussians) and still labels the
+    corridor (flat colours: the texture channel is ~0 everywhere, so colour decides)."""
+    frame, floor, walls, truth = scene
+    frames = jax.tree_util.tree_map(lambda x: jnp.stack([x, x]), frame)
+    floors = jax.tree_util.tree_map(lambda x: jnp.stack([x, x]), floor)
+    from floorjax.colour.gaussians import ModelConfig
+
+    cfg = dataclasses.replace(CFG, texture="logstd")
+    state, info = jax.jit(S.segment_sequence)(getkey(), frames, floors, walls, cfg, ModelConfig(capacity=4))
+    assert state.gaussians.mean.shape == (4, 4) and state.gaussians.cov.shape == (4, 4, 4)
+    assert np.all(np.asarray(info.status) == S.OK)
+    assert float(S.evaluate(info.labels[-1], jnp.asarray(truth), frame.depth).f) > 0.9
+
+
 def test_bounding_walls_and_floor_refinement(scene):
     from floorjax.colour.roi import bounding_walls
 
@@ -895,3 +910,81 @@ def test_validate_coherence_knobs():
         with pytest.raises(ValueError, match=name):
             S.validate(S.SegmentConfig(**{name: bad}))
     S.validate(S.SegmentConfig(compare="mixture", edge_barrier=8.0, ratio_smooth=0, obstacle_bias=-1.0))
+
+
+# ------------------------------------------------------------------------------- texture feature (issue 13)
+def test_texture_feature_is_local_std_of_l(rng):
+    """texture_feature == the population std of LAB L over the window clipped to the image (numpy slices), "std"
+    and "logstd" (LOGSTD_UNITS ln(1 + std)); with texture on, frame_features gains it as channel 3 and keeps the
+    colour channels bit for bit."""
+    from floorjax.colour import spaces as colour
+
+    rgb = jnp.asarray(rng.integers(0, 256, (7, 9, 3), dtype=np.uint8))
+    L = np.asarray(colour.features(rgb, "lab"))[..., 0].astype(np.float64)
+    r = 2
+    want = np.array([[L[max(i - r, 0):i + r + 1, max(j - r, 0):j + r + 1].std() for j in range(9)] for i in range(7)])
+    assert_close(S.texture_feature(rgb, S.SegmentConfig(texture="std", texture_radius=r)), want, rtol=1e-4, atol=2e-3)
+    assert_close(S.texture_feature(rgb, S.SegmentConfig(texture="logstd")), S.LOGSTD_UNITS * np.log1p(want),
+                 rtol=1e-4, atol=2e-3)
+    m3 = np.array([[L[max(i - 1, 0):i + 2, max(j - 1, 0):j + 2].mean() for j in range(9)] for i in range(7)])
+    hp2 = (L - m3) ** 2
+    rms = np.sqrt([[hp2[max(i - r, 0):i + r + 1, max(j - r, 0):j + r + 1].mean() for j in range(9)] for i in range(7)])
+    assert_close(S.texture_feature(rgb, S.SegmentConfig(texture="grain")), S.GRAIN_UNITS * rms / (want + 0.5),
+                 rtol=1e-4, atol=2e-3)
+    cfg = S.SegmentConfig(texture="std")
+    f4 = np.asarray(S.frame_features(rgb, cfg))
+    assert f4.shape == (7, 9, 4) and S.num_features(cfg) == 4 and S.num_features(S.SegmentConfig()) == 3
+    np.testing.assert_array_equal(f4[..., :3], np.asarray(S.frame_features(rgb, S.SegmentConfig())))
+    for v in (0, 128, 255):  # flat images: std 0 up to float32 rounding, never NaN
+        t = np.asarray(S.texture_feature(jnp.full((5, 5, 3), v, jnp.uint8), cfg))
+        assert np.all(np.isfinite(t)) and np.all(t < 0.05), (v, t.max())
+
+
+def test_texture_separates_flat_face_from_carpet_of_its_colour():
+    """Left half textured grey (carpet: L noise), right half the same mean grey, flat (a box face). Colour alone
+    cannot tell them apart: with the obstacle model taught on the right, texture "none" labels the carpet's pixels
+    as the obstacle's about as often as the floor's. With texture "std" the untaught carpet rows are floor and the
+    untaught face rows are not."""
+    h, w = 24, 32
+    g = np.random.default_rng(3)
+    rgb = np.full((h, w, 3), 120.0)
+    rgb[:, : w // 2] += g.normal(0.0, 8.0, (h, w // 2, 1))
+    rgb = jnp.asarray(np.clip(rgb + 0.5, 0, 255).astype(np.uint8))
+    train = np.zeros((h, w), bool)
+    train[h // 2:, 2: w // 2 - 3] = True  # lower carpet teaches the floor model
+    obst = np.zeros((h, w), bool)
+    obst[h // 2:, w // 2 + 3: w - 2] = True  # lower face teaches the obstacle model
+    roi = jnp.ones((h, w), bool)
+    top = np.zeros((h, w), bool)
+    top[2: h // 2 - 2] = True  # untaught rows
+
+    def run(texture, texture_distance=True, values=False):
+        cfg = S.SegmentConfig(texture=texture, k=1, obstacle_k=1, stride=1, fit_samples=0, smooth=0, row_bands=0,
+                              connected=False, ratio_smooth=0, luminance_scale=1.0, min_points=4.0,
+                              texture_distance=texture_distance)
+        feats = S.frame_features(rgb, cfg)
+        fl = S.fit_model(jax.random.key(0), feats, jnp.asarray(train), cfg).gaussians
+        ob = S.fit_obstacles(jax.random.key(1), feats, jnp.asarray(obst), cfg)
+        d = np.asarray(S.floor_distance(feats, fl, roi, cfg, ob))
+        return (d, np.asarray(feats), fl) if values else np.isfinite(d)
+
+    with_tex = run("std")
+    # texture_distance False: the same floor/obstacle decision, the distance of the colour marginal (numpy)
+    d, feats, fl = run("std", texture_distance=False, values=True)
+    np.testing.assert_array_equal(np.isfinite(d), with_tex)
+    mu, ci = np.asarray(fl.mean[0, :3], np.float64), np.linalg.inv(np.asarray(fl.cov[0, :3, :3], np.float64))
+    r = feats[..., :3] - mu
+    want = np.sqrt(np.einsum("hwi,ij,hwj->hw", r, ci, r))
+    assert_close(d[with_tex], want[with_tex], rtol=1e-3, atol=1e-3)
+    carpet, face = top[:, 3: w // 2 - 3], top[:, w // 2 + 3: w - 3]
+    assert with_tex[:, 3: w // 2 - 3][carpet].mean() > 0.95
+    assert with_tex[:, w // 2 + 3: w - 3][face].mean() < 0.05
+    no_tex = run("none")
+    assert no_tex[:, 3: w // 2 - 3][carpet].mean() < 0.9  # colour alone loses part of the carpet
+
+
+def test_validate_texture_knobs():
+    for name, bad in (("texture", "gabor"), ("texture_radius", 0), ("texture_scale", 0.5)):
+        with pytest.raises(ValueError, match=name):
+            S.validate(S.SegmentConfig(**{name: bad}))
+    S.validate(S.SegmentConfig(texture="logstd", texture_radius=1, texture_scale=4.0))

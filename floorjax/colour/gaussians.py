@@ -311,6 +311,14 @@ def inflate_along(g: Gaussians, axis: Float[Array, " d"], factor: float | Float[
     return g._replace(cov=jnp.where(g.valid[:, None, None], cov, g.cov))
 
 
+def marginal(g: Gaussians, d: int) -> Gaussians:
+    """The mixture's marginal on its first ``d`` (static) dimensions: means and covariances cut to them (the
+    marginal of a Gaussian), masses and validity kept."""
+    if not 1 <= d <= g.mean.shape[-1]:
+        raise ValueError(f"d: expected 1..{g.mean.shape[-1]}, got {d}")
+    return Gaussians(g.mean[..., :d], g.cov[..., :d, :d], g.mass, g.valid)
+
+
 def label(x: Float[Array, "*p d"], g: Gaussians, threshold, *, min_mass_fraction=0.0) -> Bool[Array, "*p"]:
     """Floor where the minimum Mahalanobis distance is below ``threshold`` (section 2.6). Never NaN."""
     return min_mahalanobis(x, g, min_mass_fraction=min_mass_fraction).distance < threshold

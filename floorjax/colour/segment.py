@@ -137,6 +137,22 @@ class SegmentConfig(eqx.Module):
     the pixel, not colour's, so a figure with it on is reported apart, ``selection.veto``); ``obstacle_bias``
     (``-2 log`` likelihood units, default 0: the floor wins where ``nll_floor + obstacle_bias <= nll_obstacle``;
     positive favours the obstacle model).
+
+    Texture (issue 13, off by default, tried and not shipped: ``experiments/colour_spaces.py`` family ``texture``):
+    ``texture`` (static: ``"none"``, the colour features alone; ``"std"``: a fourth feature, the local standard
+    deviation of CIE L over the ``(2 texture_radius + 1)^2`` window of the *unsmoothed* image, L units;
+    ``"logstd"``: :data:`LOGSTD_UNITS` ``* ln(1 + std)``, the same with its heavy tail compressed; ``"grain"``: the
+    fine-grain share of that contrast, :data:`GRAIN_UNITS`; :func:`texture_feature`) is a dimension of both
+    Gaussian models like the colour channels (same k-means, Gaussians, Mahalanobis distance and likelihood ratio);
+    ``texture_scale`` (>= 1, array leaf) multiplies both models' variance along it
+    (:func:`floorjax.colour.gaussians.inflate_along`), a weight that lowers its say against colour (1 = a plain
+    dimension); ``texture_distance`` (static; False: the labelling distance compared
+    with ``threshold`` is the colour marginal's, :func:`floorjax.colour.gaussians.marginal`, and texture only
+    enters the floor/obstacle likelihood comparison). Measured (LAB, six real datasets, frozen truth, held out):
+    the feature barely separates the pixels colour confuses (AUC of false-floor vs untrained floor pixels 0.54-0.58
+    on home, 0.53 on pcl_seq, 0.92-0.96 on tum_fr2_desk, whose false floor is object outlines), and chosen
+    leave-one-dataset-out with the colour knobs (32 settings, ``selection.no_veto_texture``) the held-out mean F
+    is 0.919 all / 0.795 untrained against 0.924 / 0.804 without it (``selection.no_veto``), so it stays off.
     """
 
     space: str = eqx.field(static=True, default="lab")
@@ -157,6 +173,9 @@ class SegmentConfig(eqx.Module):
     ratio_smooth: int = eqx.field(static=True, default=2)
     row_bands: int = eqx.field(static=True, default=8)
     smooth: int = eqx.field(static=True, default=1)
+    texture: str = eqx.field(static=True, default="none")
+    texture_radius: int = eqx.field(static=True, default=2)
+    texture_distance: bool = eqx.field(static=True, default=True)
     threshold: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=8.0)
     reg: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=1.0)
     floor_tolerance: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=0.010)
@@ -169,6 +188,7 @@ class SegmentConfig(eqx.Module):
     luminance_scale: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=4.0)
     veto_height: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=float("inf"))
     obstacle_bias: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=0.0)
+    texture_scale: Float[Array, ""] = eqx.field(converter=lambda v: jnp.asarray(v, jnp.float32), default=1.0)
     roi: RoiConfig = RoiConfig()
     map: FloorMapConfig = FloorMapConfig()
 
@@ -224,6 +244,11 @@ def validate(cfg: SegmentConfig) -> SegmentConfig:
         raise ValueError(f"row_bands: expected >= 0, got {cfg.row_bands}")
     if cfg.bridge_radius < 0:
         raise ValueError(f"bridge_radius: expected >= 0, got {cfg.bridge_radius}")
+    if cfg.texture not in TEXTURES:
+        raise ValueError(f"texture: expected one of {TEXTURES}, got {cfg.texture!r}")
+    if cfg.texture_radius < 1:
+        raise ValueError(f"texture_radius: expected >= 1, got {cfg.texture_radius}")
+    check_range("texture_scale", cfg.texture_scale, 1.0)
     return cfg
 
 
@@ -300,12 +325,54 @@ def obstacle_pixels(depth, intr: Intrinsics, floor: Plane, roi_mask, cfg: Segmen
                                below=cfg.obstacle_below) & roi_mask & keep
 
 
-def frame_features(rgb, cfg: SegmentConfig) -> Float[Array, "h w 3"]:
-    """The colour features every model of the frame sees: :func:`floorjax.colour.spaces.features` in
-    ``cfg.space``, averaged over a ``(2 smooth + 1)^2`` window when ``cfg.smooth > 0`` (static; :func:`box_mean`:
-    the sensor's colour noise, large in dark and far floor, averaged out before the Gaussians see it)."""
+TEXTURES = ("none", "std", "logstd", "grain")
+"""The texture features of :attr:`SegmentConfig.texture` (:func:`texture_feature`)."""
+
+LOGSTD_UNITS = 10.0
+"""``"logstd"`` texture = ``LOGSTD_UNITS * ln(1 + std_L)``: a flat face (std 0.5) 4, carpet (std 2-3) 11-14, an
+edge (std 20) 30, so its spread is of the order of the LAB channels' and k-means (Euclidean) weighs it alike."""
+
+GRAIN_UNITS = 20.0
+"""``"grain"`` texture = ``GRAIN_UNITS * rms(L - mean3x3(L)) / (std_L + 0.5)`` over the window: the share of the
+window's contrast at the finest scale, 0..~1 (carpet's grain ~0.4, an edge or a smooth shading ~0.2), x 20."""
+
+
+def num_features(cfg: SegmentConfig) -> int:
+    """The feature dimension the models of ``cfg`` see: 3 colour channels, plus 1 with a texture feature."""
+    return 3 if cfg.texture == "none" else 4
+
+
+def texture_feature(rgb, cfg: SegmentConfig) -> Float[Array, "h w"]:
+    """The per-pixel texture feature of ``cfg.texture`` from the image only: the standard deviation of CIE L
+    (0..100, :func:`floorjax.colour.spaces.features` ``"lab"`` channel 0, of the raw, unsmoothed image) over the
+    ``(2 texture_radius + 1)^2`` window clipped to the image (:func:`box_mean` of L and L^2), in L units
+    (``"std"``) or ``LOGSTD_UNITS * ln(1 + std)`` (``"logstd"``), or the fine-grain share of it (``"grain"``,
+    :data:`GRAIN_UNITS`: the rms of L minus its 3x3 mean over the window, divided by ``std + 0.5``). Carpet's
+    fine grain gives a std of 2-3 L units, a flat painted face or shaded box side under 1, an object's outline 10
+    and more. Never NaN (the variance is
+    clipped at 0; float32 rounding of ``E[L^2] - E[L]^2`` leaves at most ~0.05 L units on a flat patch)."""
+    lum = colour.features(rgb, "lab")[..., :1] - 50.0  # centred: less float32 cancellation in m2 - m^2
+    r = cfg.texture_radius
+    m = box_mean(lum, r)[..., 0]
+    m2 = box_mean(lum * lum, r)[..., 0]
+    std = jnp.sqrt(jnp.maximum(m2 - m * m, 0.0))
+    if cfg.texture == "grain":
+        hp = lum - box_mean(lum, 1)
+        return GRAIN_UNITS * jnp.sqrt(box_mean(hp * hp, r)[..., 0]) / (std + 0.5)
+    return LOGSTD_UNITS * jnp.log1p(std) if cfg.texture == "logstd" else std
+
+
+def frame_features(rgb, cfg: SegmentConfig) -> Float[Array, "h w d"]:
+    """The features every model of the frame sees: :func:`floorjax.colour.spaces.features` in ``cfg.space``,
+    averaged over a ``(2 smooth + 1)^2`` window when ``cfg.smooth > 0`` (static; :func:`box_mean`: the sensor's
+    colour noise, large in dark and far floor, averaged out before the Gaussians see it), and with
+    ``cfg.texture`` a fourth channel, :func:`texture_feature` (of the unsmoothed image), so ``d`` is
+    :func:`num_features`."""
     feats = colour.features(rgb, cfg.space)
-    return box_mean(feats, cfg.smooth) if cfg.smooth > 0 else feats
+    feats = box_mean(feats, cfg.smooth) if cfg.smooth > 0 else feats
+    if cfg.texture == "none":
+        return feats
+    return jnp.concatenate([feats, texture_feature(rgb, cfg)[..., None]], axis=-1)
 
 
 def box_mean(x: Float[Array, "h w c"], r: int) -> Float[Array, "h w c"]:
@@ -326,7 +393,7 @@ def box_mean(x: Float[Array, "h w c"], r: int) -> Float[Array, "h w c"]:
     return s * jnp.asarray(inv)[..., None]
 
 
-def fit_features(rgb, feats: Float[Array, "h w 3"], cfg: SegmentConfig) -> Float[Array, "hs ws 3"]:
+def fit_features(rgb, feats: Float[Array, "h w d"], cfg: SegmentConfig) -> Float[Array, "hs ws d"]:
     """The features the fit reads, at every ``cfg.stride`` pixel (``feats[::s, ::s]``, the same values bit for bit),
     to pass to :func:`fit_model` / :func:`fit_obstacles` with ``strided=True``.
 
@@ -335,7 +402,7 @@ def fit_features(rgb, feats: Float[Array, "h w 3"], cfg: SegmentConfig) -> Float
     fused consumers (the per-pixel distance), so the full frame's interleaved features are never written out. Smoothed,
     the window needs every pixel's features: ``feats`` strided."""
     s = cfg.stride
-    if cfg.smooth > 0:
+    if cfg.smooth > 0 or cfg.texture != "none":  # a window needs every pixel: the full features, strided
         return feats[::s, ::s]
     return jnp.stack(colour.feature_planes(jnp.asarray(rgb)[::s, ::s], cfg.space), axis=-1)
 
@@ -369,7 +436,7 @@ def row_balance_weights(mask: Bool[Array, "h w"], bands: int) -> Float[Array, "h
     return m * w_b[band][:, None]
 
 
-def fit_model(key: Key, feats: Float[Array, "h w 3"], train: Bool[Array, "h w"], cfg: SegmentConfig, *,
+def fit_model(key: Key, feats: Float[Array, "h w d"], train: Bool[Array, "h w"], cfg: SegmentConfig, *,
               strided: bool = False) -> G.FitResult:
     """The frame's Gaussian colour model from the training (floor) pixels' features (every ``stride`` pixel):
     k-means on ``cfg.fit_samples`` of them drawn with ``key`` (:func:`floorjax.colour.gaussians.fit_sampled`), the
@@ -479,7 +546,7 @@ def depth_veto(depth, intr: Intrinsics, floor: Plane, cfg: SegmentConfig) -> Boo
     return clearly_above_floor(depth, intr, floor, cfg.veto_height, 0.0, below=False)
 
 
-def floor_distance(feats: Float[Array, "h w 3"], model: G.Gaussians, roi_mask: Bool[Array, "h w"],
+def floor_distance(feats: Float[Array, "h w d"], model: G.Gaussians, roi_mask: Bool[Array, "h w"],
                    cfg: SegmentConfig, obstacles: G.Gaussians | None = None,
                    seeds: Bool[Array, "h w"] | None = None, veto: Bool[Array, "h w"] | None = None
                    ) -> Float[Array, "h w"]:
@@ -490,9 +557,16 @@ def floor_distance(feats: Float[Array, "h w 3"], model: G.Gaussians, roi_mask: B
     seeds (:func:`connected_distance`). Thresholds do not change it: compare it with every threshold of a
     sweep."""
     lum = colour.luminance_axis(cfg.space)
+    if feats.shape[-1] != 3:  # the texture channel: no luminance in it; its own variance weight
+        lum = jnp.concatenate([lum, jnp.zeros((feats.shape[-1] - 3,), lum.dtype)])
+        tex = jnp.zeros((feats.shape[-1],), jnp.float32).at[3].set(1.0)
+        model = G.inflate_along(model, tex, cfg.texture_scale)
+        obstacles = None if obstacles is None else G.inflate_along(obstacles, tex, cfg.texture_scale)
     model = G.inflate_along(model, lum, cfg.luminance_scale)
     f = G.min_mahalanobis(feats, model, min_mass_fraction=cfg.min_mass_fraction)
     d_f = f.distance
+    if feats.shape[-1] != 3 and not cfg.texture_distance:  # the threshold sees colour only
+        d_f = G.min_mahalanobis(feats[..., :3], G.marginal(model, 3), min_mass_fraction=cfg.min_mass_fraction).distance
     if obstacles is not None:
         obstacles = G.inflate_along(obstacles, lum, cfg.luminance_scale)
         o = G.min_mahalanobis(feats, obstacles)
@@ -573,7 +647,7 @@ def _window(x: Float[Array, "h w"], r: int, op, init) -> Float[Array, "h w"]:
     return jax.lax.reduce_window(x, init, op, (2 * r + 1, 2 * r + 1), (1, 1), ((r, r), (r, r)))
 
 
-def label_frame(feats: Float[Array, "h w 3"], model: G.Gaussians, roi_mask: Bool[Array, "h w"], cfg: SegmentConfig,
+def label_frame(feats: Float[Array, "h w d"], model: G.Gaussians, roi_mask: Bool[Array, "h w"], cfg: SegmentConfig,
                 obstacles: G.Gaussians | None = None, seeds: Bool[Array, "h w"] | None = None,
                 veto: Bool[Array, "h w"] | None = None):
     """``(labels, distance)``: :func:`floor_distance` and ``distance < threshold`` (never NaN)."""
@@ -654,7 +728,7 @@ def segment_sequence(key: Key, frames: RGBDFrame, floors: Plane, walls: Walls, c
     keys = jax.random.split(key, t)
     fok = jnp.ones((t,), bool) if floor_ok is None else jnp.asarray(floor_ok, bool)
     batched_walls = walls.valid.ndim == 2
-    state0 = G.model_init(model_cfg, 3)
+    state0 = G.model_init(model_cfg, num_features(cfg))
 
     def step(state, xs):
         k, fr, fl, ok, wl = xs
