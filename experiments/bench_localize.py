@@ -3,8 +3,9 @@
 Data: the csail CARMEN log (``../shared/data/carmen``) prepared as the localization benchmark runs it
 (:func:`floorjax.localize.carmen.prepare`, even-odd split: map from the even scans at 0.05 m, the odd scans'
 ground-edge proxies, the robot's **real wheel odometry** composed between odd scans). The filter is the CARMEN
-configuration (:func:`floorjax.localize.carmen.filter_config` ``("robust", "log")``: robust max-mixture weight,
-motion-model alphas fitted on real odometry, AMCL noise angles), except that both implementations resample at
+configuration (:func:`floorjax.localize.carmen.filter_config` ``("robust", "log", "thrun")``: robust max-mixture weight,
+Thrun motion-model alphas fitted on real odometry, AMCL noise angles; the real-odometry default is the robot-frame
+model, whose predict has the same structure), except that both implementations resample at
 every step (``ess_frac = 1``) so they always do the same work. Particles start uniform in 4 x 4 m and +-10 degrees
 around the true pose.
 
@@ -81,6 +82,8 @@ class NumpyFilter:
         self.dmax = np.float32(field.max_distance)
         self.alphas = np.asarray(cfg.alphas, np.float32)
         self.noise = np.asarray(cfg.predict_noise, np.float32)
+        if cfg.motion_noise not in ("amcl", "book"):
+            raise ValueError(f"cfg.motion_noise: the reference transcribes amcl / book, got {cfg.motion_noise!r}")
         self.amcl = cfg.motion_noise == "amcl"
         self.weight = cfg.weight
         self.nearest = cfg.interpolation == "nearest"
@@ -228,7 +231,9 @@ def main(argv=None) -> int:
     t = pick_step(seq)
     edges = EdgePoints(seq.edges.xy[t], seq.edges.valid[t])
     odom = seq.odom[t]
-    cfg = dataclasses.replace(carmen.filter_config("robust", "log"), ess_frac=jnp.float32(1.0))
+    # the Thrun odometry model (AMCL noise angles), the one the numpy reference transcribes; the real-odometry
+    # default is the robot-frame model since issue 12's noise adaptation (same predict structure: one (p, 3) draw)
+    cfg = dataclasses.replace(carmen.filter_config("robust", "log", "thrun"), ess_frac=jnp.float32(1.0))
     step = jax.jit(pf.step)
     run = jax.jit(pf.run)
     sl = slice(t, t + args.steps)

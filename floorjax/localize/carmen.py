@@ -61,13 +61,16 @@ LOG_FILTER_GAIN = 12.0
 #: the direction of travel: ``motion_noise="frame"``; issue 12)
 MOTION_MODELS = MODELS
 MOTION_NOISE = {"thrun": "amcl", "frame": "frame"}  #: ``PFConfig.motion_noise`` of each model
-#: the model :func:`filter_config` uses on real odometry. ``"frame"`` stays an option (issue 12's report): on dev
-#: seed 3 it tracked aces better and converged from more corridor box starts (7/8 vs 6/8), but tracked intel worse
-#: and converged from fewer csail starts, so it failed the rule "better on csail / infinite-corridor, nothing worse";
-#: the held-out full run (``results/localize_carmen_frame.json``, seeds 0-2) agrees: box corridor 7/8 and aces 8/8,
-#: but tracking ATE csail 0.22 m vs 0.16 (box 6/8 vs 7/8); infinite-corridor 0.15 m vs 0.18, though one run 1e-7 apart
-#: in the fitted alphas gave 0.80 m (an excursion at step 466 on every seed): its tracking is chaotic at that step
-LOG_MOTION_MODEL = "thrun"
+#: the model :func:`filter_config` uses on real odometry: ``"frame"`` since the recovery learns its odometry's
+#: noise scale online (:mod:`floorjax.localize.recovery` item 8, ``adapt_noise``). Without that adaptation it had
+#: lost the rule "better on csail / infinite-corridor, nothing worse" on dev seed 3 (csail's odometry, heading
+#: error 10-20x the other logs', wants more heading noise than the other five logs' fit gives). With it, chosen
+#: leave-one-log-out on dev seeds 3-5 (never the headline seeds 0-2) by: fewest lost tracking runs, then most box
+#: starts converged, then the geometric-mean tracking ATE over the other logs (fhw excluded): every held-out log
+#: chose ``"frame"`` (more box starts converged in every fold, 86-90 vs 81-87 of 96; tracking ATE within 3 %).
+#: That rule was written after the headline seeds' ``--motion-model frame`` run had been seen (issue 12's closing
+#: note); ``"thrun"`` stays an option (``results/localize_carmen_thrun.json``)
+LOG_MOTION_MODEL = "frame"
 #: robot-frame alphas ``(a1..a4)`` (``std dtheta = a1 |dtheta| + a2 trans``, ``std dx = std dy = a3 trans +
 #: a4 |dtheta|``) fitted (:func:`fit_odometry_alphas` ``model="frame"``) like :data:`LOG_ODOM_ALPHAS`: the six logs
 #: pooled, in-sample; the experiment's held-out figures use leave-one-log-out fits
