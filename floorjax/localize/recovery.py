@@ -152,7 +152,9 @@ class RecoveryConfig(eqx.Module):
     wide_motion: bool = eqx.field(static=True, default=False)
     # on by default (module docstring, item 8): chosen leave-one-log-out against off on dev seeds 3-5 (not the
     # headline seeds 0-2), fewest lost runs then the geometric-mean tracking ATE over the other logs (fhw excluded);
-    # every held-out log chose it (issue 12's report)
+    # every held-out log chose it (issue 12's report). That choice was made with the Thrun motion model; the
+    # robot-frame model became the default afterwards and on/off was not re-chosen on dev seeds for it (the
+    # headline seeds' ablation, results/localize_carmen_no_adapt.json, shows off worse on aces, csail, corridor)
     adapt_noise: bool = eqx.field(static=True, default=True)
 
     alpha_slow: Float[Array, ""] = eqx.field(converter=_f32, default=0.05)
