@@ -152,9 +152,10 @@ class RecoveryConfig(eqx.Module):
     wide_motion: bool = eqx.field(static=True, default=False)
     # on by default (module docstring, item 8): chosen leave-one-log-out against off on dev seeds 3-5 (not the
     # headline seeds 0-2), fewest lost runs then the geometric-mean tracking ATE over the other logs (fhw excluded);
-    # every held-out log chose it (issue 12's report). That choice was made with the Thrun motion model; the
-    # robot-frame model became the default afterwards and on/off was not re-chosen on dev seeds for it (the
-    # headline seeds' ablation, results/localize_carmen_no_adapt.json, shows off worse on aces, csail, corridor)
+    # every held-out log chose it (issue 12's report). That choice was made with the Thrun motion model; after the
+    # robot-frame model became the default it was re-chosen for that model on the same dev seeds and rule (lost runs,
+    # then box starts converged, then geometric-mean ATE): every held-out log chose on again (box 86-90 vs 83-90 of
+    # 96 per fold, geometric-mean ATE 0.084-0.111 vs 0.118-0.161 m)
     adapt_noise: bool = eqx.field(static=True, default=True)
 
     alpha_slow: Float[Array, ""] = eqx.field(converter=_f32, default=0.05)
