@@ -75,6 +75,26 @@ def timeit(fn, *args, repeat: int = 5, warmup: int = 1, min_time: float = 0.0) -
     return Seconds(statistics.median(walls), statistics.median(cpus), load_1m())
 
 
+def timeit_pair(fn_a, fn_b, *, args_a=(), args_b=(), repeat: int = 5, warmup: int = 1) -> tuple[Seconds, Seconds]:
+    """Median wall and CPU times of ``fn_a(*args_a)`` and ``fn_b(*args_b)`` timed **interleaved**: after ``warmup``
+    calls of each, ``repeat`` rounds of one ``fn_a`` call then one ``fn_b`` call (each ending in
+    ``block_until_ready``), so both sides see the same machine state (load, caches, frequency) and a drift moves
+    both medians, not their ratio. Returns ``(a, b)`` as :class:`Seconds` (``.cpu``: process time, ``.load``)."""
+    for _ in range(warmup):
+        block(fn_a(*args_a))
+        block(fn_b(*args_b))
+    times = ([], [], [], [])  # wall a, cpu a, wall b, cpu b
+    for _ in range(repeat):
+        for fn, args, w, c in ((fn_a, args_a, times[0], times[1]), (fn_b, args_b, times[2], times[3])):
+            c0, t0 = time.process_time(), time.perf_counter()
+            block(fn(*args))
+            w.append(time.perf_counter() - t0)
+            c.append(time.process_time() - c0)
+    load = load_1m()
+    med = [statistics.median(x) for x in times]
+    return Seconds(med[0], med[1], load), Seconds(med[2], med[3], load)
+
+
 def _vm_hwm_mb() -> float | None:
     try:
         with open("/proc/self/status") as f:

@@ -1,7 +1,9 @@
 """floorjax voxel grid and RANSAC against Open3D on the real Kinect clouds (five_people, office1).
 
 Same input, same process, both sides timed alike (``_bench.timeit``: one warm-up call, then the median of
-``--repeat`` calls, ``--repeat-voxel`` for the voxel rows, wall and CPU time; the target is the CPU-time ratio):
+``--repeat`` calls, wall and CPU time; the voxel rows use ``_bench.timeit_pair``: ``--repeat-voxel`` rounds of one
+floorjax call then one Open3D call, interleaved, so a drift of the machine or of the peer's state moves both
+medians, not their ratio; the target is the CPU-time ratio):
 
 * voxel grid, 3 cm: Open3D's ``voxel_down_sample`` on the valid points *with their colours* (floorjax averages
   colours too) vs ``floorjax.depth.voxel.voxel_down_sample`` (Open3D's grid) on (a) the organized cloud as loaded
@@ -13,7 +15,10 @@ Same input, same process, both sides timed alike (``_bench.timeit``: one warm-up
   voxels present on one side only, must be 0), per-voxel point counts where Open3D gives them
   (``voxel_down_sample_and_trace``, not timed) and, matched voxel by voxel, the largest centroid and colour
   differences (must be below 1e-5: float32 tolerance); a mismatch fails the run. ``packed`` says floorjax took its
-  fast path (packed int32 voxel keys).
+  fast path (packed int32 voxel keys). ``backend`` says which implementation ran (``floorjax.depth.voxel.backend``:
+  ``"native"``, the C++ XLA FFI kernel, or ``"xla"``, the pure-XLA path; the reason is in ``voxel_backend_reason``);
+  where the default is native, each voxel row is repeated for the pure-XLA path (``VoxelConfig(backend="xla")``,
+  row name ending ``, xla path)``), timed against its own interleaved Open3D calls.
 * RANSAC: Open3D's ``segment_plane(distance, 3, iterations, probability=1.0)`` (probability 1 disables its early
   exit, so both run exactly ``iterations`` hypotheses) vs ``floorjax.depth.ransac.fit_plane`` with the same
   threshold and number of hypotheses (fixed threshold, MSAC selection), on the voxelized clouds (floorjax's voxel
@@ -39,7 +44,7 @@ import jax
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _bench import Row, parser, report, start_row, timeit
+from _bench import Row, parser, report, start_row, timeit, timeit_pair
 
 from floorjax.depth import ransac as R
 from floorjax.depth import voxel as V
@@ -103,6 +108,7 @@ def main(argv=None) -> int:
     if o3d is None:
         print(peer, file=sys.stderr)
     vox = jax.jit(V.voxel_down_sample)
+    backend, backend_reason = V.backend()
     fit = jax.jit(R.fit_plane)
     vcfg = V.VoxelConfig(args.leaf)
     rcfg = R.RansacConfig(distance=args.distance, num_hypotheses=args.iterations)
@@ -131,19 +137,25 @@ def main(argv=None) -> int:
         if not args.smoke:  # the output capacity bounded by n / 4 rows (an overflow fails the run)
             bound = V.round_capacity(cloud.capacity // 4)
             variants.append((f"organized, capacity {bound}", cloud, V.VoxelConfig(args.leaf, capacity=bound)))
+        if backend == "native":  # each row again on the pure-XLA path (--smoke: the organized cloud only)
+            variants += [(f"{label}, xla path", c_in, V.VoxelConfig(args.leaf, capacity=cfg_in.capacity, backend="xla"))
+                         for label, c_in, cfg_in in variants[: 1 if args.smoke else None]]
         for label, c_in, cfg_in in variants:
             start_row()
-            t_fj = timeit(vox, c_in, cfg_in, repeat=args.repeat_voxel)
+            if o3d is not None:
+                t_fj, t_peer = timeit_pair(vox, lambda pc=pc: pc.voxel_down_sample(args.leaf), args_a=(c_in, cfg_in),
+                                           repeat=args.repeat_voxel)
+            else:
+                t_fj, t_peer = timeit(vox, c_in, cfg_in, repeat=args.repeat_voxel), None
             g = vox(c_in, cfg_in)
             extra = {"points": len(pts), "rows_floorjax": c_in.capacity, "voxels_floorjax": int(g.num_voxels),
-                     "capacity_floorjax": g.cloud.capacity, "packed": bool(g.packed)}
+                     "capacity_floorjax": g.cloud.capacity, "packed": bool(g.packed),
+                     "backend": "xla" if cfg_in.backend == "xla" else backend}
             if int(g.num_voxels) <= 0:
                 failed.append(f"voxel {name} ({label}): no voxels")
             if bool(g.overflow):
                 failed.append(f"voxel {name} ({label}): more voxels than the capacity {g.cloud.capacity}")
-            t_peer = None
             if o3d is not None:
-                t_peer = timeit(lambda pc=pc: pc.voxel_down_sample(args.leaf), repeat=args.repeat_voxel)
                 agree = compare_voxels(g, down, counts_peer, pts, args.leaf)
                 extra.update(voxels_peer=len(down.points), **agree)
                 if (agree["voxels_one_side_only"] or agree["voxel_count_mismatches"]
@@ -170,7 +182,8 @@ def main(argv=None) -> int:
             rows.append(Row(f"ransac {name} {label} ({n_pts} pts, {args.iterations} hyp)", t_fj, peer, t_peer,
                             extra))
     report(rows, as_json=args.json, extra={"distance_m": args.distance, "iterations": args.iterations,
-                                           "leaf_m": args.leaf, "peer": peer, "smoke": args.smoke},
+                                           "leaf_m": args.leaf, "peer": peer, "smoke": args.smoke,
+                                           "voxel_backend": backend, "voxel_backend_reason": backend_reason},
            name="bench_planes_smoke" if args.smoke else None)
     for f in failed:
         print("FAILED:", f, file=sys.stderr)

@@ -17,7 +17,9 @@ PCL_RGB = "{data}/pcl/frame_20121214T142255.814212_rgb.tiff"
 CASES = {
     "info": {"argv": ["info", "{data}/pcl/five_people.pcd", "--json"]},
     "pcam": {"argv": ["pcam", PCL_RGB, "--json"], "volatile": ["stream"]},
-    "planes": {"argv": ["planes", PCL_RGB, "--json"]},
+    # the voxel backend depends on the machine (a C++ compiler builds the native kernel; tests/test_voxel_native.py
+    # checks its value and the fallback's)
+    "planes": {"argv": ["planes", PCL_RGB, "--json"], "volatile": ["voxel_backend", "voxel_backend_reason"]},
     "segment": {"argv": ["segment", PCL_RGB, "--json"]},
     "sweep": {"argv": ["sweep", "--stage", "pcam", PCL_RGB, "--grid", "threshold=30,40", "--out", "{tmp}/sweep.csv",
                        "--json", "--no-progress"],

@@ -88,6 +88,7 @@ def run(args) -> int:
 
     from floorjax.cli._common import emit_json
     from floorjax.depth import planes as P
+    from floorjax.depth import voxel as V
 
     cloud, source = load_input(args)
     up = _prior(args)
@@ -99,6 +100,9 @@ def run(args) -> int:
            # what the classification fell back on: no floor (NO_FLOOR), up assumed to be the image's (UP_ASSUMED)
            "floor_found": int(res.result.classes.floor_index) >= 0, "status": P.STATUS.to_json(res.status),
            "up": [float(v) for v in res.up], "up_source": P.UP_SOURCE_KEYS[res.up_source]}
+    if args.voxel > 0:  # the voxel grid's implementation: "native" (C++ kernel) or "xla" (its fallback, and why)
+        backend, why = V.backend()
+        out.update(voxel_backend=backend, voxel_backend_reason=None if backend == "native" else why)
     if args.json:
         emit_json(out)
         return 0

@@ -13,13 +13,31 @@ Grid conventions (``VoxelConfig.convention``, static):
     faces). ``VoxelConfig(0.03)`` keeps the double 0.03 as float32 parts.
   ``"pcl"``, PCL's ``VoxelGrid``: ``floor(p * (1 / leaf))`` in float32, a grid anchored at the origin.
 
-Output rows are sorted by voxel index (lexicographic ix, iy, iz); Open3D's order is a hash map's, so compare as
-sets. Points with a non-finite coordinate are treated as invalid. Nothing here raises on data: an empty cloud
+Output rows are in order of each voxel's first point (``method="hash"``) or sorted by voxel index (lexicographic ix,
+iy, iz, ``method="sort"``); Open3D's order is a hash map's, so compare as sets.
+
+Backends (``method="hash"``): on CPU the grid is computed by a native C++ kernel, an XLA FFI custom call
+(``floorjax/depth/native/voxel_grid.cc``, built on first use into the compile-cache folder, see
+:mod:`floorjax.depth.native`), which reproduces the pure-XLA hash path below: identical memberships, rows,
+``counts``, ``voxel_index``, ``point_voxel``, ``num_voxels``, ``overflow``, ``packed`` and colours (the same float32
+sums in the same point order); centroids within 1 float32 ulp (2.4e-7 m on the Kinect clouds: XLA:CPU contracts some
+lanes of ``origin + index * leaf`` into fused multiply-adds, which portable C++ cannot follow). The pure-XLA path's
+floor on XLA:CPU is its scatter / gather passes of the hash table (~2.3 ms on the Kinect clouds), the column build
++ scatter-add (~2.2 ms), the n-row output writes and two-thread overhead, which kept it at 0.7-1.0x Open3D's CPU
+time on five_people after three sessions of work; the kernel does it in three plain loops, single-threaded.
+Where the kernel is not available (``FLOORJAX_NO_NATIVE=1``, no compiler, a failed build) or on another platform
+(``jax.lax.platform_dependent``: GPU keeps the XLA path) the pure-XLA path runs; :func:`backend` says which and why,
+``VoxelConfig(backend="xla")`` asks for the XLA path. Differentiation: the native call has a JVP rule (centroid /
+colour tangents = the voxel means of the input tangents, what the XLA path's derivative is), so ``jax.grad`` through
+the centroids works on both backends (nothing in the repository differentiates through the voxel grid today).
+
+Points with a non-finite coordinate are treated as invalid. Nothing here raises on data: an empty cloud
 or a leaf that is not a positive finite number gives ``num_voxels = 0``; more voxels than the output capacity sets ``overflow`` and drops the last voxels.
 """
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import equinox as eqx
@@ -30,8 +48,10 @@ from jaxtyping import Array, Bool, Float, Int
 
 from floorjax.core._checks import check_array, check_range
 from floorjax.core.geometry import PointCloud
+from floorjax.depth import native as _native
 
 CONVENTIONS = ("open3d", "pcl")
+BACKENDS = ("auto", "xla")
 
 
 def _leaf_parts(leaf):
@@ -59,6 +79,8 @@ class VoxelConfig(eqx.Module):
       method: ``"hash"`` (default: a linear-probing hash table of packed int32 voxel keys built with scatter-min
         rounds, rows in order of each voxel's first point; see ``VoxelGrid.packed`` for its fallback) or ``"sort"`` (one sort of packed int64 keys, rows in lexicographic voxel order)
         (static). Both give the same voxels; ``hash`` avoids XLA:CPU's slow sort.
+      backend: ``"auto"`` (default: ``method="hash"`` on CPU runs the native kernel when :func:`backend` says
+        ``"native"``) or ``"xla"`` (always the pure-XLA path) (static).
     """
 
     leaf: Float[Array, ""]
@@ -66,15 +88,17 @@ class VoxelConfig(eqx.Module):
     convention: str = eqx.field(static=True)
     capacity: int | None = eqx.field(static=True)
     method: str = eqx.field(static=True)
+    backend: str = eqx.field(static=True)
 
     def __init__(self, leaf=0.03, *, convention: str = "open3d", capacity: int | None = None, leaf_lo=None,
-                 method: str = "hash"):
+                 method: str = "hash", backend: str = "auto"):
         hi, lo = _leaf_parts(leaf)
         self.leaf = hi
         self.leaf_lo = lo if leaf_lo is None else jnp.broadcast_to(jnp.asarray(leaf_lo, jnp.float32), (2,))
         self.convention = convention
         self.capacity = capacity
         self.method = method
+        self.backend = backend
 
 
 def validate(cfg: VoxelConfig) -> VoxelConfig:
@@ -83,6 +107,8 @@ def validate(cfg: VoxelConfig) -> VoxelConfig:
         raise ValueError(f"convention: expected one of {CONVENTIONS}, got {cfg.convention!r}")
     if cfg.method not in ("hash", "sort"):
         raise ValueError(f"method: expected 'hash' or 'sort', got {cfg.method!r}")
+    if cfg.backend not in BACKENDS:
+        raise ValueError(f"backend: expected one of {BACKENDS}, got {cfg.backend!r}")
     if cfg.capacity is not None and (not isinstance(cfg.capacity, int) or cfg.capacity < 1):
         raise ValueError(f"capacity: expected a positive int or None, got {cfg.capacity!r}")
     check_range("leaf", cfg.leaf, 0.0, None, lo_open=True)
@@ -106,7 +132,12 @@ class VoxelGrid(NamedTuple):
       packed: bool, ``method="hash"``: True when the voxels were grouped by their packed int32 key (the fast path:
         the occupied box has fewer than 2^31 - 2^11 cells, a 3 cm grid up to ~38 km a side, and at most 1/16 of the
         points collide in the first hash round); False when the slower fallback, a hash of the three indices, was
-        taken (the same voxels, ~2x the time). Always True for ``method="sort"``.
+        taken (the same voxels, ~2x the time). Always True for ``method="sort"``. Native kernel (no slower path of
+        its own: it groups by the packed key when the box fits, else by the three indices, at about the same cost):
+        the XLA path's value, reproduced (the box fits the key, fewer than 2^27 points, and at most max(64, n / 16)
+        points left unresolved by the XLA table's first round, evaluated per voxel), so a cloud reports the same
+        flag on either backend; only the XLA round tag's limit (>= 2^13 probing rounds below 2^19 points) is not
+        modelled (``_MAX_ROUNDS``, the tests' knob that forces it, selects the XLA path).
     """
 
     cloud: PointCloud
@@ -594,6 +625,70 @@ def _pad_rows(x, rows: int):
     return jnp.pad(x.reshape(-1), (0, (rows - x.shape[0]) * width)).reshape((rows,) + x.shape[1:])
 
 
+# ------------------------------------------------------------------------------------ native backend
+def backend() -> tuple[str, str]:
+    """Which backend ``method="hash"`` with ``backend="auto"`` runs on the default device, and why:
+    ``("native", path of the built kernel)`` or ``("xla", reason)`` (``FLOORJAX_NO_NATIVE`` set, no compiler, the
+    build's error, or a non-CPU default device). The first call builds the kernel if it is not cached (seconds)."""
+    ok, why = _native.load()
+    if not ok:
+        return "xla", why
+    if jax.default_backend() != "cpu":
+        return "xla", f"default device is {jax.default_backend()}: the native kernel is CPU-only"
+    return "native", why
+
+
+def _native_ready() -> bool:
+    return _native.load()[0]
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(5, 6))
+def _native_call(xyz, valid, rgb, leaf, leaf_lo, convention: int, cap: int):
+    n = xyz.shape[0]
+    c3 = cap if rgb.shape[0] else 0
+    shapes = (jax.ShapeDtypeStruct((cap, 3), jnp.float32), jax.ShapeDtypeStruct((cap,), jnp.bool_),
+              jax.ShapeDtypeStruct((c3, 3), jnp.float32), jax.ShapeDtypeStruct((cap,), jnp.int32),
+              jax.ShapeDtypeStruct((cap, 3), jnp.int32), jax.ShapeDtypeStruct((n,), jnp.int32),
+              jax.ShapeDtypeStruct((), jnp.int32), jax.ShapeDtypeStruct((), jnp.bool_),
+              jax.ShapeDtypeStruct((), jnp.bool_))
+    call = jax.ffi.ffi_call(_native.VOXEL_TARGET, shapes, vmap_method="sequential")
+    return tuple(call(xyz, valid, rgb, leaf, leaf_lo, convention=np.int32(convention)))
+
+
+@_native_call.defjvp
+def _native_call_jvp(convention, cap, primals, tangents):
+    """Centroid / colour tangents: the means over each voxel of the input tangents (the XLA path's derivative:
+    its corner terms cancel); the integer / boolean outputs have none."""
+    out = _native_call(*primals, convention, cap)
+    dxyz, _, drgb = tangents[:3]
+    pv, counts = out[5], out[3]
+    seg = jnp.where(pv >= 0, pv, cap)
+    inv = (1.0 / jnp.maximum(counts, 1).astype(jnp.float32))[:, None]
+    dcen = jnp.where(out[1][:, None], jax.ops.segment_sum(dxyz, seg, num_segments=cap) * inv, 0.0)
+    drgb_out = (jax.ops.segment_sum(drgb, seg, num_segments=cap) * inv) if out[2].shape[0] else jnp.zeros_like(out[2])
+
+    def zero(x):
+        return np.zeros(x.shape, jax.dtypes.float0)
+
+    return out, (dcen, zero(out[1]), drgb_out, zero(out[3]), zero(out[4]), zero(out[5]), zero(out[6]), zero(out[7]),
+                 zero(out[8]))
+
+
+def _voxel_native(cloud: PointCloud, cfg: VoxelConfig) -> VoxelGrid:
+    """The hash path's outputs from the native kernel (see the module docstring)."""
+    n = cloud.capacity
+    cap = n if cfg.capacity is None else cfg.capacity
+    xyz = cloud.xyz.astype(jnp.float32)
+    rgb = jnp.zeros((0, 3), jnp.float32) if cloud.rgb is None else cloud.rgb.astype(jnp.float32)
+    leaf = jnp.asarray(cfg.leaf, jnp.float32)
+    leaf_lo = jnp.broadcast_to(jnp.asarray(cfg.leaf_lo, jnp.float32), (2,))
+    cen, vvalid, vrgb, counts, vidx, pv, num, overflow, packed = _native_call(
+        xyz, cloud.valid.astype(jnp.bool_), rgb, leaf, leaf_lo, 0 if cfg.convention == "open3d" else 1, cap)
+    return VoxelGrid(cloud=PointCloud(cen, vvalid, None if cloud.rgb is None else vrgb), counts=counts,
+                     voxel_index=vidx, point_voxel=pv, num_voxels=num, overflow=overflow,
+                     range_ok=jnp.asarray(True), packed=packed)
+
+
 def voxel_down_sample(cloud: PointCloud, cfg: VoxelConfig) -> VoxelGrid:
     """Replace the points of each occupied voxel by their centroid.
 
@@ -615,7 +710,16 @@ def voxel_down_sample(cloud: PointCloud, cfg: VoxelConfig) -> VoxelGrid:
     hash of the three indices (``packed`` False; each voxel's index is then its first point's).
     ``method="sort"``: one sort of packed int64 (voxel, point) keys, then ``segment_sum``. Centroids are
     accumulated as offsets from each voxel's corner, which keeps float32 sums accurate to ~1e-7 m.
+    ``method="hash"``, ``backend="auto"`` on CPU: the native kernel (same outputs, see the module docstring and
+    :func:`backend`), chosen at lowering time by ``jax.lax.platform_dependent`` (other platforms: the XLA path).
     """
+    if cfg.method == "hash" and cfg.backend == "auto" and _MAX_ROUNDS is None and _native_ready():
+        return jax.lax.platform_dependent(cloud, cfg, cpu=_voxel_native, default=_voxel_xla)
+    return _voxel_xla(cloud, cfg)
+
+
+def _voxel_xla(cloud: PointCloud, cfg: VoxelConfig) -> VoxelGrid:
+    """The pure-XLA :func:`voxel_down_sample` (both methods)."""
     if cfg.method == "hash":
         n = cloud.capacity
         if n % 2:
