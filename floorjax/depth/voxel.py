@@ -59,10 +59,11 @@ def _leaf_parts(leaf):
     if isinstance(leaf, jax.core.Tracer):
         return jnp.asarray(leaf, jnp.float32), jnp.zeros((2,), jnp.float32)
     l64 = np.float64(np.asarray(leaf))
-    hi = np.float32(l64)
-    r = l64 - np.float64(hi)
-    lo1 = np.float32(r)
-    lo2 = np.float32(r - np.float64(lo1))
+    with np.errstate(invalid="ignore", over="ignore"):  # a non-finite leaf: NaN parts, an unusable leaf downstream
+        hi = np.float32(l64)
+        r = l64 - np.float64(hi)
+        lo1 = np.float32(r)
+        lo2 = np.float32(r - np.float64(lo1))
     return jnp.asarray(hi), jnp.asarray(np.array([lo1, lo2], np.float32))
 
 
