@@ -41,8 +41,11 @@ bench: $(STAMP)
 	$(PY) -m pip install --quiet -e ".[test,bench]" || echo "open3d unavailable: Open3D peers will be skipped"
 	@for b in experiments/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
 
+# every experiment runs even when one reports a failed check of its own (planes_accuracy exits 1 while a frame has
+# no floor found: TUM desk 1's cloud pipeline); the target fails at the end, naming them
 figures: $(STAMP)
-	@for e in $(FIGURES); do echo "== experiments/$$e.py"; $(PY) experiments/$$e.py || exit 1; done
+	@failed=""; for e in $(FIGURES); do echo "== experiments/$$e.py"; $(PY) experiments/$$e.py || failed="$$failed $$e"; \
+	done; if [ -n "$$failed" ]; then echo "experiments with failed checks:$$failed"; exit 1; fi
 
 clean:
 	rm -rf $(VENV) out results *.egg-info
