@@ -98,20 +98,38 @@ def main(argv=None) -> int:
     plane1 = jax.jit(lambda q: C.calibrate_plane(q, pts, valid))
     planek = jax.jit(jax.vmap(lambda q: C.calibrate_plane(q, pts, valid)))
 
-    def scipy_plane():
-        def fun(v):
-            p, r = v[1] * DEG, v[2] * DEG
-            n = np.array([-np.sin(r) * np.cos(p), -np.cos(r) * np.cos(p), -np.sin(p)])
-            return pts_np @ n + v[0]
+    def plane_residual(v, xp=np):
+        """Signed distances (m) of the floor points to the plane of ``v = (height m, pitch deg, roll deg)``."""
+        p, r = v[1] * DEG, v[2] * DEG
+        n = xp.stack([-xp.sin(r) * xp.cos(p), -xp.cos(r) * xp.cos(p), -xp.sin(p)])
+        return (pts_np if xp is np else pts) @ n + v[0]
 
-        return scipy.optimize.least_squares(fun, np.asarray(jnp.stack(one.degrees()[:3])), method="lm").x
+    # the analytic Jacobian scipy can be given: jax's forward-mode derivative of the same residual, jitted
+    # (float32, converted to float64 for scipy; (points, 3))
+    plane_jac = jax.jit(jax.jacfwd(lambda v: plane_residual(v, jnp)))
+    x0 = np.asarray(jnp.stack(one.degrees()[:3]), np.float64)
+
+    def scipy_plane(jac="2-point"):
+        return scipy.optimize.least_squares(plane_residual, x0, jac=jac, method="lm")
+
+    def jax_jac(v):
+        return np.asarray(plane_jac(jnp.asarray(v, jnp.float32)), np.float64)
 
     rows = []
     t1 = timeit(plane1, one, repeat=rep)
-    ts = timeit(scipy_plane, repeat=rep)
     r1 = plane1(one)
-    rows.append(Row(f"plane LM, 1 solve ({args.points} pts)", t1, "scipy least_squares lm", ts,
-                    {"iterations": int(r1.iterations), "converged": bool(r1.converged)}))
+    got = np.array([float(r1.params.height), *(float(a) for a in r1.params.degrees()[1:3])])
+    # scipy twice: with its default finite differences, and with the jax Jacobian; each row compares the solutions
+    for label, jac in (("finite differences", "2-point"), ("jax Jacobian", jax_jac)):
+        ts = timeit(scipy_plane, jac, repeat=rep)
+        sol = scipy_plane(jac)
+        name = f"plane LM, 1 solve ({args.points} pts)" + ("" if jac == "2-point" else f", scipy with the {label}")
+        rows.append(Row(name, t1,
+                        f"scipy least_squares lm ({label})", ts,
+                        {"iterations": int(r1.iterations), "converged": bool(r1.converged),
+                         "scipy_nfev": int(sol.nfev), "scipy_njev": int(sol.njev or 0),
+                         "height_diff_m": float(abs(sol.x[0] - got[0])),
+                         "angle_diff_deg": float(np.max(np.abs(sol.x[1:] - got[1:])))}))
     tk = timeit(planek, starts, repeat=rep)
     tseq = timeit(lambda: [plane1(s) for s in singles], repeat=min(rep, 3))
     rk = planek(starts)
