@@ -26,7 +26,8 @@ thresholds, precision / recall / F against a reference floor on the pixels with 
 Frames: the five real frames of ../shared/data/pcl (repeated to the batch size) with their floor truth as the
 training mask and reference. ``python experiments/bench_colour.py [--frames 8] [--json] [--smoke]``.
 
-``--smoke``: 2 frames, the sampled variant only, a 3-frame whole-experiment row, one timed call each; writes
+``--smoke``: 2 frames, the sampled variant only, a 2-frame whole-experiment row (the sampled variant's shapes and
+config, so the sweep engine reuses its compiled chunks), one timed call each; writes
 ``results/bench_colour_smoke.json``. Every run exits 1 when its own checks fail: floorjax's and the peer's F on the
 same models differ by more than ``F_TOL``, :func:`floorjax.colour.segment.threshold_scores` differs from the
 per-threshold comparison (:func:`floorjax.core.metrics.scores_by_threshold`), or the fitted models' labels agree on
@@ -198,7 +199,7 @@ def main(argv=None) -> int:
     p.add_argument("--smoke", action="store_true", help="smallest setting, same code path (a few seconds of work)")
     args = p.parse_args(argv)
     if args.smoke:
-        args.frames, args.paper_frames = 2, 3
+        args.frames, args.paper_frames = 2, 2  # the paper row at the timed batch's shape: no further compiles
     repeat = 1 if args.smoke else 3
     from _floor_truth import PCL_DATASETS, floor_truth, real_frames
 

@@ -37,7 +37,8 @@ Protocol:
 Writes ``results/colour_spaces.json`` (:func:`_results.write`) and overlays ``<--out>/overlays/`` (default
 ``results/colour_spaces/overlays/``). Usage: ``python experiments/colour_spaces.py [--data DIR] [--variants a,b]
 [--spaces a,b] [--families a,b] [--synth] [--overlays] [--out DIR] [--smoke]``. ``--smoke`` (two datasets, LAB,
-the shipped variant, :data:`SMOKE_FAMILIES`, one synthetic corridor) writes ``results/colour_spaces_smoke.json``.
+the shipped variant, :data:`SMOKE_FAMILIES`, one synthetic corridor; a segmentation its grids repeat is computed
+once, :func:`_memo_seg`) writes ``results/colour_spaces_smoke.json``.
 Every run exits 1 when its own checks fail (:func:`check_results`, :func:`check_f_table`, :func:`check_family`, the
 synthetic corridors' F >= ``SYNTH_F_MIN``).
 """
@@ -379,6 +380,26 @@ def check_family(summ) -> list[str]:
                   for k, v in r["setting"].items() if v not in summ["fields"][k]]
 
 
+def _memo_seg(seg_fn):
+    """``--smoke`` only: ``seg_fn`` (:data:`SEG`) memoized on its arguments (the frame's arrays and intrinsics by
+    identity, the config's static fields and leaf values, the key's data), so a call the smoke run repeats (the
+    shipped config is the shipped variant, ``no_veto``'s ``ratio_smooth`` 2 and ``texture``'s ``"none"``;
+    :func:`check_f_table` segments the first frame as the shipped variant does) is computed once and returns the
+    same result. The full run calls :data:`SEG` itself."""
+    memo = {}
+
+    def seg(key, fr, floor, walls, cfg, *, floor_ok):
+        leaves, tree = jax.tree_util.tree_flatten(cfg)
+        args = (fr.rgb, fr.depth, fr.intrinsics, floor, walls, floor_ok)
+        k = (tuple(map(id, args)), tree, tuple(np.asarray(v).tobytes() for v in leaves),
+             np.asarray(jax.random.key_data(key)).tobytes())
+        if k not in memo:  # the arguments stay referenced beside the result, so their ids are not reused
+            memo[k] = (args, seg_fn(key, fr, floor, walls, cfg, floor_ok=floor_ok))
+        return memo[k][1]
+
+    return seg
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", default=str(ROOT.parent / "shared" / "data"))
@@ -401,6 +422,8 @@ def main(argv=None) -> int:
     if args.smoke:
         datasets, spaces, seeds = ("five_people", "office1"), ("lab",), (0,)
         args.variants, args.synth = args.variants or "shipped", True
+        global SEG
+        SEG = _memo_seg(SEG)  # the smoke grids repeat the shipped config: segment each (frame, config, key) once
     if args.spaces:
         spaces = tuple(sp for sp in SPACES if sp in args.spaces.split(","))
     frames = load(args.data, datasets)

@@ -17,12 +17,36 @@ SHARED = Path(os.environ.get("FLOORJAX_SHARED", ROOT.parent / "shared"))
 DATA = SHARED / "data"
 
 
+#: free the compiled programs after a module once the process holds more than this share of ``vm.max_map_count``
+#: memory maps or this much resident memory (``FLOORJAX_TEST_FREE_EVERY_MODULE=1``: after every module)
+MAP_SHARE, RSS_MAX_BYTES = 0.25, 3 * 2**30
+FREE_EVERY_MODULE = os.environ.get("FLOORJAX_TEST_FREE_EVERY_MODULE", "") not in ("", "0")
+
+
+def _over_budget() -> bool:
+    """True when this process holds more than ``MAP_SHARE`` of the kernel's map limit or ``RSS_MAX_BYTES`` resident
+    (and where ``/proc`` cannot tell)."""
+    try:
+        with open("/proc/self/maps") as f:
+            maps = sum(1 for _ in f)
+        with open("/proc/sys/vm/max_map_count") as f:
+            limit = int(f.read())
+        with open("/proc/self/statm") as f:
+            rss = int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+    except (OSError, ValueError):
+        return True
+    return maps > MAP_SHARE * limit or rss > RSS_MAX_BYTES
+
+
 @pytest.fixture(autouse=True, scope="module")
 def _free_compiled_programs():
-    """Free every compiled program after each test module. Each XLA:CPU executable holds about 6 memory maps; the
-    whole suite in one process compiles thousands, and near the kernel's limit (``vm.max_map_count``, 65530 here)
-    an mmap inside LLVM fails and XLA crashes in the middle of a compile (seen as a segfault or an abort late in the
-    run, at whichever test compiled next)."""
+    """Free the compiled programs after a test module when the process nears a budget (:func:`_over_budget`). Each
+    XLA:CPU executable holds about 6 memory maps; the whole suite in one process compiles thousands, and near the
+    kernel's limit (``vm.max_map_count``, 65530 here) an mmap inside LLVM fails and XLA crashes in the middle of a
+    compile (seen as a segfault or an abort late in the run, at whichever test compiled next). Below the budget the
+    programs stay, so a later module that compiles the same program (the same function, shapes and static config:
+    the CLI commands on the PCL frames, ``segment_frame``, ``detect_planes``) gets it from memory. The sweep
+    engine's own cache of compiled chunks is emptied after every module (its tests count its compiles)."""
     yield
     import gc
     import sys
@@ -30,7 +54,8 @@ def _free_compiled_programs():
     engine = sys.modules.get("floorjax.sweep.engine")
     if engine is not None:
         engine._COMPILED.clear()  # the sweep engine's own cache of compiled chunks
-    jax.clear_caches()
+    if FREE_EVERY_MODULE or _over_budget():
+        jax.clear_caches()
     gc.collect()
 
 
