@@ -20,6 +20,7 @@ bar on stderr when it is a terminal; ``--overlay`` walks the bag a second time).
 
 from __future__ import annotations
 
+import functools
 import sys
 import time
 from pathlib import Path
@@ -148,6 +149,24 @@ def _overlay(rgb, filtered, cfg):
     return out
 
 
+@functools.cache
+def _sequence_fn():
+    """The jitted threshold scan and avoidance commands over a sequence's cell means, made once per process: a
+    second run in the same process (a notebook, the tests) reuses its compiled program instead of tracing and
+    compiling a new function."""
+    import jax
+
+    from floorjax.pcam import avoidance
+    from floorjax.pcam import detector as pcam
+
+    @jax.jit
+    def sequence(cm, cfg, acfg):
+        _, info = pcam.run_means(pcam.init(cfg), cm, cfg)
+        return info, jax.vmap(avoidance.command, in_axes=(0, None))(info.filtered, acfg)
+
+    return sequence
+
+
 def run(args) -> int:
     import jax
     import jax.numpy as jnp
@@ -232,12 +251,7 @@ def run(args) -> int:
         print("floorjax pcam: error: no readable colour images", file=sys.stderr)
         return 1
 
-    @jax.jit
-    def sequence(cm, cfg, acfg):
-        _, info = pcam.run_means(pcam.init(cfg), cm, cfg)
-        return info, jax.vmap(avoidance.command, in_axes=(0, None))(info.filtered, acfg)
-
-    info, cmd = sequence(jnp.asarray(np.stack(means)), cfg, acfg)
+    info, cmd = _sequence_fn()(jnp.asarray(np.stack(means)), cfg, acfg)
     info = jax.tree_util.tree_map(np.asarray, info)
     cmd = jax.tree_util.tree_map(np.asarray, cmd)
 
